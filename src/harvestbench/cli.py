@@ -1,0 +1,161 @@
+"""The `harvestbench` command. Thin: parses flags and calls the library."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from harvestbench.robot import RobotConfig
+from harvestbench.scene import SceneError, load_scene
+
+app = typer.Typer(
+    help="HarvestBench: can a vision-language model plan a multi-arm fruit harvester?",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+data_app = typer.Typer(help="Scene data: synthetic orchards and built-in suites.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+
+
+def _fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(code)
+
+
+ArmsOpt = Annotated[int, typer.Option("--arms", min=1, max=64, help="Number of arms M.")]
+SpeedOpt = Annotated[float, typer.Option(min=1e-6, help="Per-axis speed, m/s.")]
+AccelOpt = Annotated[float, typer.Option(min=1e-6, help="Per-axis acceleration, m/s^2.")]
+DetachOpt = Annotated[float, typer.Option("--detach-time", min=0.0, help="Default detach time, s.")]
+GapOpt = Annotated[float, typer.Option("--min-gap", min=0.0, help="Minimum carriage gap Delta, m.")]
+PadOpt = Annotated[float, typer.Option("--padding", min=0.0, help="Workspace padding gamma, m.")]
+
+
+@app.command()
+def score(
+    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
+    reply_file: Annotated[Path, typer.Argument(help="Raw model reply (any text), or - for stdin.")],
+    arms: ArmsOpt,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the SPEC 6 JSON object.")] = False,
+    speed: SpeedOpt = 1.0,
+    accel: AccelOpt = 2.0,
+    detach_time: DetachOpt = 1.0,
+    min_gap: GapOpt = 0.10,
+    padding: PadOpt = 0.10,
+) -> None:
+    """Score one reply on one scene (exit 0 for any reply content)."""
+    from harvestbench.metrics import score_reply
+
+    try:
+        scene = load_scene(scene_dir, check_files=False)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    if str(reply_file) == "-":
+        text = sys.stdin.buffer.read().decode("utf-8", errors="replace")
+    else:
+        try:
+            text = reply_file.read_bytes().decode("utf-8", errors="replace")
+        except OSError as exc:
+            raise _fail(f"{reply_file}: cannot read reply file ({exc.strerror})") from None
+    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
+    result = score_reply(scene, text, robot)
+    out = result.to_score_json()
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{scene.id} ({arms} arms)", show_header=False)
+    for k, v in out.items():
+        t.add_row(k, json.dumps(v))
+    if result.first_conflict is not None:
+        c = result.first_conflict
+        t.add_row("first conflict", f"arms {c.left}-{c.right} at t={c.time_s:.3f} s, gap {c.gap_m:.3f} m")
+    Console().print(t)
+
+
+def _parse_range(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
+    if not m:
+        raise typer.BadParameter(f"expected MIN-MAX such as 5-10, got {text!r}")
+    lo = int(m.group(1))
+    hi = int(m.group(2)) if m.group(2) else lo
+    if lo < 1 or hi < lo:
+        raise typer.BadParameter(f"expected 1 <= MIN <= MAX, got {text!r}")
+    return lo, hi
+
+
+def _parse_size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or not (64 <= int(m.group(1)) <= 8192 and 64 <= int(m.group(2)) <= 8192):
+        raise typer.BadParameter(f"expected WIDTHxHEIGHT between 64 and 8192, such as 640x480, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+@data_app.command("synth")
+def data_synth(
+    out: Annotated[Path, typer.Argument(help="Folder to write scene folders into.")],
+    crop: Annotated[str, typer.Option(help="apple or citrus.")] = "apple",
+    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenes.")] = 10,
+    seed: Annotated[int, typer.Option(help="Random seed (output is deterministic per seed).")] = 0,
+    fruits: Annotated[str, typer.Option(help="Visible fruit per scene, MIN-MAX.")] = "2-16",
+    size: Annotated[str, typer.Option(help="Image size WIDTHxHEIGHT.")] = "640x480",
+) -> None:
+    """Write synthetic RGB-D orchard scenes with exact ground truth."""
+    from rich.progress import Progress
+
+    from harvestbench.data.suites import write_synthetic_scene
+    from harvestbench.data.synth import SynthConfig
+
+    if crop not in ("apple", "citrus"):
+        raise typer.BadParameter(f"crop must be apple or citrus, got {crop!r}", param_hint="--crop")
+    lo, hi = _parse_range(fruits)
+    w, h = _parse_size(size)
+    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h)  # type: ignore[arg-type]
+    with Progress(transient=True) as progress:
+        task = progress.add_task(f"rendering {crop} scenes", total=n)
+        for i in range(n):
+            sid = f"synthetic-{crop}-s{seed}-{i:04d}"
+            write_synthetic_scene(cfg, seed, i, sid, out / sid)
+            progress.advance(task)
+    typer.echo(f"wrote {n} scenes to {out}")
+
+
+@data_app.command("suite")
+def data_suite(
+    name: Annotated[str, typer.Argument(help="synthetic-apple or synthetic-citrus.")],
+    limit: Annotated[int | None, typer.Option(min=1, help="Only the first N scenes.")] = None,
+) -> None:
+    """Generate (once) a built-in suite and print its folder."""
+    from harvestbench.data.suites import SUITES, ensure_suite, suite_dir
+
+    if name not in SUITES:
+        raise _fail(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
+    paths = ensure_suite(name, limit)
+    typer.echo(f"{len(paths)} scenes in {suite_dir(name)}")
+
+
+@app.command()
+def demo(
+    scenes: Annotated[int, typer.Option(min=1, max=60, help="Scenes per synthetic suite.")] = 12,
+    arms: ArmsOpt = 3,
+    out: Annotated[Path, typer.Option(help="Where to write the scores and table.")] = Path("runs/demo"),
+) -> None:
+    """Score the planners that need no API key on subsets of both synthetic suites."""
+    from harvestbench.demo import run_demo
+
+    run_demo(scenes, arms, out)
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

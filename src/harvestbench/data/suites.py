@@ -1,0 +1,112 @@
+"""Built-in scene suites, generated on first use into a cache folder and reused."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvestbench.data.synth import GENERATOR_VERSION, Crop, SynthConfig, generate_scene
+from harvestbench.scene import Scene, SceneError, load_scene, save_scene
+
+# The paper's fruit-count groups: <5, 5-10, >10 fruits; suites cycle through them.
+FRUIT_GROUPS: tuple[tuple[int, int], ...] = ((2, 4), (5, 10), (11, 16))
+
+
+@dataclass(frozen=True)
+class SuiteSpec:
+    name: str
+    crop: Crop
+    seed: int
+    size: int = 60
+
+    def config(self, index: int) -> SynthConfig:
+        return SynthConfig(crop=self.crop, fruits=FRUIT_GROUPS[index % len(FRUIT_GROUPS)])
+
+    def scene_id(self, index: int) -> str:
+        return f"{self.name}-{index:04d}"
+
+
+SUITES: dict[str, SuiteSpec] = {
+    "synthetic-apple": SuiteSpec("synthetic-apple", "apple", seed=20260101),
+    "synthetic-citrus": SuiteSpec("synthetic-citrus", "citrus", seed=20260202),
+}
+
+
+def cache_root() -> Path:
+    """`$HARVESTBENCH_CACHE`, else `$XDG_CACHE_HOME/harvestbench`, else `~/.cache/harvestbench`."""
+    env = os.environ.get("HARVESTBENCH_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "harvestbench"
+
+
+def suite_dir(name: str) -> Path:
+    return cache_root() / "suites" / f"{name}--{GENERATOR_VERSION.replace('/', '-')}"
+
+
+def fruit_group(n: int) -> str:
+    """The paper's fruit-count group of a scene with n fruits."""
+    return "<5" if n < 5 else ("5-10" if n <= 10 else ">10")
+
+
+def write_synthetic_scene(cfg: SynthConfig, seed: int, index: int, scene_id: str, dest: Path) -> Path:
+    """Render one scene and write it atomically to `dest` (a half-written folder never appears)."""
+    scene, rgb, depth, masks = generate_scene(cfg, seed, index, scene_id)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
+    try:
+        save_scene(scene, tmp, rgb, depth, masks)
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return dest
+
+
+def ensure_suite(
+    name: str,
+    limit: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[Path]:
+    """Scene folders of a built-in suite (the first `limit`), generating the missing ones."""
+    if name not in SUITES:
+        raise KeyError(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
+    spec = SUITES[name]
+    n = spec.size if limit is None else max(0, min(limit, spec.size))
+    root = suite_dir(name)
+    out = []
+    for i in range(n):
+        dest = root / spec.scene_id(i)
+        if not (dest / "scene.json").is_file():
+            write_synthetic_scene(spec.config(i), spec.seed, i, spec.scene_id(i), dest)
+        out.append(dest)
+        if progress is not None:
+            progress(i + 1, n)
+    return out
+
+
+def load_suite(name: str, limit: int | None = None) -> list[Scene]:
+    """Load a built-in suite; a cached scene that fails validation is regenerated once."""
+    scenes = []
+    spec = SUITES.get(name)
+    for path in ensure_suite(name, limit):
+        try:
+            scenes.append(load_scene(path))
+        except SceneError:
+            if spec is None:
+                raise
+            i = int(path.name.rsplit("-", 1)[1])
+            write_synthetic_scene(spec.config(i), spec.seed, i, spec.scene_id(i), path)
+            scenes.append(load_scene(path))
+    return scenes
+
+
+def load_scenes(paths: Sequence[Path]) -> list[Scene]:
+    return [load_scene(p) for p in paths]

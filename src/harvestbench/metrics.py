@@ -1,0 +1,363 @@
+"""Metrics of SPEC 5: per-scene scores and dataset aggregates with bootstrap intervals."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from harvestbench.plan import ParseResult, ParseStatus, Plan, parse_reply
+from harvestbench.robot import Point, RobotConfig, home_positions
+from harvestbench.scene import Fruit, Scene
+from harvestbench.verify import Conflict, Execution, OrderViolation, execute, order_violation
+
+DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
+
+
+@dataclass(frozen=True)
+class SceneScore:
+    """Every metric of one plan on one scene."""
+
+    scene: str
+    parse_status: ParseStatus
+    n_gt: int
+    n_pred: int
+    n_detected: int
+    n_harvested: Mapping[float, int]
+    order_violation: bool
+    kinematic_collision: bool
+    trajectory_distance_m: float
+    makespan_s: float
+    lateral_errors_m: tuple[float, ...] = ()
+    depth_errors_m: tuple[float, ...] = ()
+    dropped_waypoints: int = 0
+    dropped_arms: int = 0
+    first_conflict: Conflict | None = None
+    violation: OrderViolation | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def detection_ratio(self) -> float:
+        return self.n_detected / self.n_gt
+
+    @property
+    def harvested_ratio(self) -> dict[float, float]:
+        return {d: k / self.n_gt for d, k in self.n_harvested.items()}
+
+    @property
+    def lateral_error_m(self) -> float | None:
+        return float(np.mean(self.lateral_errors_m)) if self.lateral_errors_m else None
+
+    @property
+    def depth_error_m(self) -> float | None:
+        return float(np.mean(self.depth_errors_m)) if self.depth_errors_m else None
+
+    def to_score_json(self) -> dict[str, Any]:
+        """Exactly the keys of SPEC 6."""
+        return {
+            "scene": self.scene,
+            "parse_status": self.parse_status,
+            "n_gt": self.n_gt,
+            "n_pred": self.n_pred,
+            "detection_ratio": self.detection_ratio,
+            "harvested_ratio": {_delta_key(d): r for d, r in self.harvested_ratio.items()},
+            "order_violation": self.order_violation,
+            "kinematic_collision": self.kinematic_collision,
+            "trajectory_distance_m": self.trajectory_distance_m,
+            "makespan_s": self.makespan_s,
+        }
+
+    def to_record(self) -> dict[str, Any]:
+        """The SPEC 6 keys plus the extended metrics, for run records."""
+        out = self.to_score_json()
+        out.update(
+            n_detected=self.n_detected,
+            n_harvested={_delta_key(d): k for d, k in self.n_harvested.items()},
+            lateral_error_m=self.lateral_error_m,
+            depth_error_m=self.depth_error_m,
+            dropped_waypoints=self.dropped_waypoints,
+            dropped_arms=self.dropped_arms,
+            first_conflict=None
+            if self.first_conflict is None
+            else {
+                "time_s": self.first_conflict.time_s,
+                "arms": [self.first_conflict.left, self.first_conflict.right],
+                "gap_m": self.first_conflict.gap_m,
+            },
+        )
+        return out
+
+
+def _delta_key(d: float) -> str:
+    return repr(float(d))
+
+
+# ---------------------------------------------------------------- matching
+
+
+def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest one-to-one matching over allowed pairs, ties broken by least total cost."""
+    from scipy.optimize import linear_sum_assignment
+
+    if allowed.size == 0 or not allowed.any():
+        return np.empty(0, int), np.empty(0, int)
+    k = min(allowed.shape)
+    big = k * (float(cost[allowed].max()) + 1.0) + 1.0
+    c = np.where(allowed, cost, big)
+    rows, cols = linear_sum_assignment(c)
+    keep = allowed[rows, cols]
+    return rows[keep], cols[keep]
+
+
+def harvest_matching(
+    waypoints: np.ndarray, centers: np.ndarray, delta: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (waypoint, fruit) of the harvested-ratio matching at `delta` (SPEC 5)."""
+    if len(waypoints) == 0:
+        return np.empty(0, int), np.empty(0, int)
+    dist = np.linalg.norm(waypoints[:, None, :] - centers[None, :, :], axis=2)
+    return _max_matching(dist <= delta, dist)
+
+
+def grown_bbox(fruit: Fruit, scene: Scene) -> tuple[float, float, float, float] | None:
+    """Centre and grown half-sizes (bu, bv, gw, gh) of a fruit's bbox for the detection test."""
+    box = fruit.bbox
+    if box is None:
+        box = _projected_sphere_box(fruit, scene)
+        if box is None:
+            return None
+    bu, bv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
+    hw, hh = (box[2] - box[0]) / 2.0, (box[3] - box[1]) / 2.0
+    return bu, bv, max(1.5 * hw, hw + 12.0), max(1.5 * hh, hh + 12.0)
+
+
+def _projected_sphere_box(fruit: Fruit, scene: Scene) -> tuple[float, float, float, float] | None:
+    uv = scene.camera.project(fruit.center)
+    if uv is None:
+        return None
+    r = fruit.diameter_m / 2.0
+    y = fruit.center[1]
+    ru, rv = scene.camera.fx * r / y, scene.camera.fy * r / y
+    return (uv[0] - ru, uv[1] - rv, uv[0] + ru, uv[1] + rv)
+
+
+def detection_matching(points: Sequence[Point], scene: Scene) -> int:
+    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox."""
+    if not points:
+        return 0
+    boxes = [grown_bbox(f, scene) for f in scene.fruits]
+    allowed = np.zeros((len(points), len(boxes)), bool)
+    for i, p in enumerate(points):
+        uv = scene.camera.project(p)
+        if uv is None:
+            continue
+        for j, b in enumerate(boxes):
+            if b is not None and abs(uv[0] - b[0]) <= b[2] and abs(uv[1] - b[1]) <= b[3]:
+                allowed[i, j] = True
+    rows, _ = _max_matching(allowed, np.zeros(allowed.shape))
+    return len(rows)
+
+
+# ---------------------------------------------------------------- per scene
+
+
+def trajectory_distance(plan: Plan, homes: Sequence[Point], y_retract: float) -> float:
+    """Rectilinear distance from the homes, no return: |dx| + |dz| per move, 2|y - y_r| per pick."""
+    total = 0.0
+    for k, arm in enumerate(plan.waypoints):
+        x, _, z = homes[k]
+        for wx, wy, wz in arm:
+            total += abs(wx - x) + abs(wz - z) + 2.0 * abs(wy - y_retract)
+            x, z = wx, wz
+    return total
+
+
+def detach_times_for(plan: Plan, scene: Scene, robot: RobotConfig) -> list[list[float]]:
+    """Per pick: the detach time of the ground-truth fruit nearest to the waypoint."""
+    centers = np.asarray(scene.centers, float)
+    times = [robot.detach_time_s if f.detach_time_s is None else f.detach_time_s for f in scene.fruits]
+    if all(t == times[0] for t in times):
+        return [[times[0]] * len(arm) for arm in plan.waypoints]
+    out = []
+    for arm in plan.waypoints:
+        if not arm:
+            out.append([])
+            continue
+        d = np.linalg.norm(np.asarray(arm)[:, None, :] - centers[None, :, :], axis=2)
+        out.append([times[int(j)] for j in d.argmin(axis=1)])
+    return out
+
+
+def run_timed_check(plan: Plan, scene: Scene, robot: RobotConfig) -> Execution:
+    """The timed kinematic execution of a plan on a scene's workspace."""
+    ws = scene.workspace(robot.padding_m)
+    homes = home_positions(ws, robot)
+    return execute(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
+
+
+def score_plan(
+    scene: Scene,
+    parsed: ParseResult | Plan,
+    robot: RobotConfig,
+    deltas: Sequence[float] = DEFAULT_DELTAS,
+) -> SceneScore:
+    """All SPEC 5 metrics of one plan on one scene."""
+    if isinstance(parsed, Plan):
+        parsed = ParseResult(parsed, "ok")
+    plan = parsed.plan
+    if plan.num_arms != robot.num_arms:
+        raise ValueError(f"plan has {plan.num_arms} arms but the robot has {robot.num_arms}")
+    ws = scene.workspace(robot.padding_m)
+    homes = home_positions(ws, robot)
+    pts = plan.all_waypoints
+    centers = np.asarray(scene.centers, float)
+    wp = np.asarray(pts, float).reshape(-1, 3)
+
+    n_harvested: dict[float, int] = {}
+    lateral: tuple[float, ...] = ()
+    depth: tuple[float, ...] = ()
+    if len(wp):
+        dist = np.linalg.norm(wp[:, None, :] - centers[None, :, :], axis=2)
+        for d in deltas:
+            rows, cols = _max_matching(dist <= d, dist)
+            n_harvested[float(d)] = len(rows)
+        rows, cols = _max_matching(dist <= max(deltas), dist)
+        diff = wp[rows] - centers[cols]
+        lateral = tuple(float(v) for v in np.hypot(diff[:, 0], diff[:, 2]))
+        depth = tuple(float(v) for v in np.abs(diff[:, 1]))
+    else:
+        n_harvested = {float(d): 0 for d in deltas}
+
+    execution = execute(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
+    violation = order_violation(plan)
+    return SceneScore(
+        scene=scene.id,
+        parse_status=parsed.status,
+        n_gt=len(scene.fruits),
+        n_pred=len(pts),
+        n_detected=detection_matching(pts, scene),
+        n_harvested=n_harvested,
+        order_violation=violation is not None,
+        kinematic_collision=execution.collision,
+        trajectory_distance_m=trajectory_distance(plan, homes, ws.y_retract),
+        makespan_s=execution.makespan_s,
+        lateral_errors_m=lateral,
+        depth_errors_m=depth,
+        dropped_waypoints=parsed.dropped_waypoints,
+        dropped_arms=parsed.dropped_arms,
+        first_conflict=execution.conflict,
+        violation=violation,
+    )
+
+
+def score_reply(
+    scene: Scene, reply: str, robot: RobotConfig, deltas: Sequence[float] = DEFAULT_DELTAS
+) -> SceneScore:
+    """Parse a raw model reply and score it (never raises on reply content)."""
+    return score_plan(scene, parse_reply(reply, robot.num_arms), robot, deltas)
+
+
+# ---------------------------------------------------------------- aggregates
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A dataset-level value with its 95 % bootstrap interval over scenes."""
+
+    value: float
+    lo: float
+    hi: float
+
+    def to_json(self) -> dict[str, float]:
+        return {"value": self.value, "lo": self.lo, "hi": self.hi}
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """Dataset-level metrics of one set of scene scores."""
+
+    n_scenes: int
+    n_fruit: int
+    detection: Estimate
+    detection_macro: float
+    harvested: Mapping[float, Estimate]
+    harvested_macro: Mapping[float, float]
+    order_violation: Estimate
+    kinematic_collision: Estimate
+    trajectory_distance_m: Estimate
+    makespan_s: Estimate
+    parse_failure: Estimate
+    lateral_error_m: float | None
+    depth_error_m: float | None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "n_scenes": self.n_scenes,
+            "n_fruit": self.n_fruit,
+            "detection_ratio": self.detection.to_json(),
+            "detection_ratio_macro": self.detection_macro,
+            "harvested_ratio": {_delta_key(d): e.to_json() for d, e in self.harvested.items()},
+            "harvested_ratio_macro": {_delta_key(d): v for d, v in self.harvested_macro.items()},
+            "order_violation_ratio": self.order_violation.to_json(),
+            "kinematic_collision_ratio": self.kinematic_collision.to_json(),
+            "trajectory_distance_m": self.trajectory_distance_m.to_json(),
+            "makespan_s": self.makespan_s.to_json(),
+            "parse_failure_ratio": self.parse_failure.to_json(),
+            "lateral_error_m": self.lateral_error_m,
+            "depth_error_m": self.depth_error_m,
+        }
+
+
+def _ci(samples: np.ndarray, value: float) -> Estimate:
+    if samples.size == 0 or not np.isfinite(samples).any():
+        return Estimate(value, value, value)
+    lo, hi = np.nanpercentile(samples, [2.5, 97.5])
+    return Estimate(value, float(lo), float(hi))
+
+
+def aggregate(
+    scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0
+) -> Aggregate:
+    """Pooled ratios over fruit (macro means beside them), shares and means over scenes, 95 % CIs."""
+    if not scores:
+        raise ValueError("cannot aggregate zero scene scores")
+    deltas = list(scores[0].n_harvested)
+    s = len(scores)
+    n_gt = np.array([sc.n_gt for sc in scores], float)
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, s, size=(n_boot, s)) if n_boot > 0 else np.empty((0, s), int)
+    gt_boot = n_gt[idx].sum(axis=1)
+
+    def pooled(numer: np.ndarray) -> Estimate:
+        value = float(numer.sum() / n_gt.sum())
+        return _ci(numer[idx].sum(axis=1) / gt_boot, value)
+
+    def mean(values: np.ndarray) -> Estimate:
+        return _ci(values[idx].mean(axis=1), float(values.mean()))
+
+    detected = np.array([sc.n_detected for sc in scores], float)
+    harvested = {d: np.array([sc.n_harvested[d] for sc in scores], float) for d in deltas}
+    lat = [e for sc in scores for e in sc.lateral_errors_m]
+    dep = [e for sc in scores for e in sc.depth_errors_m]
+    return Aggregate(
+        n_scenes=s,
+        n_fruit=int(n_gt.sum()),
+        detection=pooled(detected),
+        detection_macro=float(np.mean(detected / n_gt)),
+        harvested={d: pooled(h) for d, h in harvested.items()},
+        harvested_macro={d: float(np.mean(h / n_gt)) for d, h in harvested.items()},
+        order_violation=mean(np.array([sc.order_violation for sc in scores], float)),
+        kinematic_collision=mean(np.array([sc.kinematic_collision for sc in scores], float)),
+        trajectory_distance_m=mean(np.array([sc.trajectory_distance_m for sc in scores], float)),
+        makespan_s=mean(np.array([sc.makespan_s for sc in scores], float)),
+        parse_failure=mean(np.array([sc.parse_status == "failed" for sc in scores], float)),
+        lateral_error_m=float(np.mean(lat)) if lat else None,
+        depth_error_m=float(np.mean(dep)) if dep else None,
+    )
+
+
+def is_finite(x: float | None) -> bool:
+    return x is not None and math.isfinite(x)

@@ -1,0 +1,258 @@
+"""The verifier of SPEC 5: the order-violation check and the timed kinematic check.
+
+The timed check executes a plan literally (every arm from its home at t = 0, each pick as
+soon as it can, or at its scheduled start) and tracks every carriage's X position as a
+piecewise-quadratic function of time. The gap between two adjacent carriages is then
+quadratic on every interval between breakpoints, so the check is exact: it finds the first
+instant at which two neighbours are closer than Delta (or out of order), not a sampled one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from harvestbench.plan import Plan
+from harvestbench.robot import AxisLimits, Point, RobotConfig
+
+GAP_TOLERANCE_M = 1e-9
+
+
+@dataclass(frozen=True)
+class OrderViolation:
+    """Arm `left` < arm `right` (1-based) with a waypoint of `left` right of one of `right`."""
+
+    left: int
+    right: int
+    left_x: float
+    right_x: float
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One piece of a carriage's X motion: x(t) = x0 + v0 (t - t0) + a (t - t0)^2 / 2 from t0 on."""
+
+    t0: float
+    x0: float
+    v0: float
+    a: float
+
+    def at(self, t: float) -> tuple[float, float]:
+        """Position and velocity at time t."""
+        dt = t - self.t0
+        return self.x0 + self.v0 * dt + 0.5 * self.a * dt * dt, self.v0 + self.a * dt
+
+
+@dataclass(frozen=True)
+class Pick:
+    """The timeline of one pick of one arm (all times in seconds from t = 0)."""
+
+    arm: int
+    index: int
+    waypoint: Point
+    move_start: float
+    arrive: float
+    detach_start: float
+    done: float
+
+
+@dataclass(frozen=True)
+class Conflict:
+    """The first instant two adjacent carriages are closer than Delta (or out of order)."""
+
+    time_s: float
+    left: int
+    right: int
+    left_x: float
+    right_x: float
+
+    @property
+    def gap_m(self) -> float:
+        return self.right_x - self.left_x
+
+
+@dataclass(frozen=True)
+class Execution:
+    """The result of the timed kinematic check."""
+
+    picks: tuple[Pick, ...]
+    phases: tuple[tuple[Phase, ...], ...]
+    finish_s: tuple[float, ...]
+    conflict: Conflict | None
+
+    @property
+    def collision(self) -> bool:
+        return self.conflict is not None
+
+    @property
+    def makespan_s(self) -> float:
+        return max(self.finish_s, default=0.0)
+
+    def carriage_x(self, arm: int, t: float) -> float:
+        """X of arm `arm` (1-based) at time t."""
+        return _phase_at(self.phases[arm - 1], t).at(t)[0]
+
+
+def order_violation(plan: Plan) -> OrderViolation | None:
+    """The paper's collision: some waypoint of arm i lies right of one of arm j > i."""
+    best_left: tuple[float, int] | None = None  # max X so far and its arm
+    for k, arm in enumerate(plan.waypoints, start=1):
+        if not arm:
+            continue
+        xs = [p[0] for p in arm]
+        if best_left is not None and best_left[0] > min(xs):
+            return OrderViolation(best_left[1], k, best_left[0], min(xs))
+        mx = max(xs)
+        if best_left is None or mx >= best_left[0]:
+            best_left = (mx, k)
+    return None
+
+
+def _x_phases(t: float, x0: float, x1: float, axis: AxisLimits, out: list[Phase]) -> float:
+    """Append the trapezoidal X profile from x0 to x1 starting at t; return its end time."""
+    d = abs(x1 - x0)
+    if d == 0.0:
+        return t
+    s = 1.0 if x1 > x0 else -1.0
+    v, a = axis.speed, axis.accel
+    if d <= v * v / a:
+        tp = math.sqrt(d / a)
+        out.append(Phase(t, x0, 0.0, s * a))
+        out.append(Phase(t + tp, x0 + s * d / 2.0, s * a * tp, -s * a))
+        out.append(Phase(t + 2.0 * tp, x1, 0.0, 0.0))
+        return t + 2.0 * tp
+    ta = v / a
+    tc = d / v - v / a
+    da = v * v / (2.0 * a)
+    out.append(Phase(t, x0, 0.0, s * a))
+    out.append(Phase(t + ta, x0 + s * da, s * v, 0.0))
+    out.append(Phase(t + ta + tc, x1 - s * da, s * v, -s * a))
+    out.append(Phase(t + 2.0 * ta + tc, x1, 0.0, 0.0))
+    return t + 2.0 * ta + tc
+
+
+def execute(
+    plan: Plan,
+    homes: Sequence[Point],
+    robot: RobotConfig,
+    y_retract: float,
+    detach_times: Sequence[Sequence[float]] | None = None,
+) -> Execution:
+    """Run the plan literally and check carriage clearance exactly (SPEC 5, kinematic collision).
+
+    `detach_times[k][j]` is the detach time of arm k's j-th pick (robot default if omitted).
+    """
+    if len(homes) != plan.num_arms:
+        raise ValueError(f"{len(homes)} homes for {plan.num_arms} arms")
+    picks: list[Pick] = []
+    all_phases: list[tuple[Phase, ...]] = []
+    finish: list[float] = []
+    for k, arm in enumerate(plan.waypoints):
+        hx, _, hz = homes[k]
+        phases = [Phase(0.0, hx, 0.0, 0.0)]
+        t, x, z = 0.0, hx, hz
+        sched = plan.schedule[k] if plan.schedule is not None else None
+        for j, wp in enumerate(arm):
+            start = t if sched is None else max(sched[j], t)
+            wx, wy, wz = wp
+            lateral = robot.lateral_time(wx - x, wz - z)
+            _x_phases(start, x, wx, robot.x_axis, phases)
+            reach = robot.reach_time(wy - y_retract)
+            detach = detach_times[k][j] if detach_times is not None else robot.detach_time_s
+            arrive = start + lateral
+            done = arrive + 2.0 * reach + detach
+            picks.append(Pick(k + 1, j, wp, start, arrive, arrive + reach, done))
+            t, x, z = done, wx, wz
+        all_phases.append(tuple(_dedupe(phases)))
+        finish.append(t)
+    conflict = _first_conflict(all_phases, robot.min_gap_m)
+    return Execution(tuple(picks), tuple(all_phases), tuple(finish), conflict)
+
+
+def _dedupe(phases: list[Phase]) -> list[Phase]:
+    """Drop phases of zero length (a later phase starting at the same instant wins)."""
+    out: list[Phase] = []
+    for p in phases:
+        if out and p.t0 <= out[-1].t0:
+            out[-1] = p
+        else:
+            out.append(p)
+    return out
+
+
+def _phase_at(phases: Sequence[Phase], t: float) -> Phase:
+    cur = phases[0]
+    for p in phases:
+        if p.t0 <= t:
+            cur = p
+        else:
+            break
+    return cur
+
+
+def _first_conflict(phases: Sequence[Sequence[Phase]], gap: float) -> Conflict | None:
+    first: Conflict | None = None
+    for k in range(len(phases) - 1):
+        c = _pair_conflict(phases[k], phases[k + 1], gap, k + 1)
+        if c is not None and (first is None or c.time_s < first.time_s):
+            first = c
+    return first
+
+
+def _pair_conflict(
+    left: Sequence[Phase], right: Sequence[Phase], gap: float, left_arm: int
+) -> Conflict | None:
+    """Earliest t with x_right(t) - x_left(t) < gap, exactly, over piecewise quadratics."""
+    limit = gap - GAP_TOLERANCE_M
+    times = sorted({p.t0 for p in left} | {p.t0 for p in right})
+    i = j = 0
+    nl, nr = len(left), len(right)
+    for n, ta in enumerate(times):
+        while i + 1 < nl and left[i + 1].t0 <= ta:
+            i += 1
+        while j + 1 < nr and right[j + 1].t0 <= ta:
+            j += 1
+        xl, vl = left[i].at(ta)
+        xr, vr = right[j].at(ta)
+        c0 = xr - xl - limit
+        if c0 < 0.0:
+            return Conflict(ta, left_arm, left_arm + 1, xl, xr)
+        c1 = vr - vl
+        c2 = 0.5 * (right[j].a - left[i].a)
+        span = times[n + 1] - ta if n + 1 < len(times) else 0.0
+        tau = _first_negative(c0, c1, c2, span)
+        if tau is not None:
+            t = ta + tau
+            return Conflict(t, left_arm, left_arm + 1, left[i].at(t)[0], right[j].at(t)[0])
+    return None
+
+
+def _first_negative(c0: float, c1: float, c2: float, span: float) -> float | None:
+    """Smallest tau in (0, span] with c0 + c1 tau + c2 tau^2 < 0, given c0 >= 0; else None."""
+    if span <= 0.0:
+        return None
+
+    def h(tau: float) -> float:
+        return c0 + tau * (c1 + c2 * tau)
+
+    # Minimum over the interval: at an end or at the vertex of a convex parabola.
+    cands = [span]
+    if c2 > 0.0:
+        vertex = -c1 / (2.0 * c2)
+        if 0.0 < vertex < span:
+            cands.append(vertex)
+    tmin = min(cands, key=h)
+    if h(tmin) >= 0.0:
+        return None
+    # h(0) >= 0 > h(tmin): the first crossing lies in (0, tmin]; bracket and solve exactly.
+    if c2 == 0.0:
+        return min(tmin, -c0 / c1) if c1 < 0 else tmin
+    disc = c1 * c1 - 4.0 * c2 * c0
+    disc = max(disc, 0.0)
+    sq = math.sqrt(disc)
+    roots = sorted(r for r in ((-c1 - sq) / (2.0 * c2), (-c1 + sq) / (2.0 * c2)) if r >= 0.0)
+    for r in roots:
+        if r <= tmin:
+            return r
+    return tmin
