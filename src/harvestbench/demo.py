@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import Progress
+from rich.progress import Progress, TaskID
 
 from harvestbench.data.suites import SUITES, ensure_suite
 from harvestbench.metrics import aggregate, score_plan
@@ -20,7 +20,7 @@ PLANNERS = {"xzone-bottom-up": xzone_bottom_up}
 
 def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
     console = Console()
-    console.width = max(console.width, 132)
+    console.width = max(console.width, 150)
     robot = RobotConfig.uniform(arms)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
@@ -28,9 +28,11 @@ def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
         paths = {}
         for name in SUITES:
             task = progress.add_task(f"scenes of {name}", total=n_scenes)
-            paths[name] = ensure_suite(
-                name, n_scenes, lambda done, total, t=task: progress.update(t, completed=done)
-            )
+
+            def advance(done: int, total: int, t: TaskID = task) -> None:
+                progress.update(t, completed=done)
+
+            paths[name] = ensure_suite(name, n_scenes, advance)
         with (out / "scores.jsonl").open("w", encoding="utf-8") as fh:
             for method, planner in PLANNERS.items():
                 for name, folders in paths.items():
@@ -40,8 +42,18 @@ def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
                         plan = planner(scene.centers, scene.workspace(robot.padding_m), robot)
                         s = score_plan(scene, plan, robot)
                         scores.append(s)
-                        fh.write(json.dumps({"method": method, "dataset": name, "arms": arms,
-                                             "plan": plan.to_json(), "metrics": s.to_record()}) + "\n")
+                        fh.write(
+                            json.dumps(
+                                {
+                                    "method": method,
+                                    "dataset": name,
+                                    "arms": arms,
+                                    "plan": plan.to_json(),
+                                    "metrics": s.to_record(),
+                                }
+                            )
+                            + "\n"
+                        )
                     rows.append(Row(method, name, aggregate(scores)))
     console.print(rich_table(rows, title=f"HarvestBench demo: {arms} arms, {n_scenes} scenes per suite"))
     (out / "table.md").write_text(markdown_table(rows), encoding="utf-8")

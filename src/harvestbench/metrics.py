@@ -181,7 +181,7 @@ def detach_times_for(plan: Plan, scene: Scene, robot: RobotConfig) -> list[list[
     times = [robot.detach_time_s if f.detach_time_s is None else f.detach_time_s for f in scene.fruits]
     if all(t == times[0] for t in times):
         return [[times[0]] * len(arm) for arm in plan.waypoints]
-    out = []
+    out: list[list[float]] = []
     for arm in plan.waypoints:
         if not arm:
             out.append([])
@@ -318,9 +318,7 @@ def _ci(samples: np.ndarray, value: float) -> Estimate:
     return Estimate(value, float(lo), float(hi))
 
 
-def aggregate(
-    scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0
-) -> Aggregate:
+def aggregate(scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0) -> Aggregate:
     """Pooled ratios over fruit (macro means beside them), shares and means over scenes, 95 % CIs."""
     if not scores:
         raise ValueError("cannot aggregate zero scene scores")

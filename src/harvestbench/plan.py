@@ -167,14 +167,14 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
                     schedule_ok[idx - 1] = False
     schedule: tuple[tuple[float, ...], ...] | None = None
     if sched_by_arm:
-        arms_sched = []
-        for k in range(num_arms):
-            if schedule_ok[k] and len(per_sched[k]) == len(per_arm[k]):
-                arms_sched.append(tuple(per_sched[k]))
+        arms_sched: list[tuple[float, ...]] = []
+        for a in range(num_arms):
+            if schedule_ok[a] and len(per_sched[a]) == len(per_arm[a]):
+                arms_sched.append(tuple(per_sched[a]))
             else:
                 # An unusable schedule entry falls back to "as soon as it can" for that arm.
                 dropped_sched += 1
-                arms_sched.append(tuple(0.0 for _ in per_arm[k]))
+                arms_sched.append(tuple(0.0 for _ in per_arm[a]))
         schedule = tuple(arms_sched)
     reasoning = _find_key(obj, "reasoning")
     meta = _find_key(obj, "workspace_metadata")
@@ -191,7 +191,7 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
 
 
 def _candidates(text: str) -> list[int]:
-    out = []
+    out: list[int] = []
     start = 0
     while len(out) < MAX_CANDIDATES:
         i = text.find("{", start)

@@ -72,7 +72,7 @@ class Fruit(_Strict):
 class Scene(_Strict):
     """Metadata and ground truth of one scene; `root` is the folder it was loaded from."""
 
-    schema_: Literal["harvestbench.scene/1"] = Field(alias="schema", default=SCENE_SCHEMA)
+    schema_: Literal["harvestbench.scene/1"] = Field(alias="schema", default="harvestbench.scene/1")
     id: str
     crop: str
     image: str = "rgb.png"
@@ -127,7 +127,8 @@ def read_rgb(path: Path) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise SceneError(f"{path}: not a readable image")
-    return np.ascontiguousarray(img[:, :, ::-1])
+    out: np.ndarray = np.ascontiguousarray(img[:, :, ::-1])
+    return out
 
 
 def read_depth(path: Path) -> np.ndarray:
@@ -139,7 +140,7 @@ def read_depth(path: Path) -> np.ndarray:
             raise SceneError(f"{path}: not a readable .npy depth file ({exc})") from exc
         if arr.ndim != 2:
             raise SceneError(f"{path}: depth must be a 2-D array, got shape {arr.shape}")
-        d = arr.astype(np.float32)
+        d: np.ndarray = np.asarray(arr, dtype=np.float32).copy()
         d[~np.isfinite(d) | (d <= 0)] = np.nan
         return d
     import cv2
@@ -282,7 +283,9 @@ def save_scene(
     root.mkdir(parents=True, exist_ok=True)
     h, w = rgb.shape[:2]
     if (w, h) != (scene.camera.width, scene.camera.height):
-        raise SceneError(f"rgb image is {w}x{h} but the camera says {scene.camera.width}x{scene.camera.height}")
+        raise SceneError(
+            f"rgb image is {w}x{h} but the camera says {scene.camera.width}x{scene.camera.height}"
+        )
     updates: dict[str, Any] = {"image": "rgb.png"}
     if not cv2.imwrite(str(root / "rgb.png"), np.ascontiguousarray(rgb[:, :, ::-1])):
         raise SceneError(f"{root / 'rgb.png'}: could not write")

@@ -89,16 +89,43 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
     az = rng.uniform(-1.0, 1.0)
     if mode == "sun":
         sun = np.array([az, -rng.uniform(0.3, 0.9), rng.uniform(0.5, 1.2)])
-        light = _Light(mode, sun, 0.35, 0.95, np.array([1.0, 0.98, 0.92]),
-                       np.array([0.30, 0.52, 0.88]), np.array([0.70, 0.82, 0.95]), 0.45, 0.55)
+        light = _Light(
+            mode,
+            sun,
+            0.35,
+            0.95,
+            np.array([1.0, 0.98, 0.92]),
+            np.array([0.30, 0.52, 0.88]),
+            np.array([0.70, 0.82, 0.95]),
+            0.45,
+            0.55,
+        )
     elif mode == "overcast":
         sun = np.array([az * 0.3, -0.6, 1.0])
-        light = _Light(mode, sun, 0.62, 0.35, np.array([0.94, 0.97, 1.0]),
-                       np.array([0.68, 0.70, 0.74]), np.array([0.84, 0.85, 0.87]), 0.08, 0.12)
+        light = _Light(
+            mode,
+            sun,
+            0.62,
+            0.35,
+            np.array([0.94, 0.97, 1.0]),
+            np.array([0.68, 0.70, 0.74]),
+            np.array([0.84, 0.85, 0.87]),
+            0.08,
+            0.12,
+        )
     else:
         sun = np.array([az * 2.0, -0.4, rng.uniform(0.05, 0.3)])
-        light = _Light(mode, sun, 0.32, 0.6, np.array([1.0, 0.78, 0.55]),
-                       np.array([0.22, 0.24, 0.42]), np.array([0.95, 0.55, 0.30]), 0.25, 0.25)
+        light = _Light(
+            mode,
+            sun,
+            0.32,
+            0.6,
+            np.array([1.0, 0.78, 0.55]),
+            np.array([0.22, 0.24, 0.42]),
+            np.array([0.95, 0.55, 0.30]),
+            0.25,
+            0.25,
+        )
     light.sun = light.sun / np.linalg.norm(light.sun)
     for name in ("tint", "sky_top", "sky_bottom"):
         setattr(light, name, getattr(light, name).astype(np.float32))
@@ -118,7 +145,7 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
     material = np.full((h, w), _SKY, np.uint8)
 
     # Ground plane at Z = -cam_h: visible below the horizon row cy.
-    first = int(math.floor(cy + 0.5)) + 1
+    first = math.floor(cy + 0.5) + 1
     hb = h - first
     rgb = np.ascontiguousarray(rgb)
     if hb > 0:
@@ -156,12 +183,16 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
         cv2.line(layer, (u, v0), (u, v1), (0.20, 0.15, 0.10), thick)
         cv2.line(alpha, (u, v0), (u, v1), 1.0, thick)
     sigma = 0.8 * cfg.width / 640
-    layer = cv2.resize(cv2.GaussianBlur(layer, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR)
-    alpha = cv2.resize(cv2.GaussianBlur(alpha, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR)
-    a3 = alpha[..., None]
+    layer_full: np.ndarray = cv2.resize(
+        cv2.GaussianBlur(layer, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR
+    )
+    alpha_full: np.ndarray = cv2.resize(
+        cv2.GaussianBlur(alpha, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR
+    )
+    a3 = alpha_full[..., None]
     gain = np.float32(light.ambient + 0.4 * light.direct)
-    rgb = rgb * (1 - a3) + layer * gain
-    bg = (alpha > 0.5) & (depth > y_bg)
+    rgb = rgb * (1 - a3) + layer_full * gain
+    bg = (alpha_full > 0.5) & (depth > y_bg)
     depth[bg] = y_bg
     material[bg] = _BACKGROUND
     ids = np.zeros((h, w), np.uint16)
@@ -229,8 +260,15 @@ def _place_fruit(rng: np.random.Generator, cfg: SynthConfig, n: int, cam_h: floa
     return out
 
 
-def _draw_fruit(canvas: _Canvas, k: int, fr: _FruitSpec, light: _Light, crop: Crop,
-                rng: np.random.Generator, shade: float) -> None:
+def _draw_fruit(
+    canvas: _Canvas,
+    k: int,
+    fr: _FruitSpec,
+    light: _Light,
+    crop: Crop,
+    rng: np.random.Generator,
+    shade: float,
+) -> None:
     x, y, z = fr.center
     u0, v0 = canvas.project(x, y, z)
     rp = canvas.fx * fr.radius / y
@@ -283,21 +321,22 @@ def _draw_fruit(canvas: _Canvas, k: int, fr: _FruitSpec, light: _Light, crop: Cr
 
 
 _LEAF_SHAPE = np.array(
-    [(math.cos(t), 0.5 * math.sin(t) * (1.0 - 0.55 * math.cos(t)) * 1.6)
-     for t in np.linspace(0.0, 2.0 * math.pi, 11)[:-1]]
+    [
+        (math.cos(t), 0.5 * math.sin(t) * (1.0 - 0.55 * math.cos(t)) * 1.6)
+        for t in np.linspace(0.0, 2.0 * math.pi, 11)[:-1]
+    ]
 )
 
 
-def _render(rng: np.random.Generator, cfg: SynthConfig, n_fruit: int) -> tuple[
-    _Canvas, list[_FruitSpec], _Light, float
-]:
+def _render(
+    rng: np.random.Generator, cfg: SynthConfig, n_fruit: int
+) -> tuple[_Canvas, list[_FruitSpec], _Light, float]:
     cam_h = rng.uniform(1.2, 1.6)
     light = _lighting(rng, cfg.lighting[int(rng.integers(len(cfg.lighting)))])
     canvas = _background(rng, cfg, cam_h, light)
     fruits = _place_fruit(rng, cfg, n_fruit, cam_h)
-    f = cfg.focal_px
     y0, y1 = cfg.depth_range_m
-    centers = np.array([fr.center for fr in fruits]) if fruits else np.zeros((1, 3)) + [0, 3, 0]
+    centers = np.array([fr.center for fr in fruits]) if fruits else np.array([[0.0, 3.0, 0.0]])
     x_lo, x_hi = centers[:, 0].min() - 0.45, centers[:, 0].max() + 0.45
     z_lo, z_hi = centers[:, 2].min() - 0.4, centers[:, 2].max() + 0.45
     y_front, y_back = y0 - 0.25, y1 + 0.35
@@ -322,8 +361,21 @@ def _render(rng: np.random.Generator, cfg: SynthConfig, n_fruit: int) -> tuple[
         for _ in range(int(rng.integers(1, 4))):
             s = rng.uniform(0.3, 0.9)
             xs, zs = x_trunk + (x1 - x_trunk) * s, zb + (z1 - zb) * s
-            items.append((yb - 0.02, 0, ("branch", xs, zs, xs + side * rng.uniform(0.1, 0.35),
-                                          zs + rng.uniform(-0.25, 0.3), yb - 0.02, th * 0.5)))
+            items.append(
+                (
+                    yb - 0.02,
+                    0,
+                    (
+                        "branch",
+                        xs,
+                        zs,
+                        xs + side * rng.uniform(0.1, 0.35),
+                        zs + rng.uniform(-0.25, 0.3),
+                        yb - 0.02,
+                        th * 0.5,
+                    ),
+                )
+            )
     # Trellis wires.
     for zw in rng.uniform(-cam_h + 0.5, z_hi, size=int(rng.integers(1, 3))):
         items.append((y_trunk + 0.05, 0, ("wire", float(zw), y_trunk + 0.05)))
@@ -376,9 +428,17 @@ class _Leaves:
     key: np.ndarray  # colour group: hue * 16 + brightness level
 
 
-def _leaf_polygons(rng: np.random.Generator, canvas: _Canvas, light: _Light, lx: np.ndarray,
-                   ly: np.ndarray, lz: np.ndarray, y_front: float, y_back: float,
-                   n_hues: int) -> _Leaves:
+def _leaf_polygons(
+    rng: np.random.Generator,
+    canvas: _Canvas,
+    light: _Light,
+    lx: np.ndarray,
+    ly: np.ndarray,
+    lz: np.ndarray,
+    y_front: float,
+    y_back: float,
+    n_hues: int,
+) -> _Leaves:
     n = lx.size
     u = canvas.fx * lx / ly + canvas.cx
     v = -canvas.fx * lz / ly + canvas.cy
@@ -401,8 +461,14 @@ def _leaf_polygons(rng: np.random.Generator, canvas: _Canvas, light: _Light, lx:
     return _Leaves(polys, hue * 16 + level)
 
 
-def _fill_leaves(canvas: _Canvas, leaves: _Leaves, sel: np.ndarray, greens: np.ndarray,
-                 light: _Light, depth: float) -> None:
+def _fill_leaves(
+    canvas: _Canvas,
+    leaves: _Leaves,
+    sel: np.ndarray,
+    greens: np.ndarray,
+    light: _Light,
+    depth: float,
+) -> None:
     keys = leaves.key[sel]
     for key in np.unique(keys):
         polys = list(leaves.polys[sel[keys == key]])
@@ -461,7 +527,8 @@ _GAMMA_LUT = np.clip((np.arange(256) / 255.0) ** (1 / 1.25) * 255.0 + 0.5, 0, 25
 @functools.lru_cache(maxsize=8)
 def _vignette(h: int, w: int) -> np.ndarray:
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    return (1.0 - 0.5 * (((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2)).astype(np.float32)
+    out: np.ndarray = (1.0 - 0.5 * (((xx - w / 2) / w) ** 2 + ((yy - h / 2) / h) ** 2)).astype(np.float32)
+    return out
 
 
 def _finish_rgb(rng: np.random.Generator, canvas: _Canvas, light: _Light, cfg: SynthConfig) -> np.ndarray:
@@ -500,8 +567,9 @@ def _tof_depth(rng: np.random.Generator, canvas: _Canvas, rgb: np.ndarray, cfg: 
     return np.where(valid, noisy, np.nan).astype(np.float32)
 
 
-def render_scene(seed: int | np.random.SeedSequence, cfg: SynthConfig, scene_id: str,
-                 n_fruit: int | None = None) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray]:
+def render_scene(
+    seed: int | np.random.SeedSequence, cfg: SynthConfig, scene_id: str, n_fruit: int | None = None
+) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray]:
     """Render one scene: (scene metadata, RGB uint8, depth metres with NaN holes, uint16 masks)."""
     rng = np.random.default_rng(seed)
     lo, hi = cfg.fruits
@@ -530,25 +598,36 @@ def render_scene(seed: int | np.random.SeedSequence, cfg: SynthConfig, scene_id:
     fruit_meta = []
     for new_id, (k, fr, box, vis) in enumerate(kept, start=1):
         masks[canvas.ids == k] = new_id
-        fruit_meta.append(Fruit(
-            id=f"f{new_id - 1}",
-            center=(float(fr.center[0]), float(fr.center[1]), float(fr.center[2])),
-            diameter_m=round(2.0 * fr.radius, 5),
-            bbox=(float(box[0]), float(box[1]), float(box[2]), float(box[3])),
-            visibility=round(vis, 4),
-        ))
+        fruit_meta.append(
+            Fruit(
+                id=f"f{new_id - 1}",
+                center=(float(fr.center[0]), float(fr.center[1]), float(fr.center[2])),
+                diameter_m=round(2.0 * fr.radius, 5),
+                bbox=(float(box[0]), float(box[1]), float(box[2]), float(box[3])),
+                visibility=round(vis, 4),
+            )
+        )
     if not fruit_meta:
         raise _NoVisibleFruit()
     f = cfg.focal_px
-    scene = Scene.model_validate({
-        "schema": "harvestbench.scene/1",
-        "id": scene_id,
-        "crop": cfg.crop,
-        "camera": Camera(fx=f, fy=f, cx=cfg.width / 2, cy=cfg.height / 2, width=cfg.width, height=cfg.height),
-        "fruits": fruit_meta,
-        "source": {"dataset": "synthetic", "generator": GENERATOR_VERSION, "lighting": light.mode,
-                   "license": "CC0-1.0", "original": "generated by harvestbench"},
-    })
+    scene = Scene.model_validate(
+        {
+            "schema": "harvestbench.scene/1",
+            "id": scene_id,
+            "crop": cfg.crop,
+            "camera": Camera(
+                fx=f, fy=f, cx=cfg.width / 2, cy=cfg.height / 2, width=cfg.width, height=cfg.height
+            ),
+            "fruits": fruit_meta,
+            "source": {
+                "dataset": "synthetic",
+                "generator": GENERATOR_VERSION,
+                "lighting": light.mode,
+                "license": "CC0-1.0",
+                "original": "generated by harvestbench",
+            },
+        }
+    )
     return scene, rgb, depth, masks
 
 
@@ -556,9 +635,9 @@ class _NoVisibleFruit(Exception):
     pass
 
 
-def generate_scene(cfg: SynthConfig, seed: int, index: int, scene_id: str) -> tuple[
-    Scene, np.ndarray, np.ndarray, np.ndarray
-]:
+def generate_scene(
+    cfg: SynthConfig, seed: int, index: int, scene_id: str
+) -> tuple[Scene, np.ndarray, np.ndarray, np.ndarray]:
     """A deterministic scene for (seed, index) whose visible fruit count lies in `cfg.fruits`."""
     lo, hi = cfg.fruits
     last: tuple[Scene, np.ndarray, np.ndarray, np.ndarray] | None = None

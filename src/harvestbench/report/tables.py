@@ -44,8 +44,20 @@ COLUMNS = (
 )
 
 
-SHORT_COLUMNS = ("Method", "Dataset", "n", "Det %", "H@1.0 %", "H@0.5 %", "H@0.25 %",
-                 "OrdViol %", "KinColl %", "Dist m", "Makespan s", "ParseFail %")
+SHORT_COLUMNS = (
+    "Method",
+    "Dataset",
+    "n",
+    "Det %",
+    "H@1.0 %",
+    "H@0.5 %",
+    "H@0.25 %",
+    "OrdViol %",
+    "KinColl %",
+    "Dist m",
+    "Makespan s",
+    "ParseFail %",
+)
 
 
 def row_cells(row: Row, sep: str = " ") -> list[str]:

@@ -1,0 +1,170 @@
+import json
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from harvestbench.plan import Plan, arm_index, parse_reply
+
+GOOD = {
+    "workspace_metadata": {"detected_width_m": 1.2, "num_arms": 3},
+    "picking_order": {"Arm_1": ["apple_1"], "Arm_2": [], "Arm_3": []},
+    "trajectory_steps_meters": {
+        "Arm_1": [[0.1, 2.9, -0.3]],
+        "Arm_2": [[0.4, 3.0, 0.1], [0.5, 3.1, 0.2]],
+        "Arm_3": [],
+    },
+    "reasoning": "x split",
+}
+
+
+def test_plain_json_is_ok() -> None:
+    r = parse_reply(json.dumps(GOOD), 3)
+    assert r.status == "ok"
+    assert r.plan.waypoints == (((0.1, 2.9, -0.3),), ((0.4, 3.0, 0.1), (0.5, 3.1, 0.2)), ())
+    assert r.plan.reasoning == "x split"
+    assert (r.dropped_waypoints, r.dropped_arms) == (0, 0)
+
+
+def test_fenced_with_prose_is_ok() -> None:
+    text = "Sure! Here is the plan:\n```json\n" + json.dumps(GOOD, indent=2) + "\n```\nHope it helps {x}."
+    r = parse_reply(text, 3)
+    assert r.status == "ok" and r.n_valid == 3
+
+
+def test_first_object_without_plan_is_skipped_for_the_plan() -> None:
+    text = 'Scale: {"fruit_m": 0.08}. Plan: ' + json.dumps(GOOD)
+    r = parse_reply(text, 3)
+    assert r.status == "ok" and r.n_valid == 3
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        '{"trajectory_steps_meters": {"Arm_1": [[0.1, 2.9, -0.3],], "Arm_2": [],},}',
+        "{'trajectory_steps_meters': {'Arm_1': [[0.1, 2.9, -0.3]]}}",
+        '{"trajectory_steps_meters": {// left arm\n"Arm_1": [[0.1, 2.9, -0.3]]}}',
+        '```json\n{"trajectory_steps_meters": {"Arm_1": [[0.1, 2.9, -0.3]], "Arm_2": [[0.5, 3.0',
+    ],
+)
+def test_common_breakage_is_repaired(text: str) -> None:
+    r = parse_reply(text, 2)
+    assert r.status == "repaired"
+    assert r.plan.waypoints[0] == ((0.1, 2.9, -0.3),)
+
+
+def test_truncated_tail_drops_partial_waypoint() -> None:
+    text = '{"trajectory_steps_meters": {"Arm_1": [[0.1, 2.9, -0.3], [0.2, 3.0'
+    r = parse_reply(text, 1)
+    assert r.status == "repaired"
+    assert r.plan.waypoints[0] == ((0.1, 2.9, -0.3),)
+    assert r.dropped_waypoints == 1
+
+
+@pytest.mark.parametrize("key", ["Arm_2", "arm 2", "ARM-2", "arm2", "Arm_02", " arm_2 "])
+def test_arm_keys_match_insensitively(key: str) -> None:
+    assert arm_index(key) == 2
+    r = parse_reply(json.dumps({"trajectory_steps_meters": {key: [[1, 3, 0]]}}), 2)
+    assert r.plan.waypoints == ((), ((1.0, 3.0, 0.0),))
+
+
+def test_invalid_items_are_dropped_and_counted() -> None:
+    steps = {
+        "Arm_1": [
+            [0.1, 2.9, -0.3],
+            [True, 2.0, 0.0],
+            ["0.1", 2, 3],
+            [1, 2],
+            [1, 2, 3, 4],
+            [1, 2, float("inf")],
+            {"x": 1},
+            [0, 3, 0],
+        ],
+        "Arm_4": [[0, 3, 0]],
+        "Arm_0": [],
+        "Arm_2": "not a list",
+        "gripper": [[0, 3, 0]],
+    }
+    text = json.dumps({"trajectory_steps_meters": steps}).replace("Infinity", "1e999")
+    r = parse_reply(text, 3)
+    assert r.status == "ok"
+    assert r.plan.waypoints == (((0.1, 2.9, -0.3), (0.0, 3.0, 0.0)), (), ())
+    assert r.dropped_waypoints == 6 + 1 + 1  # bad items of Arm_1, Arm_4's and gripper's waypoint
+    assert r.dropped_arms == 4  # Arm_4, Arm_0, Arm_2 (not a list), gripper
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "I cannot help with that.",
+        "[1, 2, 3]",
+        '{"plan": []}',
+        '{"trajectory_steps_meters": [[0,3,0]]}',
+        "{{{{",
+        '"trajectory_steps_meters"',
+    ],
+)
+def test_failed_parses(text: str) -> None:
+    r = parse_reply(text, 3)
+    assert r.status == "failed"
+    assert r.plan == Plan.empty(3)
+    assert r.error
+
+
+def test_all_empty_arms_is_ok() -> None:
+    r = parse_reply('{"trajectory_steps_meters": {"Arm_1": [], "Arm_2": []}}', 2)
+    assert r.status == "ok" and r.n_valid == 0
+
+
+def test_schedule_is_aligned_with_kept_waypoints() -> None:
+    obj = {
+        "trajectory_steps_meters": {"Arm_1": [[0, 3, 0], "bad", [1, 3, 0]], "Arm_2": [[2, 3, 0]]},
+        "schedule": {"Arm_1": [0.0, 1.0, 2.5], "Arm_2": [0.5, 9.0]},
+    }
+    r = parse_reply(json.dumps(obj), 2)
+    assert r.plan.schedule == ((0.0, 2.5), (0.0,))  # Arm_2's mismatched schedule falls back
+    assert r.dropped_schedule == 1
+
+
+def test_plan_json_round_trip() -> None:
+    r = parse_reply(json.dumps({**GOOD, "schedule": {"Arm_1": [0.0], "Arm_2": [0.1, 2.0], "Arm_3": []}}), 3)
+    again = parse_reply(json.dumps(r.plan.to_json()), 3)
+    assert again.plan.waypoints == r.plan.waypoints
+    assert again.plan.schedule == r.plan.schedule
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(max_size=400))
+def test_parsing_never_raises_on_text(text: str) -> None:
+    r = parse_reply(text, 3)
+    assert r.status in ("ok", "repaired", "failed")
+    assert len(r.plan.waypoints) == 3
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=5) | st.dictionaries(st.text(max_size=8), kids, max_size=5),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(json_values, st.integers(1, 6))
+def test_parsing_never_raises_on_json(value: object, arms: int) -> None:
+    for obj in (
+        value,
+        {"trajectory_steps_meters": value},
+        {"trajectory_steps_meters": {"Arm_1": value}},
+    ):
+        r = parse_reply(json.dumps(obj), arms)
+        assert r.status in ("ok", "repaired", "failed")
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 400))
+def test_parsing_never_raises_on_truncated_replies(cut: int) -> None:
+    text = "```json\n" + json.dumps(GOOD, indent=1)
+    r = parse_reply(text[:cut], 3)
+    assert r.status in ("ok", "repaired", "failed")
+    assert r.n_valid <= 3
