@@ -221,10 +221,14 @@ def score_plan(
     depth: tuple[float, ...] = ()
     if len(wp):
         dist = np.linalg.norm(wp[:, None, :] - centers[None, :, :], axis=2)
-        for d in deltas:
-            rows, cols = _max_matching(dist <= d, dist)
-            n_harvested[float(d)] = len(rows)
-        rows, cols = _max_matching(dist <= max(deltas), dist)
+        loosest: tuple[np.ndarray, np.ndarray] | None = None
+        for d in sorted(deltas, reverse=True):
+            pairs = _max_matching(dist <= d, dist)
+            n_harvested[float(d)] = len(pairs[0])
+            loosest = loosest or pairs
+        n_harvested = {float(d): n_harvested[float(d)] for d in deltas}
+        assert loosest is not None
+        rows, cols = loosest
         diff = wp[rows] - centers[cols]
         lateral = tuple(float(v) for v in np.hypot(diff[:, 0], diff[:, 2]))
         depth = tuple(float(v) for v in np.abs(diff[:, 1]))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from harvestbench.plan import Plan
 from harvestbench.robot import AxisLimits, Point, RobotConfig
@@ -29,8 +30,7 @@ class OrderViolation:
     right_x: float
 
 
-@dataclass(frozen=True)
-class Phase:
+class Phase(NamedTuple):
     """One piece of a carriage's X motion: x(t) = x0 + v0 (t - t0) + a (t - t0)^2 / 2 from t0 on."""
 
     t0: float
@@ -208,20 +208,26 @@ def _pair_conflict(
     times = sorted({p.t0 for p in left} | {p.t0 for p in right})
     i = j = 0
     nl, nr = len(left), len(right)
+    last = len(times) - 1
     for n, ta in enumerate(times):
         while i + 1 < nl and left[i + 1].t0 <= ta:
             i += 1
         while j + 1 < nr and right[j + 1].t0 <= ta:
             j += 1
-        xl, vl = left[i].at(ta)
-        xr, vr = right[j].at(ta)
+        pl, pr = left[i], right[j]
+        dl, dr = ta - pl.t0, ta - pr.t0
+        xl = pl.x0 + (pl.v0 + 0.5 * pl.a * dl) * dl
+        xr = pr.x0 + (pr.v0 + 0.5 * pr.a * dr) * dr
         c0 = xr - xl - limit
         if c0 < 0.0:
             return Conflict(ta, left_arm, left_arm + 1, xl, xr)
-        c1 = vr - vl
-        c2 = 0.5 * (right[j].a - left[i].a)
-        span = times[n + 1] - ta if n + 1 < len(times) else 0.0
-        tau = _first_negative(c0, c1, c2, span)
+        if n == last:
+            break
+        c1 = (pr.v0 + pr.a * dr) - (pl.v0 + pl.a * dl)
+        c2 = 0.5 * (pr.a - pl.a)
+        if c1 >= 0.0 and c2 >= 0.0:
+            continue  # the gap does not shrink on this interval
+        tau = _first_negative(c0, c1, c2, times[n + 1] - ta)
         if tau is not None:
             t = ta + tau
             return Conflict(t, left_arm, left_arm + 1, left[i].at(t)[0], right[j].at(t)[0])

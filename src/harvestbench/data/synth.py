@@ -78,6 +78,21 @@ class _Canvas:
         return self.fx * x / y + self.cx, -self.fx * z / y + self.cy
 
 
+@functools.lru_cache(maxsize=4)
+def _gaussian_field(h: int, w: int) -> np.ndarray:
+    """A fixed field of standard normals, twice the image size; scenes read shifted windows of it."""
+    field_: np.ndarray = np.random.default_rng(0x5EED).standard_normal((2 * h, 2 * w), dtype=np.float32)
+    field_.setflags(write=False)
+    return field_
+
+
+def _white_noise(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """Per-pixel standard normal noise: a random window of a cached field (fast, deterministic)."""
+    big = _gaussian_field(h, w)
+    y0, x0 = int(rng.integers(0, h)), int(rng.integers(0, w))
+    return big[y0 : y0 + h, x0 : x0 + w]
+
+
 def _noise(rng: np.random.Generator, h: int, w: int, cell: int) -> np.ndarray:
     """Smooth value noise in [0, 1] with features about `cell` pixels wide."""
     small = rng.random((h // cell + 3, w // cell + 3)).astype(np.float32)
@@ -133,70 +148,76 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
 
 
 def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light: _Light) -> _Canvas:
+    """Sky, ground plane and a blurred tree row behind; colour composed at half resolution."""
     w, h, f = cfg.width, cfg.height, cfg.focal_px
     cx, cy = w / 2.0, h / 2.0
-    rows = np.arange(h, dtype=np.float32)[:, None]
-    t = np.clip(rows / cy, 0.0, 1.0)[..., None]
-    rgb = np.broadcast_to(light.sky_top * (1 - t) + light.sky_bottom * t, (h, w, 3))
+    q = 2
+    hq, wq = (h + q - 1) // q, (w + q - 1) // q
+    rows_q = (np.arange(hq, dtype=np.float32) * q + 0.5)[:, None]
+    t = np.clip(rows_q / cy, 0.0, 1.0)[..., None]
+    rgb = np.broadcast_to(light.sky_top * (1 - t) + light.sky_bottom * t, (hq, wq, 3)).copy()
     if light.mode != "overcast":
-        clouds = _noise(rng, h, w, 48)[..., None]
-        rgb = rgb + 0.25 * np.clip(clouds - 0.55, 0, 1) * (1.0 - t)
-    depth = np.full((h, w), np.inf, np.float32)
-    material = np.full((h, w), _SKY, np.uint8)
-
+        clouds = _noise(rng, hq, wq, 24)[..., None]
+        rgb += np.float32(0.25) * np.clip(clouds - 0.55, 0, 1) * (1.0 - t)
     # Ground plane at Z = -cam_h: visible below the horizon row cy.
-    first = math.floor(cy + 0.5) + 1
-    hb = h - first
-    rgb = np.ascontiguousarray(rgb)
-    if hb > 0:
-        yg = (cam_h * f / np.maximum(np.arange(first, h, dtype=np.float32) - cy, 0.5)).astype(np.float32)
+    below_q = rows_q[:, 0] > cy + 0.5
+    if below_q.any():
+        yq = cam_h * f / np.maximum(rows_q[below_q, 0] - cy, 0.5)
         grass = np.array([0.25, 0.36, 0.12], np.float32) * np.float32(0.7 + 0.3 * rng.random())
         soil = np.array([0.36, 0.29, 0.20], np.float32)
-        mix = (_noise(rng, hb, w, 10) * 0.6 + _noise(rng, hb, w, 3) * 0.4)[..., None]
+        nb = int(below_q.sum())
+        mix = (_noise(rng, nb, wq, 5) * 0.6 + _noise(rng, nb, wq, 2) * 0.4)[..., None]
         ground = np.where(mix > 0.35, grass * (0.6 + 0.6 * mix), soil * (0.7 + 0.5 * mix))
-        fade = np.clip((yg[:, None, None] - 3.0) / 20.0, 0.0, 0.6)
-        rgb[first:] = ground * (1 - fade) + light.sky_bottom * np.float32(0.6) * fade
-        depth[first:] = yg[:, None]
-        material[first:] = _GROUND
+        fade = np.clip((yq[:, None, None] - 3.0) / 20.0, 0.0, 0.6).astype(np.float32)
+        rgb[below_q] = ground * (1 - fade) + light.sky_bottom * np.float32(0.6) * fade
 
-    # A blurred row of trees behind: blobs of foliage at 6-8 m.
+    # A blurred row of trees behind: clumps of foliage at 6-8 m, drawn at quarter resolution.
     y_bg = rng.uniform(6.0, 8.0)
-    q = 4  # drawn at quarter resolution: it is blurred anyway
-    hs, ws = h // q + 1, w // q + 1
+    qb = 4
+    hs, ws = h // qb + 1, w // qb + 1
     layer = np.zeros((hs, ws, 3), np.float32)
     alpha = np.zeros((hs, ws), np.float32)
     top = rng.uniform(1.4, 2.2)
-    fs = f / q
-    for _ in range(240):
-        x = rng.uniform(-1.2, 1.2) * y_bg * cx / f
-        z = rng.uniform(-cam_h + 0.3, top) * rng.uniform(0.7, 1.0)
-        u, v = fs * x / y_bg + cx / q, -fs * z / y_bg + cy / q
-        r = max(1, int(fs * rng.uniform(0.12, 0.3) / y_bg))
-        col = np.array([0.16, 0.30, 0.10]) * rng.uniform(0.55, 1.25)
-        cv2.circle(layer, (int(u), int(v)), r, col.tolist(), -1)
-        cv2.circle(alpha, (int(u), int(v)), r, 1.0, -1)
+    fs = f / qb
+    n_clumps = 160
+    xs = rng.uniform(-1.2, 1.2, n_clumps) * y_bg * cx / f
+    zs = rng.uniform(-cam_h + 0.3, top, n_clumps) * rng.uniform(0.7, 1.0, n_clumps)
+    us = (fs * xs / y_bg + cx / qb).astype(int)
+    vs = (-fs * zs / y_bg + cy / qb).astype(int)
+    rs = np.maximum(2, (fs * rng.uniform(0.18, 0.42, n_clumps) / y_bg).astype(int))
+    shades = rng.uniform(0.55, 1.25, n_clumps)
+    for u, v, r, sh in zip(us.tolist(), vs.tolist(), rs.tolist(), shades.tolist(), strict=True):
+        cv2.circle(layer, (u, v), r, (0.16 * sh, 0.30 * sh, 0.10 * sh), -1)
+        cv2.circle(alpha, (u, v), r, 1.0, -1)
     for _ in range(rng.integers(2, 5)):
         x = rng.uniform(-1.0, 1.0) * y_bg * cx / f
-        u = int(fs * x / y_bg + cx / q)
-        v0, v1 = int((cy + f * cam_h / y_bg) / q), int((cy - f * 0.5 / y_bg) / q)
+        u = int(fs * x / y_bg + cx / qb)
+        v0, v1 = int((cy + f * cam_h / y_bg) / qb), int((cy - f * 0.5 / y_bg) / qb)
         thick = max(1, int(fs * 0.12 / y_bg))
         cv2.line(layer, (u, v0), (u, v1), (0.20, 0.15, 0.10), thick)
         cv2.line(alpha, (u, v0), (u, v1), 1.0, thick)
-    sigma = 0.8 * cfg.width / 640
-    layer_full: np.ndarray = cv2.resize(
-        cv2.GaussianBlur(layer, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR
-    )
-    alpha_full: np.ndarray = cv2.resize(
-        cv2.GaussianBlur(alpha, (0, 0), sigma), (w, h), interpolation=cv2.INTER_LINEAR
-    )
-    a3 = alpha_full[..., None]
-    gain = np.float32(light.ambient + 0.4 * light.direct)
-    rgb = rgb * (1 - a3) + layer_full * gain
+    sigma = 1.5 * cfg.width / 640
+    layer = cv2.GaussianBlur(layer, (0, 0), sigma)
+    alpha = cv2.GaussianBlur(alpha, (0, 0), sigma)
+    a_q: np.ndarray = cv2.resize(alpha, (wq, hq), interpolation=cv2.INTER_LINEAR)[..., None]
+    l_q: np.ndarray = cv2.resize(layer, (wq, hq), interpolation=cv2.INTER_LINEAR)
+    rgb = rgb * (1 - a_q) + l_q * np.float32(light.ambient + 0.4 * light.direct)
+    full: np.ndarray = cv2.resize(rgb, (wq * q, hq * q), interpolation=cv2.INTER_LINEAR)[:h, :w]
+    full = np.ascontiguousarray(full)
+
+    # Exact depth and materials at full resolution.
+    depth = np.full((h, w), np.inf, np.float32)
+    material = np.full((h, w), _SKY, np.uint8)
+    first = math.floor(cy + 0.5) + 1
+    if first < h:
+        depth[first:] = (cam_h * f / np.maximum(np.arange(first, h, dtype=np.float32) - cy, 0.5))[:, None]
+        material[first:] = _GROUND
+    alpha_full: np.ndarray = cv2.resize(alpha, (ws * qb, hs * qb), interpolation=cv2.INTER_LINEAR)[:h, :w]
     bg = (alpha_full > 0.5) & (depth > y_bg)
     depth[bg] = y_bg
     material[bg] = _BACKGROUND
     ids = np.zeros((h, w), np.uint16)
-    return _Canvas(rgb, depth, ids, material, f, cx, cy)
+    return _Canvas(full, depth, ids, material, f, cx, cy)
 
 
 @dataclass
@@ -542,7 +563,7 @@ def _finish_rgb(rng: np.random.Generator, canvas: _Canvas, light: _Light, cfg: S
         gain = np.where(shadowed, gain * np.float32(1.0 - light.shadow * 0.6), gain)
     rgb = rgb * (gain * _vignette(h, w))[..., None]
     rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6)
-    rgb += rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(0.012)
+    rgb += (_white_noise(rng, h, w) * np.float32(0.012))[..., None]
     np.clip(rgb, 0.0, 1.0, out=rgb)
     return cv2.LUT((rgb * 255.0 + 0.5).astype(np.uint8), _GAMMA_LUT)
 
@@ -559,11 +580,12 @@ def _tof_depth(rng: np.random.Generator, canvas: _Canvas, rgb: np.ndarray, cfg: 
     edge[:, 1:] |= np.abs(np.diff(dz, axis=1)) > jump
     edge[1:, :] |= np.abs(np.diff(dz, axis=0)) > jump
     edge = cv2.dilate(edge.astype(np.uint8), np.ones((2, 2), np.uint8)).astype(bool)
-    lum = rgb.astype(np.float32).mean(axis=2) / 255.0
+    lum = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / np.float32(255.0)
     p_drop = 0.01 + 0.75 * edge + np.clip((0.13 - lum) / 0.13, 0.0, 1.0) * 0.9
     valid &= rng.random(d.shape, dtype=np.float32) >= p_drop
     sigma = 0.0015 + 0.0012 * dz * dz
-    noisy = d + rng.standard_normal(d.shape, dtype=np.float32) * sigma
+    h, w = d.shape
+    noisy = d + _white_noise(rng, h, w) * sigma
     return np.where(valid, noisy, np.nan).astype(np.float32)
 
 
