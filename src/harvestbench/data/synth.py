@@ -175,8 +175,8 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
     y_bg = rng.uniform(6.0, 8.0)
     qb = 4
     hs, ws = h // qb + 1, w // qb + 1
-    layer = np.zeros((hs, ws, 3), np.float32)
-    alpha = np.zeros((hs, ws), np.float32)
+    layer: np.ndarray = np.zeros((hs, ws, 3), np.float32)
+    alpha: np.ndarray = np.zeros((hs, ws), np.float32)
     top = rng.uniform(1.4, 2.2)
     fs = f / qb
     n_clumps = 160
