@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 
 from harvestbench.plan import ParseResult, ParseStatus, Plan, parse_reply
 from harvestbench.robot import Point, RobotConfig, home_positions
-from harvestbench.scene import Fruit, Scene
+from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
 from harvestbench.verify import Conflict, Execution, OrderViolation, execute, order_violation
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
@@ -98,16 +99,22 @@ def _delta_key(d: float) -> str:
 # ---------------------------------------------------------------- matching
 
 
-def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Largest one-to-one matching over allowed pairs, ties broken by least total cost."""
+@functools.cache
+def _lsa() -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """scipy's linear_sum_assignment, imported once on first use (scipy.optimize loads lazily)."""
     from scipy.optimize import linear_sum_assignment
 
+    return linear_sum_assignment  # type: ignore[no-any-return]
+
+
+def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest one-to-one matching over allowed pairs, ties broken by least total cost."""
     if allowed.size == 0 or not allowed.any():
         return np.empty(0, int), np.empty(0, int)
     k = min(allowed.shape)
     big = k * (float(cost[allowed].max()) + 1.0) + 1.0
     c = np.where(allowed, cost, big)
-    rows, cols = linear_sum_assignment(c)
+    rows, cols = _lsa()(c)
     keep = allowed[rows, cols]
     return rows[keep], cols[keep]
 
@@ -148,15 +155,18 @@ def detection_matching(points: Sequence[Point], scene: Scene) -> int:
     """Size of the largest matching whose waypoint projects inside the fruit's grown bbox."""
     if not points:
         return 0
-    boxes = [grown_bbox(f, scene) for f in scene.fruits]
-    allowed = np.zeros((len(points), len(boxes)), bool)
-    for i, p in enumerate(points):
-        uv = scene.camera.project(p)
-        if uv is None:
-            continue
-        for j, b in enumerate(boxes):
-            if b is not None and abs(uv[0] - b[0]) <= b[2] and abs(uv[1] - b[1]) <= b[3]:
-                allowed[i, j] = True
+    boxes = np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in scene.fruits], float)
+    p = np.asarray(points, float)
+    cam = scene.camera
+    projects = p[:, 1] > MIN_PROJECT_DEPTH_M
+    y = np.where(projects, p[:, 1], 1.0)
+    u = cam.fx * p[:, 0] / y + cam.cx
+    v = -cam.fy * p[:, 2] / y + cam.cy
+    allowed = (
+        projects[:, None]
+        & (np.abs(u[:, None] - boxes[None, :, 0]) <= boxes[None, :, 2])
+        & (np.abs(v[:, None] - boxes[None, :, 1]) <= boxes[None, :, 3])
+    )
     rows, _ = _max_matching(allowed, np.zeros(allowed.shape))
     return len(rows)
 

@@ -287,16 +287,21 @@ def save_scene(
             f"rgb image is {w}x{h} but the camera says {scene.camera.width}x{scene.camera.height}"
         )
     updates: dict[str, Any] = {"image": "rgb.png"}
-    if not cv2.imwrite(str(root / "rgb.png"), np.ascontiguousarray(rgb[:, :, ::-1])):
+    # Fast lossless PNG settings (measured in benchmarks/bench_synth.py): "up" filter, RLE deflate.
+    png = [
+        *(cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP),
+        *(cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE),
+    ]
+    if not cv2.imwrite(str(root / "rgb.png"), np.ascontiguousarray(rgb[:, :, ::-1]), png):
         raise SceneError(f"{root / 'rgb.png'}: could not write")
     if depth_m is not None:
         mm = np.nan_to_num(depth_m * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-        cv2.imwrite(str(root / "depth.png"), np.clip(np.rint(mm), 0, 65535).astype(np.uint16))
+        cv2.imwrite(str(root / "depth.png"), np.clip(np.rint(mm), 0, 65535).astype(np.uint16), png)
         updates["depth"] = "depth.png"
     else:
         updates["depth"] = None
     if masks is not None:
-        cv2.imwrite(str(root / "masks.png"), masks.astype(np.uint16))
+        cv2.imwrite(str(root / "masks.png"), masks.astype(np.uint16), png)
         updates["masks"] = "masks.png"
     out = scene.model_copy(update={**updates, "root": root})
     (root / SCENE_FILE).write_text(json.dumps(out.to_json(), indent=1) + "\n", encoding="utf-8")

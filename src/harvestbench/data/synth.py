@@ -418,7 +418,7 @@ def _render(
     greens = greens * rng.uniform(0.85, 1.15)
     leaves = _leaf_polygons(rng, canvas, light, lx, ly, lz, y_front, y_back, len(greens))
     dapple = _noise(rng, cfg.height, cfg.width, 24)
-    n_bins = 28
+    n_bins = 20
     edges = np.linspace(y_front, max(y_back, y_trunk) + 0.01, n_bins + 1)
     leaf_bin = np.clip(np.searchsorted(edges, ly) - 1, 0, n_bins - 1)
     item_bin = [int(np.clip(np.searchsorted(edges, it[0]) - 1, 0, n_bins - 1)) for it in items]
@@ -468,7 +468,7 @@ def _leaf_polygons(
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     shade = light.ambient + light.direct * np.clip(normal @ light.sun, 0.0, None)
     shade *= 1.0 - 0.55 * (ly - y_front) / (y_back - y_front)  # inner canopy gets less light
-    level = np.clip(shade * 7.0, 0, 9).astype(np.int64)
+    level = np.clip(shade * 5.0, 0, 6).astype(np.int64)
     hue = rng.integers(n_hues, size=n)
     length = canvas.fx * rng.uniform(0.05, 0.08) * rng.uniform(0.7, 1.3, n) / ly
     ang = rng.uniform(0.0, math.pi, n)
@@ -493,7 +493,7 @@ def _fill_leaves(
     keys = leaves.key[sel]
     for key in np.unique(keys):
         polys = list(leaves.polys[sel[keys == key]])
-        col = greens[int(key) // 16] * ((int(key) % 16) / 7.0 + 0.12) * light.tint
+        col = greens[int(key) // 16] * ((int(key) % 16 + 0.5) / 5.0 + 0.1) * light.tint
         cv2.fillPoly(canvas.rgb, polys, col.tolist(), cv2.LINE_8)
         cv2.polylines(canvas.rgb, polys, True, (col * 0.7).tolist(), 1, cv2.LINE_8)
         cv2.fillPoly(canvas.depth, polys, depth)
@@ -596,30 +596,32 @@ def render_scene(
     rng = np.random.default_rng(seed)
     lo, hi = cfg.fruits
     n = int(rng.integers(lo, hi + 1)) if n_fruit is None else n_fruit
-    # Visibility filtering can remove hidden fruit: render a few extra and keep the count in range.
-    target = n + max(1, n // 4)
-    canvas, fruits, light, _ = _render(rng, cfg, target)
+    canvas, fruits, light, _ = _render(rng, cfg, n)
     rgb = _finish_rgb(rng, canvas, light, cfg)
     depth = _tof_depth(rng, canvas, rgb, cfg)
 
+    # Ground truth = the fruit a camera can see: at least min_visibility of the disk and
+    # min_visible_px pixels. The slivers of nearly hidden fruit stay in the image, unlabelled.
+    from scipy import ndimage
+
+    counts = np.bincount(canvas.ids.ravel(), minlength=len(fruits) + 1)
+    slices = ndimage.find_objects(canvas.ids.astype(np.int32), max_label=len(fruits))
     kept: list[tuple[int, _FruitSpec, tuple[int, int, int, int], float]] = []
     for k, fr in enumerate(fruits, start=1):
-        m = canvas.ids == k
-        count = int(m.sum())
+        count = int(counts[k])
         area = canvas.disk_area.get(k, 0)
         vis = count / area if area else 0.0
-        if count < cfg.min_visible_px or vis < cfg.min_visibility:
+        sl = slices[k - 1]
+        if count < cfg.min_visible_px or vis < cfg.min_visibility or sl is None:
             continue
-        vs, us = np.nonzero(m)
-        kept.append((k, fr, (int(us.min()), int(vs.min()), int(us.max()), int(vs.max())), min(vis, 1.0)))
-    # Keep at most n: drop the least visible extras (their pixels stay, as unlabelled clutter only
-    # if they were hidden anyway; labelled ones are kept first).
-    kept.sort(key=lambda t: -t[3])
-    kept = sorted(kept[:n], key=lambda t: t[0])
-    masks = np.zeros_like(canvas.ids)
+        box = (sl[1].start, sl[0].start, sl[1].stop - 1, sl[0].stop - 1)
+        kept.append((k, fr, box, min(vis, 1.0)))
+    remap = np.zeros(len(fruits) + 1, np.uint16)
+    for new_id, (k, *_rest) in enumerate(kept, start=1):
+        remap[k] = new_id
+    masks = remap[canvas.ids]
     fruit_meta = []
-    for new_id, (k, fr, box, vis) in enumerate(kept, start=1):
-        masks[canvas.ids == k] = new_id
+    for new_id, (_k, fr, box, vis) in enumerate(kept, start=1):
         fruit_meta.append(
             Fruit(
                 id=f"f{new_id - 1}",

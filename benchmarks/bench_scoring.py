@@ -1,0 +1,78 @@
+"""Scoring speed (parse + verify + metrics, timed check included) on one core.
+
+Target: at least 2,000 scene-scores/s for 10-fruit, 3-arm plans. Also reports how the rate
+scales with fruit count and arm count, as a ratio to the 10-fruit, 3-arm rate measured in
+the same run.
+
+Run: .venv/bin/python benchmarks/bench_scoring.py
+"""
+
+from __future__ import annotations
+
+import json
+import random
+
+from _common import best_rate, pin_one_core
+from harvestbench.metrics import score_reply
+from harvestbench.plan import parse_reply
+from harvestbench.robot import RobotConfig
+from harvestbench.scene import Scene
+
+TARGET = 2000.0
+
+
+def _case(n_fruit: int, arms: int, seed: int = 0) -> tuple[Scene, str, RobotConfig]:
+    rng = random.Random(seed)
+    fruits = []
+    for i in range(n_fruit):
+        c = (rng.uniform(-1.0, 1.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7))
+        u, v = 600 * c[0] / c[1] + 320, -600 * c[2] / c[1] + 240
+        fruits.append({"id": f"f{i}", "center": c, "bbox": [u - 8, v - 8, u + 8, v + 8]})
+    scene = Scene.model_validate(
+        {
+            "schema": "harvestbench.scene/1",
+            "id": "bench",
+            "crop": "apple",
+            "fruits": fruits,
+            "camera": {"fx": 600, "fy": 600, "cx": 320, "cy": 240, "width": 640, "height": 480},
+        }
+    )
+    # A model-like plan: noisy waypoints, X-sorted into contiguous blocks per arm.
+    pts = sorted(
+        (
+            [c[0] + rng.gauss(0, 0.05), c[1] + rng.gauss(0, 0.3), c[2] + rng.gauss(0, 0.05)]
+            for c in scene.centers
+        ),
+        key=lambda p: p[0],
+    )
+    steps = {f"Arm_{k + 1}": pts[k * len(pts) // arms : (k + 1) * len(pts) // arms] for k in range(arms)}
+    reply = "```json\n" + json.dumps({"trajectory_steps_meters": steps, "reasoning": "x split"}) + "\n```"
+    return scene, reply, RobotConfig.uniform(arms)
+
+
+def main() -> dict[str, float]:
+    where = pin_one_core()
+    scene, reply, robot = _case(10, 3)
+    base = best_rate(lambda: score_reply(scene, reply, robot), 400)
+    parse_only = best_rate(lambda: parse_reply(reply, 3), 2000)
+    print(f"scoring, {where}")
+    print(
+        f"  10 fruit x 3 arms : {base:7.0f} scene-scores/s ({base / TARGET:.2f}x the 2,000/s target);"
+        f" parse alone {parse_only:7.0f}/s"
+    )
+    out = {"base_per_s": base, "parse_per_s": parse_only}
+    print("  rate relative to 10 x 3 (higher is faster):")
+    print("    fruit \\ arms " + "".join(f"{m:>8d}" for m in (1, 2, 3, 4, 6)))
+    for n in (5, 10, 20, 40):
+        cells = []
+        for m in (1, 2, 3, 4, 6):
+            s, r, rb = _case(n, m, seed=n * 10 + m)
+            rate = best_rate(lambda s=s, r=r, rb=rb: score_reply(s, r, rb), 150, repeats=3)
+            out[f"{n}x{m}"] = rate
+            cells.append(f"{rate / base:8.2f}")
+        print(f"    {n:>13d} " + "".join(cells))
+    return out
+
+
+if __name__ == "__main__":
+    main()

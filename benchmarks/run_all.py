@@ -1,0 +1,19 @@
+"""Run every benchmark; the numbers go into docs/performance.md.
+
+Run: make bench   (or .venv/bin/python benchmarks/run_all.py)
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import bench_scoring
+import bench_synth
+
+if __name__ == "__main__":
+    bench_synth.main()
+    print()
+    bench_scoring.main()
