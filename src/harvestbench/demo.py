@@ -20,7 +20,7 @@ PLANNERS = {"xzone-bottom-up": xzone_bottom_up}
 
 def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
     console = Console()
-    console.width = max(console.width, 150)
+    console.width = max(console.width, 172)
     robot = RobotConfig.uniform(arms)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []

@@ -1,0 +1,182 @@
+"""A planning instance: fruit positions and detach times on the SPEC 3 robot, in integer ticks.
+
+Every planner works on integer time (10 ms ticks by default): each step's duration (lateral
+move + extension + detach + retraction) is rounded up to whole ticks, so a schedule of tick
+start times is always executable by the real, unrounded motion model.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvestbench.plan import Plan
+from harvestbench.robot import (
+    AxisLimits,
+    Point,
+    RobotConfig,
+    Workspace,
+    home_positions,
+    workspace_from_points,
+)
+from harvestbench.scene import Scene
+
+TICK_S = 0.01
+
+Sequences = list[list[int]]  # per arm, fruit indices in picking order
+
+
+def _move_times(axis: AxisLimits, d: np.ndarray) -> np.ndarray:
+    v, a = axis.speed, axis.accel
+    return np.where(d <= v * v / a, 2.0 * np.sqrt(d / a), d / v + v / a)
+
+
+def ceil_ticks(seconds: float, tick: float = TICK_S) -> int:
+    return max(0, math.ceil(seconds / tick - 1e-9))
+
+
+@dataclass(frozen=True)
+class Instance:
+    """Fruit centres (n x 3), detach times (n), robot, workspace and homes, with step tables."""
+
+    points: np.ndarray
+    detach: np.ndarray
+    robot: RobotConfig
+    workspace: Workspace
+    homes: tuple[Point, ...]
+    tick: float = TICK_S
+
+    @classmethod
+    def build(
+        cls,
+        points: Sequence[Sequence[float]],
+        robot: RobotConfig,
+        detach: Sequence[float | None] | None = None,
+        workspace: Workspace | None = None,
+        tick: float = TICK_S,
+    ) -> Instance:
+        pts = np.asarray(points, float).reshape(-1, 3)
+        ws = workspace or workspace_from_points(pts.tolist(), robot.padding_m)
+        times = np.array(
+            [
+                robot.detach_time_s if (detach is None or d is None) else float(d)
+                for d in (detach if detach is not None else [None] * len(pts))
+            ],
+            float,
+        )
+        return cls(pts, times, robot, ws, tuple(home_positions(ws, robot)), tick)
+
+    @classmethod
+    def from_scene(cls, scene: Scene, robot: RobotConfig, points: Sequence[Point] | None = None) -> Instance:
+        """Ground truth by default; `points` (e.g. perceived centres) on the scene's workspace."""
+        ws = scene.workspace(robot.padding_m)
+        if points is None:
+            return cls.build(scene.centers, robot, [f.detach_time_s for f in scene.fruits], ws)
+        return cls.build(points, robot, None, ws)
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+    @property
+    def m(self) -> int:
+        return self.robot.num_arms
+
+    def xz(self, node: int, arm: int) -> tuple[float, float]:
+        """(x, z) of fruit `node`, or of arm `arm`'s home when node < 0."""
+        if node < 0:
+            h = self.homes[arm]
+            return h[0], h[2]
+        p = self.points[node]
+        return float(p[0]), float(p[2])
+
+    def pick_s(self, f: int) -> float:
+        """Extension, detach and retraction at fruit f."""
+        return 2.0 * self.robot.reach_time(float(self.points[f, 1]) - self.workspace.y_retract) + float(
+            self.detach[f]
+        )
+
+    def lateral_s(self, prev: int, f: int, arm: int) -> float:
+        x0, z0 = self.xz(prev, arm)
+        x1, z1 = self.xz(f, arm)
+        return self.robot.lateral_time(x1 - x0, z1 - z0)
+
+    def step_ticks(self, prev: int, f: int, arm: int) -> int:
+        """Ticks from the start of the lateral move towards f to the end of its retraction."""
+        return int(self.home_ticks[arm, f]) if prev < 0 else int(self.fruit_ticks[prev, f])
+
+    def _ticks_matrix(self, src_xz: np.ndarray) -> np.ndarray:
+        dx = np.abs(src_xz[:, None, 0] - self.points[None, :, 0])
+        dz = np.abs(src_xz[:, None, 1] - self.points[None, :, 2])
+        lateral = np.maximum(_move_times(self.robot.x_axis, dx), _move_times(self.robot.z_axis, dz))
+        pick = np.array([self.pick_s(f) for f in range(self.n)])
+        out: np.ndarray = np.maximum(0, np.ceil((lateral + pick[None, :]) / self.tick - 1e-9)).astype(
+            np.int64
+        )
+        return out
+
+    @functools.cached_property
+    def fruit_ticks(self) -> np.ndarray:
+        """fruit_ticks[i, j]: ticks of the step from fruit i to fruit j."""
+        return self._ticks_matrix(self.points[:, [0, 2]])
+
+    @functools.cached_property
+    def home_ticks(self) -> np.ndarray:
+        """home_ticks[k, j]: ticks of the step from arm k's home to fruit j."""
+        return self._ticks_matrix(np.array([[h[0], h[2]] for h in self.homes], float))
+
+    def step_distance(self, prev: int, f: int, arm: int) -> float:
+        return float(self.home_dist[arm, f]) if prev < 0 else float(self.fruit_dist[prev, f])
+
+    def _dist_matrix(self, src_xz: np.ndarray) -> np.ndarray:
+        dx = np.abs(src_xz[:, None, 0] - self.points[None, :, 0])
+        dz = np.abs(src_xz[:, None, 1] - self.points[None, :, 2])
+        reach = 2.0 * np.abs(self.points[:, 1] - self.workspace.y_retract)
+        out: np.ndarray = dx + dz + reach[None, :]
+        return out
+
+    @functools.cached_property
+    def fruit_dist(self) -> np.ndarray:
+        """fruit_dist[i, j]: rectilinear distance of the step from fruit i to fruit j."""
+        return self._dist_matrix(self.points[:, [0, 2]])
+
+    @functools.cached_property
+    def home_dist(self) -> np.ndarray:
+        return self._dist_matrix(np.array([[h[0], h[2]] for h in self.homes], float))
+
+    def arm_ticks(self, arm: int, seq: Sequence[int]) -> int:
+        """Duration of an arm's sequence run without waits."""
+        total, prev = 0, -1
+        for f in seq:
+            total += self.step_ticks(prev, f, arm)
+            prev = f
+        return total
+
+    def arm_distance(self, arm: int, seq: Sequence[int]) -> float:
+        total, prev = 0.0, -1
+        for f in seq:
+            total += self.step_distance(prev, f, arm)
+            prev = f
+        return total
+
+    def to_plan(
+        self, seqs: Sequences, starts_ticks: Sequence[Sequence[int]] | None, extra: dict[str, object]
+    ) -> Plan:
+        """A plan in the SPEC 4 schema (with a schedule in seconds when starts are given)."""
+        waypoints = tuple(tuple(tuple(float(c) for c in self.points[f]) for f in seq) for seq in seqs)
+        schedule = None
+        if starts_ticks is not None:
+            schedule = tuple(tuple(round(s * self.tick, 6) for s in arm) for arm in starts_ticks)
+        return Plan(
+            self.m,
+            waypoints,  # type: ignore[arg-type]
+            schedule,
+            picking_order={f"Arm_{k + 1}": [f"fruit_{f + 1}" for f in seq] for k, seq in enumerate(seqs)},
+            workspace_metadata={"detected_width_m": round(self.workspace.width, 6), "num_arms": self.m},
+            reasoning=str(extra.get("reasoning", "")),
+            extra={k: v for k, v in extra.items() if k != "reasoning"},
+        )
