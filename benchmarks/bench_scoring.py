@@ -39,10 +39,7 @@ def _case(n_fruit: int, arms: int, seed: int = 0) -> tuple[Scene, str, RobotConf
     )
     # A model-like plan: noisy waypoints, X-sorted into contiguous blocks per arm.
     pts = sorted(
-        (
-            [c[0] + rng.gauss(0, 0.05), c[1] + rng.gauss(0, 0.3), c[2] + rng.gauss(0, 0.05)]
-            for c in scene.centers
-        ),
+        ([c[0] + rng.gauss(0, 0.05), c[1] + rng.gauss(0, 0.3), c[2] + rng.gauss(0, 0.05)] for c in scene.centers),
         key=lambda p: p[0],
     )
     steps = {f"Arm_{k + 1}": pts[k * len(pts) // arms : (k + 1) * len(pts) // arms] for k in range(arms)}

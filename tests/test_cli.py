@@ -22,11 +22,7 @@ def test_score_json_for_an_exact_plan(synth_dir: Path, tmp_path: Path) -> None:
     scene = load_scene(scene_dir)
     xs = sorted(scene.centers, key=lambda c: c[0])
     half = len(xs) // 2
-    reply = (
-        "```json\n"
-        + json.dumps({"trajectory_steps_meters": {"Arm_1": xs[:half], "Arm_2": xs[half:]}})
-        + "\n```"
-    )
+    reply = "```json\n" + json.dumps({"trajectory_steps_meters": {"Arm_1": xs[:half], "Arm_2": xs[half:]}}) + "\n```"
     res = runner.invoke(app, ["score", str(scene_dir), str(_reply(tmp_path, reply)), "--arms", "2", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
@@ -57,9 +53,7 @@ def test_score_bad_scene_and_bad_flags(tmp_path: Path, synth_dir: Path) -> None:
     assert res.exit_code == 2 and "scene.json: file not found" in res.stderr
     res = runner.invoke(app, ["score", str(synth_dir / "apple-0"), str(reply), "--arms", "0", "--json"])
     assert res.exit_code != 0
-    res = runner.invoke(
-        app, ["score", str(synth_dir / "apple-0"), str(tmp_path / "missing.txt"), "--arms", "2"]
-    )
+    res = runner.invoke(app, ["score", str(synth_dir / "apple-0"), str(tmp_path / "missing.txt"), "--arms", "2"])
     assert res.exit_code == 2 and "cannot read reply file" in res.stderr
 
 
@@ -67,9 +61,7 @@ def test_score_human_output_shows_first_conflict(synth_dir: Path, tmp_path: Path
     scene = load_scene(synth_dir / "apple-2")
     xs = sorted(scene.centers, key=lambda c: c[0])
     reply = json.dumps({"trajectory_steps_meters": {"Arm_1": xs[-2:], "Arm_2": xs[:2]}})
-    res = runner.invoke(
-        app, ["score", str(synth_dir / "apple-2"), str(_reply(tmp_path, reply)), "--arms", "2"]
-    )
+    res = runner.invoke(app, ["score", str(synth_dir / "apple-2"), str(_reply(tmp_path, reply)), "--arms", "2"])
     assert res.exit_code == 0
     assert "first conflict" in res.stdout and "order_violation" in res.stdout
 
@@ -141,9 +133,9 @@ def test_console_script_runs_as_a_process(synth_dir: Path, tmp_path: Path) -> No
 def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     res = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
     assert res.exit_code == 0, res.output
-    assert "xzone-bottom-up" in res.stdout and "synthetic-citrus" in res.stdout
+    assert "Optimal planner (GT)" in res.stdout and "synthetic-citrus" in res.stdout
     lines = (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()
-    assert len(lines) == 4
+    assert len(lines) == 4 * 2 * 2
     rec = json.loads(lines[0])
     assert rec["metrics"]["harvested_ratio"]["0.25"] == 1.0
-    assert "| xzone-bottom-up | synthetic-apple | 2 |" in (tmp_path / "demo" / "table.md").read_text()
+    assert "| Optimal planner (GT) | synthetic-apple | 2 |" in (tmp_path / "demo" / "table.md").read_text()

@@ -88,15 +88,7 @@ def test_trajectory_distance_hand_computed() -> None:
     s = score_plan(SCENE, p, R3)
     w = 1.4 / 3
     expected = (
-        abs(-0.6 + 0.7 - w / 2)
-        + 0.05
-        + 2 * 0.3
-        + 0.0
-        + 0.25
-        + 2 * 0.1
-        + abs(0.6 - (0.7 - w / 2))
-        + 0.25
-        + 2 * 0.5
+        abs(-0.6 + 0.7 - w / 2) + 0.05 + 2 * 0.3 + 0.0 + 0.25 + 2 * 0.1 + abs(0.6 - (0.7 - w / 2)) + 0.25 + 2 * 0.5
     )
     assert s.trajectory_distance_m == pytest.approx(expected, abs=1e-12)
 
@@ -207,9 +199,7 @@ def test_agrees_with_independent_reference_on_random_cases() -> None:
         if case % 3 == 0:
             schedule = [[rng.uniform(0, 3) for _ in a] for a in arms]
         scene = make_scene(gt, boxes, detach, scene_id=f"case{case}")
-        obj: dict = {
-            "trajectory_steps_meters": {f"Arm_{k + 1}": [list(p) for p in a] for k, a in enumerate(arms)}
-        }
+        obj: dict = {"trajectory_steps_meters": {f"Arm_{k + 1}": [list(p) for p in a] for k, a in enumerate(arms)}}
         if schedule is not None:
             obj["schedule"] = {f"Arm_{k + 1}": s for k, s in enumerate(schedule)}
         ours = score_reply(scene, json.dumps(obj), RobotConfig.uniform(m)).to_score_json()

@@ -10,9 +10,7 @@ ROBOT2 = RobotConfig.uniform(2)
 ROBOT3 = RobotConfig.uniform(3)
 
 
-def plan(
-    *arms: list[tuple[float, float, float]], schedule: tuple[tuple[float, ...], ...] | None = None
-) -> Plan:
+def plan(*arms: list[tuple[float, float, float]], schedule: tuple[tuple[float, ...], ...] | None = None) -> Plan:
     return Plan(len(arms), tuple(tuple(a) for a in arms), schedule)
 
 

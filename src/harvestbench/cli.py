@@ -80,6 +80,63 @@ def score(
     Console().print(t)
 
 
+@app.command()
+def plan(
+    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
+    planner: Annotated[str, typer.Option(help="optimal, zone, greedy or xzone-bottom-up.")] = "optimal",
+    arms: ArmsOpt = 3,
+    out: Annotated[Path, typer.Option(help="Where to write the plan JSON.")] = Path("plan.json"),
+    time_limit: Annotated[float, typer.Option("--time-limit", min=0.01, help="Solver time limit, s.")] = 10.0,
+    threads: Annotated[int, typer.Option(min=1, max=64, help="Solver threads.")] = 2,
+    plot: Annotated[Path | None, typer.Option(help="Also draw the plan (PNG or PDF).")] = None,
+    speed: SpeedOpt = 1.0,
+    accel: AccelOpt = 2.0,
+    detach_time: DetachOpt = 1.0,
+    min_gap: GapOpt = 0.10,
+    padding: PadOpt = 0.10,
+) -> None:
+    """Plan a scene's ground-truth fruit with a planner that needs no model; write the plan JSON."""
+    from harvestbench.metrics import detach_times_for, score_plan
+    from harvestbench.planners import PLANNER_NAMES, Instance, run_planner
+
+    if planner not in PLANNER_NAMES:
+        raise typer.BadParameter(f"expected one of {', '.join(PLANNER_NAMES)}", param_hint="--planner")
+    try:
+        scene = load_scene(scene_dir, check_files=False)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
+    inst = Instance.from_scene(scene, robot)
+    result = run_planner(planner, inst, time_limit_s=time_limit, threads=threads)
+    doc = result.plan.to_json()
+    doc["solver"] = result.report.to_json()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+    s = score_plan(scene, result.plan, robot)
+    r = result.report
+    typer.echo(
+        f"{planner}: {r.status}, makespan {s.makespan_s:.2f} s, distance {s.trajectory_distance_m:.2f} m, "
+        f"picked {r.n_picked}/{r.n_fruit}, collision {s.kinematic_collision}, gap {r.gap:.1%}, "
+        f"{r.solve_time_s:.2f} s -> {out}"
+    )
+    if r.note:
+        typer.echo(f"note: {r.note}")
+    if plot is not None:
+        from harvestbench.report.plan_plot import plot_plan
+
+        plot_plan(
+            result.plan,
+            scene.centers,
+            list(inst.homes),
+            robot,
+            inst.workspace.y_retract,
+            plot,
+            f"{scene.id}: {planner}, {arms} arms",
+            detach_times_for(result.plan, scene, robot),
+        )
+        typer.echo(f"plot: {plot}")
+
+
 def _parse_range(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
     if not m:

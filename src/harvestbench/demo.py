@@ -6,25 +6,32 @@ import json
 from pathlib import Path
 
 from rich.console import Console
-from rich.progress import Progress, TaskID
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 from harvestbench.data.suites import SUITES, ensure_suite
 from harvestbench.metrics import aggregate, score_plan
-from harvestbench.planners.xzone import xzone_bottom_up
+from harvestbench.planners import Instance, run_planner
 from harvestbench.report.tables import Row, markdown_table, rich_table
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import load_scene
 
-PLANNERS = {"xzone-bottom-up": xzone_bottom_up}
+# (row label, planner name); the optimal planner plans on ground-truth positions.
+DEMO_PLANNERS = (
+    ("Optimal planner (GT)", "optimal"),
+    ("Greedy baseline (GT)", "greedy"),
+    ("Zone baseline (GT)", "zone"),
+    ("X-zones bottom-up (GT)", "xzone-bottom-up"),
+)
 
 
-def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
+def run_demo(n_scenes: int, arms: int, out: Path, time_limit_s: float = 2.0) -> list[Row]:
     console = Console()
     console.width = max(console.width, 172)
     robot = RobotConfig.uniform(arms)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[Row] = []
-    with Progress(console=console, transient=True) as progress:
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress:
         paths = {}
         for name in SUITES:
             task = progress.add_task(f"scenes of {name}", total=n_scenes)
@@ -33,28 +40,30 @@ def run_demo(n_scenes: int, arms: int, out: Path) -> list[Row]:
                 progress.update(t, completed=done)
 
             paths[name] = ensure_suite(name, n_scenes, advance)
+        total = len(DEMO_PLANNERS) * sum(len(v) for v in paths.values())
+        task = progress.add_task("planning and scoring", total=total)
         with (out / "scores.jsonl").open("w", encoding="utf-8") as fh:
-            for method, planner in PLANNERS.items():
+            for label, planner in DEMO_PLANNERS:
                 for name, folders in paths.items():
                     scores = []
                     for folder in folders:
                         scene = load_scene(folder)
-                        plan = planner(scene.centers, scene.workspace(robot.padding_m), robot)
-                        s = score_plan(scene, plan, robot)
+                        result = run_planner(planner, Instance.from_scene(scene, robot), time_limit_s)
+                        s = score_plan(scene, result.plan, robot)
                         scores.append(s)
-                        fh.write(
-                            json.dumps(
-                                {
-                                    "method": method,
-                                    "dataset": name,
-                                    "arms": arms,
-                                    "plan": plan.to_json(),
-                                    "metrics": s.to_record(),
-                                }
-                            )
-                            + "\n"
-                        )
-                    rows.append(Row(method, name, aggregate(scores)))
+                        record = {
+                            "method": label,
+                            "planner": planner,
+                            "dataset": name,
+                            "scene": scene.id,
+                            "arms": arms,
+                            "plan": result.plan.to_json(),
+                            "solver": result.report.to_json(),
+                            "metrics": s.to_record(),
+                        }
+                        fh.write(json.dumps(record) + "\n")
+                        progress.advance(task)
+                    rows.append(Row(label, name, aggregate(scores)))
     console.print(rich_table(rows, title=f"HarvestBench demo: {arms} arms, {n_scenes} scenes per suite"))
     (out / "table.md").write_text(markdown_table(rows), encoding="utf-8")
     console.print(f"scores: {out / 'scores.jsonl'}   table: {out / 'table.md'}")

@@ -119,9 +119,7 @@ def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np
     return rows[keep], cols[keep]
 
 
-def harvest_matching(
-    waypoints: np.ndarray, centers: np.ndarray, delta: float
-) -> tuple[np.ndarray, np.ndarray]:
+def harvest_matching(waypoints: np.ndarray, centers: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (waypoint, fruit) of the harvested-ratio matching at `delta` (SPEC 5)."""
     if len(waypoints) == 0:
         return np.empty(0, int), np.empty(0, int)
@@ -267,9 +265,7 @@ def score_plan(
     )
 
 
-def score_reply(
-    scene: Scene, reply: str, robot: RobotConfig, deltas: Sequence[float] = DEFAULT_DELTAS
-) -> SceneScore:
+def score_reply(scene: Scene, reply: str, robot: RobotConfig, deltas: Sequence[float] = DEFAULT_DELTAS) -> SceneScore:
     """Parse a raw model reply and score it (never raises on reply content)."""
     return score_plan(scene, parse_reply(reply, robot.num_arms), robot, deltas)
 

@@ -63,9 +63,7 @@ class Plan:
         out: dict[str, Any] = {
             "workspace_metadata": dict(self.workspace_metadata) or {"num_arms": self.num_arms},
             "picking_order": dict(self.picking_order) or {a: [] for a in arms},
-            "trajectory_steps_meters": {
-                a: [list(p) for p in w] for a, w in zip(arms, self.waypoints, strict=True)
-            },
+            "trajectory_steps_meters": {a: [list(p) for p in w] for a, w in zip(arms, self.waypoints, strict=True)},
         }
         if self.schedule is not None:
             out["schedule"] = {a: list(s) for a, s in zip(arms, self.schedule, strict=True)}
@@ -122,9 +120,7 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
         return ParseResult(Plan.empty(num_arms), "failed", error="reply JSON is not an object")
     steps = _find_key(obj, "trajectory_steps_meters")
     if not isinstance(steps, dict):
-        return ParseResult(
-            Plan.empty(num_arms), "failed", error="no 'trajectory_steps_meters' object in the reply"
-        )
+        return ParseResult(Plan.empty(num_arms), "failed", error="no 'trajectory_steps_meters' object in the reply")
     raw_schedule = _find_key(obj, "schedule")
     sched_by_arm: dict[int, Any] = {}
     if isinstance(raw_schedule, dict):
@@ -253,9 +249,7 @@ def _parse(text: Any, num_arms: int) -> ParseResult:
         repaired = next((o for o in repaired if _has_steps(o)), None)
     if repaired is not None and _has_steps(repaired):
         res = plan_from_object(repaired, num_arms)
-        return ParseResult(
-            res.plan, "repaired", res.dropped_waypoints, res.dropped_arms, res.dropped_schedule
-        )
+        return ParseResult(res.plan, "repaired", res.dropped_waypoints, res.dropped_arms, res.dropped_schedule)
     if strict:
         return plan_from_object(strict[0], num_arms)
     return ParseResult(Plan.empty(num_arms), "failed", error="no parsable JSON object in the reply")

@@ -61,9 +61,7 @@ class Fruit(_Strict):
 
     @field_validator("bbox")
     @classmethod
-    def _ordered_bbox(
-        cls, v: tuple[float, float, float, float] | None
-    ) -> tuple[float, float, float, float] | None:
+    def _ordered_bbox(cls, v: tuple[float, float, float, float] | None) -> tuple[float, float, float, float] | None:
         if v is not None and (v[2] < v[0] or v[3] < v[1]):
             raise ValueError("bbox must be [xmin, ymin, xmax, ymax] with xmax >= xmin, ymax >= ymin")
         return v
@@ -283,9 +281,7 @@ def save_scene(
     root.mkdir(parents=True, exist_ok=True)
     h, w = rgb.shape[:2]
     if (w, h) != (scene.camera.width, scene.camera.height):
-        raise SceneError(
-            f"rgb image is {w}x{h} but the camera says {scene.camera.width}x{scene.camera.height}"
-        )
+        raise SceneError(f"rgb image is {w}x{h} but the camera says {scene.camera.width}x{scene.camera.height}")
     updates: dict[str, Any] = {"image": "rgb.png"}
     # Fast lossless PNG settings (measured in benchmarks/bench_synth.py): "up" filter, RLE deflate.
     png = [

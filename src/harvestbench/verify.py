@@ -200,9 +200,7 @@ def _first_conflict(phases: Sequence[Sequence[Phase]], gap: float) -> Conflict |
     return first
 
 
-def _pair_conflict(
-    left: Sequence[Phase], right: Sequence[Phase], gap: float, left_arm: int
-) -> Conflict | None:
+def _pair_conflict(left: Sequence[Phase], right: Sequence[Phase], gap: float, left_arm: int) -> Conflict | None:
     """Earliest t with x_right(t) - x_left(t) < gap, exactly, over piecewise quadratics."""
     limit = gap - GAP_TOLERANCE_M
     times = sorted({p.t0 for p in left} | {p.t0 for p in right})

@@ -639,9 +639,7 @@ def render_scene(
             "schema": "harvestbench.scene/1",
             "id": scene_id,
             "crop": cfg.crop,
-            "camera": Camera(
-                fx=f, fy=f, cx=cfg.width / 2, cy=cfg.height / 2, width=cfg.width, height=cfg.height
-            ),
+            "camera": Camera(fx=f, fy=f, cx=cfg.width / 2, cy=cfg.height / 2, width=cfg.width, height=cfg.height),
             "fruits": fruit_meta,
             "source": {
                 "dataset": "synthetic",

@@ -1,0 +1,38 @@
+"""Planners that need no model: the optimal planner and its baselines, by name."""
+
+from __future__ import annotations
+
+from harvestbench.planners.instance import Instance
+from harvestbench.planners.optimal import PlannerReport, PlannerResult
+
+PLANNER_NAMES = ("optimal", "zone", "greedy", "xzone-bottom-up")
+
+
+def run_planner(name: str, inst: Instance, time_limit_s: float = 10.0, threads: int = 2) -> PlannerResult:
+    """Run a planner by name on an instance."""
+    if name == "optimal":
+        from harvestbench.planners.optimal import plan_optimal
+
+        return plan_optimal(inst, time_limit_s=time_limit_s, threads=threads)
+    if name == "zone":
+        from harvestbench.planners.baselines import plan_zone
+
+        return plan_zone(inst)
+    if name == "greedy":
+        from harvestbench.planners.baselines import plan_greedy
+
+        return plan_greedy(inst, time_limit_s=time_limit_s, threads=threads)
+    if name == "xzone-bottom-up":
+        import time
+
+        from harvestbench.planners.xzone import xzone_bottom_up
+
+        t0 = time.perf_counter()
+        pts = [(float(p[0]), float(p[1]), float(p[2])) for p in inst.points]
+        plan = xzone_bottom_up(pts, inst.workspace, inst.robot)
+        report = PlannerReport(name, "feasible", 0.0, 0.0, inst.n, inst.n, 0.0, 0.0, time.perf_counter() - t0)
+        return PlannerResult(plan, report)
+    raise KeyError(f"unknown planner {name!r}; planners: {', '.join(PLANNER_NAMES)}")
+
+
+__all__ = ["PLANNER_NAMES", "Instance", "PlannerReport", "PlannerResult", "run_planner"]

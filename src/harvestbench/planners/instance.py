@@ -96,9 +96,7 @@ class Instance:
 
     def pick_s(self, f: int) -> float:
         """Extension, detach and retraction at fruit f."""
-        return 2.0 * self.robot.reach_time(float(self.points[f, 1]) - self.workspace.y_retract) + float(
-            self.detach[f]
-        )
+        return 2.0 * self.robot.reach_time(float(self.points[f, 1]) - self.workspace.y_retract) + float(self.detach[f])
 
     def lateral_s(self, prev: int, f: int, arm: int) -> float:
         x0, z0 = self.xz(prev, arm)
@@ -114,9 +112,7 @@ class Instance:
         dz = np.abs(src_xz[:, None, 1] - self.points[None, :, 2])
         lateral = np.maximum(_move_times(self.robot.x_axis, dx), _move_times(self.robot.z_axis, dz))
         pick = np.array([self.pick_s(f) for f in range(self.n)])
-        out: np.ndarray = np.maximum(0, np.ceil((lateral + pick[None, :]) / self.tick - 1e-9)).astype(
-            np.int64
-        )
+        out: np.ndarray = np.maximum(0, np.ceil((lateral + pick[None, :]) / self.tick - 1e-9)).astype(np.int64)
         return out
 
     @functools.cached_property
@@ -163,9 +159,7 @@ class Instance:
             prev = f
         return total
 
-    def to_plan(
-        self, seqs: Sequences, starts_ticks: Sequence[Sequence[int]] | None, extra: dict[str, object]
-    ) -> Plan:
+    def to_plan(self, seqs: Sequences, starts_ticks: Sequence[Sequence[int]] | None, extra: dict[str, object]) -> Plan:
         """A plan in the SPEC 4 schema (with a schedule in seconds when starts are given)."""
         waypoints = tuple(tuple(tuple(float(c) for c in self.points[f]) for f in seq) for seq in seqs)
         schedule = None

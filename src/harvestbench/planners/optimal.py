@@ -234,9 +234,7 @@ class _UpperModel:
         # also pin the empty arms: the same arcs with extra fruit elsewhere is a different plan
         unpicked = {f for f in range(self.inst.n)} - {f for s in seqs for f in s}
         extra = [self.unpicked[f] for f in unpicked]
-        self.model.add_bool_or(
-            [lit.negated() for lit in lits] + [u.negated() for u in extra] or [self.unpicked[0]]
-        )
+        self.model.add_bool_or([lit.negated() for lit in lits] + [u.negated() for u in extra] or [self.unpicked[0]])
 
 
 def plan_optimal(
@@ -260,9 +258,7 @@ def plan_optimal(
 
     if inst.n == 0:
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
-        report = PlannerReport(
-            "optimal", "optimal", 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, extra={"distance_proven": True}
-        )
+        report = PlannerReport("optimal", "optimal", 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, extra={"distance_proven": True})
         return PlannerResult(plan, report)
 
     # Stage 1: a quick bound, exact block tables, the relaxation and the partition plans.
@@ -284,9 +280,7 @@ def plan_optimal(
             best = cand
     iterations = 0
     note = ""
-    makespan_proven = (
-        best is not None and best.key(inst)[0] == 0 and best.timing.makespan_ticks <= bound_ticks
-    )
+    makespan_proven = best is not None and best.key(inst)[0] == 0 and best.timing.makespan_ticks <= bound_ticks
     distance_proven = False
     stage1_s = time.perf_counter() - t0
     if makespan_proven:
@@ -349,9 +343,7 @@ def plan_optimal(
     picked = inst.n - key[0]
     mk_ticks = key[1]
     if picked < inst.n:
-        note = (
-            note + "; " if note else ""
-        ) + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
+        note = (note + "; " if note else "") + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
         if not makespan_proven:
             bound_ticks = 0  # the relaxation bounds plans that pick every fruit
     if makespan_proven:
@@ -375,9 +367,7 @@ def plan_optimal(
         note,
         {"distance_proven": distance_proven, "tick_s": inst.tick, "time_to_bound_proof_s": stage1_s},
     )
-    plan = inst.to_plan(
-        best.seqs, best.timing.starts, {"reasoning": "optimal planner", "solver": report.to_json()}
-    )
+    plan = inst.to_plan(best.seqs, best.timing.starts, {"reasoning": "optimal planner", "solver": report.to_json()})
     return PlannerResult(plan, report)
 
 
@@ -396,9 +386,5 @@ def _um(x: float) -> int:
 def _simple_bound(inst: Instance) -> int:
     """A makespan lower bound: the slowest single fruit from its best arm, and the work per arm."""
     single = int(max(inst.home_ticks[:, f].min() for f in range(inst.n)))
-    work = int(
-        sum(
-            inst.fruit_ticks[:, f].min() if inst.n > 1 else inst.home_ticks[:, f].min() for f in range(inst.n)
-        )
-    )
+    work = int(sum(inst.fruit_ticks[:, f].min() if inst.n > 1 else inst.home_ticks[:, f].min() for f in range(inst.n)))
     return max(single, work // inst.m)

@@ -50,9 +50,7 @@ def _two_opt(inst: Instance, arm: int, seq: list[int], max_rounds: int = 20) -> 
     return best
 
 
-def best_sequence(
-    inst: Instance, arm: int, block: Sequence[int], exact_limit: int = EXACT_BLOCK
-) -> list[int]:
+def best_sequence(inst: Instance, arm: int, block: Sequence[int], exact_limit: int = EXACT_BLOCK) -> list[int]:
     """The fastest (then shortest) order for one arm: exact up to `exact_limit` fruit."""
     block = list(block)
     if len(block) <= 1:
@@ -70,8 +68,7 @@ def equal_count_plan(inst: Instance) -> Sequences:
     """M blocks of (nearly) equal fruit count along X, each by nearest neighbour: a quick bound."""
     order = x_order(inst)
     return [
-        _nearest_neighbour(inst, k, order[k * inst.n // inst.m : (k + 1) * inst.n // inst.m])
-        for k in range(inst.m)
+        _nearest_neighbour(inst, k, order[k * inst.n // inst.m : (k + 1) * inst.n // inst.m]) for k in range(inst.m)
     ]
 
 
@@ -116,9 +113,7 @@ def partition_dp(
     for k in range(m):
         nxt: dict[tuple[int, int], tuple[Val, tuple[int, int, int] | None]] = {}
 
-        def offer(
-            state: tuple[int, int], val: Val, back: tuple[int, int, int], nxt: dict[Any, Any] = nxt
-        ) -> None:
+        def offer(state: tuple[int, int], val: Val, back: tuple[int, int, int], nxt: dict[Any, Any] = nxt) -> None:
             if state not in nxt or val < nxt[state][0]:
                 nxt[state] = (val, back)
 

@@ -34,9 +34,7 @@ def _costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.n
     """Combined step costs: from the home to each node, and between nodes."""
     idx = np.asarray(nodes)
     start = inst.home_ticks[arm, idx] * _W + np.round(inst.home_dist[arm, idx] * 1e6).astype(np.int64)
-    pair = inst.fruit_ticks[np.ix_(idx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(
-        np.int64
-    )
+    pair = inst.fruit_ticks[np.ix_(idx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(np.int64)
     return start, pair
 
 
@@ -147,9 +145,7 @@ def relaxation(inst: Instance, ends: EndTables, exact: bool, limit: int) -> Rela
     for k in range(m):
         nxt: dict[State, tuple[int, list[tuple[int, int, int]]]] = {}
 
-        def offer(
-            state: State, val: int, path: list[tuple[int, int, int]], nxt: dict[Any, Any] = nxt
-        ) -> None:
+        def offer(state: State, val: int, path: list[tuple[int, int, int]], nxt: dict[Any, Any] = nxt) -> None:
             if state not in nxt or val < nxt[state][0]:
                 nxt[state] = (val, path)
 

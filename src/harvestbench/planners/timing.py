@@ -99,9 +99,7 @@ def _segments(inst: Instance, seqs: Sequences, piece_s: float) -> tuple[list[lis
                 x0, _ = inst.xz(prev, k)
                 x1, _ = inst.xz(f, k)
                 for t0, t1, lo, hi in travel_pieces(inst.robot.x_axis, x0, x1, piece_s):
-                    arm.append(
-                        _Seg(lo, hi, (s, math.floor(t0 / inst.tick + 1e-9)), (s, ceil_ticks(t1, inst.tick)))
-                    )
+                    arm.append(_Seg(lo, hi, (s, math.floor(t0 / inst.tick + 1e-9)), (s, ceil_ticks(t1, inst.tick))))
                 arrive = ceil_ticks(inst.robot.x_axis.move_time(x1 - x0), inst.tick)
                 end = (s + 1, 0) if j + 1 < len(seq) else None
                 arm.append(_Seg(x1, x1, (s, arrive), end))

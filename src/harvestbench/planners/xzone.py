@@ -20,9 +20,7 @@ def xzone_bottom_up(centers: Sequence[Point], workspace: Workspace, robot: Robot
     return Plan(
         m,
         waypoints,
-        picking_order={
-            f"Arm_{k + 1}": [f"fruit_{j + 1}" for j in range(len(a))] for k, a in enumerate(waypoints)
-        },
+        picking_order={f"Arm_{k + 1}": [f"fruit_{j + 1}" for j in range(len(a))] for k, a in enumerate(waypoints)},
         workspace_metadata={"detected_width_m": workspace.width, "num_arms": m},
         reasoning="equal X zones, bottom to top",
     )

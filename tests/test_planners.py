@@ -1,0 +1,151 @@
+import itertools
+import random
+
+import pytest
+
+from harvestbench.plan import Plan
+from harvestbench.planners.baselines import plan_greedy, plan_zone
+from harvestbench.planners.instance import Instance
+from harvestbench.planners.optimal import plan_optimal
+from harvestbench.robot import RobotConfig
+from harvestbench.verify import execute, order_violation
+
+
+def _points(rng: random.Random, n: int, width: float = 1.0) -> list[tuple[float, float, float]]:
+    return [(rng.uniform(-width, width), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
+
+
+def _run(inst: Instance, plan: Plan, detach: list[float] | None = None) -> float:
+    """Execute with the scene's detach times; assert collision-free; return the real makespan."""
+    times = None
+    if detach is not None:
+        lookup = {tuple(map(float, inst.points[f])): detach[f] for f in range(inst.n)}
+        times = [[lookup[p] for p in arm] for arm in plan.waypoints]
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract, times)
+    assert not ex.collision, ex.conflict
+    assert order_violation(plan) is None
+    return ex.makespan_s
+
+
+def _no_wait_best(inst: Instance) -> tuple[float, float]:
+    """(best collision-free no-wait makespan, best interaction-free makespan) by enumeration."""
+    n, m = inst.n, inst.m
+    homes = list(inst.homes)
+    best_free = float("inf")
+    best_ok = float("inf")
+    for labels in itertools.product(range(m), repeat=n):
+        groups = [[f for f in range(n) if labels[f] == k] for k in range(m)]
+        for perms in itertools.product(*(itertools.permutations(g) for g in groups)):
+            plan = Plan(m, tuple(tuple(tuple(map(float, inst.points[f])) for f in p) for p in perms))
+            ex = execute(plan, homes, inst.robot, inst.workspace.y_retract)
+            best_free = min(best_free, ex.makespan_s)
+            if ex.makespan_s < best_ok and not ex.collision:
+                best_ok = ex.makespan_s
+    return best_ok, best_free
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_optimal_within_enumeration_bounds(seed: int) -> None:
+    rng = random.Random(seed)
+    n = rng.randint(1, 5)
+    m = rng.randint(1, 3)
+    width = rng.choice([0.15, 0.4, 1.0])
+    inst = Instance.build(_points(rng, n, width), RobotConfig.uniform(m))
+    res = plan_optimal(inst, time_limit_s=20)
+    assert res.report.status == "optimal"
+    real = _run(inst, res.plan)
+    best_ok, best_free = _no_wait_best(inst)
+    if res.report.n_picked < n:
+        # then no plan, with or without waits, picks everything: in particular no no-wait plan
+        assert best_ok == float("inf")
+        assert "no collision-free plan picks every fruit" in res.report.note
+        return
+    slack = n * inst.tick  # each step is rounded up to a 10 ms tick inside the solver
+    assert real <= best_ok + slack + 1e-9, (real, best_ok)
+    assert real >= best_free - 1e-9, (real, best_free)
+    assert res.report.bound_makespan_s <= res.report.makespan_s + 1e-9
+
+
+CASES = [
+    ("random", 1, 1),
+    ("random", 7, 2),
+    ("random", 12, 3),
+    ("random", 20, 4),
+    ("random", 30, 5),
+    ("random", 40, 6),
+    ("column", 6, 3),
+    ("close", 8, 4),
+    ("more-arms", 3, 6),
+    ("one", 1, 4),
+]
+
+
+def _case(kind: str, n: int, seed: int) -> list[tuple[float, float, float]]:
+    rng = random.Random(seed)
+    if kind == "column":
+        return [(0.3, rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
+    if kind == "close":
+        return [(0.02 * i + rng.uniform(0, 0.01), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for i in range(n)]
+    return _points(rng, n)
+
+
+@pytest.mark.parametrize(("kind", "n", "m"), CASES)
+def test_optimal_and_greedy_plans_pass_the_timed_check(kind: str, n: int, m: int) -> None:
+    inst = Instance.build(_case(kind, n, n * 31 + m), RobotConfig.uniform(m))
+    opt = plan_optimal(inst, time_limit_s=4.0)
+    assert opt.plan.schedule is not None
+    _run(inst, opt.plan)
+    if opt.report.n_picked < n:
+        assert "no collision-free plan picks every fruit" in opt.report.note
+    greedy = plan_greedy(inst)
+    assert greedy.plan.schedule is not None
+    _run(inst, greedy.plan)
+    assert greedy.report.n_picked <= n
+    # the optimal planner is never slower than the greedy baseline when both pick everything
+    if opt.report.n_picked == n and greedy.report.n_picked == n:
+        assert opt.report.makespan_s <= greedy.report.makespan_s + 1e-9
+
+
+def test_degenerate_column_of_close_fruit_with_many_idle_arms_says_so() -> None:
+    # Six arms at Delta spacing around two fruit 2 cm apart: whoever picks one cannot rest next
+    # to an idle neighbour, and both fruit on one arm leave it within Delta of a home.
+    pts = [(0.50, 3.0, 0.0), (0.52, 3.0, 0.1)]
+    inst = Instance.build(pts, RobotConfig.uniform(6))
+    res = plan_optimal(inst, time_limit_s=5.0)
+    _run(inst, res.plan)
+    assert res.report.n_picked < 2
+    assert "no collision-free plan picks every fruit" in res.report.note
+
+
+def test_detach_times_are_honoured() -> None:
+    rng = random.Random(5)
+    pts = _points(rng, 6)
+    detach = [0.5, 4.0, 0.5, 0.5, 3.0, 0.5]
+    inst = Instance.build(pts, RobotConfig.uniform(2), detach=detach)
+    res = plan_optimal(inst, time_limit_s=10)
+    real = _run(inst, res.plan, detach)
+    assert real <= res.report.makespan_s + 1e-9  # the schedule accounts for every detach time
+    # the same fruit with the default detach time give a different optimum
+    default = plan_optimal(Instance.build(pts, RobotConfig.uniform(2)), time_limit_s=10)
+    assert default.report.makespan_s != pytest.approx(res.report.makespan_s)
+
+
+def test_zone_baseline_uses_equal_segments_and_no_schedule() -> None:
+    rng = random.Random(9)
+    inst = Instance.build(_points(rng, 12), RobotConfig.uniform(3))
+    res = plan_zone(inst)
+    assert res.plan.schedule is None
+    ws = inst.workspace
+    w = ws.width / 3
+    for k, arm in enumerate(res.plan.waypoints):
+        for p in arm:
+            assert ws.x_min + k * w - 1e-9 <= p[0] <= ws.x_min + (k + 1) * w + 1e-9
+    assert sum(len(a) for a in res.plan.waypoints) == 12
+
+
+def test_reports_carry_status_bound_gap_and_time() -> None:
+    inst = Instance.build(_points(random.Random(2), 8), RobotConfig.uniform(3))
+    rep = plan_optimal(inst, time_limit_s=10).report.to_json()
+    for key in ("status", "makespan_s", "objective_bound_makespan_s", "gap", "solve_time_s", "n_picked"):
+        assert key in rep
+    assert rep["status"] == "optimal" and rep["gap"] == 0.0
