@@ -139,3 +139,40 @@ def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     rec = json.loads(lines[0])
     assert rec["metrics"]["harvested_ratio"]["0.25"] == 1.0
     assert "| Optimal planner (GT) | synthetic-apple | 2 |" in (tmp_path / "demo" / "table.md").read_text()
+
+
+def test_plan_writes_schedule_report_and_plot(synth_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "plan.json"
+    png = tmp_path / "plan.png"
+    res = runner.invoke(
+        app,
+        [
+            "plan",
+            str(synth_dir / "citrus-1"),
+            "--planner",
+            "optimal",
+            "--arms",
+            "2",
+            "--out",
+            str(out),
+            "--time-limit",
+            "5",
+            "--plot",
+            str(png),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    doc = json.loads(out.read_text())
+    assert set(doc["schedule"]) == {"Arm_1", "Arm_2"}
+    assert doc["solver"]["status"] in ("optimal", "feasible")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the written plan scores through the same path as a model reply
+    scored = runner.invoke(app, ["score", str(synth_dir / "citrus-1"), str(out), "--arms", "2", "--json"])
+    metrics = json.loads(scored.stdout)
+    assert metrics["harvested_ratio"]["0.25"] == 1.0 and metrics["kinematic_collision"] is False
+    assert metrics["makespan_s"] <= doc["solver"]["makespan_s"] + 1e-9
+
+
+def test_plan_rejects_unknown_planner(synth_dir: Path, tmp_path: Path) -> None:
+    res = runner.invoke(app, ["plan", str(synth_dir / "apple-0"), "--planner", "magic", "--out", str(tmp_path / "p")])
+    assert res.exit_code == 2

@@ -52,14 +52,16 @@ def test_optimal_within_enumeration_bounds(seed: int) -> None:
     width = rng.choice([0.15, 0.4, 1.0])
     inst = Instance.build(_points(rng, n, width), RobotConfig.uniform(m))
     res = plan_optimal(inst, time_limit_s=20)
-    assert res.report.status == "optimal"
     real = _run(inst, res.plan)
     best_ok, best_free = _no_wait_best(inst)
-    if res.report.n_picked < n:
-        # then no plan, with or without waits, picks everything: in particular no no-wait plan
+    if "parking_waypoints" in res.report.extra:
+        # used only when no plan of fruit waypoints alone, with or without waits, picks every
+        # fruit: in particular no no-wait plan does
         assert best_ok == float("inf")
-        assert "no collision-free plan picks every fruit" in res.report.note
+        assert res.report.n_picked == n and res.report.status == "feasible"
         return
+    assert res.report.status == "optimal"
+    assert res.report.n_picked == n
     slack = n * inst.tick  # each step is rounded up to a 10 ms tick inside the solver
     assert real <= best_ok + slack + 1e-9, (real, best_ok)
     assert real >= best_free - 1e-9, (real, best_free)
@@ -106,15 +108,19 @@ def test_optimal_and_greedy_plans_pass_the_timed_check(kind: str, n: int, m: int
         assert opt.report.makespan_s <= greedy.report.makespan_s + 1e-9
 
 
-def test_degenerate_column_of_close_fruit_with_many_idle_arms_says_so() -> None:
+def test_degenerate_close_fruit_with_many_idle_arms_uses_parking() -> None:
     # Six arms at Delta spacing around two fruit 2 cm apart: whoever picks one cannot rest next
-    # to an idle neighbour, and both fruit on one arm leave it within Delta of a home.
+    # to an idle neighbour at home, so no plan of fruit waypoints alone is collision-free. The
+    # planner says so and parks the other arms out of the way first.
     pts = [(0.50, 3.0, 0.0), (0.52, 3.0, 0.1)]
     inst = Instance.build(pts, RobotConfig.uniform(6))
     res = plan_optimal(inst, time_limit_s=5.0)
     _run(inst, res.plan)
-    assert res.report.n_picked < 2
-    assert "no collision-free plan picks every fruit" in res.report.note
+    assert res.report.n_picked == 2
+    assert res.report.extra["parking_waypoints"] == 5
+    assert "parking waypoints" in res.report.note
+    fruit = [p for arm in res.plan.waypoints for p in arm if p in [tuple(map(float, q)) for q in inst.points]]
+    assert len(fruit) == 2
 
 
 def test_detach_times_are_honoured() -> None:

@@ -137,6 +137,109 @@ def plan(
         typer.echo(f"plot: {plot}")
 
 
+VariantOpt = Annotated[str, typer.Option(help="Prompt variant V1..V6 (V1 = the full prompt).")]
+ZoneOpt = Annotated[str, typer.Option(help="Zone strategy: none, x, z or grid.")]
+DepthModeOpt = Annotated[str, typer.Option(help="Depth given to the model: none or image.")]
+
+
+def _prompt_spec(scene_crop: str, arms: int, variant: str, zone: str, depth: str) -> object:
+    from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES, PromptSpec
+
+    if variant not in VARIANTS:
+        raise typer.BadParameter(f"expected one of {', '.join(VARIANTS)}", param_hint="--variant")
+    if zone not in ZONES:
+        raise typer.BadParameter(f"expected one of {', '.join(ZONES)}", param_hint="--zone")
+    if depth not in DEPTH_MODES:
+        raise typer.BadParameter(f"expected one of {', '.join(DEPTH_MODES)}", param_hint="--depth")
+    return PromptSpec(scene_crop, arms, variant, zone, depth)
+
+
+@app.command()
+def prompt(
+    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
+    arms: ArmsOpt = 3,
+    variant: VariantOpt = "V1",
+    zone: ZoneOpt = "none",
+    depth: DepthModeOpt = "none",
+    save_images: Annotated[Path | None, typer.Option(help="Save the exact images that would be sent.")] = None,
+) -> None:
+    """Print the exact prompt text that would be sent (no model is called)."""
+    from harvestbench.vlm.images import ImageLimits
+    from harvestbench.vlm.prompt import TEMPLATE_VERSION, PromptSpec, render_text
+    from harvestbench.vlm.route import scene_images
+
+    try:
+        scene = load_scene(scene_dir)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    spec = _prompt_spec(scene.crop, arms, variant, zone, depth)
+    assert isinstance(spec, PromptSpec)
+    typer.echo(render_text(spec))
+    if save_images is not None:
+        save_images.mkdir(parents=True, exist_ok=True)
+        for img in scene_images(scene, spec, ImageLimits()):
+            ext = "png" if img.mime == "image/png" else "jpg"
+            path = save_images / f"{img.role}.{ext}"
+            path.write_bytes(img.data)
+            typer.echo(f"image: {path} ({img.width}x{img.height}, sha256 {img.sha256[:16]})", err=True)
+    typer.echo(f"template version: {TEMPLATE_VERSION}", err=True)
+
+
+@app.command()
+def ask(
+    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
+    model: Annotated[str, typer.Option(help="Registry name, or openai-compatible:<model-id>.")],
+    arms: ArmsOpt = 3,
+    variant: VariantOpt = "V1",
+    zone: ZoneOpt = "none",
+    depth: DepthModeOpt = "none",
+    base_url: Annotated[str | None, typer.Option(help="Server base URL (any provider).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the record as one JSON line.")] = False,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the model.")] = False,
+    cache: Annotated[Path | None, typer.Option(help="Response cache (SQLite) path.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before a recorded failure.")] = 5,
+    timeout: Annotated[float, typer.Option(min=0.1, help="Per-call timeout, s.")] = 120.0,
+) -> None:
+    """One model call (or cache hit) for one scene; prints the scored record."""
+    import asyncio
+
+    from harvestbench.data.suites import cache_root
+    from harvestbench.vlm.cache import ResponseCache
+    from harvestbench.vlm.prompt import PromptSpec
+    from harvestbench.vlm.providers import make_provider
+    from harvestbench.vlm.query import Querier, RetryPolicy
+    from harvestbench.vlm.registry import load_registry, resolve_model
+    from harvestbench.vlm.route import ask_record, build_request
+    from harvestbench.vlm.types import MissingKeyError
+
+    try:
+        scene = load_scene(scene_dir)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    spec = _prompt_spec(scene.crop, arms, variant, zone, depth)
+    assert isinstance(spec, PromptSpec)
+    try:
+        entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
+        provider = make_provider(entry, timeout_s=timeout)
+    except (KeyError, ValueError) as exc:
+        raise _fail(str(exc).strip('"')) from None
+    except MissingKeyError as exc:
+        raise _fail(str(exc)) from None
+    request = build_request(scene, entry, spec, provider.limits, timeout)
+    store = None if no_cache else ResponseCache(cache or cache_root() / "responses.sqlite")
+
+    async def go() -> object:
+        try:
+            return await Querier(store, RetryPolicy(max_attempts=max_attempts)).ask(provider, request)
+        finally:
+            await provider.aclose()
+
+    outcome = asyncio.run(go())
+    record = ask_record(scene, entry, outcome, RobotConfig.uniform(arms))  # type: ignore[arg-type]
+    typer.echo(json.dumps(record) if as_json else json.dumps(record, indent=1))
+
+
 def _parse_range(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
     if not m:

@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numpy as np
+
 from harvestbench.plan import Plan
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import equal_count_plan, partition_dp, x_order
@@ -341,6 +343,10 @@ def plan_optimal(
         return PlannerResult(plan, report)
     key = best.key(inst)
     picked = inst.n - key[0]
+    if picked < inst.n:
+        parked = _parking_plan(inst, max(0.5, left()), threads)
+        if parked is not None:
+            return _parked_result(inst, parked, t0, iterations)
     mk_ticks = key[1]
     if picked < inst.n:
         note = (note + "; " if note else "") + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
@@ -368,6 +374,65 @@ def plan_optimal(
         {"distance_proven": distance_proven, "tick_s": inst.tick, "time_to_bound_proof_s": stage1_s},
     )
     plan = inst.to_plan(best.seqs, best.timing.starts, {"reasoning": "optimal planner", "solver": report.to_json()})
+    return PlannerResult(plan, report)
+
+
+def _parking_plan(inst: Instance, time_limit_s: float, threads: int) -> tuple[Instance, Sequences, TimingResult] | None:
+    """When idle arms at home leave no room (a narrow scene with many arms): one arm picks every
+    fruit while each other arm first moves to a parking waypoint outside the fruit's X range
+    (at the retracted plane), so that nobody stays in the way. Tried arm by arm."""
+    from harvestbench.planners.partition import best_sequence
+
+    gap = inst.robot.min_gap_m + 0.02
+    lo, hi = float(inst.points[:, 0].min()), float(inst.points[:, 0].max())
+    centre = (lo + hi) / 2.0
+    for w in sorted(range(inst.m), key=lambda k: abs(inst.homes[k][0] - centre)):
+        parks, owners = [], []
+        for k in range(inst.m):
+            if k == w:
+                continue
+            x = lo - (w - k) * gap if k < w else hi + (k - w) * gap
+            parks.append((x, inst.workspace.y_retract, inst.homes[k][2]))
+            owners.append(k)
+        pts = [tuple(map(float, p)) for p in inst.points] + parks
+        # SPEC 5: a waypoint's detach time is that of the nearest ground-truth fruit
+        near = [int(np.argmin(np.linalg.norm(inst.points - np.asarray(p), axis=1))) for p in parks]
+        detach = [float(d) for d in inst.detach] + [float(inst.detach[j]) for j in near]
+        ext = Instance.build(pts, inst.robot, detach, inst.workspace, inst.tick)
+        seqs: Sequences = [[] for _ in range(inst.m)]
+        seqs[w] = best_sequence(ext, w, list(range(inst.n)))
+        for i, k in enumerate(owners):
+            seqs[k] = [inst.n + i]
+        timing = solve_timing(ext, seqs, time_limit_s=time_limit_s / inst.m, threads=threads)
+        if timing.status in ("optimal", "feasible"):
+            return ext, seqs, timing
+    return None
+
+
+def _parked_result(
+    inst: Instance, parked: tuple[Instance, Sequences, TimingResult], t0: float, iterations: int
+) -> PlannerResult:
+    ext, seqs, timing = parked
+    dist = sum(ext.arm_distance(k, s) for k, s in enumerate(seqs))
+    note = (
+        "idle arms at home leave no collision-free plan: one arm picks every fruit while the others "
+        "move to parking waypoints (not fruit) first; optimality not proven"
+    )
+    report = PlannerReport(
+        "optimal",
+        "feasible",
+        timing.makespan_ticks * ext.tick,
+        dist,
+        inst.n,
+        inst.n,
+        0.0,
+        1.0,
+        time.perf_counter() - t0,
+        iterations,
+        note,
+        {"distance_proven": False, "parking_waypoints": inst.m - 1},
+    )
+    plan = ext.to_plan(seqs, timing.starts, {"reasoning": "optimal planner (parking)", "solver": report.to_json()})
     return PlannerResult(plan, report)
 
 

@@ -1,0 +1,65 @@
+# HarvestBench model registry: the paper's seven models. Add a model by adding an entry.
+#
+# provider: openai | anthropic | gemini | openai-compatible (any server speaking the OpenAI
+#   chat-completions API: vLLM, Ollama, SGLang, LM Studio, hosted GLM endpoints)
+# model_id: the id the provider expects
+# base_url: optional; every provider accepts one (--base-url overrides it)
+# api_key_env: the environment variable holding the key (keys are never written anywhere)
+# params: default generation parameters (temperature 0 where the model allows it)
+# price_per_mtok: USD per million input / output tokens, with its source and date; leave
+#   input/output empty (null) when unknown: cost is then reported as unknown, never as 0.
+# concurrency: connections at once to this provider
+models:
+  gpt-4o:
+    provider: openai
+    model_id: gpt-4o
+    api_key_env: OPENAI_API_KEY
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok:
+      input: 2.50
+      output: 10.00
+      source: "OpenAI API pricing as listed at models.wingman.actor/models/openai/gpt-4o and deploybase.ai (stored copies)"
+      date: "2026-12-11"
+  gpt-5.5-pro:
+    provider: openai
+    model_id: gpt-5.5-pro
+    api_key_env: OPENAI_API_KEY
+    # reasoning models take no temperature
+    params: {temperature: null, max_output_tokens: 16384}
+    price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+  gemini-3-flash:
+    provider: gemini
+    model_id: gemini-3-flash
+    api_key_env: GEMINI_API_KEY
+    params: {temperature: 0.0, max_output_tokens: 8192}
+    price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+  claude-sonnet-3.5:
+    provider: anthropic
+    model_id: claude-3-5-sonnet-20241022
+    api_key_env: ANTHROPIC_API_KEY
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok:
+      input: 3.00
+      output: 15.00
+      source: "Anthropic list price for Claude 3.5 Sonnet, as in LangChain's Bedrock cost table (reference.langchain.com, stored copy)"
+      date: "2026-12-11"
+  claude-opus-4.7:
+    provider: anthropic
+    model_id: claude-opus-4-7
+    api_key_env: ANTHROPIC_API_KEY
+    params: {temperature: 0.0, max_output_tokens: 8192}
+    price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+  qwen2.5-vl-7b:
+    provider: openai-compatible
+    model_id: Qwen/Qwen2.5-VL-7B-Instruct
+    base_url: http://127.0.0.1:8000/v1
+    api_key_env: HARVESTBENCH_OPENAI_COMPATIBLE_KEY
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok: {input: null, output: null, source: "self-hosted: no per-token price", date: null}
+  glm-4.5v:
+    provider: openai-compatible
+    model_id: glm-4.5v
+    base_url: https://open.bigmodel.cn/api/paas/v4
+    api_key_env: ZHIPUAI_API_KEY
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}

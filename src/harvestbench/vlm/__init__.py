@@ -1,0 +1,1 @@
+"""The model route: prompts, providers, cache, and the asynchronous query runner."""

@@ -1,0 +1,115 @@
+"""Asynchronous model calls: per-provider connection limits, cache, retries with backoff.
+
+A retryable failure (429, 5xx, timeout, dropped connection, malformed body) is retried with
+exponential backoff and jitter, honouring Retry-After; after `max_attempts` the sample is a
+recorded failure and the run goes on. Usage reported by failed attempts is kept.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, field
+
+from harvestbench.vlm.cache import ResponseCache
+from harvestbench.vlm.providers.base import Provider
+from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
+
+
+@dataclass
+class Outcome:
+    """What one sample's model call came to."""
+
+    reply: ModelReply | None
+    error: str | None = None
+    error_kind: str | None = None
+    attempts: int = 0
+    cached: bool = False
+    usage: Usage = field(default_factory=Usage)  # every attempt's usage, failed ones included
+    latency_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return self.reply is not None
+
+
+@dataclass
+class RetryPolicy:
+    max_attempts: int = 5
+    base_s: float = 1.0
+    max_s: float = 60.0
+    jitter: float = 0.5  # the delay is multiplied by a factor in [1 - jitter, 1 + jitter]
+
+    def delay(self, attempt: int, retry_after: float | None, rng: random.Random) -> float:
+        if retry_after is not None:
+            return min(self.max_s, retry_after)
+        d = min(self.max_s, self.base_s * 2.0 ** (attempt - 1))
+        return float(d * (1.0 + self.jitter * (2.0 * rng.random() - 1.0)))
+
+
+class Querier:
+    """Runs requests against providers with a cache and a retry policy."""
+
+    def __init__(
+        self,
+        cache: ResponseCache | None = None,
+        policy: RetryPolicy | None = None,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        seed: int = 0,
+    ) -> None:
+        self.cache = cache
+        self.policy = policy or RetryPolicy()
+        self.sleep = sleep
+        self.rng = random.Random(seed)
+
+    async def ask(self, provider: Provider, request: ModelRequest, limit: asyncio.Semaphore | None = None) -> Outcome:
+        key = request.cache_key
+        if self.cache is not None and key:
+            hit = self.cache.get(key)
+            if hit is not None:
+                return Outcome(hit, cached=True, usage=hit.usage, latency_s=hit.latency_s)
+        out = Outcome(None)
+        t0 = time.perf_counter()
+        for attempt in range(1, self.policy.max_attempts + 1):
+            out.attempts = attempt
+            try:
+                if limit is not None:
+                    async with limit:
+                        reply = await provider.complete(request)
+                else:
+                    reply = await provider.complete(request)
+            except ProviderError as exc:
+                out.usage.add(exc.usage)
+                out.error, out.error_kind = str(exc), exc.kind
+                if not exc.retryable or attempt == self.policy.max_attempts:
+                    break
+                await self.sleep(self.policy.delay(attempt, exc.retry_after_s, self.rng))
+                continue
+            out.usage.add(reply.usage)
+            out.reply, out.error, out.error_kind = reply, None, None
+            if self.cache is not None and key:
+                self.cache.put(key, provider.name, request.model_id, reply)
+            break
+        out.latency_s = time.perf_counter() - t0
+        return out
+
+    async def ask_many(
+        self,
+        items: Sequence[tuple[Provider, ModelRequest]],
+        concurrency: int = 8,
+        on_done: Callable[[int, Outcome], None] | None = None,
+    ) -> list[Outcome]:
+        """All requests, at most `concurrency` in flight per provider; results in input order."""
+        limits: dict[int, asyncio.Semaphore] = {}
+        results: list[Outcome | None] = [None] * len(items)
+
+        async def one(i: int, provider: Provider, request: ModelRequest) -> None:
+            sem = limits.setdefault(id(provider), asyncio.Semaphore(concurrency))
+            results[i] = await self.ask(provider, request, sem)
+            if on_done is not None:
+                on_done(i, results[i])  # type: ignore[arg-type]
+
+        await asyncio.gather(*(one(i, p, r) for i, (p, r) in enumerate(items)))
+        return [r for r in results if r is not None]

@@ -1,0 +1,100 @@
+"""The model registry (`configs/models.yaml`): providers, ids, parameters and prices."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from harvestbench.vlm.types import GenerationParams, MissingKeyError
+
+ProviderName = Literal["openai", "anthropic", "gemini", "openai-compatible", "replay"]
+DEFAULT_REGISTRY = Path(__file__).resolve().parents[3] / "configs" / "models.yaml"
+KEY_ENV: dict[str, tuple[str, ...]] = {
+    "openai": ("OPENAI_API_KEY",),
+    "anthropic": ("ANTHROPIC_API_KEY",),
+    "gemini": ("GEMINI_API_KEY", "GOOGLE_API_KEY"),
+    "openai-compatible": ("HARVESTBENCH_OPENAI_COMPATIBLE_KEY", "OPENAI_API_KEY"),
+    "replay": (),
+}
+
+
+class Price(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    input: float | None = None
+    output: float | None = None
+    source: str | None = None
+    date: str | None = None
+
+    def cost(self, input_tokens: int, output_tokens: int) -> float | None:
+        """USD, or None when the price is unknown (never 0 for unknown)."""
+        if self.input is None or self.output is None:
+            return None
+        return (input_tokens * self.input + output_tokens * self.output) / 1e6
+
+
+class ModelEntry(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = ""
+    provider: ProviderName
+    model_id: str
+    base_url: str | None = None
+    api_key_env: str | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+    price_per_mtok: Price = Field(default_factory=Price)
+    concurrency: int = Field(default=8, ge=1, le=1024)
+
+    def generation(self) -> GenerationParams:
+        p = dict(self.params)
+        max_out = int(p.pop("max_output_tokens", 4096))
+        temperature = p.pop("temperature", 0.0)
+        return GenerationParams(max_out, None if temperature is None else float(temperature), p)
+
+    def key_envs(self) -> tuple[str, ...]:
+        return (self.api_key_env,) if self.api_key_env else KEY_ENV[self.provider]
+
+    def api_key(self, required: bool | None = None) -> str | None:
+        """The key from the environment; a missing required key names its variable."""
+        for var in self.key_envs():
+            value = os.environ.get(var)
+            if value:
+                return value
+        needed = self.provider not in ("openai-compatible", "replay") if required is None else required
+        if needed:
+            raise MissingKeyError(f"{self.name}: set {' or '.join(self.key_envs())} to call {self.provider}")
+        return None
+
+    def has_key(self) -> bool:
+        return any(os.environ.get(v) for v in self.key_envs())
+
+
+def load_registry(path: Path | None = None) -> dict[str, ModelEntry]:
+    path = path or DEFAULT_REGISTRY
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"{path}: cannot read the model registry ({exc})") from exc
+    out = {}
+    for name, entry in (data.get("models") or {}).items():
+        try:
+            out[name] = ModelEntry.model_validate({**entry, "name": name})
+        except ValidationError as exc:
+            raise ValueError(f"{path}: models.{name}: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}") from None
+    return out
+
+
+def resolve_model(name: str, registry: dict[str, ModelEntry] | None = None, base_url: str | None = None) -> ModelEntry:
+    """A registry name, or `openai-compatible:<model-id>`, with an optional base URL override."""
+    if name.startswith("openai-compatible:"):
+        entry = ModelEntry(name=name, provider="openai-compatible", model_id=name.split(":", 1)[1])
+    else:
+        reg = registry if registry is not None else load_registry()
+        if name not in reg:
+            raise KeyError(f"unknown model {name!r}; registry models: {', '.join(reg)} (or openai-compatible:<id>)")
+        entry = reg[name]
+    if base_url:
+        entry = entry.model_copy(update={"base_url": base_url})
+    return entry

@@ -1,0 +1,148 @@
+"""Requests, replies, usage and errors shared by every provider."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+ErrorKind = Literal["rate_limit", "server", "timeout", "connection", "client", "auth", "malformed"]
+RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
+
+
+@dataclass(frozen=True)
+class ImagePart:
+    """The exact bytes sent for one image, with their hash."""
+
+    data: bytes
+    mime: str
+    width: int
+    height: int
+    role: str = "rgb"  # rgb or depth
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.data).hexdigest()
+
+    @property
+    def b64(self) -> str:
+        return base64.b64encode(self.data).decode("ascii")
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "role": self.role,
+            "mime": self.mime,
+            "width": self.width,
+            "height": self.height,
+            "bytes": len(self.data),
+            "sha256": self.sha256,
+        }
+
+
+@dataclass(frozen=True)
+class GenerationParams:
+    max_output_tokens: int = 4096
+    temperature: float | None = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"max_output_tokens": self.max_output_tokens, "temperature": self.temperature, **self.extra}
+
+
+@dataclass(frozen=True)
+class ModelRequest:
+    """One user turn: images first, then the prompt text."""
+
+    model_id: str
+    text: str
+    images: tuple[ImagePart, ...]
+    params: GenerationParams
+    base_url: str | None = None
+    timeout_s: float = 120.0
+    tag: str | None = None  # e.g. the scene id; not part of the cache key
+    cache_key: str | None = None
+
+    def describe(self) -> dict[str, Any]:
+        """What the cache key and the records see: the rendered message with image hashes."""
+        return {
+            "model_id": self.model_id,
+            "base_url": self.base_url,
+            "messages": [
+                {"role": "user", "content": [*(i.describe() for i in self.images), {"type": "text", "text": self.text}]}
+            ],
+            "params": self.params.to_json(),
+        }
+
+
+@dataclass
+class Usage:
+    """Tokens as the provider reports them (reasoning tokens are part of output tokens)."""
+
+    input_tokens: int = 0
+    output_tokens: int = 0
+    reasoning_tokens: int = 0
+    cached_tokens: int = 0
+
+    @property
+    def total_tokens(self) -> int:
+        return self.input_tokens + self.output_tokens
+
+    def add(self, other: Usage) -> None:
+        self.input_tokens += other.input_tokens
+        self.output_tokens += other.output_tokens
+        self.reasoning_tokens += other.reasoning_tokens
+        self.cached_tokens += other.cached_tokens
+
+    def to_json(self) -> dict[str, int]:
+        return {
+            "input_tokens": self.input_tokens,
+            "output_tokens": self.output_tokens,
+            "reasoning_tokens": self.reasoning_tokens,
+            "cached_tokens": self.cached_tokens,
+            "total_tokens": self.total_tokens,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Usage:
+        return cls(
+            int(d.get("input_tokens", 0)),
+            int(d.get("output_tokens", 0)),
+            int(d.get("reasoning_tokens", 0)),
+            int(d.get("cached_tokens", 0)),
+        )
+
+
+@dataclass
+class ModelReply:
+    text: str
+    usage: Usage
+    latency_s: float
+    request_id: str | None = None
+    finish_reason: str | None = None
+
+
+class ProviderError(Exception):
+    """A provider call that failed; `kind` decides whether it is retried."""
+
+    def __init__(
+        self,
+        kind: ErrorKind,
+        message: str,
+        status: int | None = None,
+        retry_after_s: float | None = None,
+        usage: Usage | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.status = status
+        self.retry_after_s = retry_after_s
+        self.usage = usage or Usage()
+
+    @property
+    def retryable(self) -> bool:
+        return self.kind in RETRYABLE
+
+
+class MissingKeyError(RuntimeError):
+    """The API key's environment variable is not set."""
