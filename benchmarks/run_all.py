@@ -11,6 +11,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 import bench_planner
+import bench_query
 import bench_scoring
 import bench_synth
 
@@ -21,3 +22,6 @@ if __name__ == "__main__":
     print()
     bench_planner.proof_times([5, 10, 20, 30, 40], [2, 3, 4, 6], 5)
     bench_planner.coordination(30, [2, 3, 4])
+    print()
+    bench_query.main(small_images=False)
+    bench_query.main(small_images=True)

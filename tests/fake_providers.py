@@ -39,6 +39,7 @@ class FakeState:
     delay_s: float = 0.0
     timeout_sleep_s: float = 2.0
     retry_after: str = "0.2"
+    check: bool = True  # validate requests (off for load benchmarks)
     calls: int = 0
     seen: list[Seen] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -63,6 +64,7 @@ def _decodable(b64: str) -> bool:
 
 class _Handler(BaseHTTPRequestHandler):
     state: FakeState
+    protocol_version = "HTTP/1.1"  # keep connections alive, as real API servers do
 
     def log_message(self, *args: object) -> None:  # quiet
         return
@@ -82,7 +84,7 @@ class _Handler(BaseHTTPRequestHandler):
         length = int(self.headers.get("Content-Length", "0"))
         raw = self.rfile.read(length)
         try:
-            body = json.loads(raw)
+            body = json.loads(raw) if st.check else {}
         except json.JSONDecodeError:
             body = {}
         if "/chat/completions" in self.path:
@@ -94,8 +96,9 @@ class _Handler(BaseHTTPRequestHandler):
         else:
             self._send(404, {"error": "unknown path " + self.path})
             return
-        problems = getattr(self, f"_check_{wire}")(body)
-        st.seen.append(Seen(self.path, body, dict(self.headers.items()), problems))
+        problems = getattr(self, f"_check_{wire}")(body) if st.check else []
+        if st.check:
+            st.seen.append(Seen(self.path, body, dict(self.headers.items()), problems))
         behaviour = st.next_behaviour()
         if st.delay_s:
             time.sleep(st.delay_s)

@@ -240,3 +240,78 @@ def test_ask_missing_key_names_the_variable(synth_dir: Path, monkeypatch: pytest
     res = CliRunner().invoke(app, ["ask", str(synth_dir / "apple-0"), "--model", "claude-sonnet-3.5"])
     assert res.exit_code == 2
     assert "ANTHROPIC_API_KEY" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_ask_lift_depth_is_its_own_result(synth_dir: Path, tmp_path: Path, server: FakeProviderServer) -> None:
+    scene_dir = synth_dir / "apple-1"
+    sc = load_scene(scene_dir)
+    # right directions (each waypoint on its fruit's camera ray), depth 0.7 m too far
+    far = [[c[0] * (c[1] + 0.7) / c[1], c[1] + 0.7, c[2] * (c[1] + 0.7) / c[1]] for c in sorted(sc.centers)]
+    server.state.reply = json.dumps({"trajectory_steps_meters": {"Arm_1": far}})
+    res = CliRunner().invoke(
+        app,
+        [
+            "ask",
+            str(scene_dir),
+            "--model",
+            "openai-compatible:fake-model",
+            "--arms",
+            "1",
+            "--base-url",
+            server.url + "/v1",
+            "--json",
+            "--no-cache",
+            "--lift-depth",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.stdout)
+    raw, lifted = rec["metrics"], rec["metrics_depth_lifted"]
+    assert raw["harvested_ratio"]["0.25"] == 0.0
+    assert lifted["harvested_ratio"]["0.25"] > 0.5
+    assert lifted["n_pred"] == raw["n_pred"]
+
+
+def test_registry_has_the_papers_seven_models_and_unknown_prices_stay_unknown() -> None:
+    from harvestbench.vlm.registry import load_registry, resolve_model
+
+    reg = load_registry()
+    assert set(reg) == {
+        "gpt-4o",
+        "gpt-5.5-pro",
+        "gemini-3-flash",
+        "claude-sonnet-3.5",
+        "claude-opus-4.7",
+        "qwen2.5-vl-7b",
+        "glm-4.5v",
+    }
+    assert reg["gpt-4o"].price_per_mtok.cost(1_000_000, 1_000_000) == pytest.approx(12.5)
+    assert reg["gpt-5.5-pro"].price_per_mtok.cost(1000, 1000) is None
+    for e in reg.values():
+        assert e.price_per_mtok.source
+    with pytest.raises(KeyError, match="unknown model 'gpt-9'"):
+        resolve_model("gpt-9", reg)
+    assert resolve_model("openai-compatible:llava", reg, "http://x/v1").base_url == "http://x/v1"
+
+
+def test_demo_adds_a_row_for_a_model_whose_key_is_set(
+    tmp_path: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    reg = tmp_path / "models.yaml"
+    reg.write_text(
+        "models:\n  local-fake:\n    provider: openai-compatible\n    model_id: fake-model\n"
+        f"    base_url: {server.url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n"
+        "    params: {temperature: 0.0, max_output_tokens: 256}\n"
+        "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-11'}\n"
+    )
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    res = CliRunner().invoke(app, ["demo", "--scenes", "1", "--out", str(tmp_path / "demo"), "--registry", str(reg)])
+    assert res.exit_code == 0, res.output
+    assert "local-fake" in res.stdout
+    lines = [json.loads(x) for x in (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()]
+    model_recs = [r for r in lines if r["method"] == "local-fake"]
+    assert len(model_recs) == 2 and all(r["cost_usd"] is not None for r in model_recs)
+    assert server.state.calls == 2
+    assert "HBSECRET" not in (tmp_path / "demo" / "scores.jsonl").read_text()
+    dry = CliRunner().invoke(app, ["demo", "--dry-run", "--scenes", "1", "--registry", str(reg)])
+    assert dry.exit_code == 0 and "local-fake" in dry.stdout and server.state.calls == 2

@@ -200,6 +200,9 @@ def ask(
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
     max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before a recorded failure.")] = 5,
     timeout: Annotated[float, typer.Option(min=0.1, help="Per-call timeout, s.")] = 120.0,
+    lift_depth: Annotated[
+        bool, typer.Option("--lift-depth", help="Also score the plan with waypoints lifted onto the depth image.")
+    ] = False,
 ) -> None:
     """One model call (or cache hit) for one scene; prints the scored record."""
     import asyncio
@@ -236,7 +239,7 @@ def ask(
             await provider.aclose()
 
     outcome = asyncio.run(go())
-    record = ask_record(scene, entry, outcome, RobotConfig.uniform(arms))  # type: ignore[arg-type]
+    record = ask_record(scene, entry, outcome, RobotConfig.uniform(arms), lift_depth)  # type: ignore[arg-type]
     typer.echo(json.dumps(record) if as_json else json.dumps(record, indent=1))
 
 
@@ -306,11 +309,17 @@ def demo(
     scenes: Annotated[int, typer.Option(min=1, max=60, help="Scenes per synthetic suite.")] = 12,
     arms: ArmsOpt = 3,
     out: Annotated[Path, typer.Option(help="Where to write the scores and table.")] = Path("runs/demo"),
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
 ) -> None:
-    """Score the planners that need no API key on subsets of both synthetic suites."""
+    """The planners that need no key, plus every registry model whose key is set, on both suites."""
+    from harvestbench.demo import dry_run as list_requests
     from harvestbench.demo import run_demo
 
-    run_demo(scenes, arms, out)
+    if dry_run:
+        list_requests(scenes, arms, registry)
+        return
+    run_demo(scenes, arms, out, registry=registry)
 
 
 def main() -> None:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from harvestbench.metrics import score_reply
+from harvestbench.metrics import score_plan
+from harvestbench.plan import ParseResult, parse_reply
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
 from harvestbench.vlm.cache import cache_key
 from harvestbench.vlm.images import ImageLimits, colorize_depth, encode_image
+from harvestbench.vlm.lift import lift_plan
 from harvestbench.vlm.prompt import TEMPLATE_VERSION, PromptSpec, render_text
 from harvestbench.vlm.query import Outcome
 from harvestbench.vlm.registry import ModelEntry
@@ -43,10 +45,16 @@ def build_request(
     return ModelRequest(req.model_id, req.text, req.images, req.params, req.base_url, req.timeout_s, req.tag, key)
 
 
-def ask_record(scene: Scene, entry: ModelEntry, outcome: Outcome, robot: RobotConfig) -> dict[str, Any]:
-    """The `harvestbench ask` record: reply, parse status, SPEC 6 metrics, usage, latency, cost."""
+def ask_record(
+    scene: Scene, entry: ModelEntry, outcome: Outcome, robot: RobotConfig, lift_depth: bool = False
+) -> dict[str, Any]:
+    """The `harvestbench ask` record: reply, parse status, SPEC 6 metrics, usage, latency, cost.
+
+    With `lift_depth`, `metrics_depth_lifted` scores the same plan with depth-lifted waypoints
+    (its own result, never mixed into `metrics`)."""
     reply = outcome.reply.text if outcome.reply is not None else ""
-    score = score_reply(scene, reply, robot)
+    parsed = parse_reply(reply, robot.num_arms)
+    score = score_plan(scene, parsed, robot)
     u = outcome.usage
     cost = entry.price_per_mtok.cost(u.input_tokens, u.output_tokens)
     return {
@@ -69,4 +77,19 @@ def ask_record(scene: Scene, entry: ModelEntry, outcome: Outcome, robot: RobotCo
         "request_id": outcome.reply.request_id if outcome.reply is not None else None,
         "error": outcome.error,
         "template_version": TEMPLATE_VERSION,
+        **({"metrics_depth_lifted": _lifted(scene, parsed, robot)} if lift_depth else {}),
     }
+
+
+def _lifted(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
+    depth = scene.depth_m()
+    if depth is None:
+        return None
+    radius = sum(f.diameter_m for f in scene.fruits) / (2 * len(scene.fruits))
+    lifted = ParseResult(
+        lift_plan(parsed.plan, depth, scene.camera, radius),
+        parsed.status,
+        parsed.dropped_waypoints,
+        parsed.dropped_arms,
+    )
+    return score_plan(scene, lifted, robot).to_score_json()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -21,11 +22,11 @@ class ImagePart:
     height: int
     role: str = "rgb"  # rgb or depth
 
-    @property
+    @functools.cached_property
     def sha256(self) -> str:
         return hashlib.sha256(self.data).hexdigest()
 
-    @property
+    @functools.cached_property
     def b64(self) -> str:
         return base64.b64encode(self.data).decode("ascii")
 
