@@ -10,6 +10,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import bench_perception
 import bench_planner
 import bench_query
 import bench_scoring
@@ -25,3 +26,5 @@ if __name__ == "__main__":
     print()
     bench_query.main(small_images=False)
     bench_query.main(small_images=True)
+    print()
+    bench_perception.main()

@@ -135,7 +135,7 @@ def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     assert res.exit_code == 0, res.output
     assert "Optimal planner (GT)" in res.stdout and "synthetic-citrus" in res.stdout
     lines = (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()
-    assert len(lines) == 4 * 2 * 2
+    assert len(lines) == 5 * (2 * 2 + 4)  # 5 keyless rows x (2 scenes x 2 suites + 4 real scenes)
     rec = json.loads(lines[0])
     assert rec["metrics"]["harvested_ratio"]["0.25"] == 1.0
     assert "| Optimal planner (GT) | synthetic-apple | 2 |" in (tmp_path / "demo" / "table.md").read_text()

@@ -310,8 +310,8 @@ def test_demo_adds_a_row_for_a_model_whose_key_is_set(
     assert "local-fake" in res.stdout
     lines = [json.loads(x) for x in (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()]
     model_recs = [r for r in lines if r["method"] == "local-fake"]
-    assert len(model_recs) == 2 and all(r["cost_usd"] is not None for r in model_recs)
-    assert server.state.calls == 2
+    assert len(model_recs) == 2 + 4 and all(r["cost_usd"] is not None for r in model_recs)  # + 4 real scenes
+    assert server.state.calls == 2 + 4
     assert "HBSECRET" not in (tmp_path / "demo" / "scores.jsonl").read_text()
     dry = CliRunner().invoke(app, ["demo", "--dry-run", "--scenes", "1", "--registry", str(reg)])
-    assert dry.exit_code == 0 and "local-fake" in dry.stdout and server.state.calls == 2
+    assert dry.exit_code == 0 and "local-fake" in dry.stdout and server.state.calls == 2 + 4

@@ -19,7 +19,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-data_app = typer.Typer(help="Scene data: synthetic orchards and built-in suites.", no_args_is_help=True)
+data_app = typer.Typer(
+    help="Scene data: synthetic orchards, built-in suites, real-data importers.", no_args_is_help=True
+)
 app.add_typer(data_app, name="data")
 
 
@@ -302,6 +304,79 @@ def data_suite(
         raise _fail(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
     paths = ensure_suite(name, limit)
     typer.echo(f"{len(paths)} scenes in {suite_dir(name)}")
+
+
+@data_app.command("import")
+def data_import(
+    kind: Annotated[str, typer.Argument(help="ak-fuji, voc or coco.")],
+    src: Annotated[Path, typer.Argument(help="The dataset folder.")],
+    out: Annotated[Path, typer.Argument(help="Folder to write scene folders into.")],
+    crop: Annotated[str, typer.Option(help="apple or citrus (voc, coco).")] = "apple",
+    fruit_labels: Annotated[
+        str | None, typer.Option(help="Comma-separated labels that are fruit; others become distractors.")
+    ] = None,
+) -> None:
+    """Turn a real RGB-D dataset into scene folders (centres lifted from depth inside each box)."""
+    from harvestbench.data import importers
+    from harvestbench.data.akfuji import import_ak_fuji
+
+    labels = None if fruit_labels is None else {x.strip() for x in fruit_labels.split(",") if x.strip()}
+    try:
+        if kind == "ak-fuji":
+            paths = import_ak_fuji(src, out)
+        elif kind == "voc":
+            paths = importers.import_voc(src, out, crop, labels)
+        elif kind == "coco":
+            paths = importers.import_coco(src, out, crop, labels)
+        else:
+            raise _fail(f"unknown dataset kind {kind!r}; choose ak-fuji, voc or coco")
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    for p in paths:
+        scene = load_scene(p)
+        typer.echo(f"{p}: {len(scene.fruits)} fruit, {len(scene.distractors)} distractors")
+    typer.echo(f"wrote {len(paths)} scenes to {out}")
+
+
+@app.command()
+def perceive(
+    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (needs a depth image).")],
+    detector: Annotated[str, typer.Option(help="color or grounding-dino.")] = "color",
+    segmenter: Annotated[str, typer.Option(help="box or sam2.")] = "box",
+    weights: Annotated[
+        str | None, typer.Option(help="Weights folder or model id (grounding-dino; with sam2 use --sam2-weights).")
+    ] = None,
+    sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or model id.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    plot: Annotated[Path | None, typer.Option(help="Draw detections and ground truth to this PNG.")] = None,
+) -> None:
+    """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
+    from harvestbench.perception.pipeline import accuracy, make_detector, make_segmenter
+    from harvestbench.perception.pipeline import perceive as run_perception
+    from harvestbench.perception.weights import WeightsError
+
+    try:
+        scene = load_scene(scene_dir)
+        det = make_detector(detector, scene, weights)
+        seg = make_segmenter(segmenter, sam2_weights)
+        result = run_perception(scene, det, seg)
+    except (SceneError, WeightsError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    acc = accuracy(result, scene)
+    out = {**result.to_json(), "detector": detector, "segmenter": segmenter, "accuracy": acc.to_json()}
+    if plot is not None:
+        from harvestbench.report.perception_plot import plot_perception
+
+        plot_perception(scene, result, plot)
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    a = out["accuracy"]
+    typer.echo(
+        f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
+        f"(dropped: {result.stats.dropped}); precision {a['precision']:.3f}, recall {a['recall']:.3f} "
+        f"at IoU 0.5; 3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
+    )
 
 
 @app.command()

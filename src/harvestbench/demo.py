@@ -1,4 +1,5 @@
-"""What `make demo` runs: every planner that needs no key, on subsets of the synthetic suites."""
+"""What `make demo` runs: every planner that needs no key, on subsets of the synthetic suites and the
+real ak-fuji scenes."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from harvestbench.data.suites import SUITES, ensure_suite
+from harvestbench.data.suites import AK_FUJI, SUITES, ensure_ak_fuji, ensure_suite, shared_ak_fuji
 from harvestbench.metrics import aggregate, score_plan, score_reply
+from harvestbench.perception.traditional import plan_traditional
 from harvestbench.planners import Instance, run_planner
 from harvestbench.report.tables import Row, markdown_table, rich_table
 from harvestbench.robot import RobotConfig
@@ -26,6 +28,7 @@ DEMO_PLANNERS = (
     ("Greedy baseline (GT)", "greedy"),
     ("Zone baseline (GT)", "zone"),
     ("X-zones bottom-up (GT)", "xzone-bottom-up"),
+    ("Traditional pipeline (colour + lifting + optimal)", "traditional"),
 )
 
 
@@ -129,6 +132,9 @@ def run_demo(n_scenes: int, arms: int, out: Path, time_limit_s: float = 2.0, reg
                 progress.update(t, completed=done)
 
             paths[name] = ensure_suite(name, n_scenes, advance)
+        real = shared_ak_fuji()
+        if real is not None:
+            paths[AK_FUJI] = ensure_ak_fuji(real)
         total = len(DEMO_PLANNERS) * sum(len(v) for v in paths.values())
         task = progress.add_task("planning and scoring", total=total)
         with (out / "scores.jsonl").open("w", encoding="utf-8") as fh:
@@ -137,7 +143,10 @@ def run_demo(n_scenes: int, arms: int, out: Path, time_limit_s: float = 2.0, reg
                     scores = []
                     for folder in folders:
                         scene = load_scene(folder)
-                        result = run_planner(planner, Instance.from_scene(scene, robot), time_limit_s)
+                        if planner == "traditional":
+                            result, _ = plan_traditional(scene, robot, time_limit_s)
+                        else:
+                            result = run_planner(planner, Instance.from_scene(scene, robot), time_limit_s)
                         s = score_plan(scene, result.plan, robot)
                         scores.append(s)
                         record = {

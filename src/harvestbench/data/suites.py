@@ -110,3 +110,42 @@ def load_suite(name: str, limit: int | None = None) -> list[Scene]:
 
 def load_scenes(paths: Sequence[Path]) -> list[Scene]:
     return [load_scene(p) for p in paths]
+
+
+# ---------------------------------------------------------------- real data
+
+AK_FUJI = "ak-fuji"
+AK_FUJI_VERSION = "akfuji-1"
+
+
+def shared_ak_fuji() -> Path | None:
+    """The shared ak-fuji-rgbd folder: `$HARVESTBENCH_AK_FUJI`, else `../shared/data/ak-fuji-rgbd`
+    beside the checkout; None when neither exists."""
+    env = os.environ.get("HARVESTBENCH_AK_FUJI")
+    candidates = [Path(env)] if env else []
+    candidates.append(Path(__file__).resolve().parents[3].parent / "shared" / "data" / "ak-fuji-rgbd")
+    return next((c for c in candidates if (c / "preprocessed_data" / "sets_all.txt").is_file()), None)
+
+
+def ensure_ak_fuji(src: Path | None = None) -> list[Path]:
+    """The four real ak-fuji scenes, imported once into the cache (atomically)."""
+    from harvestbench.data.akfuji import import_ak_fuji
+
+    dest = cache_root() / "suites" / f"{AK_FUJI}--{AK_FUJI_VERSION}"
+    if (dest / "COMPLETE").is_file():
+        return sorted(p for p in dest.iterdir() if p.is_dir())
+    source = src or shared_ak_fuji()
+    if source is None:
+        raise SceneError("ak-fuji-rgbd not found: set HARVESTBENCH_AK_FUJI to the dataset folder")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".akfuji-", dir=dest.parent))
+    try:
+        import_ak_fuji(source, tmp)
+        (tmp / "COMPLETE").write_text("ok\n", encoding="utf-8")
+        if dest.exists():
+            shutil.rmtree(dest)
+        os.replace(tmp, dest)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return sorted(p for p in dest.iterdir() if p.is_dir())

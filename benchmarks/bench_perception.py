@@ -1,0 +1,68 @@
+"""Perception speed: lifting per scene (targets: <= 50 ms at 640x480, <= 300 ms at 1920x1080, one
+core) and colour detection per scene, on the built-in synthetic suites (ground-truth masks and the
+colour detector's masks) and the real ak-fuji scenes.
+
+Run: .venv/bin/python benchmarks/bench_perception.py
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the target says
+
+import numpy as np
+from scipy import ndimage
+
+from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
+from harvestbench.perception.lift import LiftParams, lift_mask
+from harvestbench.perception.pipeline import lift_detections, make_detector
+from harvestbench.scene import load_scene
+
+
+def lift_gt(folder: object) -> float:
+    scene = load_scene(folder)  # type: ignore[arg-type]
+    depth, masks = scene.depth_m(), scene.instance_masks()
+    assert depth is not None and masks is not None
+    params = LiftParams.for_crop(scene.crop)
+    t0 = time.perf_counter()
+    for k, sl in enumerate(ndimage.find_objects(masks.astype(np.int32)), start=1):
+        if sl is not None:
+            lift_mask(masks[sl] == k, depth, scene.camera, params, (sl[0].start, sl[1].start))
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    import sklearn.cluster  # noqa: F401  (import time is not lifting time)
+
+    rows = []
+    synth = ensure_suite("synthetic-apple", 30) + ensure_suite("synthetic-citrus", 30)
+    gt = [lift_gt(f) for f in synth]
+    rows.append(("lift, GT masks, 640x480", np.median(gt), max(gt), 0.050))
+    for name, folders in (("640x480 synthetic", synth), ("1920x1080 ak-fuji", ensure_ak_fuji())):
+        det_t, lift_t = [], []
+        for f in folders:
+            scene = load_scene(f)
+            rgb, depth = scene.rgb(), scene.depth_m()
+            assert depth is not None
+            t0 = time.perf_counter()
+            dets = make_detector("color", scene).detect(rgb, scene.crop)
+            t1 = time.perf_counter()
+            lift_detections(dets, depth, scene)
+            t2 = time.perf_counter()
+            det_t.append(t1 - t0)
+            lift_t.append(t2 - t1)
+        limit = 0.050 if name.startswith("640") else 0.300
+        rows.append((f"lift, colour detections, {name}", np.median(lift_t), max(lift_t), limit))
+        rows.append((f"colour detection, {name}", np.median(det_t), max(det_t), None))
+    print("| stage | median ms | worst ms | target ms | median / target |")
+    print("|---|---|---|---|---|")
+    for label, med, worst, limit in rows:
+        ratio = "" if limit is None else f"{med / limit:.2f}"
+        target = "" if limit is None else f"{limit * 1000:.0f}"
+        print(f"| {label} | {med * 1000:.1f} | {worst * 1000:.1f} | {target} | {ratio} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""The no-weights baseline: fruit found by colour, separated and filtered by shape.
+
+1. Colour: a per-crop rule in HSV (apples: red, or yellow-green to orange with high saturation;
+   citrus: orange to yellow-green with high saturation) gives a fruit-colour mask, cleaned
+   by a small opening.
+2. Size prior: the expected fruit diameter in pixels, fx * diameter / depth over the crop's
+   diameter range and the dataset's depth prior.
+3. Shape: each connected blob is split at the peaks of its distance transform (watershed), so
+   touching fruit separate; pieces are kept when their area, fill of the box and elongation fit
+   a partly hidden sphere of the expected size.
+4. Score: mean colour strength x roundness, in [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harvestbench.perception.types import Detection
+
+CROPS = ("apple", "citrus")
+
+
+@dataclass(frozen=True)
+class ColorParams:
+    depth_prior_m: tuple[float, float] = (2.5, 3.5)
+    diameter_range_m: tuple[float, float] = (0.06, 0.10)
+    min_area_fraction: float = 0.3  # of the smallest expected disc: fruit can be mostly hidden
+    max_area_fraction: float = 1.6  # of the largest expected disc
+    min_fill: float = 0.40  # blob area / box area (a disc fills 0.785)
+    max_elongation: float = 2.6
+    open_px: int = 1
+    close_fraction: float = 0.12  # closing radius, as a fraction of the smallest expected diameter
+    min_score: float = 0.2
+
+
+def color_mask(rgb: np.ndarray, crop: str) -> tuple[np.ndarray, np.ndarray]:
+    """(fruit-colour mask, colour strength in [0, 1]) of an RGB uint8 image."""
+    import cv2
+
+    hsv = cv2.cvtColor(gray_world(rgb), cv2.COLOR_RGB2HSV)
+    h = hsv[..., 0].astype(np.int16)
+    s = hsv[..., 1].astype(np.float32)
+    v = hsv[..., 2].astype(np.float32)
+    if crop == "citrus":
+        hue_ok = (h >= 5) & (h <= 32)
+        s_min = 150.0
+    else:  # apple (and unknown crops): red through yellow-green
+        hue_ok = (h <= 30) | (h >= 165)
+        s_min = 105.0
+    mask = hue_ok & (s >= s_min) & (v >= 40)
+    if crop != "citrus":  # sunlit red skin: pink highlights keep the red hue at lower saturation
+        mask |= ((h <= 10) | (h >= 168)) & (s >= 55) & (v >= 120)
+    strength = np.clip((s - s_min) / (255.0 - s_min), 0, 1) * 0.5 + np.clip(v / 200.0, 0, 1) * 0.5
+    return mask, strength.astype(np.float32)
+
+
+def gray_world(rgb: np.ndarray) -> np.ndarray:
+    """Colour-cast removal: scale each channel so its mean equals the mean grey (dusk, tinted light).
+
+    The means skip blue-dominant pixels (clear sky), which would otherwise push every scene
+    with a blue sky towards red.
+    """
+    px = rgb.reshape(-1, 3)[::7]
+    keep = ~((px[:, 2] > px[:, 0]) & (px[:, 2] > px[:, 1]))
+    if np.count_nonzero(keep) > 0.1 * px.shape[0]:
+        px = px[keep]
+    means = px.mean(axis=0).astype(np.float32) + 1e-3
+    gain = means.mean() / means
+    out: np.ndarray = np.clip(rgb.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+    return out
+
+
+def expected_diameter_px(fx: float, params: ColorParams) -> tuple[float, float]:
+    d_lo, d_hi = params.diameter_range_m
+    z_lo, z_hi = params.depth_prior_m
+    return fx * d_lo / z_hi, fx * d_hi / z_lo
+
+
+class ColorDetector:
+    """Colour and shape cues; boxes with masks, no weights."""
+
+    name = "color"
+
+    def __init__(self, fx: float, params: ColorParams | None = None) -> None:
+        self.fx = fx
+        self.params = params or ColorParams()
+
+    def detect(self, rgb: np.ndarray, crop: str) -> list[Detection]:
+        import cv2
+
+        p = self.params
+        mask, strength = color_mask(rgb, crop)
+        dmin, dmax = expected_diameter_px(self.fx, p)
+        k_open = np.ones((2 * p.open_px + 1, 2 * p.open_px + 1), np.uint8)
+        c = max(p.open_px, round(p.close_fraction * dmin))
+        k_close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * c + 1, 2 * c + 1))
+        m8 = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, k_open)
+        mask = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, k_close).astype(bool)
+        area_lo = p.min_area_fraction * np.pi * dmin * dmin / 4
+        area_hi = p.max_area_fraction * np.pi * dmax * dmax / 4
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        out: list[Detection] = []
+        for k in range(1, n):
+            x, y, w, h, area = (int(c) for c in stats[k])
+            if area < area_lo:
+                continue
+            blob = labels[y : y + h, x : x + w] == k
+            pieces = [(blob, x, y)] if area <= area_hi and max(w, h) <= 1.3 * dmax else []
+            if not pieces:
+                pieces = _split(blob, x, y, dmin)
+            for piece, px, py in pieces:
+                det = self._accept(piece, px, py, strength, area_lo, area_hi, dmax)
+                if det is not None:
+                    out.append(det)
+        out = [d for d in out if d.score >= p.min_score]
+        out.sort(key=lambda d: -d.score)
+        return out
+
+    def _accept(
+        self,
+        piece: np.ndarray,
+        x: int,
+        y: int,
+        strength: np.ndarray,
+        area_lo: float,
+        area_hi: float,
+        dmax: float,
+    ) -> Detection | None:
+        ys, xs = np.nonzero(piece)
+        if ys.size < area_lo or ys.size > area_hi:
+            return None
+        y0, y1, x0, x1 = int(ys.min()), int(ys.max()), int(xs.min()), int(xs.max())
+        w, h = x1 - x0 + 1, y1 - y0 + 1
+        if max(w, h) > 1.3 * dmax:
+            return None
+        fill = ys.size / (w * h)
+        elong = max(w, h) / max(min(w, h), 1)
+        if fill < self.params.min_fill or elong > self.params.max_elongation:
+            return None
+        sub = piece[y0 : y1 + 1, x0 : x1 + 1]
+        colour = float(strength[y + y0 : y + y1 + 1, x + x0 : x + x1 + 1][sub].mean())
+        roundness = min(fill / 0.785, 1.0) / max(1.0, elong) ** 0.5
+        box = (float(x + x0), float(y + y0), float(x + x1), float(y + y1))
+        return Detection(box, float(np.clip(colour * roundness, 0, 1)), mask=sub.copy())
+
+
+def _split(blob: np.ndarray, x: int, y: int, dmin: float) -> list[tuple[np.ndarray, int, int]]:
+    """Split a blob at the peaks of its distance transform (marker watershed)."""
+    import cv2
+
+    padded = np.pad(blob, 1).astype(np.uint8)
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 3)
+    r = max(round(0.35 * dmin), 1)
+    peaks = (dist >= cv2.dilate(dist, np.ones((2 * r + 1, 2 * r + 1), np.uint8))) & (dist >= max(0.25 * dmin, 1.0))
+    n, markers = cv2.connectedComponents(peaks.astype(np.uint8))
+    if n <= 2:
+        return [(blob, x, y)]
+    markers = markers.astype(np.int32)
+    markers[padded == 0] = n  # background marker
+    img = cv2.cvtColor((255 - np.clip(dist * 10, 0, 255)).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    cv2.watershed(img, markers)
+    out = []
+    for k in range(1, n):
+        piece = (markers == k)[1:-1, 1:-1]
+        if piece.any():
+            out.append((piece, x, y))
+    return out

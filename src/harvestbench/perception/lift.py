@@ -1,0 +1,122 @@
+"""Stage 2 of the oracle route: masked depth pixels -> one 3D fruit centre per mask.
+
+Pinhole back-projection (SPEC 1), depth outside [d_min, d_max] dropped, DBSCAN with the
+paper's eps 0.04 m and min 10 points, the largest cluster kept. The camera sees the fruit's
+front surface: the surface point on the cluster's mean viewing ray is estimated from the
+cluster's mean depth (for a sphere seen as a disc, the mean depth of the visible surface lies
+r/3 behind its nearest point), then pushed back by the fruit radius along that ray. The radius
+comes from the cluster's lateral extent, clamped to the crop's range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvestbench.robot import Point
+from harvestbench.scene import Camera
+
+# Fruit diameter ranges (metres) per crop; the radius estimate is clamped to half of these.
+CROP_DIAMETER_M: dict[str, tuple[float, float]] = {"apple": (0.06, 0.10), "citrus": (0.06, 0.10)}
+
+# Why a mask yields no fruit (counted per scene).
+REASONS = ("too_few_depth_pixels", "no_cluster")
+
+
+@dataclass(frozen=True)
+class LiftParams:
+    """Every lifting parameter, with the paper's values (DBSCAN) and sensor-range defaults."""
+
+    d_min_m: float = 0.25
+    d_max_m: float = 6.0
+    eps_m: float = 0.04
+    min_points: int = 10
+    max_points: int = 1200  # masks with more valid pixels are subsampled on a regular pixel grid
+    diameter_range_m: tuple[float, float] = (0.06, 0.10)
+    extent_percentiles: tuple[float, float] = (5.0, 95.0)
+
+    @classmethod
+    def for_crop(cls, crop: str, **overrides: object) -> LiftParams:
+        rng = CROP_DIAMETER_M.get(crop, (0.05, 0.12))
+        return cls(**{"diameter_range_m": rng, **overrides})  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Lifted:
+    center: Point
+    radius_m: float
+    n_points: int
+
+
+@dataclass
+class LiftStats:
+    """Per-scene counts: fruit lifted and masks dropped, by reason."""
+
+    lifted: int = 0
+    dropped: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REASONS, 0))
+
+    def to_json(self) -> dict[str, object]:
+        return {"lifted": self.lifted, "dropped": dict(self.dropped)}
+
+
+def _dbscan_largest(points: np.ndarray, eps: float, min_points: int) -> np.ndarray | None:
+    """Boolean selector of the largest DBSCAN cluster, or None when every point is noise."""
+    from sklearn.cluster import DBSCAN
+
+    labels = DBSCAN(eps=eps, min_samples=min_points).fit_predict(points)
+    good = labels[labels >= 0]
+    if good.size == 0:
+        return None
+    best = int(np.bincount(good).argmax())
+    sel: np.ndarray = labels == best
+    return sel
+
+
+def mask_points(
+    mask: np.ndarray, depth: np.ndarray, cam: Camera, params: LiftParams, offset: tuple[int, int] = (0, 0)
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Valid (u, v, depth) of a mask's pixels; `offset` is the mask's (row, col) origin in `depth`."""
+    r0, c0 = offset
+    h, w = mask.shape
+    d = depth[r0 : r0 + h, c0 : c0 + w]
+    ok = mask & np.isfinite(d) & (d >= params.d_min_m) & (d <= params.d_max_m)
+    n = int(np.count_nonzero(ok))
+    if n > params.max_points:
+        stride = int(np.ceil(np.sqrt(n / params.max_points)))
+        grid = np.zeros_like(ok)
+        grid[::stride, ::stride] = True
+        ok &= grid
+    vv, uu = np.nonzero(ok)
+    return uu.astype(np.float64) + c0, vv.astype(np.float64) + r0, d[vv, uu].astype(np.float64)
+
+
+def lift_mask(
+    mask: np.ndarray,
+    depth: np.ndarray,
+    cam: Camera,
+    params: LiftParams,
+    offset: tuple[int, int] = (0, 0),
+) -> Lifted | str:
+    """The fruit centre seen through `mask`, or the reason there is none."""
+    u, v, d = mask_points(mask, depth, cam, params, offset)
+    if d.size < params.min_points:
+        return "too_few_depth_pixels"
+    # Pinhole back-projection into the benchmark frame (SPEC 1): X right, Y depth, Z up.
+    x = (u - cam.cx) * d / cam.fx
+    z = -(v - cam.cy) * d / cam.fy
+    pts = np.column_stack([x, d, z])
+    sel = _dbscan_largest(pts, params.eps_m, params.min_points)
+    if sel is None:
+        return "no_cluster"
+    cl = pts[sel]
+    lo, hi = params.extent_percentiles
+    ext_x = np.percentile(cl[:, 0], hi) - np.percentile(cl[:, 0], lo)
+    ext_z = np.percentile(cl[:, 2], hi) - np.percentile(cl[:, 2], lo)
+    # The central 90 % of a disc's chord spans about 0.9 of its diameter in the wider axis.
+    r_min, r_max = params.diameter_range_m[0] / 2, params.diameter_range_m[1] / 2
+    radius = float(np.clip(max(ext_x, ext_z) / 1.8, r_min, r_max))
+    mean_u, mean_v = float(u[sel].mean()), float(v[sel].mean())
+    surface = float(cl[:, 1].mean()) - radius / 3.0
+    center = cam.back_project(mean_u, mean_v, surface + radius)
+    return Lifted(center, radius, int(cl.shape[0]))

@@ -1,0 +1,240 @@
+"""The classical route: lifting, the colour baseline, importers, and the perceive command."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from typer.testing import CliRunner
+
+from harvestbench.cli import app
+from harvestbench.data.akfuji import import_ak_fuji
+from harvestbench.data.importers import import_coco, import_voc
+from harvestbench.data.suites import ensure_suite, shared_ak_fuji
+from harvestbench.perception.lift import LiftParams, lift_mask
+from harvestbench.perception.pipeline import (
+    Accuracy,
+    accuracy,
+    lift_detections,
+    make_detector,
+    make_segmenter,
+    perceive,
+)
+from harvestbench.perception.types import Detection, iou, nms
+from harvestbench.scene import Scene, load_scene
+
+AK = shared_ak_fuji()
+runner = CliRunner()
+
+
+def _gt_mask_errors(scene: Scene, depth: np.ndarray) -> tuple[list[float], dict[str, int]]:
+    masks = scene.instance_masks()
+    assert masks is not None
+    slices = ndimage.find_objects(masks.astype(np.int32))
+    params = LiftParams.for_crop(scene.crop)
+    errors, reasons = [], {}
+    for k, fruit in enumerate(scene.fruits, start=1):
+        sl = slices[k - 1]
+        out = lift_mask(masks[sl] == k, depth, scene.camera, params, (sl[0].start, sl[1].start))
+        if isinstance(out, str):
+            reasons[out] = reasons.get(out, 0) + 1
+        elif (fruit.visibility or 0) > 0.6:
+            errors.append(float(np.linalg.norm(np.subtract(out.center, fruit.center))))
+    return errors, reasons
+
+
+def test_lifting_synthetic_median_error_under_2cm(synth_dir: Path) -> None:
+    errors: list[float] = []
+    for folder in sorted(synth_dir.iterdir()):
+        scene = load_scene(folder)
+        depth = scene.depth_m()
+        assert depth is not None
+        errors += _gt_mask_errors(scene, depth)[0]
+    assert len(errors) >= 15
+    assert float(np.median(errors)) < 0.02
+
+
+def test_lifting_survives_holes_and_noise(synth_dir: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[1])
+    depth = scene.depth_m()
+    assert depth is not None
+    rng = np.random.default_rng(0)
+    bad = depth + rng.normal(0, 0.05, depth.shape).astype(np.float32)  # 5 cm noise
+    bad[rng.random(depth.shape) < 0.6] = np.nan  # 60 % holes
+    bad[rng.random(depth.shape) < 0.01] = 40.0  # far outliers, outside d_max
+    errors, _ = _gt_mask_errors(scene, bad)
+    assert all(np.isfinite(errors))
+
+
+def test_mask_with_too_few_depth_pixels_is_counted_not_lifted(synth_dir: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[0])
+    depth = np.full((scene.camera.height, scene.camera.width), np.nan, np.float32)
+    depth[100, 100:105] = 2.9  # 5 readings < min_points (10)
+    dets = [Detection((90.0, 90.0, 120.0, 120.0), 0.9), Detection((300.0, 200.0, 330.0, 230.0), 0.8)]
+    out, stats = lift_detections(dets, depth, scene)
+    assert [d.center for d in out] == [None, None]
+    assert stats.lifted == 0 and stats.dropped["too_few_depth_pixels"] == 2
+    # one good fruit-sized patch lifts to its depth plus the radius
+    depth[200:231, 300:331] = 2.9
+    out, stats = lift_detections(dets, depth, scene)
+    assert stats.lifted == 1 and out[1].center is not None
+    assert out[1].center[1] == pytest.approx(2.9 + (out[1].radius_m or 0) * 2 / 3, abs=1e-6)
+
+
+def test_nms_keeps_best_and_suppresses_overlaps() -> None:
+    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [50, 50, 60, 60], [0, 0, 10, 9]], float)
+    scores = np.array([0.5, 0.9, 0.4, 0.3])
+    keep = nms(boxes, scores, 0.5)
+    assert keep == [1, 2]  # box 0 and 3 overlap box 1 by more than 0.5
+    assert nms(boxes, scores, 0.99) == [1, 0, 2, 3]
+    assert iou((0, 0, 9, 9), (10, 10, 19, 19)) == 0.0
+
+
+# Floors measured on these exact scenes (docs/perception.md), a margin below the measurement.
+COLOR_FLOORS = {"synthetic-apple": (0.60, 0.63), "synthetic-citrus": (0.82, 0.71)}
+
+
+@pytest.mark.parametrize("suite", sorted(COLOR_FLOORS))
+def test_color_baseline_precision_recall_synthetic(suite: str) -> None:
+    accs, errors = [], []
+    for folder in ensure_suite(suite, 20):
+        scene = load_scene(folder)
+        result = perceive(scene, make_detector("color", scene), make_segmenter("box"))
+        accs.append(accuracy(result, scene))
+    pooled = Accuracy.pooled(accs)
+    errors = list(pooled.errors_m)
+    p_floor, r_floor = COLOR_FLOORS[suite]
+    assert pooled.precision >= p_floor and pooled.recall >= r_floor, pooled.to_json()
+    assert float(np.median(errors)) < 0.02
+
+
+@pytest.fixture(scope="module")
+def ak_scenes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    assert AK is not None, "the shared ak-fuji-rgbd data must sit at ../shared/data beside the checkout"
+    return import_ak_fuji(AK, tmp_path_factory.mktemp("ak"))
+
+
+def test_ak_fuji_import_counts_and_centres(ak_scenes: list[Path]) -> None:
+    assert len(ak_scenes) == 4
+    for folder in ak_scenes:
+        scene = load_scene(folder)
+        assert len(scene.fruits) == 26 and len(scene.distractors) == 2
+        assert {d.id for d in scene.distractors} == {"BALL_060", "BALL_120"}
+        assert scene.camera.fx == pytest.approx(917.122986) and (scene.camera.width, scene.camera.height) == (
+            1920,
+            1080,
+        )
+        assert all(0.055 <= f.diameter_m <= 0.09 for f in scene.fruits)  # calipers: 58-83 mm
+        depth = scene.depth_m()
+        assert depth is not None
+        errs = []
+        for f in scene.fruits + scene.distractors:
+            # independent estimate: the depth at the box centre (smallest window with readings) + the radius
+            assert f.bbox is not None
+            u, v = (f.bbox[0] + f.bbox[2]) / 2, (f.bbox[1] + f.bbox[3]) / 2
+            for k in (3, 6, 12, 24):
+                win = depth[int(v) - k : int(v) + k + 1, int(u) - k : int(u) + k + 1]
+                vals = win[np.isfinite(win)]
+                if vals.size >= 3:
+                    break
+            est = scene.camera.back_project(u, v, float(np.median(vals)) + f.diameter_m / 2)
+            errs.append(float(np.linalg.norm(np.subtract(est, f.center))))
+        assert np.median(errs) < 0.025 and max(errs) < 0.10, errs
+
+
+def test_color_baseline_precision_recall_real(ak_scenes: list[Path]) -> None:
+    accs = []
+    for folder in ak_scenes:
+        scene = load_scene(folder)
+        accs.append(accuracy(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
+    pooled = Accuracy.pooled(accs)
+    # Only 26 apples per scene are labelled, so precision is a lower bound (docs/perception.md).
+    assert pooled.recall >= 0.30 and pooled.precision >= 0.08, pooled.to_json()
+    assert float(np.median(pooled.errors_m)) < 0.03
+
+
+def _write_voc_dataset(scene: Scene, root: Path) -> None:
+    import cv2
+
+    for sub in ("images", "annotations", "depth"):
+        (root / sub).mkdir(parents=True)
+    cv2.imwrite(str(root / "images" / "s0.png"), scene.rgb()[:, :, ::-1])
+    depth = scene.depth_m()
+    assert depth is not None
+    np.save(root / "depth" / "s0.npy", depth)
+    cam = scene.camera
+    (root / "intrinsics.json").write_text(json.dumps({"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}))
+    ann = ET.Element("annotation")
+    for f in scene.fruits:
+        assert f.bbox is not None
+        obj = ET.SubElement(ann, "object")
+        ET.SubElement(obj, "name").text = "apple"
+        bb = ET.SubElement(obj, "bndbox")
+        for key, val in zip(("xmin", "ymin", "xmax", "ymax"), f.bbox, strict=True):
+            ET.SubElement(bb, key).text = str(int(val))
+    ET.ElementTree(ann).write(root / "annotations" / "s0.xml")
+
+
+def test_voc_and_coco_importers_lift_close_to_truth(synth_dir: Path, tmp_path: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[1])
+    _write_voc_dataset(scene, tmp_path / "voc")
+    (voc_scene,) = import_voc(tmp_path / "voc", tmp_path / "out-voc", "apple")
+    coco = {
+        "images": [{"id": 1, "file_name": "s0.png"}],
+        "categories": [{"id": 1, "name": "apple"}],
+        "annotations": [
+            {
+                "id": i,
+                "image_id": 1,
+                "category_id": 1,
+                "bbox": [f.bbox[0], f.bbox[1], f.bbox[2] - f.bbox[0] + 1, f.bbox[3] - f.bbox[1] + 1],
+            }  # type: ignore[index]
+            for i, f in enumerate(scene.fruits)
+        ],
+    }
+    (tmp_path / "voc" / "annotations.json").write_text(json.dumps(coco))
+    (coco_scene,) = import_coco(tmp_path / "voc", tmp_path / "out-coco", "apple")
+    for folder in (voc_scene, coco_scene):
+        imported = load_scene(folder)
+        errs = []
+        for f in imported.fruits:
+            gt = min(scene.fruits, key=lambda g: -iou(g.bbox, f.bbox))  # type: ignore[arg-type]
+            errs.append(float(np.linalg.norm(np.subtract(gt.center, f.center))))
+        assert len(imported.fruits) >= len(scene.fruits) - 1
+        assert np.median(errs) < 0.04  # whole-box lifting (no masks): leaves in the box pull it forward
+
+
+def test_importer_errors_name_the_file(tmp_path: Path) -> None:
+    (tmp_path / "annotations").mkdir()
+    (tmp_path / "annotations" / "x.xml").write_text("<annotation><object>")
+    (tmp_path / "intrinsics.json").write_text('{"fx": 1}')
+    result = runner.invoke(app, ["data", "import", "voc", str(tmp_path), str(tmp_path / "out")])
+    assert result.exit_code == 2 and "intrinsics.json" in result.output
+    result = runner.invoke(app, ["data", "import", "nope", str(tmp_path), str(tmp_path / "out")])
+    assert result.exit_code == 2 and "unknown dataset kind" in result.output
+
+
+def test_perceive_cli_reports_accuracy(synth_dir: Path, tmp_path: Path) -> None:
+    folder = sorted(synth_dir.iterdir())[4]
+    result = runner.invoke(app, ["perceive", str(folder), "--json", "--plot", str(tmp_path / "p.png")])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    acc = out["accuracy"]
+    assert acc["n_gt"] == len(load_scene(folder).fruits)
+    assert 0 < acc["recall"] <= 1 and acc["center_error_m_median"] < 0.03
+    assert out["lifting"]["lifted"] + sum(out["lifting"]["dropped"].values()) == len(out["detections"])
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_perceive_cli_missing_weights_is_one_line(synth_dir: Path, tmp_path: Path) -> None:
+    folder = sorted(synth_dir.iterdir())[0]
+    result = runner.invoke(
+        app, ["perceive", str(folder), "--detector", "grounding-dino", "--weights", str(tmp_path / "none")]
+    )
+    assert result.exit_code == 2
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "GroundingDINO weights not found" in lines[0]
