@@ -133,12 +133,17 @@ def test_console_script_runs_as_a_process(synth_dir: Path, tmp_path: Path) -> No
 def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     res = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
     assert res.exit_code == 0, res.output
-    assert "Optimal planner (GT)" in res.stdout and "synthetic-citrus" in res.stdout
-    lines = (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()
-    assert len(lines) == 5 * (2 * 2 + 4)  # 5 keyless rows x (2 scenes x 2 suites + 4 real scenes)
-    rec = json.loads(lines[0])
-    assert rec["metrics"]["harvested_ratio"]["0.25"] == 1.0
-    assert "| Optimal planner (GT) | synthetic-apple | 2 |" in (tmp_path / "demo" / "table.md").read_text()
+    assert "Optimal planner" in res.stdout and "synthetic-citrus" in res.stdout and "report.html" in res.stdout
+    recs = [json.loads(x) for x in (tmp_path / "demo" / "records.jsonl").read_text().splitlines()]
+    assert len(recs) == 4 * (2 + 2 + 2)  # 4 keyless rows x 2 scenes of each of 3 datasets
+    assert {r["sample"]["dataset"] for r in recs} == {"synthetic-apple", "synthetic-citrus", "ak-fuji"}
+    opt = [r for r in recs if r["sample"]["method"] == "optimal"]
+    assert all(r["metrics"]["harvested_ratio"]["0.25"] == 1.0 and not r["metrics"]["kinematic_collision"] for r in opt)
+    table = (tmp_path / "demo" / "tables" / "main.md").read_text()
+    assert "| Optimal planner | synthetic-apple | 2 |" in table and "| Traditional pipeline | ak-fuji | 2 |" in table
+    assert (tmp_path / "demo" / "report.html").stat().st_size > 50_000
+    again = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
+    assert again.exit_code == 0 and (tmp_path / "demo.prev" / "records.jsonl").is_file()  # the last run is kept
 
 
 def test_plan_writes_schedule_report_and_plot(synth_dir: Path, tmp_path: Path) -> None:

@@ -308,10 +308,10 @@ def test_demo_adds_a_row_for_a_model_whose_key_is_set(
     res = CliRunner().invoke(app, ["demo", "--scenes", "1", "--out", str(tmp_path / "demo"), "--registry", str(reg)])
     assert res.exit_code == 0, res.output
     assert "local-fake" in res.stdout
-    lines = [json.loads(x) for x in (tmp_path / "demo" / "scores.jsonl").read_text().splitlines()]
-    model_recs = [r for r in lines if r["method"] == "local-fake"]
-    assert len(model_recs) == 2 + 4 and all(r["cost_usd"] is not None for r in model_recs)  # + 4 real scenes
-    assert server.state.calls == 2 + 4
-    assert "HBSECRET" not in (tmp_path / "demo" / "scores.jsonl").read_text()
+    lines = [json.loads(x) for x in (tmp_path / "demo" / "records.jsonl").read_text().splitlines()]
+    model_recs = [r for r in lines if r["sample"]["method"] == "local-fake"]
+    assert len(model_recs) == 3 and all(r["cost_usd"] is not None for r in model_recs)  # 1 scene x 3 datasets
+    assert server.state.calls == 3
+    assert "HBSECRET" not in (tmp_path / "demo" / "records.jsonl").read_text()
     dry = CliRunner().invoke(app, ["demo", "--dry-run", "--scenes", "1", "--registry", str(reg)])
-    assert dry.exit_code == 0 and "local-fake" in dry.stdout and server.state.calls == 2 + 4
+    assert dry.exit_code == 0 and "local-fake" in dry.stdout and server.state.calls == 3

@@ -379,22 +379,108 @@ def perceive(
     )
 
 
+@app.command("run")
+def run_cmd(
+    config: Annotated[Path, typer.Argument(help="Experiment config (configs/*.yaml).")],
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<config name>).")] = None,
+    models: Annotated[
+        str | None, typer.Option(help="Comma-separated models, overriding the config ('' for none).")
+    ] = None,
+    limit: Annotated[int | None, typer.Option(min=1, help="Scenes per dataset, overriding the config.")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the samples; run nothing.")] = False,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the models.")] = False,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    report: Annotated[bool, typer.Option(help="Build the report when the run ends.")] = True,
+) -> None:
+    """Run an experiment; resumes a run directory where it stopped."""
+    from collections import Counter
+
+    from harvestbench import runner
+
+    try:
+        cfg = runner.load_config(config)
+        if limit is not None:
+            cfg = cfg.model_copy(update={"limit": limit})
+        override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
+        names = runner.resolve_models(cfg, override, registry)
+        if not dry_run:
+            _check_keys(names, registry)
+        run_dir = out or Path("runs") / cfg.name
+        if dry_run:
+            samples = list(runner.expand(cfg, names))
+            counts = Counter((s.kind, s.method) for s in samples)
+            for (kind, method), n in sorted(counts.items()):
+                typer.echo(f"{kind:8s} {method:40s} {n} samples")
+            typer.echo(f"{len(samples)} samples in all; nothing was run")
+            return
+        summary = runner.run_experiment(cfg, run_dir, names, registry, use_cache=not no_cache, argv=sys.argv)
+    except (runner.ConfigError, SceneError, KeyError) as exc:
+        raise _fail(str(exc).strip("'\"")) from None
+    typer.echo(
+        f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
+        f"{summary.failed} failed, {summary.cached} from cache -> {run_dir / runner.RECORDS}"
+    )
+    if report:
+        from harvestbench.report.build import build_report
+
+        path = build_report(run_dir)
+        typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
+        typer.echo(f"report: {path}")
+
+
+def _check_keys(names: list[str], registry: Path | None) -> None:
+    from harvestbench.vlm.registry import load_registry, resolve_model
+    from harvestbench.vlm.types import MissingKeyError
+
+    reg = load_registry(registry)
+    for name in names:
+        try:
+            resolve_model(name, reg).api_key()
+        except MissingKeyError as exc:
+            raise _fail(f"{exc} (or leave the model out with --models)") from None
+
+
+@app.command("report")
+def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+    """Rebuild every table, figure and report.html from the run's records alone."""
+    from harvestbench.report.build import build_report
+
+    try:
+        path = build_report(run_dir)
+    except (ValueError, SceneError) as exc:
+        raise _fail(str(exc)) from None
+    typer.echo(f"report: {path}")
+
+
+@app.command("rescore")
+def rescore_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+    """Re-score saved replies and plans with the current scorer, offline (no model call)."""
+    from harvestbench.runner import rescore_run
+
+    try:
+        n, changed = rescore_run(run_dir)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
+    typer.echo(f"rescored {n} records; {changed} changed")
+
+
 @app.command()
 def demo(
-    scenes: Annotated[int, typer.Option(min=1, max=60, help="Scenes per synthetic suite.")] = 12,
-    arms: ArmsOpt = 3,
-    out: Annotated[Path, typer.Option(help="Where to write the scores and table.")] = Path("runs/demo"),
+    scenes: Annotated[int | None, typer.Option(min=1, max=60, help="Scenes per dataset (default: demo.yaml).")] = None,
+    arms: Annotated[int | None, typer.Option("--arms", min=1, max=64, help="Number of arms (default 3).")] = None,
+    out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/demo"),
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the last demo run.")] = False,
 ) -> None:
-    """The planners that need no key, plus every registry model whose key is set, on both suites."""
+    """configs/demo.yaml: the rows that need no key, plus every registry model whose key is set."""
     from harvestbench.demo import dry_run as list_requests
     from harvestbench.demo import run_demo
 
     if dry_run:
-        list_requests(scenes, arms, registry)
+        list_requests(scenes or 12, arms or 3, registry)
         return
-    run_demo(scenes, arms, out, registry=registry)
+    run_demo(scenes, arms, out, registry=registry, resume=resume)
 
 
 def main() -> None:

@@ -1,40 +1,41 @@
-"""What `make demo` runs: every planner that needs no key, on subsets of the synthetic suites and the
-real ak-fuji scenes."""
+"""What `make demo` runs: `configs/demo.yaml` (every row that needs no key, on subsets of both
+synthetic suites and the real ak-fuji scenes, plus every registry model whose key is set),
+through the experiment runner, ending with the master table and the path of report.html."""
 
 from __future__ import annotations
 
-import json
+import shutil
+import sys
 from pathlib import Path
-from typing import Any, TextIO
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from harvestbench.data.suites import AK_FUJI, SUITES, ensure_ak_fuji, ensure_suite, shared_ak_fuji
-from harvestbench.metrics import aggregate, score_plan, score_reply
-from harvestbench.perception.traditional import plan_traditional
-from harvestbench.planners import Instance, run_planner
-from harvestbench.report.tables import Row, markdown_table, rich_table
-from harvestbench.robot import RobotConfig
+from harvestbench.data.suites import SUITES, ensure_suite
+from harvestbench.report.tables import Row, rich_table
+from harvestbench.runner import RunConfig, load_config, resolve_models, run_experiment
 from harvestbench.scene import load_scene
 from harvestbench.vlm.estimate import prompt_tokens
 from harvestbench.vlm.prompt import PromptSpec, render_text
 from harvestbench.vlm.registry import ModelEntry, load_registry
 
-# (row label, planner name); the optimal planner plans on ground-truth positions.
-DEMO_PLANNERS = (
-    ("Optimal planner (GT)", "optimal"),
-    ("Greedy baseline (GT)", "greedy"),
-    ("Zone baseline (GT)", "zone"),
-    ("X-zones bottom-up (GT)", "xzone-bottom-up"),
-    ("Traditional pipeline (colour + lifting + optimal)", "traditional"),
-)
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
 
 
 def keyed_models(registry: Path | None = None) -> list[ModelEntry]:
     """Registry models whose API key is set in the environment."""
     return [e for e in load_registry(registry).values() if e.has_key()]
+
+
+def demo_config(n_scenes: int | None, arms: int | None) -> RunConfig:
+    cfg = load_config(DEMO_CONFIG)
+    update: dict[str, object] = {}
+    if n_scenes is not None:
+        update["limit"] = n_scenes
+    if arms is not None:
+        update["arms"] = [arms]
+    return cfg.model_copy(update=update)
 
 
 def dry_run(n_scenes: int, arms: int, registry: Path | None = None, variants: tuple[str, ...] = ("V1",)) -> None:
@@ -77,96 +78,27 @@ def dry_run(n_scenes: int, arms: int, registry: Path | None = None, variants: tu
     console.print("Token counts are estimates; runs record what each provider reports.")
 
 
-def _model_rows(
-    entries: list[ModelEntry], paths: dict[str, list[Path]], robot: RobotConfig, fh: TextIO, console: Console
-) -> list[Row]:
-    import asyncio
+def run_demo(
+    n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None, resume: bool = False
+) -> Path:
+    """Run the demo config into `out` (the previous demo run is kept as `<out>.prev` unless resuming)."""
+    from harvestbench.report.build import build_report, group_records, load_run
 
-    from harvestbench.data.suites import cache_root
-    from harvestbench.vlm.cache import ResponseCache
-    from harvestbench.vlm.providers import make_provider
-    from harvestbench.vlm.query import Querier
-    from harvestbench.vlm.route import ask_record, build_request
-
-    rows: list[Row] = []
-    cache = ResponseCache(cache_root() / "responses.sqlite")
-    scenes = {name: [load_scene(f) for f in folders] for name, folders in paths.items()}
-
-    async def query(entry: ModelEntry) -> dict[str, list[Any]]:
-        provider = make_provider(entry)
-        try:
-            out = {}
-            for name, group in scenes.items():
-                reqs = [build_request(sc, entry, PromptSpec(sc.crop, robot.num_arms), provider.limits) for sc in group]
-                out[name] = await Querier(cache).ask_many([(provider, r) for r in reqs], entry.concurrency)
-            return out
-        finally:
-            await provider.aclose()
-
-    for entry in entries:
-        outcomes = asyncio.run(query(entry))
-        for name, group in scenes.items():
-            scores = []
-            for sc, outcome in zip(group, outcomes[name], strict=True):
-                rec = ask_record(sc, entry, outcome, robot)
-                scores.append(score_reply(sc, rec["reply"], robot))
-                fh.write(json.dumps({"method": entry.name, "dataset": name, **rec}) + "\n")
-            rows.append(Row(entry.name, name, aggregate(scores)))
-    cache.close()
-    return rows
-
-
-def run_demo(n_scenes: int, arms: int, out: Path, time_limit_s: float = 2.0, registry: Path | None = None) -> list[Row]:
     console = Console()
     console.width = max(console.width, 172)
-    robot = RobotConfig.uniform(arms)
-    out.mkdir(parents=True, exist_ok=True)
-    rows: list[Row] = []
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=True) as progress:
-        paths = {}
-        for name in SUITES:
-            task = progress.add_task(f"scenes of {name}", total=n_scenes)
-
-            def advance(done: int, total: int, t: TaskID = task) -> None:
-                progress.update(t, completed=done)
-
-            paths[name] = ensure_suite(name, n_scenes, advance)
-        real = shared_ak_fuji()
-        if real is not None:
-            paths[AK_FUJI] = ensure_ak_fuji(real)
-        total = len(DEMO_PLANNERS) * sum(len(v) for v in paths.values())
-        task = progress.add_task("planning and scoring", total=total)
-        with (out / "scores.jsonl").open("w", encoding="utf-8") as fh:
-            for label, planner in DEMO_PLANNERS:
-                for name, folders in paths.items():
-                    scores = []
-                    for folder in folders:
-                        scene = load_scene(folder)
-                        if planner == "traditional":
-                            result, _ = plan_traditional(scene, robot, time_limit_s)
-                        else:
-                            result = run_planner(planner, Instance.from_scene(scene, robot), time_limit_s)
-                        s = score_plan(scene, result.plan, robot)
-                        scores.append(s)
-                        record = {
-                            "method": label,
-                            "planner": planner,
-                            "dataset": name,
-                            "scene": scene.id,
-                            "arms": arms,
-                            "plan": result.plan.to_json(),
-                            "solver": result.report.to_json(),
-                            "metrics": s.to_record(),
-                        }
-                        fh.write(json.dumps(record) + "\n")
-                        progress.advance(task)
-                    rows.append(Row(label, name, aggregate(scores)))
-            models = keyed_models(registry)
-            if models:
-                console.print(f"models with a key set: {', '.join(m.name for m in models)}")
-                rows += _model_rows(models, paths, robot, fh, console)
-    console.print(rich_table(rows, title=f"HarvestBench demo: {arms} arms, {n_scenes} scenes per suite"))
-    (out / "table.md").write_text(markdown_table(rows), encoding="utf-8")
-    console.print(f"scores: {out / 'scores.jsonl'}   table: {out / 'table.md'}")
-    return rows
+    cfg = demo_config(n_scenes, arms)
+    models = resolve_models(cfg, None, registry)
+    if models:
+        console.print(f"models with a key set: {', '.join(models)}")
+    if out.exists() and not resume:
+        prev = out.with_name(out.name + ".prev")
+        shutil.rmtree(prev, ignore_errors=True)
+        out.rename(prev)
+    run_experiment(cfg, out, models, registry, argv=sys.argv)
+    report = build_report(out)
+    rows = [Row(g.get("method"), g.get("dataset"), g.agg) for g in group_records(load_run(out), ["method", "dataset"])]
+    console.print(
+        rich_table(rows, title=f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset")
+    )
+    console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")
+    return report

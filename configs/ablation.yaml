@@ -1,0 +1,10 @@
+# Table 3: prompt ablation V1-V6; mean and std across models per crop (tables/variants.md).
+name: ablation
+description: "Paper Table 3 (prompt ablation V1-V6)"
+datasets: [synthetic-apple, synthetic-citrus]
+planners: [optimal]
+models: keyed
+variants: [V1, V2, V3, V4, V5, V6]
+arms: [3]
+group_by: [method, variant, dataset]
+figures: [harvested_vs_delta]

@@ -1,0 +1,11 @@
+# Table 5: 2, 3 and 4 arms on the 5-10 fruit scenes.
+name: arm_count
+description: "Paper Table 5 (arm-count scalability)"
+datasets: [synthetic-apple, synthetic-citrus]
+fruit_groups: ["5-10"]
+planners: [optimal, traditional]
+models: keyed
+variants: [V1]
+arms: [2, 3, 4]
+group_by: [method, arms, dataset]
+figures: [arm_count]

@@ -1,0 +1,10 @@
+# Table 4: 2 arms; scenes grouped <5, 5-10, >10 fruits.
+name: fruit_count
+description: "Paper Table 4 (fruit-count scalability)"
+datasets: [synthetic-apple, synthetic-citrus]
+planners: [optimal, traditional]
+models: keyed
+variants: [V1]
+arms: [2]
+group_by: [method, fruit_group, dataset]
+figures: [fruit_count]

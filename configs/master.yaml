@@ -1,0 +1,11 @@
+# Table 2: every model beside the Optimal planner and the Traditional pipeline; both crops, V1, 3 arms.
+# models: keyed = every registry model whose API key is set (override with --models).
+name: master
+description: "Paper Table 2 (master table)"
+datasets: [synthetic-apple, synthetic-citrus]
+planners: [optimal, traditional, zone, greedy]
+models: keyed
+variants: [V1]
+arms: [3]
+group_by: [method, dataset]
+figures: [harvested_vs_delta, errors]

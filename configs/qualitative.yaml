@@ -1,0 +1,11 @@
+# The qualitative figure: one 6-fruit apple scene, 3 arms, the optimal plan beside every model.
+name: qualitative
+description: "Paper qualitative figure (one 6-fruit apple scene, 3 arms)"
+datasets: [synthetic-apple]
+scenes: [synthetic-apple-0004]
+planners: [optimal, traditional]
+models: keyed
+variants: [V1]
+arms: [3]
+group_by: [method, dataset]
+figures: [qualitative]

@@ -1,0 +1,14 @@
+# Zone strategies and depth modes the paper describes but does not tabulate, plus depth-lifted rows
+# (each record then carries metrics_depth_lifted beside its own metrics).
+name: zones_depth
+description: "Zone strategies x depth modes (beyond the paper's tables)"
+datasets: [synthetic-apple, synthetic-citrus]
+planners: [optimal]
+models: keyed
+variants: [V1]
+zones: [none, x, z, grid]
+depth: [none, image]
+arms: [3]
+lift_depth: true
+group_by: [method, zone, depth, dataset]
+figures: [harvested_vs_delta]

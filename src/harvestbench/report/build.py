@@ -1,0 +1,267 @@
+"""Everything `harvestbench report` writes, rebuilt from a run's records alone.
+
+Tables (Markdown, LaTeX booktabs, CSV) per grouping, figures (PNG and PDF) and `report.html`.
+Records are sorted by sample key first, so the outputs never depend on the order in which
+samples finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harvestbench.metrics import Aggregate, Estimate, SceneScore, aggregate
+from harvestbench.runner import PLANNER_LABELS, latest_by_key, read_records
+
+DELTAS = (1.0, 0.5, 0.25)
+
+
+def score_from_record(rec: dict[str, Any]) -> SceneScore:
+    m = rec["metrics"]
+    return SceneScore(
+        scene=m["scene"],
+        parse_status=m["parse_status"],
+        n_gt=int(m["n_gt"]),
+        n_pred=int(m["n_pred"]),
+        n_detected=int(m["n_detected"]),
+        n_harvested={float(k): int(v) for k, v in m["n_harvested"].items()},
+        order_violation=bool(m["order_violation"]),
+        kinematic_collision=bool(m["kinematic_collision"]),
+        trajectory_distance_m=float(m["trajectory_distance_m"]),
+        makespan_s=float(m["makespan_s"]),
+        lateral_errors_m=tuple(m.get("lateral_errors_m", ())),
+        depth_errors_m=tuple(m.get("depth_errors_m", ())),
+    )
+
+
+def label(rec: dict[str, Any]) -> str:
+    s = rec["sample"]
+    method = str(s["method"])
+    return PLANNER_LABELS.get(method, method) if s["kind"] == "planner" else method
+
+
+@dataclass(frozen=True)
+class Group:
+    keys: tuple[tuple[str, str], ...]  # (field, value)
+    records: tuple[dict[str, Any], ...]
+    agg: Aggregate
+
+    def get(self, name: str) -> str:
+        return dict(self.keys).get(name, "")
+
+    @property
+    def avg_tokens(self) -> float | None:
+        toks = [(r.get("usage") or {}).get("total_tokens") for r in self.records]
+        vals = [t for t in toks if t is not None]
+        return float(np.mean(vals)) if vals else None
+
+    @property
+    def cost_usd(self) -> float | None:
+        costs = [r.get("cost_usd") for r in self.records]
+        return None if any(c is None for c in costs) else float(sum(costs))  # type: ignore[arg-type]
+
+
+def field_value(rec: dict[str, Any], name: str) -> str:
+    if name == "method":
+        return label(rec)
+    s = rec["sample"]
+    return str(s.get(name, ""))
+
+
+def group_records(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[Group]:
+    buckets: dict[tuple[str, ...], list[dict[str, Any]]] = {}
+    for rec in records:
+        buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
+    out = []
+    for vals in sorted(buckets, key=_group_order):
+        recs = buckets[vals]
+        agg = aggregate([score_from_record(r) for r in recs])
+        out.append(Group(tuple(zip(by, vals, strict=True)), tuple(recs), agg))
+    return out
+
+
+def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
+    order = {v: i for i, v in enumerate(PLANNER_LABELS.values())}
+    fruit = {"<5": 0, "5-10": 1, ">10": 2}
+    return tuple((order.get(v, len(order)), fruit.get(v, 9), int(v) if v.isdigit() else 0, v) for v in vals)
+
+
+# ---------------------------------------------------------------- tables
+
+METRICS: tuple[tuple[str, str, bool], ...] = (  # (column, unit kind, higher is better)
+    ("Detection %", "pct", True),
+    ("Harvested % δ=1.0", "pct", True),
+    ("Harvested % δ=0.5", "pct", True),
+    ("Harvested % δ=0.25", "pct", True),
+    ("Collision % (order)", "pct", False),
+    ("Kinematic collision %", "pct", False),
+    ("Distance m", "num", False),
+    ("Makespan s", "num", False),
+    ("Parse fail %", "pct", False),
+)
+
+
+def metric_estimates(a: Aggregate) -> list[Estimate]:
+    return [
+        a.detection,
+        *(a.harvested[d] for d in DELTAS),
+        a.order_violation,
+        a.kinematic_collision,
+        a.trajectory_distance_m,
+        a.makespan_s,
+        a.parse_failure,
+    ]
+
+
+def _fmt(e: Estimate, kind: str, latex: bool = False) -> str:
+    k = 100.0 if kind == "pct" else 1.0
+    d = 1 if kind == "pct" else 2
+    lo, hi = ("{[}", "{]}") if latex else ("[", "]")
+    return f"{k * e.value:.{d}f} {lo}{k * e.lo:.{d}f}, {k * e.hi:.{d}f}{hi}"
+
+
+def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
+    """(row, metric) cells that are best within their dataset (crop)."""
+    marks: set[tuple[int, int]] = set()
+    datasets = sorted({g.get("dataset") for g in groups})
+    for ds in datasets:
+        rows = [i for i, g in enumerate(groups) if g.get("dataset") == ds]
+        if len(rows) < 2:
+            continue
+        for j, (_, _, higher) in enumerate(METRICS):
+            vals = [metric_estimates(groups[i].agg)[j].value for i in rows]
+            best = max(vals) if higher else min(vals)
+            marks |= {(i, j) for i, v in zip(rows, vals, strict=True) if math.isclose(v, best, abs_tol=1e-12)}
+    return marks
+
+
+def header(by: Sequence[str]) -> list[str]:
+    names = {"method": "Method", "dataset": "Dataset", "variant": "Variant", "arms": "Arms", "fruit_group": "Fruit",
+             "zone": "Zone", "depth": "Depth"}  # fmt: skip
+    return [names.get(b, b) for b in by] + ["Scenes", *(m[0] for m in METRICS), "Avg tokens", "Cost USD"]
+
+
+def _tail(g: Group) -> list[str]:
+    tok = "-" if g.avg_tokens is None else f"{g.avg_tokens:.0f}"
+    cost = "unknown" if g.cost_usd is None else f"{g.cost_usd:.2f}"
+    return [tok, cost]
+
+
+def markdown(groups: list[Group], by: Sequence[str]) -> str:
+    best = _best(groups, by)
+    cols = header(by)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for i, g in enumerate(groups):
+        cells = [v for _, v in g.keys] + [str(g.agg.n_scenes)]
+        for j, e in enumerate(metric_estimates(g.agg)):
+            c = _fmt(e, METRICS[j][1])
+            cells.append(f"**{c}**" if (i, j) in best else c)
+        lines.append("| " + " | ".join(cells + _tail(g)) + " |")
+    note = "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset."
+    return "\n".join(lines) + "\n\n" + note + "\n"
+
+
+def latex(groups: list[Group], by: Sequence[str]) -> str:
+    best = _best(groups, by)
+    cols = header(by)
+    esc = [c.replace("%", r"\%").replace("δ", r"$\delta$") for c in cols]
+    spec = "l" * len(by) + "r" * (len(cols) - len(by))
+    out = [r"\begin{tabular}{" + spec + "}", r"\toprule", " & ".join(esc) + r" \\", r"\midrule"]
+    for i, g in enumerate(groups):
+        cells = [v.replace("%", r"\%").replace("_", r"\_").replace("<", r"$<$").replace(">", r"$>$") for _, v in g.keys]
+        cells.append(str(g.agg.n_scenes))
+        for j, e in enumerate(metric_estimates(g.agg)):
+            c = _fmt(e, METRICS[j][1], latex=True)
+            cells.append(r"\textbf{" + c + "}" if (i, j) in best else c)
+        out.append(" & ".join(cells + _tail(g)) + r" \\")
+    out += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(out) + "\n"
+
+
+def csv_text(groups: list[Group], by: Sequence[str]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    names = [m[0] for m in METRICS]
+    w.writerow([*by, "n_scenes", "n_fruit", *(f"{n} {s}" for n in names for s in ("value", "lo", "hi")),
+                "avg_tokens", "cost_usd"])  # fmt: skip
+    for g in groups:
+        vals: list[Any] = []
+        for e in metric_estimates(g.agg):
+            vals += [f"{e.value:.6g}", f"{e.lo:.6g}", f"{e.hi:.6g}"]
+        tok = "" if g.avg_tokens is None else f"{g.avg_tokens:.6g}"
+        cost = "" if g.cost_usd is None else f"{g.cost_usd:.6g}"
+        w.writerow([*(v for _, v in g.keys), g.agg.n_scenes, g.agg.n_fruit, *vals, tok, cost])
+    return buf.getvalue()
+
+
+def variant_summary(records: Sequence[dict[str, Any]]) -> str:
+    """Table 3 shape: per variant and dataset, mean and std across models of each model's metric."""
+    models = [r for r in records if r["sample"]["kind"] == "model"]
+    if not models:
+        return ""
+    groups = group_records(models, ["variant", "dataset", "method"])
+    cells: dict[tuple[str, str], list[list[float]]] = {}
+    for g in groups:
+        vals = [e.value for e in metric_estimates(g.agg)]
+        cells.setdefault((g.get("variant"), g.get("dataset")), []).append(vals)
+    cols = ["Variant", "Dataset", "Models", *(m[0] for m in METRICS)]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for (variant, ds), rows in sorted(cells.items()):
+        arr = np.array(rows)
+        mean, std = arr.mean(axis=0), arr.std(axis=0, ddof=1) if len(rows) > 1 else np.zeros(arr.shape[1])
+        out = []
+        for j, (_, kind, _) in enumerate(METRICS):
+            k = 100.0 if kind == "pct" else 1.0
+            out.append(f"{k * mean[j]:.1f} ± {k * std[j]:.1f}")
+        lines.append("| " + " | ".join([variant, ds, str(len(rows)), *out]) + " |")
+    return "\n".join(lines) + "\n\nMean ± std across models (each model's pooled value).\n"
+
+
+# ---------------------------------------------------------------- build
+
+
+def load_run(run_dir: Path) -> list[dict[str, Any]]:
+    recs = latest_by_key(read_records(run_dir))
+    return [recs[k] for k in sorted(recs)]
+
+
+def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Path:
+    """Write tables/, figures/ and report.html from the records; returns report.html."""
+    import yaml
+
+    cfg: dict[str, Any] = {}
+    if (run_dir / "config.yaml").is_file():
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")) or {}
+    by = list(group_by or cfg.get("group_by") or ["method", "dataset"])
+    figs = list(figures if figures is not None else cfg.get("figures") or [])
+    records = load_run(run_dir)
+    if not records:
+        raise ValueError(f"{run_dir}: no records to report")
+    tables = run_dir / "tables"
+    tables.mkdir(exist_ok=True)
+    groups = group_records(records, by)
+    md = markdown(groups, by)
+    (tables / "main.md").write_text(md, encoding="utf-8")
+    (tables / "main.tex").write_text(latex(groups, by), encoding="utf-8")
+    (tables / "main.csv").write_text(csv_text(groups, by), encoding="utf-8")
+    summary = variant_summary(records)
+    if summary:
+        (tables / "variants.md").write_text(summary, encoding="utf-8")
+    from harvestbench.report.figures import make_figures
+
+    fig_paths = make_figures(records, run_dir / "figures", figs)
+    from harvestbench.report.html import write_html
+
+    return write_html(run_dir, records, groups, by, md, summary, fig_paths, cfg)
+
+
+def records_json(records: Sequence[dict[str, Any]]) -> str:
+    return json.dumps(list(records), sort_keys=True)

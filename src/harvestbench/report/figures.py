@@ -1,0 +1,192 @@
+"""Run figures (PNG and PDF): harvested ratio vs delta, metrics vs fruit count and vs arm count,
+lateral vs depth error, and the paper's qualitative figure."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FIGURES = ("harvested_vs_delta", "fruit_count", "arm_count", "errors", "qualitative")
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams["svg.hashsalt"] = "harvestbench"
+    return plt
+
+
+def _save(fig: Any, out: Path, name: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        p = out / f"{name}.{ext}"
+        fig.savefig(p, dpi=110, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None})
+        paths.append(p)
+    _plt().close(fig)
+    return paths
+
+
+def make_figures(records: Sequence[dict[str, Any]], out: Path, names: Sequence[str]) -> list[Path]:
+    unknown = [n for n in names if n not in FIGURES]
+    if unknown:
+        raise ValueError(f"unknown figures {unknown}; choose from {', '.join(FIGURES)}")
+    paths: list[Path] = []
+    for n in names:
+        paths += globals()[f"fig_{n}"](records, out)
+    return paths
+
+
+def fig_harvested_vs_delta(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    from harvestbench.report.build import group_records
+
+    plt = _plt()
+    datasets = sorted({r["sample"]["dataset"] for r in records})
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
+    for ax, ds in zip(axes[0], datasets, strict=True):
+        for g in group_records([r for r in records if r["sample"]["dataset"] == ds], ["method"]):
+            ds_ = sorted(g.agg.harvested)
+            ax.plot(ds_, [100 * g.agg.harvested[d].value for d in ds_], "-o", label=g.get("method"))
+        ax.set_xlabel("δ (m)")
+        ax.set_ylabel("harvested %")
+        ax.set_title(ds)
+        ax.set_ylim(0, 105)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, out, "harvested_vs_delta")
+
+
+def _versus(records: Sequence[dict[str, Any]], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
+    from harvestbench.report.build import group_records
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for g_method in group_records(records, ["method"]):
+        groups = group_records(list(g_method.records), [field])
+        xs = [g.get(field) for g in groups]
+        axes[0].plot(xs, [100 * g.agg.harvested[0.25].value for g in groups], "-o", label=g_method.get("method"))
+        axes[1].plot(xs, [100 * g.agg.order_violation.value for g in groups], "-o")
+        axes[2].plot(xs, [g.agg.trajectory_distance_m.value for g in groups], "-o")
+    for ax, yl in zip(axes, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(yl)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, out, name)
+
+
+def fig_fruit_count(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    return _versus(records, out, "fruit_group", "fruit_count", "fruit per scene")
+
+
+def fig_arm_count(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    return _versus(records, out, "arms", "arm_count", "arms")
+
+
+def fig_errors(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    from harvestbench.report.build import group_records
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    for g in group_records(records, ["method"]):
+        lat = [e for r in g.records for e in r["metrics"].get("lateral_errors_m", [])]
+        dep = [e for r in g.records for e in r["metrics"].get("depth_errors_m", [])]
+        if lat:
+            ax.scatter(np.median(lat), np.median(dep), s=60, label=g.get("method"))
+    ax.set_xlabel("median lateral error (m)")
+    ax.set_ylabel("median depth error (m)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, out, "errors")
+
+
+def plan_points(rec: dict[str, Any]) -> list[list[list[float]]]:
+    """Each arm's waypoints of a record (planner plan, or the parsed model reply)."""
+    from harvestbench.plan import parse_reply
+
+    if rec.get("plan") is not None:
+        arms = rec["plan"].get("trajectory_steps_meters", {})
+        return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
+    parsed = parse_reply(rec.get("reply") or "", int(rec["sample"]["arms"]))
+    return [[list(p) for p in arm] for arm in parsed.plan.waypoints]
+
+
+def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
+    from harvestbench.report.build import label
+    from harvestbench.scene import load_scene
+
+    plt = _plt()
+    paths: list[Path] = []
+    scenes = sorted({(r["sample"]["dataset"], r["sample"]["scene"]) for r in records})
+    for ds, sid in scenes[:4]:
+        recs = [r for r in records if r["sample"]["scene"] == sid and r["sample"]["dataset"] == ds]
+        scene_dir = recs[0].get("scene_dir") or _scene_dir(ds, sid)
+        if scene_dir is None:
+            continue
+        scene = load_scene(scene_dir)
+        others = [r for r in recs if r["sample"]["method"] != "optimal"]
+        opt = next((r for r in recs if r["sample"]["method"] == "optimal"), None)
+        n = 2 + (opt is not None) + len(others)
+        fig = plt.figure(figsize=(4 * n, 4))
+        ax = fig.add_subplot(1, n, 1)
+        ax.imshow(scene.rgb())
+        ax.set_title("input image")
+        ax.axis("off")
+        ax3 = fig.add_subplot(1, n, 2, projection="3d")
+        c = np.array(scene.centers)
+        ax3.scatter(c[:, 0], c[:, 1], c[:, 2], c="#c0392b", s=30, label="ground truth")
+        trad = next((r for r in recs if r.get("perception")), None)
+        if trad is not None and trad["perception"]["centers"]:
+            q = np.array(trad["perception"]["centers"], float)
+            ax3.scatter(q[:, 0], q[:, 1], q[:, 2], c="#2980b9", marker="^", s=30, label="perceived (colour + lifting)")
+        ax3.legend(fontsize=7)
+        ax3.set_title("3D fruit localisation")
+        ax3.set_xlabel("X")
+        ax3.set_ylabel("Y")
+        ax3.set_zlabel("Z")
+        panels = ([opt] if opt is not None else []) + others
+        for k, rec in enumerate(panels, start=3):
+            ax = fig.add_subplot(1, n, k)
+            arms = plan_points(rec)
+            picked = _picked(c, arms)
+            ax.scatter(c[~picked, 0], c[~picked, 2], c="#999999", s=50, zorder=3)
+            ax.scatter(c[picked, 0], c[picked, 2], c="#c0392b", s=50, zorder=3)
+            for a, pts in enumerate(arms):
+                if pts:
+                    p = np.array(pts, float)
+                    ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
+            dist = rec["metrics"]["trajectory_distance_m"]
+            ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
+            ax.set_xlabel("X (m)")
+            ax.set_ylabel("Z (m)")
+        fig.tight_layout()
+        paths += _save(fig, out, f"qualitative_{sid}")
+    return paths
+
+
+def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0.25) -> np.ndarray:
+    pts = [p for arm in arms for p in arm if len(p) == 3]
+    if not pts:
+        return np.zeros(len(centers), bool)
+    d = np.linalg.norm(centers[:, None, :] - np.array(pts, float)[None], axis=2)
+    out: np.ndarray = d.min(axis=1) <= delta
+    return out
+
+
+def _scene_dir(dataset: str, scene_id: str) -> str | None:
+    from harvestbench.runner import dataset_scenes
+
+    try:
+        for p in dataset_scenes(dataset, None):
+            if p.name == scene_id:
+                return str(p)
+    except ValueError:
+        return None
+    return None

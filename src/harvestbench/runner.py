@@ -1,0 +1,506 @@
+"""Experiments: a config expands into samples; each finished sample appends one record (SPEC 8).
+
+A run directory holds `config.yaml` (resolved), `provenance.json`, `records.jsonl` and the
+outputs `report` rebuilds from the records alone. A killed run resumes: samples whose record
+says `done` are never run (nor a model called) again; a torn last line is dropped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from harvestbench.robot import RobotConfig
+from harvestbench.scene import Scene, load_scene
+from harvestbench.vlm.prompt import DepthMode, Zone
+
+RECORDS = "records.jsonl"
+PLANNERS = ("optimal", "traditional", "zone", "greedy", "xzone-bottom-up")
+PLANNER_LABELS = {
+    "optimal": "Optimal planner",
+    "traditional": "Traditional pipeline",
+    "zone": "Zone baseline",
+    "greedy": "Greedy baseline",
+    "xzone-bottom-up": "X-zones bottom-up",
+}
+
+
+DEPENDENCIES = (
+    *("numpy", "scipy", "ortools", "pydantic", "openai", "anthropic", "google-genai", "opencv-python-headless"),
+    *("scikit-learn", "json-repair", "torch", "transformers", "matplotlib", "pyyaml", "rich", "typer"),
+)
+
+
+class ConfigError(ValueError):
+    """A config that cannot be run; the message names the file and field."""
+
+
+class RunConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    description: str = ""
+    datasets: list[str] = Field(min_length=1)  # built-in suite names, "ak-fuji", or scene-folder paths
+    limit: int | None = Field(default=None, ge=1)  # scenes per dataset
+    fruit_groups: list[Literal["<5", "5-10", ">10"]] | None = None
+    scenes: list[str] | None = None  # scene ids to keep
+    planners: list[str] = Field(default_factory=list)
+    models: list[str] | Literal["keyed"] = "keyed"
+    variants: list[str] = Field(default_factory=lambda: ["V1"])
+    zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
+    depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
+    arms: list[int] = Field(default_factory=lambda: [3])
+    repeats: int = Field(default=1, ge=1)
+    lift_depth: bool = False
+    time_limit_s: float = Field(default=2.0, gt=0)
+    seed: int = 0
+    group_by: list[str] = Field(default_factory=lambda: ["method", "dataset"])
+    figures: list[str] = Field(default_factory=lambda: ["harvested_vs_delta", "errors"])
+    concurrency: int | None = Field(default=None, ge=1)  # per provider; default: the registry's
+    max_attempts: int = Field(default=5, ge=1)
+    retry_base_s: float = Field(default=1.0, gt=0)
+
+
+def load_config(path: Path) -> RunConfig:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    try:
+        cfg = RunConfig.model_validate(data)
+    except ValidationError as exc:
+        msgs = [f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError("\n".join(msgs)) from None
+    bad = [p for p in cfg.planners if p not in PLANNERS]
+    if bad:
+        raise ConfigError(f"{path}: planners: unknown {bad}; choose from {', '.join(PLANNERS)}")
+    return cfg
+
+
+@dataclass(frozen=True)
+class Sample:
+    dataset: str
+    scene_dir: str
+    scene: str
+    fruit_group: str
+    method: str  # planner name or model name
+    kind: Literal["planner", "model"]
+    variant: str
+    zone: str
+    depth: str
+    arms: int
+    repeat: int
+
+    @property
+    def key(self) -> str:
+        ident = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms, self.repeat]
+        return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "scene_dir"}
+
+
+def dataset_scenes(name: str, limit: int | None) -> list[Path]:
+    from harvestbench.data.suites import AK_FUJI, SUITES, ensure_ak_fuji, ensure_suite
+
+    if name in SUITES:
+        return ensure_suite(name, limit)
+    if name == AK_FUJI:
+        return ensure_ak_fuji()[:limit]
+    folder = Path(name)
+    if not folder.is_dir():
+        raise ConfigError(f"dataset {name!r} is neither a built-in suite, ak-fuji, nor a folder")
+    found = sorted(p.parent for p in folder.glob("*/scene.json"))
+    if not found and (folder / "scene.json").is_file():
+        found = [folder]
+    return found[:limit]
+
+
+def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
+    """Every sample of the config, in a fixed order."""
+    from harvestbench.data.suites import fruit_group
+
+    for dataset in cfg.datasets:
+        for folder in dataset_scenes(dataset, cfg.limit):
+            scene = load_scene(folder)
+            group = fruit_group(len(scene.fruits))
+            if cfg.fruit_groups is not None and group not in cfg.fruit_groups:
+                continue
+            if cfg.scenes is not None and scene.id not in cfg.scenes:
+                continue
+            for arms in cfg.arms:
+                for planner in cfg.planners:
+                    yield Sample(dataset, str(folder), scene.id, group, planner, "planner", "-", "-", "-", arms, 0)
+                for model in models:
+                    for variant in cfg.variants:
+                        for zone in cfg.zones:
+                            for depth in cfg.depth:
+                                for r in range(cfg.repeats):
+                                    yield Sample(
+                                        dataset, str(folder), scene.id, group, model, "model",
+                                        variant, zone, depth, arms, r,
+                                    )  # fmt: skip
+
+
+def resolve_models(cfg: RunConfig, override: list[str] | None, registry: Path | None) -> list[str]:
+    from harvestbench.vlm.registry import load_registry
+
+    reg = load_registry(registry)
+    names = override if override is not None else cfg.models
+    if names == "keyed":
+        return [e.name for e in reg.values() if e.has_key()]
+    return list(names)
+
+
+# ---------------------------------------------------------------- records
+
+
+def read_records(run_dir: Path) -> list[dict[str, Any]]:
+    """Every intact record; a torn last line (a killed run) is dropped."""
+    path = run_dir / RECORDS
+    if not path.is_file():
+        return []
+    out = []
+    with path.open("rb") as fh:
+        for line in fh:
+            try:
+                out.append(json.loads(line))
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue
+    return out
+
+
+def latest_by_key(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The last record of each sample (a failed sample retried on resume has two)."""
+    out: dict[str, dict[str, Any]] = {}
+    for rec in records:
+        out[rec["key"]] = rec
+    return out
+
+
+class RecordWriter:
+    """Appends one JSON line per record and flushes it to disk at once."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._repair(path)
+        self.fh = path.open("a", encoding="utf-8")
+
+    @staticmethod
+    def _repair(path: Path) -> None:
+        """Cut a torn last line so the next record starts on its own line."""
+        if not path.is_file() or path.stat().st_size == 0:
+            return
+        data = path.read_bytes()
+        if data.endswith(b"\n"):
+            return
+        cut = data.rfind(b"\n") + 1
+        with path.open("r+b") as fh:
+            fh.truncate(cut)
+
+    def write(self, record: dict[str, Any]) -> None:
+        self.fh.write(json.dumps(record, sort_keys=True) + "\n")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    from harvestbench.vlm.cache import package_version
+    from harvestbench.vlm.prompt import TEMPLATE_VERSION
+
+    deps: dict[str, str | None] = {}
+    for dist in DEPENDENCIES:
+        try:
+            deps[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            deps[dist] = None
+    try:
+        rev = (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+            ).stdout.strip()
+            or None
+        )
+    except (OSError, subprocess.SubprocessError):
+        rev = None
+    from harvestbench.data.suites import AK_FUJI, AK_FUJI_VERSION, SUITES
+    from harvestbench.data.synth import GENERATOR_VERSION
+
+    datasets: dict[str, Any] = {}
+    for name in cfg.datasets:
+        if name in SUITES:
+            spec = SUITES[name]
+            datasets[name] = {"generator": GENERATOR_VERSION, "seed": spec.seed, "crop": spec.crop, "size": spec.size}
+        elif name == AK_FUJI:
+            datasets[name] = {"importer": AK_FUJI_VERSION, "source": "ak-fuji-rgbd (GRAP-UdL-AT, MIT)"}
+        else:
+            datasets[name] = {"folder": str(Path(name).resolve())}
+    return {
+        "package_version": package_version(),
+        "datasets": datasets,
+        "git_revision": rev,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "dependencies": deps,
+        "template_version": TEMPLATE_VERSION,
+        "seed": cfg.seed,
+        "command": argv,
+        "config": cfg.model_dump(mode="json"),
+    }
+
+
+# ---------------------------------------------------------------- running
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def planner_record(sample: Sample, scene: Scene, cfg: RunConfig) -> dict[str, Any]:
+    from harvestbench.metrics import score_plan
+    from harvestbench.perception.traditional import plan_traditional
+    from harvestbench.planners import Instance, run_planner
+
+    robot = RobotConfig.uniform(sample.arms)
+    started = _now()
+    t0 = time.perf_counter()
+    extra: dict[str, Any] = {}
+    if sample.method == "traditional":
+        result, perceived = plan_traditional(scene, robot, cfg.time_limit_s)
+        extra["perception"] = {"centers": perceived.centers, "lifting": perceived.stats.to_json()}
+    else:
+        result = run_planner(sample.method, Instance.from_scene(scene, robot), cfg.time_limit_s)
+    score = score_plan(scene, result.plan, robot)
+    return {
+        "key": sample.key,
+        "sample": sample.to_json(),
+        "scene_dir": sample.scene_dir,
+        "status": "done",
+        "plan": result.plan.to_json(),
+        "solver": result.report.to_json(),
+        "parse_status": score.parse_status,
+        "metrics": metrics_record(score),
+        "usage": None,
+        "latency_s": time.perf_counter() - t0,
+        "cost_usd": 0.0,
+        "error": None,
+        "started_at": started,
+        "finished_at": _now(),
+        **extra,
+    }
+
+
+def metrics_record(score: Any) -> dict[str, Any]:
+    """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
+    return {
+        **score.to_record(),
+        "lateral_errors_m": list(score.lateral_errors_m),
+        "depth_errors_m": list(score.depth_errors_m),
+    }
+
+
+def model_record(sample: Sample, scene: Scene, entry: Any, outcome: Any, request: Any, lift: bool) -> dict[str, Any]:
+    from harvestbench.metrics import score_plan
+    from harvestbench.plan import parse_reply
+    from harvestbench.vlm.route import ask_record
+
+    robot = RobotConfig.uniform(sample.arms)
+    rec = ask_record(scene, entry, outcome, robot, lift_depth=lift)
+    score = score_plan(scene, parse_reply(rec["reply"], robot.num_arms), robot)
+    failed = outcome.reply is None
+    return {
+        **rec,
+        "key": sample.key,
+        "sample": sample.to_json(),
+        "scene_dir": sample.scene_dir,
+        "status": "failed" if failed else "done",
+        "metrics": metrics_record(score),
+        "prompt_sha256": hashlib.sha256(request.text.encode()).hexdigest(),
+        "image_sha256": [im.sha256 for im in request.images],
+        "finished_at": _now(),
+    }
+
+
+@dataclass
+class RunSummary:
+    total: int
+    skipped: int
+    done: int
+    failed: int
+    cached: int
+
+
+def run_experiment(
+    cfg: RunConfig,
+    run_dir: Path,
+    models: list[str],
+    registry: Path | None = None,
+    use_cache: bool = True,
+    argv: list[str] | None = None,
+) -> RunSummary:
+    """Run every sample not yet done in `run_dir`; append a record as each finishes."""
+    import asyncio
+
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False), encoding="utf-8")
+    (run_dir / "provenance.json").write_text(json.dumps(provenance(cfg, argv or sys.argv), indent=1), encoding="utf-8")
+    samples = list(expand(cfg, models))
+    finished = {k for k, r in latest_by_key(read_records(run_dir)).items() if r.get("status") == "done"}
+    todo = [s for s in samples if s.key not in finished]
+    summary = RunSummary(len(samples), len(samples) - len(todo), 0, 0, 0)
+    writer = RecordWriter(run_dir / RECORDS)
+    stats = {"tokens": 0, "cost": 0.0, "cost_unknown": False}
+    console = Console(stderr=True)
+    cols = (
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("done {task.fields[done]} failed {task.fields[failed]} cached {task.fields[cached]} "
+                   "tokens {task.fields[tokens]} cost {task.fields[cost]}"),
+        TimeElapsedColumn(), TimeRemainingColumn(),
+    )  # fmt: skip
+    scenes: dict[str, Scene] = {}
+
+    def scene_of(s: Sample) -> Scene:
+        if s.scene_dir not in scenes:
+            scenes[s.scene_dir] = load_scene(s.scene_dir)
+        return scenes[s.scene_dir]
+
+    try:
+        with Progress(*cols, console=console, transient=False) as progress:
+            task = progress.add_task(cfg.name, total=len(todo), done=0, failed=0, cached=0, tokens=0, cost="$0.00")
+
+            def finish(rec: dict[str, Any]) -> None:
+                writer.write(rec)
+                if rec["status"] == "done":
+                    summary.done += 1
+                else:
+                    summary.failed += 1
+                summary.cached += bool(rec.get("cached"))
+                usage = rec.get("usage") or {}
+                stats["tokens"] += int(usage.get("total_tokens") or 0)
+                if rec.get("cost_usd") is None:
+                    stats["cost_unknown"] = True
+                else:
+                    stats["cost"] += float(rec["cost_usd"])
+                cost = f"${stats['cost']:.2f}" + ("+unknown" if stats["cost_unknown"] else "")
+                progress.update(
+                    task, advance=1, done=summary.done, failed=summary.failed, cached=summary.cached,
+                    tokens=stats["tokens"], cost=cost,
+                )  # fmt: skip
+
+            for s in (s for s in todo if s.kind == "planner"):
+                finish(planner_record(s, scene_of(s), cfg))
+            model_samples = [s for s in todo if s.kind == "model"]
+            if model_samples:
+                asyncio.run(_run_models(cfg, model_samples, scene_of, registry, use_cache, finish))
+    finally:
+        writer.close()
+    return summary
+
+
+async def _run_models(
+    cfg: RunConfig,
+    samples: list[Sample],
+    scene_of: Any,
+    registry: Path | None,
+    use_cache: bool,
+    finish: Any,
+) -> None:
+    from harvestbench.data.suites import cache_root
+    from harvestbench.vlm.cache import ResponseCache
+    from harvestbench.vlm.prompt import PromptSpec
+    from harvestbench.vlm.providers import make_provider
+    from harvestbench.vlm.query import Querier, RetryPolicy
+    from harvestbench.vlm.registry import load_registry, resolve_model
+    from harvestbench.vlm.route import build_request
+
+    reg = load_registry(registry)
+    cache = ResponseCache(cache_root() / "responses.sqlite") if use_cache else None
+    querier = Querier(cache, RetryPolicy(max_attempts=cfg.max_attempts, base_s=cfg.retry_base_s), seed=cfg.seed)
+    by_model: dict[str, list[Sample]] = {}
+    for s in samples:
+        by_model.setdefault(s.method, []).append(s)
+    try:
+        for name, group in by_model.items():
+            entry = resolve_model(name, reg)
+            provider = make_provider(entry)
+            try:
+                items = []
+                for s in group:
+                    scene = scene_of(s)
+                    spec = PromptSpec(scene.crop, s.arms, variant=s.variant, zone=s.zone, depth=s.depth)  # type: ignore[arg-type]
+                    items.append((provider, build_request(scene, entry, spec, provider.limits)))
+
+                def done(
+                    i: int, outcome: Any, group: list[Sample] = group, items: list[Any] = items, entry: Any = entry
+                ) -> None:
+                    s = group[i]
+                    finish(model_record(s, scene_of(s), entry, outcome, items[i][1], cfg.lift_depth))
+
+                await querier.ask_many(items, cfg.concurrency or entry.concurrency, on_done=done)
+            finally:
+                await provider.aclose()
+    finally:
+        if cache is not None:
+            cache.close()
+
+
+def rescore_run(run_dir: Path) -> tuple[int, int]:
+    """Re-score every saved reply or plan with the current scorer, offline; (records, changed)."""
+    from harvestbench.metrics import score_plan
+    from harvestbench.plan import parse_reply, plan_from_object
+
+    records = read_records(run_dir)
+    scenes: dict[str, Scene] = {}
+    changed = 0
+    out = []
+    for rec in records:
+        s = rec["sample"]
+        folder = rec.get("scene_dir")
+        if folder is None:
+            out.append(rec)
+            continue
+        scene = scenes.setdefault(folder, load_scene(folder))
+        robot = RobotConfig.uniform(int(s["arms"]))
+        if rec.get("plan") is not None:
+            plan = plan_from_object(rec["plan"], robot.num_arms)
+        else:
+            plan = parse_reply(rec.get("reply") or "", robot.num_arms)
+        new = metrics_record(score_plan(scene, plan, robot))
+        if new != rec["metrics"]:
+            changed += 1
+        out.append({**rec, "metrics": new, "parse_status": new["parse_status"]})
+    tmp = run_dir / (RECORDS + ".tmp")
+    with tmp.open("w", encoding="utf-8") as fh:
+        for rec in out:
+            fh.write(json.dumps(rec, sort_keys=True) + "\n")
+    os.replace(tmp, run_dir / RECORDS)
+    return len(out), changed

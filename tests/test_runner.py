@@ -1,0 +1,283 @@
+"""Experiments: config expansion, records, resume after SIGKILL, report, rescore, HTML in Chromium."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from fake_providers import FakeProviderServer
+from harvestbench.cli import app
+from harvestbench.report.build import build_report
+from harvestbench.runner import RECORDS, expand, load_config, read_records
+
+FAKE_KEY = "sk-test-HBSECRET0123456789"
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture()
+def server() -> Iterator[FakeProviderServer]:
+    with FakeProviderServer() as srv:
+        yield srv
+
+
+def _reply(arms: int) -> str:
+    return json.dumps({"trajectory_steps_meters": {f"Arm_{k + 1}": [[-0.3 + 0.3 * k, 2.9, 0.0]] for k in range(arms)}})
+
+
+def _registry(tmp_path: Path, url: str) -> Path:
+    reg = tmp_path / "models.yaml"
+    reg.write_text(
+        "models:\n  local-fake:\n    provider: openai-compatible\n    model_id: fake-model\n"
+        f"    base_url: {url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n    concurrency: 1\n"
+        "    params: {temperature: 0.0, max_output_tokens: 256}\n"
+        "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-12'}\n"
+    )
+    return reg
+
+
+def _config(tmp_path: Path, synth_dir: Path, **extra: object) -> Path:
+    cfg = {
+        "name": "t",
+        "datasets": [str(synth_dir)],
+        "planners": ["zone"],
+        "models": ["local-fake"],
+        "variants": ["V1", "V3"],
+        "arms": [2],
+        "figures": ["harvested_vs_delta", "errors", "qualitative"],
+        **extra,
+    }
+    path = tmp_path / "cfg.yaml"
+    path.write_text(json.dumps(cfg))  # JSON is YAML
+    return path
+
+
+def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ndatasets: [synthetic-apple]\nplanerz: [optimal]\n")
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2 and "bad.yaml: planerz" in res.output
+    bad.write_text("name: x\ndatasets: [synthetic-apple]\nplanners: [oracle]\n")
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2 and "planners: unknown ['oracle']" in res.output
+    res = runner.invoke(app, ["run", str(tmp_path / "missing.yaml")])
+    assert res.exit_code == 2 and "file not found" in res.output
+
+
+def test_every_shipped_config_loads_and_expands(monkeypatch: pytest.MonkeyPatch) -> None:
+    names = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem != "models")
+    assert names == ["ablation", "arm_count", "demo", "fruit_count", "master", "qualitative", "zones_depth"]
+    for name in names:
+        cfg = load_config(ROOT / "configs" / f"{name}.yaml")
+        cfg = cfg.model_copy(update={"limit": 3, "datasets": [d for d in cfg.datasets if d != "ak-fuji"]})
+        samples = list(expand(cfg, ["gpt-4o"]))
+        n_model = sum(s.kind == "model" for s in samples)
+        per_scene = len(cfg.variants) * len(cfg.zones) * len(cfg.depth) * cfg.repeats * len(cfg.arms)
+        assert n_model == per_scene * len({(s.dataset, s.scene) for s in samples}), name
+        assert len({s.key for s in samples}) == len(samples), name
+
+
+def test_dry_run_counts_samples_and_calls_nothing(tmp_path: Path, synth_dir: Path, server: FakeProviderServer,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+    cfg = _config(tmp_path, synth_dir)
+    res = runner.invoke(app, ["run", str(cfg), "--dry-run", "--registry", str(_registry(tmp_path, server.url))])
+    assert res.exit_code == 0, res.output
+    assert "18 samples in all" in res.output  # 6 scenes x (1 planner + 1 model x 2 variants)
+    assert "model    local-fake" in res.output and server.state.calls == 0
+
+
+def test_missing_key_is_a_one_line_error(tmp_path: Path, synth_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    res = runner.invoke(
+        app, ["run", str(_config(tmp_path, synth_dir, models=["gpt-4o"])), "--out", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 2 and "OPENAI_API_KEY" in res.output
+    assert not (tmp_path / "r" / RECORDS).exists()
+
+
+def _run(cfg: Path, out: Path, reg: Path, *extra: str) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "HB_TEST_FAKE_KEY": FAKE_KEY}
+    cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(out), "--registry", str(reg)]
+    return subprocess.Popen([*cmd, "--no-cache", *extra], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)  # fmt: skip
+
+
+def _identity(body: dict[str, Any]) -> tuple[str, tuple[str, ...]]:
+    """(sha256 of the prompt text, sha256 of each image's bytes) of an OpenAI chat request body."""
+    text, images = "", []
+    for msg in body.get("messages", []):
+        content = msg.get("content")
+        for part in content if isinstance(content, list) else [{"type": "text", "text": content}]:
+            if part.get("type") == "text":
+                text += part["text"]
+            elif part.get("type") == "image_url":
+                data = part["image_url"]["url"].split(",", 1)[1]
+                images.append(hashlib.sha256(base64.b64decode(data)).hexdigest())
+    return hashlib.sha256(text.encode()).hexdigest(), tuple(images)
+
+
+def _record_identity(rec: dict[str, Any]) -> tuple[str, tuple[str, ...]]:
+    return rec["prompt_sha256"], tuple(rec["image_sha256"])
+
+
+def _tables(run_dir: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((run_dir / "tables").iterdir())}
+
+
+def test_sigkill_then_resume_loses_nothing_and_repeats_no_call(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer
+) -> None:
+    server.state.reply = _reply(2)
+    server.state.delay_s = 0.25
+    reg = _registry(tmp_path, server.url)
+    cfg = _config(tmp_path, synth_dir)
+    run_dir = tmp_path / "killed"
+    proc = _run(cfg, run_dir, reg, "--no-report")
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        recs = read_records(run_dir)
+        if sum(r["sample"]["kind"] == "model" for r in recs) >= 4:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = read_records(run_dir)
+    n_models_before = sum(r["sample"]["kind"] == "model" for r in before)
+    assert 4 <= n_models_before < 12, "the kill must land in the middle of the model samples"
+    seen_before = {_identity(s.body) for s in server.state.seen}
+    # a torn last line, as a kill in the middle of a write leaves it
+    with (run_dir / RECORDS).open("a") as fh:
+        fh.write('{"key": "torn')
+    resumed = _run(cfg, run_dir, reg)
+    out, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, out.decode()
+    records = read_records(run_dir)
+    keys = [r["key"] for r in records]
+    assert len(keys) == len(set(keys)) == 6 + 12, "no sample lost, none duplicated"
+    assert all(r["status"] == "done" for r in records)
+    calls = Counter(_identity(s.body) for s in server.state.seen)
+    assert len(calls) == 12 and len(server.state.seen) <= 12 + 1  # at most the one call in flight at the kill
+    finished = [_record_identity(r) for r in before if r["sample"]["kind"] == "model"]
+    assert len(set(finished)) == n_models_before
+    assert all(calls[i] == 1 for i in finished), "a sample finished before the kill was called again"
+    assert all(i in seen_before for i in finished)
+    # the same tables as an uninterrupted run (another server, another directory)
+    (tmp_path / "whole-reg").mkdir()
+    with FakeProviderServer() as other:
+        other.state.reply = _reply(2)
+        whole = _run(cfg, tmp_path / "whole", _registry(tmp_path / "whole-reg", other.url))
+        out2, _ = whole.communicate(timeout=300)
+        assert whole.returncode == 0, out2.decode()
+        assert other.state.calls == 12
+    assert _tables(run_dir) == _tables(tmp_path / "whole")
+    assert "HBSECRET" not in (run_dir / RECORDS).read_text() + (run_dir / "provenance.json").read_text()
+
+
+def test_report_from_records_alone_and_rescore_changes_nothing(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    server.state.reply = _reply(2)
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    run_dir = tmp_path / "run"
+    cfg = _config(tmp_path, synth_dir)
+    res = runner.invoke(
+        app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(_registry(tmp_path, server.url))]
+    )
+    assert res.exit_code == 0, res.output
+    first = _tables(run_dir)
+    assert set(first) == {"main.md", "main.tex", "main.csv", "variants.md"}
+    md = first["main.md"].decode()
+    columns = ["Harvested % δ=1.0", "Harvested % δ=0.25", "Detection %", "Collision % (order)", "Scenes"]
+    columns += ["Kinematic collision %", "Distance m", "Makespan s", "Parse fail %", "Avg tokens", "Cost USD"]
+    for col in columns:
+        assert col in md
+    assert "| local-fake |" in md and "**" in md and "1350" in md  # fake usage: 1350 tokens per call
+    assert first["main.tex"].startswith(b"\\begin{tabular}") and b"\\toprule" in first["main.tex"]
+    prov = json.loads((run_dir / "provenance.json").read_text())
+    assert prov["template_version"] and prov["config"]["name"] == "t" and prov["dependencies"]["ortools"]
+    assert prov["git_revision"] is None or len(prov["git_revision"]) == 40
+    # report from the records alone: a copy of the run with only records + config rebuilds the same tables
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    shutil.copy(run_dir / RECORDS, bare / RECORDS)
+    shutil.copy(run_dir / "config.yaml", bare / "config.yaml")
+    assert runner.invoke(app, ["report", str(bare)]).exit_code == 0
+    assert _tables(bare) == first
+    calls = server.state.calls
+    res = runner.invoke(app, ["rescore", str(run_dir)])
+    assert res.exit_code == 0 and "0 changed" in res.output
+    build_report(run_dir)
+    assert _tables(run_dir) == first and server.state.calls == calls
+    # figures in both formats
+    figs = {p.name for p in (run_dir / "figures").iterdir()}
+    assert {"harvested_vs_delta.png", "harvested_vs_delta.pdf", "errors.png"} <= figs
+    assert any(n.startswith("qualitative_") and n.endswith(".pdf") for n in figs)
+
+
+def test_rescore_detects_a_changed_record(tmp_path: Path, synth_dir: Path) -> None:
+    run_dir = tmp_path / "run"
+    cfg = _config(tmp_path, synth_dir, models=[])
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--no-report"]).exit_code == 0
+    lines = (run_dir / RECORDS).read_text().splitlines()
+    rec = json.loads(lines[0])
+    rec["metrics"]["makespan_s"] = -1.0  # a record scored by some other scorer
+    (run_dir / RECORDS).write_text("\n".join([json.dumps(rec), *lines[1:]]) + "\n")
+    res = runner.invoke(app, ["rescore", str(run_dir)])
+    assert res.exit_code == 0 and "1 changed" in res.output
+    assert json.loads((run_dir / RECORDS).read_text().splitlines()[0])["metrics"]["makespan_s"] > 0
+
+
+def test_failed_samples_are_recorded_and_retried_on_resume(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    server.state.reply = _reply(2)
+    server.state.script.extend(["500", "500", "500"])  # one of the two samples exhausts its two attempts
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    reg = _registry(tmp_path, server.url)
+    cfg = _config(tmp_path, synth_dir, planners=[], variants=["V1"], limit=2, max_attempts=2, retry_base_s=0.01)
+    run_dir = tmp_path / "run"
+    res = runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache"])
+    assert res.exit_code == 0, res.output
+    recs = read_records(run_dir)
+    assert [r["status"] for r in recs].count("failed") == 1 and len(recs) == 2
+    failed = next(r for r in recs if r["status"] == "failed")
+    assert failed["error"] and failed["metrics"]["parse_status"] == "failed" and failed["attempts"] == 2
+    assert failed["usage"] is not None  # usage of failed attempts is kept (zero here: 500s carry none)
+    res = runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache"])
+    assert res.exit_code == 0 and "1 already done, 1 done now, 0 failed" in res.output
+
+
+def test_html_report_renders_in_headless_chromium(tmp_path: Path, synth_dir: Path) -> None:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "Chromium is installed by `make test` (Debian package chromium)"
+    run_dir = tmp_path / "run"
+    cfg = _config(tmp_path, synth_dir, models=[], planners=["optimal", "zone"])
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir)]).exit_code == 0
+    html = run_dir / "report.html"
+    assert "http://" not in html.read_text().replace("http://www.w3.org/2000/svg", "")  # nothing fetched
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'profile'}", "--enable-logging=stderr", "--v=0",
+             "--virtual-time-budget=5000", "--dump-dom", html.as_uri()]  # fmt: skip
+    proc = subprocess.run([chromium, *flags], capture_output=True, text=True, timeout=120)
+    dom, log = proc.stdout, proc.stderr
+    assert proc.returncode == 0, log[-2000:]
+    assert 'data-rendered="yes"' in dom, "the page's script ran to its end"
+    assert "Optimal planner" in dom and "<table" in dom
+    assert dom.count("<option") == 6 and "<polyline" in dom and 'class="sample"' in dom
+    console = [ln for ln in log.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
+    assert not console, console
