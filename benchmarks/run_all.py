@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import bench_perception
 import bench_planner
 import bench_query
+import bench_report
 import bench_scoring
 import bench_synth
 
@@ -28,3 +29,5 @@ if __name__ == "__main__":
     bench_query.main(small_images=True)
     print()
     bench_perception.main()
+    print()
+    bench_report.main()

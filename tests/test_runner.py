@@ -23,6 +23,7 @@ from fake_providers import FakeProviderServer
 from harvestbench.cli import app
 from harvestbench.report.build import build_report
 from harvestbench.runner import RECORDS, expand, load_config, read_records
+from harvestbench.scene import load_scene
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
 runner = CliRunner()
@@ -226,6 +227,29 @@ def test_report_from_records_alone_and_rescore_changes_nothing(
     figs = {p.name for p in (run_dir / "figures").iterdir()}
     assert {"harvested_vs_delta.png", "harvested_vs_delta.pdf", "errors.png"} <= figs
     assert any(n.startswith("qualitative_") and n.endswith(".pdf") for n in figs)
+
+
+def test_depth_lifting_adds_its_own_rows(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the reply puts every waypoint at the right pixel but at 1 m depth: lifting fixes the depth
+    scene = load_scene(sorted(synth_dir.iterdir())[1])
+    wrong = [[f.center[0] / f.center[1], 1.0, f.center[2] / f.center[1]] for f in scene.fruits]
+    server.state.reply = json.dumps({"trajectory_steps_meters": {"Arm_1": wrong, "Arm_2": []}})
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    cfg = _config(tmp_path, synth_dir, planners=[], variants=["V1"], lift_depth=True, scenes=[scene.id])
+    run_dir = tmp_path / "run"
+    res = runner.invoke(
+        app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(_registry(tmp_path, server.url))]
+    )
+    assert res.exit_code == 0, res.output
+    (rec,) = read_records(run_dir)
+    assert rec["metrics"]["n_harvested"]["0.25"] == 0
+    assert rec["metrics_depth_lifted"]["n_harvested"]["0.25"] >= len(scene.fruits) - 1
+    md = (run_dir / "tables" / "main.md").read_text()
+    assert "| local-fake |" in md and "| local-fake + depth lifting |" in md
+    res = runner.invoke(app, ["rescore", str(run_dir)])
+    assert res.exit_code == 0 and "0 changed" in res.output
 
 
 def test_rescore_detects_a_changed_record(tmp_path: Path, synth_dir: Path) -> None:

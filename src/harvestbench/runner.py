@@ -309,6 +309,13 @@ def planner_record(sample: Sample, scene: Scene, cfg: RunConfig) -> dict[str, An
     }
 
 
+def lifted_metrics(scene: Scene, parsed: Any, robot: RobotConfig) -> dict[str, Any] | None:
+    from harvestbench.vlm.route import lifted_score
+
+    score = lifted_score(scene, parsed, robot)
+    return None if score is None else metrics_record(score)
+
+
 def metrics_record(score: Any) -> dict[str, Any]:
     """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
     return {
@@ -324,11 +331,14 @@ def model_record(sample: Sample, scene: Scene, entry: Any, outcome: Any, request
     from harvestbench.vlm.route import ask_record
 
     robot = RobotConfig.uniform(sample.arms)
-    rec = ask_record(scene, entry, outcome, robot, lift_depth=lift)
-    score = score_plan(scene, parse_reply(rec["reply"], robot.num_arms), robot)
+    rec = ask_record(scene, entry, outcome, robot)
+    parsed = parse_reply(rec["reply"], robot.num_arms)
+    score = score_plan(scene, parsed, robot)
     failed = outcome.reply is None
+    extra = {"metrics_depth_lifted": lifted_metrics(scene, parsed, robot)} if lift else {}
     return {
         **rec,
+        **extra,
         "key": sample.key,
         "sample": sample.to_json(),
         "scene_dir": sample.scene_dir,
@@ -494,10 +504,12 @@ def rescore_run(run_dir: Path) -> tuple[int, int]:
             plan = plan_from_object(rec["plan"], robot.num_arms)
         else:
             plan = parse_reply(rec.get("reply") or "", robot.num_arms)
-        new = metrics_record(score_plan(scene, plan, robot))
-        if new != rec["metrics"]:
-            changed += 1
-        out.append({**rec, "metrics": new, "parse_status": new["parse_status"]})
+        new = {**rec, "metrics": metrics_record(score_plan(scene, plan, robot))}
+        new["parse_status"] = new["metrics"]["parse_status"]
+        if "metrics_depth_lifted" in rec:
+            new["metrics_depth_lifted"] = lifted_metrics(scene, plan, robot)
+        changed += new != rec
+        out.append(new)
     tmp = run_dir / (RECORDS + ".tmp")
     with tmp.open("w", encoding="utf-8") as fh:
         for rec in out:

@@ -204,7 +204,7 @@ def csv_text(groups: list[Group], by: Sequence[str]) -> str:
 
 def variant_summary(records: Sequence[dict[str, Any]]) -> str:
     """Table 3 shape: per variant and dataset, mean and std across models of each model's metric."""
-    models = [r for r in records if r["sample"]["kind"] == "model"]
+    models = [r for r in records if r["sample"]["kind"] == "model" and not r["sample"]["method"].endswith(LIFTED)]
     if not models:
         return ""
     groups = group_records(models, ["variant", "dataset", "method"])
@@ -216,21 +216,36 @@ def variant_summary(records: Sequence[dict[str, Any]]) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for (variant, ds), rows in sorted(cells.items()):
         arr = np.array(rows)
-        mean, std = arr.mean(axis=0), arr.std(axis=0, ddof=1) if len(rows) > 1 else np.zeros(arr.shape[1])
+        mean = arr.mean(axis=0)
+        std = arr.std(axis=0, ddof=1) if len(rows) > 1 else None
         out = []
         for j, (_, kind, _) in enumerate(METRICS):
             k = 100.0 if kind == "pct" else 1.0
-            out.append(f"{k * mean[j]:.1f} ± {k * std[j]:.1f}")
+            out.append(f"{k * mean[j]:.1f} ± " + ("–" if std is None else f"{k * std[j]:.1f}"))
         lines.append("| " + " | ".join([variant, ds, str(len(rows)), *out]) + " |")
-    return "\n".join(lines) + "\n\nMean ± std across models (each model's pooled value).\n"
+    note = "Mean ± std across models (each model's pooled value); – where one model gives no spread."
+    return "\n".join(lines) + "\n\n" + note + "\n"
 
 
 # ---------------------------------------------------------------- build
 
 
+LIFTED = " + depth lifting"
+
+
 def load_run(run_dir: Path) -> list[dict[str, Any]]:
+    """The latest record of every sample, by key; a model record scored with depth-lifted
+    waypoints as well adds a derived row "<model> + depth lifting"."""
     recs = latest_by_key(read_records(run_dir))
-    return [recs[k] for k in sorted(recs)]
+    out = []
+    for k in sorted(recs):
+        rec = recs[k]
+        out.append(rec)
+        lifted = rec.get("metrics_depth_lifted")
+        if isinstance(lifted, dict) and "n_harvested" in lifted:
+            sample = {**rec["sample"], "method": rec["sample"]["method"] + LIFTED}
+            out.append({**rec, "key": k + "-lifted", "sample": sample, "metrics": lifted})
+    return out
 
 
 def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Path:

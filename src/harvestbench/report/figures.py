@@ -166,6 +166,8 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
             ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
+        fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; distance = SPEC trajectory distance",
+                     fontsize=9)  # fmt: skip
         fig.tight_layout()
         paths += _save(fig, out, f"qualitative_{sid}")
     return paths

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from harvestbench.metrics import score_plan
+from harvestbench.metrics import SceneScore, score_plan
 from harvestbench.plan import ParseResult, parse_reply
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
@@ -82,6 +82,12 @@ def ask_record(
 
 
 def _lifted(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
+    score = lifted_score(scene, parsed, robot)
+    return None if score is None else score.to_score_json()
+
+
+def lifted_score(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> SceneScore | None:
+    """The plan's score with every waypoint lifted onto the depth image (None without depth)."""
     depth = scene.depth_m()
     if depth is None:
         return None
@@ -92,4 +98,4 @@ def _lifted(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, 
         parsed.dropped_waypoints,
         parsed.dropped_arms,
     )
-    return score_plan(scene, lifted, robot).to_score_json()
+    return score_plan(scene, lifted, robot)
