@@ -230,6 +230,17 @@ def test_perceive_cli_reports_accuracy(synth_dir: Path, tmp_path: Path) -> None:
     assert (tmp_path / "p.png").stat().st_size > 10_000
 
 
+def test_perceive_cli_lifting_parameters_take_effect(synth_dir: Path) -> None:
+    folder = str(sorted(synth_dir.iterdir())[4])
+    base = json.loads(runner.invoke(app, ["perceive", folder, "--json"]).output)
+    # a depth window that excludes the whole scene leaves every mask without valid readings
+    none = json.loads(runner.invoke(app, ["perceive", folder, "--json", "--depth-range", "0.3-1.0"]).output)
+    assert base["lifting"]["lifted"] > 0 and none["lifting"]["lifted"] == 0
+    assert none["lifting"]["dropped"]["too_few_depth_pixels"] == len(none["detections"])
+    bad = runner.invoke(app, ["perceive", folder, "--depth-range", "6-1"])
+    assert bad.exit_code == 2 and "LOW-HIGH" in bad.output
+
+
 def test_perceive_cli_missing_weights_is_one_line(synth_dir: Path, tmp_path: Path) -> None:
     folder = sorted(synth_dir.iterdir())[0]
     result = runner.invoke(

@@ -77,6 +77,22 @@ def test_config_errors_name_the_file_and_field(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "planners: unknown ['oracle']" in res.output
     res = runner.invoke(app, ["run", str(tmp_path / "missing.yaml")])
     assert res.exit_code == 2 and "file not found" in res.output
+    bad.write_text("name: x\ndatasets: [synthetic-apple]\nvariants: [V7]\n")
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2 and "bad.yaml: variants.0" in res.output
+    bad.write_text("name: x\ndatasets: [synthetic-apple]\ngroup_by: [colour]\n")
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2 and "group_by: unknown ['colour']" in res.output
+
+
+def test_resuming_under_a_changed_config_is_refused(tmp_path: Path, synth_dir: Path) -> None:
+    run_dir = tmp_path / "run"
+    cfg = _config(tmp_path, synth_dir, models=[], limit=1)
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--no-report"]).exit_code == 0
+    changed = _config(tmp_path, synth_dir, models=[], limit=1, time_limit_s=9.0)
+    res = runner.invoke(app, ["run", str(changed), "--out", str(run_dir)])
+    assert res.exit_code == 2 and "time_limit_s" in res.output
+    assert len(read_records(run_dir)) == 1  # nothing lost
 
 
 def test_every_shipped_config_loads_and_expands(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -252,6 +268,33 @@ def test_depth_lifting_adds_its_own_rows(
     assert res.exit_code == 0 and "0 changed" in res.output
 
 
+def test_a_corrupt_image_is_a_recorded_failure_and_the_run_goes_on(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = tmp_path / "data"
+    for name in ("apple-0", "apple-1"):
+        shutil.copytree(synth_dir / name, data / name)
+    png = data / "apple-1" / "rgb.png"
+    png.write_bytes(png.read_bytes()[:300])  # header intact (the size still validates), pixels gone
+    server.state.reply = _reply(2)
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    cfg = _config(tmp_path, data, planners=["zone", "traditional"], variants=["V1"])
+    run_dir = tmp_path / "run"
+    res = runner.invoke(
+        app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(_registry(tmp_path, server.url))]
+    )
+    assert res.exit_code == 0, res.output
+    recs = {(r["sample"]["scene"], r["sample"]["method"]): r for r in read_records(run_dir)}
+    assert len(recs) == 6
+    failed = {k for k, r in recs.items() if r["status"] == "failed"}
+    assert failed == {("apple-1", "traditional"), ("apple-1", "local-fake")}
+    for k in failed:
+        assert "rgb.png" in recs[k]["error"] and recs[k]["metrics"]["n_harvested"]["1.0"] == 0
+    assert recs[("apple-1", "zone")]["status"] == "done"  # the zone planner never reads the image
+    assert server.state.calls == 1
+    assert "| Traditional pipeline |" in (run_dir / "tables" / "main.md").read_text()
+
+
 def test_rescore_detects_a_changed_record(tmp_path: Path, synth_dir: Path) -> None:
     run_dir = tmp_path / "run"
     cfg = _config(tmp_path, synth_dir, models=[])
@@ -285,12 +328,17 @@ def test_failed_samples_are_recorded_and_retried_on_resume(
     assert res.exit_code == 0 and "1 already done, 1 done now, 0 failed" in res.output
 
 
-def test_html_report_renders_in_headless_chromium(tmp_path: Path, synth_dir: Path) -> None:
+def test_html_report_renders_in_headless_chromium(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "Chromium is installed by `make test` (Debian package chromium)"
+    server.state.reply = "Plan follows </script><b>not markup</b> " + _reply(2)  # must stay text in the page
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
     run_dir = tmp_path / "run"
-    cfg = _config(tmp_path, synth_dir, models=[], planners=["optimal", "zone"])
-    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir)]).exit_code == 0
+    cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1"])
+    reg = _registry(tmp_path, server.url)
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg)]).exit_code == 0
     html = run_dir / "report.html"
     assert "http://" not in html.read_text().replace("http://www.w3.org/2000/svg", "")  # nothing fetched
     flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -302,6 +350,7 @@ def test_html_report_renders_in_headless_chromium(tmp_path: Path, synth_dir: Pat
     assert proc.returncode == 0, log[-2000:]
     assert 'data-rendered="yes"' in dom, "the page's script ran to its end"
     assert "Optimal planner" in dom and "<table" in dom
-    assert dom.count("<option") == 6 and "<polyline" in dom and 'class="sample"' in dom
+    assert dom.count("<option") == 6 and "<polyline" in dom and dom.count('class="sample"') == 3  # first scene
+    assert 'class="reply"' in dom and "Plan follows &lt;/script&gt;&lt;b&gt;not markup" in dom  # text, not markup
     console = [ln for ln in log.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
     assert not console, console

@@ -256,6 +256,13 @@ def _parse_range(text: str) -> tuple[int, int]:
     return lo, hi
 
 
+def _parse_float_range(text: str) -> tuple[float, float]:
+    m = re.fullmatch(r"\s*([0-9.]+)\s*-\s*([0-9.]+)\s*", text)
+    if not m or not 0 <= float(m.group(1)) < float(m.group(2)):
+        raise ValueError(f"expected a range LOW-HIGH such as 0.25-6.0, got {text!r}")
+    return float(m.group(1)), float(m.group(2))
+
+
 def _parse_size(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not m or not (64 <= int(m.group(1)) <= 8192 and 64 <= int(m.group(2)) <= 8192):
@@ -349,8 +356,12 @@ def perceive(
     sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or model id.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[Path | None, typer.Option(help="Draw detections and ground truth to this PNG.")] = None,
+    eps: Annotated[float, typer.Option(min=1e-4, help="DBSCAN neighbourhood radius, m.")] = 0.04,
+    min_points: Annotated[int, typer.Option(min=1, help="DBSCAN minimum points.")] = 10,
+    depth_range: Annotated[str, typer.Option(help="Valid depth d_min-d_max, m.")] = "0.25-6.0",
 ) -> None:
     """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
+    from harvestbench.perception.lift import LiftParams
     from harvestbench.perception.pipeline import accuracy, make_detector, make_segmenter
     from harvestbench.perception.pipeline import perceive as run_perception
     from harvestbench.perception.weights import WeightsError
@@ -359,7 +370,9 @@ def perceive(
         scene = load_scene(scene_dir)
         det = make_detector(detector, scene, weights)
         seg = make_segmenter(segmenter, sam2_weights)
-        result = run_perception(scene, det, seg)
+        d_min, d_max = _parse_float_range(depth_range)
+        params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
+        result = run_perception(scene, det, seg, params)
     except (SceneError, WeightsError, ValueError) as exc:
         raise _fail(str(exc)) from None
     acc = accuracy(result, scene)
@@ -414,6 +427,9 @@ def run_cmd(
             typer.echo(f"{len(samples)} samples in all; nothing was run")
             return
         summary = runner.run_experiment(cfg, run_dir, names, registry, use_cache=not no_cache, argv=sys.argv)
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: finished samples are kept in {run_dir / runner.RECORDS}; rerun to resume", err=True)
+        raise typer.Exit(130) from None
     except (runner.ConfigError, SceneError, KeyError) as exc:
         raise _fail(str(exc).strip("'\"")) from None
     typer.echo(

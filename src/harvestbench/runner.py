@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, load_scene
-from harvestbench.vlm.prompt import DepthMode, Zone
+from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 RECORDS = "records.jsonl"
 PLANNERS = ("optimal", "traditional", "zone", "greedy", "xzone-bottom-up")
@@ -41,6 +41,12 @@ DEPENDENCIES = (
 )
 
 
+GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat")
+# Config fields that change what a sample's record holds: a run directory keeps the values it
+# was started with, and resuming it under other values is refused.
+RESULT_FIELDS = ("datasets", "fruit_groups", "scenes", "time_limit_s", "lift_depth", "seed", "max_attempts")
+
+
 class ConfigError(ValueError):
     """A config that cannot be run; the message names the file and field."""
 
@@ -56,7 +62,7 @@ class RunConfig(BaseModel):
     scenes: list[str] | None = None  # scene ids to keep
     planners: list[str] = Field(default_factory=list)
     models: list[str] | Literal["keyed"] = "keyed"
-    variants: list[str] = Field(default_factory=lambda: ["V1"])
+    variants: list[Variant] = Field(default_factory=lambda: list[Variant](["V1"]))
     zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
     depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
     arms: list[int] = Field(default_factory=lambda: [3])
@@ -83,10 +89,32 @@ def load_config(path: Path) -> RunConfig:
     except ValidationError as exc:
         msgs = [f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
         raise ConfigError("\n".join(msgs)) from None
-    bad = [p for p in cfg.planners if p not in PLANNERS]
-    if bad:
-        raise ConfigError(f"{path}: planners: unknown {bad}; choose from {', '.join(PLANNERS)}")
+    from harvestbench.report.figures import FIGURES
+
+    for name, values, allowed in (
+        ("planners", cfg.planners, PLANNERS),
+        ("group_by", cfg.group_by, GROUP_FIELDS),
+        ("figures", cfg.figures, FIGURES),
+    ):
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            raise ConfigError(f"{path}: {name}: unknown {bad}; choose from {', '.join(allowed)}")
     return cfg
+
+
+def check_resumable(cfg: RunConfig, run_dir: Path) -> None:
+    """Refuse to resume a run directory whose saved config differs in a field that changes results."""
+    saved_path = run_dir / "config.yaml"
+    if not saved_path.is_file() or not (run_dir / RECORDS).is_file():
+        return
+    saved = yaml.safe_load(saved_path.read_text(encoding="utf-8")) or {}
+    now = cfg.model_dump(mode="json")
+    diff = [f for f in RESULT_FIELDS if f in saved and saved[f] != now.get(f)]
+    if diff:
+        raise ConfigError(
+            f"{run_dir} was started with other values of {', '.join(diff)}; "
+            "resume it with the same config, or choose another --out"
+        )
 
 
 @dataclass(frozen=True)
@@ -380,6 +408,7 @@ def run_experiment(
         TimeRemainingColumn,
     )
 
+    check_resumable(cfg, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False), encoding="utf-8")
     (run_dir / "provenance.json").write_text(json.dumps(provenance(cfg, argv or sys.argv), indent=1), encoding="utf-8")
@@ -427,7 +456,11 @@ def run_experiment(
                 )  # fmt: skip
 
             for s in (s for s in todo if s.kind == "planner"):
-                finish(planner_record(s, scene_of(s), cfg))
+                try:
+                    rec = planner_record(s, scene_of(s), cfg)
+                except Exception as exc:  # a broken scene file: a recorded failure, the run goes on
+                    rec = failed_record(s, scene_of, exc)
+                finish(rec)
             model_samples = [s for s in todo if s.kind == "model"]
             if model_samples:
                 asyncio.run(_run_models(cfg, model_samples, scene_of, registry, use_cache, finish))
@@ -444,13 +477,14 @@ async def _run_models(
     use_cache: bool,
     finish: Any,
 ) -> None:
+    """Every model at once, each with its own connection limit; a request is built only when
+    its slot opens (so thousands of encoded images never sit in memory together)."""
+    import asyncio
+
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
-    from harvestbench.vlm.prompt import PromptSpec
-    from harvestbench.vlm.providers import make_provider
     from harvestbench.vlm.query import Querier, RetryPolicy
     from harvestbench.vlm.registry import load_registry, resolve_model
-    from harvestbench.vlm.route import build_request
 
     reg = load_registry(registry)
     cache = ResponseCache(cache_root() / "responses.sqlite") if use_cache else None
@@ -458,29 +492,69 @@ async def _run_models(
     by_model: dict[str, list[Sample]] = {}
     for s in samples:
         by_model.setdefault(s.method, []).append(s)
-    try:
-        for name, group in by_model.items():
-            entry = resolve_model(name, reg)
-            provider = make_provider(entry)
-            try:
-                items = []
-                for s in group:
+
+    async def one_model(name: str, group: list[Sample]) -> None:
+        from harvestbench.vlm.prompt import PromptSpec
+        from harvestbench.vlm.providers import make_provider
+        from harvestbench.vlm.route import build_request
+
+        entry = resolve_model(name, reg)
+        provider = make_provider(entry)
+        slots = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
+
+        async def one(s: Sample) -> None:
+            async with slots:
+                try:
                     scene = scene_of(s)
                     spec = PromptSpec(scene.crop, s.arms, variant=s.variant, zone=s.zone, depth=s.depth)  # type: ignore[arg-type]
-                    items.append((provider, build_request(scene, entry, spec, provider.limits)))
+                    request = build_request(scene, entry, spec, provider.limits)
+                except Exception as exc:  # a broken scene file: a recorded failure, the run goes on
+                    finish(failed_record(s, scene_of, exc))
+                    return
+                outcome = await querier.ask(provider, request)
+            finish(model_record(s, scene_of(s), entry, outcome, request, cfg.lift_depth))
 
-                def done(
-                    i: int, outcome: Any, group: list[Sample] = group, items: list[Any] = items, entry: Any = entry
-                ) -> None:
-                    s = group[i]
-                    finish(model_record(s, scene_of(s), entry, outcome, items[i][1], cfg.lift_depth))
+        try:
+            await asyncio.gather(*(one(s) for s in group))
+        finally:
+            await provider.aclose()
 
-                await querier.ask_many(items, cfg.concurrency or entry.concurrency, on_done=done)
-            finally:
-                await provider.aclose()
+    try:
+        await asyncio.gather(*(one_model(n, g) for n, g in by_model.items()))
     finally:
         if cache is not None:
             cache.close()
+
+
+def failed_record(sample: Sample, scene_of: Any, exc: BaseException) -> dict[str, Any]:
+    """A sample that could not run (e.g. an unreadable image): scored as an empty plan, marked failed."""
+    from harvestbench.metrics import score_plan
+    from harvestbench.plan import ParseResult, Plan
+
+    robot = RobotConfig.uniform(sample.arms)
+    message = str(exc) or type(exc).__name__
+    try:
+        scene = scene_of(sample)
+        score: Any = score_plan(scene, ParseResult(Plan.empty(robot.num_arms), "failed", error=message), robot)
+        metrics = metrics_record(score)
+    except Exception:
+        metrics = None
+    return {
+        "key": sample.key,
+        "sample": sample.to_json(),
+        "scene_dir": sample.scene_dir,
+        "status": "failed",
+        "plan": None,
+        "reply": None,
+        "parse_status": "failed",
+        "metrics": metrics,
+        "usage": None,
+        "latency_s": 0.0,
+        "cost_usd": 0.0,  # nothing was called
+        "error": f"{type(exc).__name__}: {message}",
+        "started_at": _now(),
+        "finished_at": _now(),
+    }
 
 
 def rescore_run(run_dir: Path) -> tuple[int, int]:

@@ -197,21 +197,38 @@ def import_voc(
         rgb = read_rgb(img)
         mask = _binary_mask(find_with_suffix(src / "masks", stem, (".png",)), rgb.shape[:2])
         labels = [BoxLabel(n, b, (diameters or {}).get(n), mask) for n, b in read_voc_boxes(ann)]
-        path, _ = build_scene(
-            stem,
-            crop,
-            rgb,
-            read_any_depth(dep),
-            intr,
-            labels,
-            (lambda n: True) if fruit_labels is None else (lambda n: n in fruit_labels),
-            {"dataset": src.name, "original": str(img.name)},
-            out / stem,
-        )
-        written.append(path)
+        written.append(_write(src, out, stem, crop, rgb, img, dep, intr, labels, fruit_labels, lambda n: n))
     if not written:
         raise SceneError(f"{src / 'annotations'}: no .xml annotations found")
     return written
+
+
+def _write(
+    src: Path,
+    out: Path,
+    stem: str,
+    crop: str,
+    rgb: np.ndarray,
+    img: Path,
+    dep: Path,
+    intr: dict[str, float],
+    labels: list[BoxLabel],
+    fruit_labels: set[str] | None,
+    category: Callable[[str], str],
+) -> Path:
+    """One imported scene; labels whose category is not in `fruit_labels` become distractors."""
+    path, _ = build_scene(
+        stem,
+        crop,
+        rgb,
+        read_any_depth(dep),
+        intr,
+        labels,
+        (lambda n: True) if fruit_labels is None else (lambda n: category(n) in fruit_labels),
+        {"dataset": src.name, "original": str(img.name)},
+        out / stem,
+    )
+    return path
 
 
 def _polygon_mask(segmentation: Any, shape: tuple[int, int]) -> np.ndarray | None:
@@ -263,18 +280,8 @@ def import_coco(src: Path, out: Path, crop: str, fruit_labels: set[str] | None =
                     _polygon_mask(a.get("segmentation"), rgb.shape[:2]),
                 )
             )
-        path, _ = build_scene(
-            stem,
-            crop,
-            rgb,
-            read_any_depth(dep),
-            intr,
-            labels,
-            (lambda n: True) if fruit_labels is None else (lambda n: n.rsplit("-", 1)[0] in fruit_labels),
-            {"dataset": src.name, "original": str(img.name)},
-            out / stem,
-        )
-        written.append(path)
+        category = lambda n: n.rsplit("-", 1)[0]  # noqa: E731
+        written.append(_write(src, out, stem, crop, rgb, img, dep, intr, labels, fruit_labels, category))
     if not written:
         raise SceneError(f"{ann_path}: no images")
     return written

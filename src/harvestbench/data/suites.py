@@ -57,10 +57,15 @@ def fruit_group(n: int) -> str:
 def write_synthetic_scene(cfg: SynthConfig, seed: int, index: int, scene_id: str, dest: Path) -> Path:
     """Render one scene and write it atomically to `dest` (a half-written folder never appears)."""
     scene, rgb, depth, masks = generate_scene(cfg, seed, index, scene_id)
+    return write_atomically(dest, lambda tmp: save_scene(scene, tmp, rgb, depth, masks))
+
+
+def write_atomically(dest: Path, fill: Callable[[Path], object]) -> Path:
+    """Fill a fresh temporary folder beside `dest`, then swap it into place (never half-written)."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
     try:
-        save_scene(scene, tmp, rgb, depth, masks)
+        fill(tmp)
         if dest.exists():
             shutil.rmtree(dest)
         os.replace(tmp, dest)
@@ -137,15 +142,10 @@ def ensure_ak_fuji(src: Path | None = None) -> list[Path]:
     source = src or shared_ak_fuji()
     if source is None:
         raise SceneError("ak-fuji-rgbd not found: set HARVESTBENCH_AK_FUJI to the dataset folder")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".akfuji-", dir=dest.parent))
-    try:
+
+    def fill(tmp: Path) -> None:
         import_ak_fuji(source, tmp)
         (tmp / "COMPLETE").write_text("ok\n", encoding="utf-8")
-        if dest.exists():
-            shutil.rmtree(dest)
-        os.replace(tmp, dest)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+
+    write_atomically(dest, fill)
     return sorted(p for p in dest.iterdir() if p.is_dir())

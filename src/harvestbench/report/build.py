@@ -79,6 +79,8 @@ def field_value(rec: dict[str, Any], name: str) -> str:
 def group_records(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[Group]:
     buckets: dict[tuple[str, ...], list[dict[str, Any]]] = {}
     for rec in records:
+        if rec.get("metrics") is None:  # a sample whose scene could not be scored at all
+            continue
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
     out = []
     for vals in sorted(buckets, key=_group_order):
@@ -237,7 +239,7 @@ def load_run(run_dir: Path) -> list[dict[str, Any]]:
     """The latest record of every sample, by key; a model record scored with depth-lifted
     waypoints as well adds a derived row "<model> + depth lifting"."""
     recs = latest_by_key(read_records(run_dir))
-    out = []
+    out: list[dict[str, Any]] = []
     for k in sorted(recs):
         rec = recs[k]
         out.append(rec)

@@ -120,7 +120,7 @@ def plan_points(rec: dict[str, Any]) -> list[list[list[float]]]:
 def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
     from harvestbench.report.build import label
-    from harvestbench.scene import load_scene
+    from harvestbench.scene import SceneError, load_scene
 
     plt = _plt()
     paths: list[Path] = []
@@ -136,8 +136,11 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         n = 2 + (opt is not None) + len(others)
         fig = plt.figure(figsize=(4 * n, 4))
         ax = fig.add_subplot(1, n, 1)
-        ax.imshow(scene.rgb())
-        ax.set_title("input image")
+        try:
+            ax.imshow(scene.rgb())
+            ax.set_title("input image")
+        except SceneError as exc:
+            ax.set_title(f"input image unreadable: {Path(str(exc).split(':')[0]).name}", fontsize=8)
         ax.axis("off")
         ax3 = fig.add_subplot(1, n, 2, projection="3d")
         c = np.array(scene.centers)

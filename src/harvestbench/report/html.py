@@ -56,9 +56,13 @@ def _scene_payload(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         except SceneError:
             scene = None
         item: dict[str, Any] = {"dataset": ds, "scene": sid, "samples": []}
-        if scene is not None:
-            img, scale = _thumb(scene)
-            cam = scene.camera
+        try:
+            thumb = _thumb(scene) if scene is not None else None
+        except SceneError:
+            thumb = None  # an unreadable image: the browser shows the top view only
+        if scene is not None and thumb is not None:
+            img, scale = thumb
+            cam: Any = scene.camera
             item.update(
                 image=img,
                 w=round(cam.width * scale),
@@ -67,9 +71,11 @@ def _scene_payload(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             )
         else:
             scale, cam = 1.0, None
+            if scene is not None:
+                item["fruit"] = [{"x": f.center[0], "y": f.center[1], "z": f.center[2]} for f in scene.fruits]
         for r in recs:
             arms = plan_points(r)
-            m = r["metrics"]
+            m = r.get("metrics") or {}
             item["samples"].append(
                 {
                     "method": label(r),
