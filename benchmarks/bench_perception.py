@@ -16,7 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
-from harvestbench.perception.lift import LiftParams, lift_mask
+from harvestbench.perception.lift import LiftParams, lift_masks
 from harvestbench.perception.pipeline import lift_detections, make_detector
 from harvestbench.scene import load_scene
 
@@ -27,14 +27,17 @@ def lift_gt(folder: object) -> float:
     assert depth is not None and masks is not None
     params = LiftParams.for_crop(scene.crop)
     t0 = time.perf_counter()
-    for k, sl in enumerate(ndimage.find_objects(masks.astype(np.int32)), start=1):
-        if sl is not None:
-            lift_mask(masks[sl] == k, depth, scene.camera, params, (sl[0].start, sl[1].start))
+    slices = ndimage.find_objects(masks.astype(np.int32))
+    items = [(masks[sl] == k, (sl[0].start, sl[1].start)) for k, sl in enumerate(slices, start=1) if sl is not None]
+    lift_masks(items, depth, scene.camera, params)
     return time.perf_counter() - t0
 
 
 def main() -> None:
-    import sklearn.cluster  # noqa: F401  (import time is not lifting time)
+    from sklearn.cluster import DBSCAN
+
+    # import and first-call set-up (threadpool probing) happen once per process, not per scene
+    DBSCAN(eps=0.04, min_samples=10).fit_predict(np.random.default_rng(0).random((50, 3)))
 
     rows = []
     synth = ensure_suite("synthetic-apple", 30) + ensure_suite("synthetic-citrus", 30)

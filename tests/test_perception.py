@@ -15,7 +15,7 @@ from harvestbench.cli import app
 from harvestbench.data.akfuji import import_ak_fuji
 from harvestbench.data.importers import import_coco, import_voc
 from harvestbench.data.suites import ensure_suite, shared_ak_fuji
-from harvestbench.perception.lift import LiftParams, lift_mask
+from harvestbench.perception.lift import LiftParams, lift_mask, lift_masks
 from harvestbench.perception.pipeline import (
     Accuracy,
     accuracy,
@@ -58,6 +58,21 @@ def test_lifting_synthetic_median_error_under_2cm(synth_dir: Path) -> None:
     assert float(np.median(errors)) < 0.02
 
 
+def test_one_dbscan_call_per_scene_equals_one_per_mask(synth_dir: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[5])  # a >10-fruit scene: neighbouring masks
+    depth, masks = scene.depth_m(), scene.instance_masks()
+    assert depth is not None and masks is not None
+    params = LiftParams.for_crop(scene.crop)
+    slices = ndimage.find_objects(masks.astype(np.int32))
+    items = [(masks[sl] == k, (sl[0].start, sl[1].start)) for k, sl in enumerate(slices, start=1)]
+    one_each = [lift_mask(m, depth, scene.camera, params, off) for m, off in items]
+    # a full-box mask around two touching fruit also sees its neighbours: still no mixing across masks
+    items.append((np.ones((200, 200), bool), (100, 200)))
+    one_each.append(lift_mask(*items[-1][:1], depth, scene.camera, params, items[-1][1]))
+    assert lift_masks(items, depth, scene.camera, params) == one_each
+    assert sum(not isinstance(o, str) for o in one_each) >= 10
+
+
 def test_lifting_survives_holes_and_noise(synth_dir: Path) -> None:
     scene = load_scene(sorted(synth_dir.iterdir())[1])
     depth = scene.depth_m()
@@ -95,7 +110,7 @@ def test_nms_keeps_best_and_suppresses_overlaps() -> None:
 
 
 # Floors measured on these exact scenes (docs/perception.md), a margin below the measurement.
-COLOR_FLOORS = {"synthetic-apple": (0.60, 0.63), "synthetic-citrus": (0.82, 0.71)}
+COLOR_FLOORS = {"synthetic-apple": (0.60, 0.63), "synthetic-citrus": (0.83, 0.72)}
 
 
 @pytest.mark.parametrize("suite", sorted(COLOR_FLOORS))
@@ -153,7 +168,7 @@ def test_color_baseline_precision_recall_real(ak_scenes: list[Path]) -> None:
         accs.append(accuracy(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled = Accuracy.pooled(accs)
     # Only 26 apples per scene are labelled, so precision is a lower bound (docs/perception.md).
-    assert pooled.recall >= 0.30 and pooled.precision >= 0.08, pooled.to_json()
+    assert pooled.recall >= 0.40 and pooled.precision >= 0.11, pooled.to_json()
     assert float(np.median(pooled.errors_m)) < 0.03
 
 

@@ -353,7 +353,9 @@ def metrics_record(score: Any) -> dict[str, Any]:
     }
 
 
-def model_record(sample: Sample, scene: Scene, entry: Any, outcome: Any, request: Any, lift: bool) -> dict[str, Any]:
+def model_record(
+    sample: Sample, scene: Scene, entry: Any, outcome: Any, request: Any, lift: bool, started: str | None = None
+) -> dict[str, Any]:
     from harvestbench.metrics import score_plan
     from harvestbench.plan import parse_reply
     from harvestbench.vlm.route import ask_record
@@ -374,6 +376,7 @@ def model_record(sample: Sample, scene: Scene, entry: Any, outcome: Any, request
         "metrics": metrics_record(score),
         "prompt_sha256": hashlib.sha256(request.text.encode()).hexdigest(),
         "image_sha256": [im.sha256 for im in request.images],
+        "started_at": started,
         "finished_at": _now(),
     }
 
@@ -504,6 +507,7 @@ async def _run_models(
 
         async def one(s: Sample) -> None:
             async with slots:
+                started = _now()
                 try:
                     scene = scene_of(s)
                     spec = PromptSpec(scene.crop, s.arms, variant=s.variant, zone=s.zone, depth=s.depth)  # type: ignore[arg-type]
@@ -512,7 +516,7 @@ async def _run_models(
                     finish(failed_record(s, scene_of, exc))
                     return
                 outcome = await querier.ask(provider, request)
-            finish(model_record(s, scene_of(s), entry, outcome, request, cfg.lift_depth))
+            finish(model_record(s, scene_of(s), entry, outcome, request, cfg.lift_depth, started))
 
         try:
             await asyncio.gather(*(one(s) for s in group))

@@ -33,6 +33,7 @@ class ColorParams:
     open_px: int = 1
     close_fraction: float = 0.12  # closing radius, as a fraction of the smallest expected diameter
     min_score: float = 0.2
+    circle_box: bool = True  # box = the blob's enclosing circle, not its pixels
 
 
 def color_mask(rgb: np.ndarray, crop: str) -> tuple[np.ndarray, np.ndarray]:
@@ -142,8 +143,30 @@ class ColorDetector:
         sub = piece[y0 : y1 + 1, x0 : x1 + 1]
         colour = float(strength[y + y0 : y + y1 + 1, x + x0 : x + x1 + 1][sub].mean())
         roundness = min(fill / 0.785, 1.0) / max(1.0, elong) ** 0.5
+        score = float(np.clip(colour * roundness, 0, 1))
+        if self.params.circle_box:
+            return self._circle_detection(sub, x + x0, y + y0, strength.shape, dmax, score)
         box = (float(x + x0), float(y + y0), float(x + x1), float(y + y1))
-        return Detection(box, float(np.clip(colour * roundness, 0, 1)), mask=sub.copy())
+        return Detection(box, score, mask=sub.copy())
+
+    def _circle_detection(
+        self, sub: np.ndarray, gx: int, gy: int, shape: tuple[int, ...], dmax: float, score: float
+    ) -> Detection:
+        """The box of the blob's enclosing circle (the fruit's disc when highlights or a leaf hide part of
+        it), with the mask placed inside it."""
+        import cv2
+
+        ys, xs = np.nonzero(sub)
+        (cx, cy), r = cv2.minEnclosingCircle(np.column_stack([xs, ys]).astype(np.float32))
+        r = min(r, dmax / 2)
+        h, w = shape[:2]
+        bx0, by0 = max(int(np.floor(gx + cx - r)), 0), max(int(np.floor(gy + cy - r)), 0)
+        bx1, by1 = min(int(np.ceil(gx + cx + r)), w - 1), min(int(np.ceil(gy + cy + r)), h - 1)
+        bx0, by0 = min(bx0, gx), min(by0, gy)
+        bx1, by1 = max(bx1, gx + sub.shape[1] - 1), max(by1, gy + sub.shape[0] - 1)
+        mask = np.zeros((by1 - by0 + 1, bx1 - bx0 + 1), bool)
+        mask[gy - by0 : gy - by0 + sub.shape[0], gx - bx0 : gx - bx0 + sub.shape[1]] = sub
+        return Detection((float(bx0), float(by0), float(bx1), float(by1)), score, mask=mask)
 
 
 def _split(blob: np.ndarray, x: int, y: int, dmin: float) -> list[tuple[np.ndarray, int, int]]:

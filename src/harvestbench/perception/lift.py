@@ -32,7 +32,7 @@ class LiftParams:
     d_max_m: float = 6.0
     eps_m: float = 0.04
     min_points: int = 10
-    max_points: int = 1200  # masks with more valid pixels are subsampled on a regular pixel grid
+    max_points: int = 400  # masks with more valid pixels are subsampled on a regular pixel grid
     diameter_range_m: tuple[float, float] = (0.06, 0.10)
     extent_percentiles: tuple[float, float] = (5.0, 95.0)
 
@@ -60,16 +60,29 @@ class LiftStats:
         return {"lifted": self.lifted, "dropped": dict(self.dropped)}
 
 
-def _dbscan_largest(points: np.ndarray, eps: float, min_points: int) -> np.ndarray | None:
-    """Boolean selector of the largest DBSCAN cluster, or None when every point is noise."""
+# Each mask's points are moved this far apart in X before one DBSCAN call clusters every mask
+# of a scene: no two masks' points can be neighbours, so the result equals one call per mask,
+# without paying scikit-learn's fixed per-call cost (about 2 ms) for every fruit.
+_MASK_SPACING_M = 1000.0
+
+
+def _dbscan_labels(clouds: list[np.ndarray], eps: float, min_points: int) -> list[np.ndarray]:
+    """DBSCAN labels of each point cloud, computed in one call (clusters never span two clouds)."""
     from sklearn.cluster import DBSCAN
 
-    labels = DBSCAN(eps=eps, min_samples=min_points).fit_predict(points)
+    if not clouds:
+        return []
+    shifted = [c + np.array([k * _MASK_SPACING_M, 0.0, 0.0]) for k, c in enumerate(clouds)]
+    labels = DBSCAN(eps=eps, min_samples=min_points).fit_predict(np.concatenate(shifted))
+    return np.split(labels, np.cumsum([len(c) for c in clouds])[:-1])
+
+
+def _largest(labels: np.ndarray) -> np.ndarray | None:
+    """Boolean selector of the largest cluster, or None when every point is noise."""
     good = labels[labels >= 0]
     if good.size == 0:
         return None
-    best = int(np.bincount(good).argmax())
-    sel: np.ndarray = labels == best
+    sel: np.ndarray = labels == int(np.bincount(good).argmax())
     return sel
 
 
@@ -99,24 +112,38 @@ def lift_mask(
     offset: tuple[int, int] = (0, 0),
 ) -> Lifted | str:
     """The fruit centre seen through `mask`, or the reason there is none."""
-    u, v, d = mask_points(mask, depth, cam, params, offset)
-    if d.size < params.min_points:
-        return "too_few_depth_pixels"
-    # Pinhole back-projection into the benchmark frame (SPEC 1): X right, Y depth, Z up.
-    x = (u - cam.cx) * d / cam.fx
-    z = -(v - cam.cy) * d / cam.fy
-    pts = np.column_stack([x, d, z])
-    sel = _dbscan_largest(pts, params.eps_m, params.min_points)
-    if sel is None:
-        return "no_cluster"
-    cl = pts[sel]
+    return lift_masks([(mask, offset)], depth, cam, params)[0]
+
+
+def lift_masks(
+    masks: list[tuple[np.ndarray, tuple[int, int]]], depth: np.ndarray, cam: Camera, params: LiftParams
+) -> list[Lifted | str]:
+    """`lift_mask` for every (mask, offset) of a scene, with one DBSCAN call for all of them."""
+    out: list[Lifted | str | None] = []
+    todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+    for mask, offset in masks:
+        u, v, d = mask_points(mask, depth, cam, params, offset)
+        if d.size < params.min_points:
+            out.append("too_few_depth_pixels")
+            continue
+        # Pinhole back-projection into the benchmark frame (SPEC 1): X right, Y depth, Z up.
+        pts = np.column_stack([(u - cam.cx) * d / cam.fx, d, -(v - cam.cy) * d / cam.fy])
+        todo.append((len(out), pts, u, v))
+        out.append(None)
+    labels = _dbscan_labels([t[1] for t in todo], params.eps_m, params.min_points)
+    for (i, pts, u, v), lab in zip(todo, labels, strict=True):
+        sel = _largest(lab)
+        out[i] = "no_cluster" if sel is None else _centre(pts[sel], u[sel], v[sel], cam, params)
+    return [o for o in out if o is not None]
+
+
+def _centre(cl: np.ndarray, u: np.ndarray, v: np.ndarray, cam: Camera, params: LiftParams) -> Lifted:
     lo, hi = params.extent_percentiles
     ext_x = np.percentile(cl[:, 0], hi) - np.percentile(cl[:, 0], lo)
     ext_z = np.percentile(cl[:, 2], hi) - np.percentile(cl[:, 2], lo)
     # The central 90 % of a disc's chord spans about 0.9 of its diameter in the wider axis.
     r_min, r_max = params.diameter_range_m[0] / 2, params.diameter_range_m[1] / 2
     radius = float(np.clip(max(ext_x, ext_z) / 1.8, r_min, r_max))
-    mean_u, mean_v = float(u[sel].mean()), float(v[sel].mean())
     surface = float(cl[:, 1].mean()) - radius / 3.0
-    center = cam.back_project(mean_u, mean_v, surface + radius)
+    center = cam.back_project(float(u.mean()), float(v.mean()), surface + radius)
     return Lifted(center, radius, int(cl.shape[0]))

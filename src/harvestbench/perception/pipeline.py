@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.perception.lift import LiftParams, LiftStats, lift_mask
+from harvestbench.perception.lift import LiftParams, LiftStats, lift_masks
 from harvestbench.perception.types import Detection, Detector, Segmenter, box_slices, iou
 from harvestbench.robot import Point
 from harvestbench.scene import Scene, SceneError
@@ -73,13 +73,15 @@ def lift_detections(
 ) -> tuple[list[Detection], LiftStats]:
     params = params or LiftParams.for_crop(scene.crop)
     stats = LiftStats()
-    out = []
+    masks = []
     for det in detections:
         rows, cols = box_slices(det.bbox, depth.shape)
         mask = det.mask
         if mask is None or mask.shape != (rows.stop - rows.start, cols.stop - cols.start):
             mask = np.ones((rows.stop - rows.start, cols.stop - cols.start), bool)
-        lifted = lift_mask(mask, depth, scene.camera, params, (rows.start, cols.start))
+        masks.append((mask, (rows.start, cols.start)))
+    out = []
+    for det, lifted in zip(detections, lift_masks(masks, depth, scene.camera, params), strict=True):
         if isinstance(lifted, str):
             stats.dropped[lifted] += 1
             out.append(Detection(det.bbox, det.score, det.mask, dropped=lifted))

@@ -168,7 +168,27 @@ def markdown(groups: list[Group], by: Sequence[str]) -> str:
             cells.append(f"**{c}**" if (i, j) in best else c)
         lines.append("| " + " | ".join(cells + _tail(g)) + " |")
     note = "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset."
-    return "\n".join(lines) + "\n\n" + note + "\n"
+    solver = solver_notes(groups)
+    return "\n".join(lines) + "\n\n" + note + "\n" + "".join(f"\n- {s}" for s in solver) + ("\n" if solver else "")
+
+
+def solver_notes(groups: Sequence[Group]) -> list[str]:
+    """For rows planned by the optimal planner: on how many scenes optimality was proven."""
+    out = []
+    for g in groups:
+        reports = [r.get("solver") or {} for r in g.records if r.get("solver")]
+        reports = [s for s in reports if s.get("planner") == "optimal"]
+        if not reports:
+            continue
+        proven = sum(s.get("status") == "optimal" for s in reports)
+        parked = sum(bool(s.get("parking_waypoints")) for s in reports)
+        name = ", ".join(v for _, v in g.keys)
+        extra = f"; {parked} needed parking waypoints (optimality not proven there)" if parked else ""
+        out.append(
+            f"{name}: makespan proven optimal (for the positions planned on) on {proven} of {len(reports)} "
+            f"scenes within the time limit{extra}"
+        )
+    return out
 
 
 def latex(groups: list[Group], by: Sequence[str]) -> str:

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harvestbench.report.build import METRICS, Group, _fmt, header, label, metric_estimates
+from harvestbench.report.build import METRICS, Group, _fmt, header, label, metric_estimates, solver_notes
 from harvestbench.report.figures import _scene_dir, plan_points
 
 THUMB_W = 480
@@ -29,7 +29,9 @@ def _table_html(groups: list[Group], by: Sequence[str]) -> str:
         cells.append("unknown" if g.cost_usd is None else f"{g.cost_usd:.2f}")
         tds = "".join(f'<td class="{"t" if i < n_text else "n"}">{c}</td>' for i, c in enumerate(cells))
         rows.append(f"<tr>{tds}</tr>")
-    return f'<table class="results"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in solver_notes(groups))
+    table = f'<table class="results"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
+    return table + (f'<ul class="notes">{notes}</ul>' if notes else "")
 
 
 def _thumb(scene: Any) -> tuple[str, float]:
@@ -148,7 +150,10 @@ table.results{border-collapse:collapse;font-size:12px}
 .results td.t,.results th.t{text-align:left}
 figure{display:inline-block;margin:0 1em 1em 0}figure img{max-width:720px}
 #browser{display:flex;gap:1em;align-items:flex-start}
-#scenes{width:260px;height:520px}
+#scenes{flex:0 0 280px;height:560px}
+#view{flex:1 1 auto;min-width:0}
+pre.metrics{white-space:pre-wrap;font-size:11px}
+svg.top text{font-size:10px;fill:#666}
 pre.reply{max-height:260px;overflow:auto;background:#f6f6f6;padding:6px;white-space:pre-wrap;font-size:11px}
 .sample{border:1px solid #ddd;border-radius:6px;padding:6px;margin:6px 0}
 </style></head><body>
@@ -182,8 +187,10 @@ function imageView(s, sample) {
     el("circle", {cx: f.u, cy: f.v, r: 6, fill: "none", stroke: "cyan", "stroke-width": 2}, svg, true);
   }
   sample.paths.forEach((arm, a) => {
-    const pts = arm.filter(p => p.u !== null && p.u !== undefined).map(p => `${p.u},${p.v}`).join(" ");
+    const seen = arm.filter(p => p.u !== null && p.u !== undefined);
+    const pts = seen.map(p => `${p.u},${p.v}`).join(" ");
     if (pts) el("polyline", {points: pts, fill: "none", stroke: COLORS[a % 8], "stroke-width": 2}, svg, true);
+    for (const p of seen) el("circle", {cx: p.u, cy: p.v, r: 3, fill: COLORS[a % 8]}, svg, true);
   });
   return svg;
 }
@@ -199,7 +206,9 @@ function topView(s, sample) {
   sample.paths.forEach((arm, a) => {
     const pts = arm.map(p => `${X(p.x)},${Y(p.y)}`).join(" ");
     if (pts) el("polyline", {points: pts, fill: "none", stroke: COLORS[a % 8], "stroke-width": 1.5}, svg, true);
+    for (const p of arm) el("circle", {cx: X(p.x), cy: Y(p.y), r: 2.5, fill: COLORS[a % 8]}, svg, true);
   });
+  el("text", {x: 6, y: 14}, svg, true).textContent = "top view: X right, depth Y up; fruit red, arms coloured";
   return svg;
 }
 function show(i) {
@@ -214,7 +223,7 @@ function show(i) {
     const row = el("div", {}, box);
     if (s.image) row.appendChild(imageView(s, sample));
     row.appendChild(topView(s, sample));
-    el("pre", {class: "metrics"}, box).textContent = JSON.stringify(sample.metrics);
+    el("pre", {class: "metrics"}, box).textContent = JSON.stringify(sample.metrics).replaceAll(',"', ', "');
     if (sample.reply) el("pre", {class: "reply"}, box).textContent = sample.reply;
     if (sample.error) el("pre", {class: "reply"}, box).textContent = "error: " + sample.error;
   });
