@@ -120,6 +120,7 @@ def plan_points(rec: dict[str, Any]) -> list[list[list[float]]]:
 def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
     from harvestbench.report.build import label
+    from harvestbench.robot import RobotConfig, home_positions
     from harvestbench.scene import SceneError, load_scene
 
     plt = _plt()
@@ -158,18 +159,24 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         for k, rec in enumerate(panels, start=3):
             ax = fig.add_subplot(1, n, k)
             arms = plan_points(rec)
+            robot = RobotConfig.uniform(int(rec["sample"]["arms"]))
+            homes = home_positions(scene.workspace(robot.padding_m), robot)
             picked = _picked(c, arms)
             ax.scatter(c[~picked, 0], c[~picked, 2], c="#999999", s=50, zorder=3)
             ax.scatter(c[picked, 0], c[picked, 2], c="#c0392b", s=50, zorder=3)
             for a, pts in enumerate(arms):
+                home = homes[a] if a < len(homes) else None
+                if home is not None:
+                    ax.plot([home[0]], [home[2]], "s", ms=6, color=f"C{a}")
                 if pts:
-                    p = np.array(pts, float)
+                    p = np.array(([list(home)] if home is not None else []) + [q for q in pts if len(q) == 3], float)
                     ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
             dist = rec["metrics"]["trajectory_distance_m"]
             ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
-        fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; distance = SPEC trajectory distance",
+        fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; squares = arm homes; "
+                     "distance = SPEC trajectory distance",
                      fontsize=9)  # fmt: skip
         fig.tight_layout()
         paths += _save(fig, out, f"qualitative_{sid}")
