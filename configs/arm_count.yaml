@@ -7,5 +7,6 @@ planners: [optimal, traditional]
 models: keyed
 variants: [V1]
 arms: [2, 3, 4]
+time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
 group_by: [method, arms, dataset]
 figures: [arm_count]

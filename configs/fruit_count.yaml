@@ -6,5 +6,6 @@ planners: [optimal, traditional]
 models: keyed
 variants: [V1]
 arms: [2]
+time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
 group_by: [method, fruit_group, dataset]
 figures: [fruit_count]

@@ -7,5 +7,6 @@ planners: [optimal, traditional, zone, greedy]
 models: keyed
 variants: [V1]
 arms: [3]
+time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
 group_by: [method, dataset]
 figures: [harvested_vs_delta, errors]

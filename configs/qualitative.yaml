@@ -7,5 +7,6 @@ planners: [optimal, traditional]
 models: keyed
 variants: [V1]
 arms: [3]
+time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
 group_by: [method, dataset]
 figures: [qualitative]

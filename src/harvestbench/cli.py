@@ -410,6 +410,7 @@ def run_cmd(
 
     from harvestbench import runner
 
+    run_dir = out or Path("runs") / config.stem
     try:
         cfg = runner.load_config(config)
         if limit is not None:
@@ -430,7 +431,7 @@ def run_cmd(
     except KeyboardInterrupt:
         typer.echo(f"interrupted: finished samples are kept in {run_dir / runner.RECORDS}; rerun to resume", err=True)
         raise typer.Exit(130) from None
-    except (runner.ConfigError, SceneError, KeyError) as exc:
+    except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
         raise _fail(str(exc).strip("'\"")) from None
     typer.echo(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "

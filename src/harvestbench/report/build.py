@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -297,8 +296,4 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
     fig_paths = make_figures(records, run_dir / "figures", figs)
     from harvestbench.report.html import write_html
 
-    return write_html(run_dir, records, groups, by, md, summary, fig_paths, cfg)
-
-
-def records_json(records: Sequence[dict[str, Any]]) -> str:
-    return json.dumps(list(records), sort_keys=True)
+    return write_html(run_dir, records, groups, by, summary, fig_paths, cfg)

@@ -115,7 +115,6 @@ def write_html(
     records: Sequence[dict[str, Any]],
     groups: list[Group],
     by: Sequence[str],
-    md: str,
     summary: str,
     figures: Sequence[Path],
     cfg: dict[str, Any],
