@@ -354,3 +354,23 @@ def test_html_report_renders_in_headless_chromium(
     assert 'class="reply"' in dom and "Plan follows &lt;/script&gt;&lt;b&gt;not markup" in dom  # text, not markup
     console = [ln for ln in log.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
     assert not console, console
+
+
+def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_dir: Path) -> None:
+    from harvestbench.report.build import group_records, markdown
+
+    run_dir = tmp_path / "run"
+    cfg = _config(tmp_path, synth_dir, models=[], planners=["optimal"], limit=2)
+    assert runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--no-report"]).exit_code == 0
+    recs = read_records(run_dir)
+    lazy = []
+    for r in recs:  # a planner that picks nothing: zero distance, zero harvest
+        m = {**r["metrics"], "trajectory_distance_m": 0.0, "makespan_s": 0.0}
+        m["n_harvested"] = dict.fromkeys(m["n_harvested"], 0)
+        lazy.append({**r, "key": r["key"] + "x", "sample": {**r["sample"], "method": "idle"}, "metrics": m})
+    md = markdown(group_records(recs + lazy, ["method", "dataset"]), ["method", "dataset"])
+    idle = next(line for line in md.splitlines() if line.startswith("| idle |"))
+    optimal = next(line for line in md.splitlines() if line.startswith("| Optimal planner |"))
+    assert "**0.00 [0.00, 0.00]**" not in idle  # shortest, but it harvests nothing
+    cells = optimal.split(" | ")  # [0] "| Optimal planner", [9] distance, [10] makespan
+    assert cells[9].startswith("**") and cells[10].startswith("**"), optimal

@@ -110,6 +110,9 @@ METRICS: tuple[tuple[str, str, bool], ...] = (  # (column, unit kind, higher is 
 )
 
 
+EFFORT_COLUMNS = ("Distance m", "Makespan s")
+
+
 def metric_estimates(a: Aggregate) -> list[Estimate]:
     return [
         a.detection,
@@ -137,10 +140,15 @@ def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
         rows = [i for i, g in enumerate(groups) if g.get("dataset") == ds]
         if len(rows) < 2:
             continue
-        for j, (_, _, higher) in enumerate(METRICS):
-            vals = [metric_estimates(groups[i].agg)[j].value for i in rows]
+        # A plan that skips fruit is shorter, not better: distance and makespan compete only among
+        # the rows with the dataset's best harvested ratio at the tightest delta.
+        tight = [groups[i].agg.harvested[min(DELTAS)].value for i in rows]
+        complete = [i for i, h in zip(rows, tight, strict=True) if math.isclose(h, max(tight), abs_tol=1e-12)]
+        for j, (name, _, higher) in enumerate(METRICS):
+            pool = complete if name in EFFORT_COLUMNS else rows
+            vals = [metric_estimates(groups[i].agg)[j].value for i in pool]
             best = max(vals) if higher else min(vals)
-            marks |= {(i, j) for i, v in zip(rows, vals, strict=True) if math.isclose(v, best, abs_tol=1e-12)}
+            marks |= {(i, j) for i, v in zip(pool, vals, strict=True) if math.isclose(v, best, abs_tol=1e-12)}
     return marks
 
 
@@ -166,7 +174,10 @@ def markdown(groups: list[Group], by: Sequence[str]) -> str:
             c = _fmt(e, METRICS[j][1])
             cells.append(f"**{c}**" if (i, j) in best else c)
         lines.append("| " + " | ".join(cells + _tail(g)) + " |")
-    note = "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset."
+    note = (
+        "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset "
+        "(distance and makespan: best among the rows with the best harvested ratio at δ=0.25)."
+    )
     solver = solver_notes(groups)
     return "\n".join(lines) + "\n\n" + note + "\n" + "".join(f"\n- {s}" for s in solver) + ("\n" if solver else "")
 
