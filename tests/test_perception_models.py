@@ -9,15 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch  # the perception extra; `make test` installs it (torch 2.13.0, CPU)
 
 from harvestbench.data.akfuji import import_ak_fuji
 from harvestbench.data.suites import shared_ak_fuji
 from harvestbench.perception.pipeline import make_detector, make_segmenter, perceive
 from harvestbench.perception.types import iou
 from harvestbench.scene import load_scene
-
-torch = pytest.importorskip("torch", reason="torch is installed by `make test` (the perception extra)")
-transformers = pytest.importorskip("transformers")
 
 WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "ripe", "apple", "citrus", "fruit"]
 
