@@ -6,12 +6,15 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from harvestbench.robot import RobotConfig
-from harvestbench.scene import SceneError, load_scene
+from harvestbench.scene import Scene, SceneError, load_scene
+
+if TYPE_CHECKING:
+    from harvestbench.vlm.prompt import PromptSpec
 
 app = typer.Typer(
     help="HarvestBench: can a vision-language model plan a multi-arm fruit harvester?",
@@ -144,16 +147,21 @@ ZoneOpt = Annotated[str, typer.Option(help="Zone strategy: none, x, z or grid.")
 DepthModeOpt = Annotated[str, typer.Option(help="Depth given to the model: none or image.")]
 
 
-def _prompt_spec(scene_crop: str, arms: int, variant: str, zone: str, depth: str) -> object:
+def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: str) -> tuple[Scene, PromptSpec]:
+    """The scene and the prompt options of `prompt` and `ask`, checked (bad flags, bad scene: exit 2)."""
     from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES, PromptSpec
 
+    try:
+        scene = load_scene(scene_dir)
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
     if variant not in VARIANTS:
         raise typer.BadParameter(f"expected one of {', '.join(VARIANTS)}", param_hint="--variant")
     if zone not in ZONES:
         raise typer.BadParameter(f"expected one of {', '.join(ZONES)}", param_hint="--zone")
     if depth not in DEPTH_MODES:
         raise typer.BadParameter(f"expected one of {', '.join(DEPTH_MODES)}", param_hint="--depth")
-    return PromptSpec(scene_crop, arms, variant, zone, depth)
+    return scene, PromptSpec(scene.crop, arms, variant, zone, depth)
 
 
 @app.command()
@@ -167,15 +175,10 @@ def prompt(
 ) -> None:
     """Print the exact prompt text that would be sent (no model is called)."""
     from harvestbench.vlm.images import ImageLimits
-    from harvestbench.vlm.prompt import TEMPLATE_VERSION, PromptSpec, render_text
+    from harvestbench.vlm.prompt import TEMPLATE_VERSION, render_text
     from harvestbench.vlm.route import scene_images
 
-    try:
-        scene = load_scene(scene_dir)
-    except SceneError as exc:
-        raise _fail(str(exc)) from None
-    spec = _prompt_spec(scene.crop, arms, variant, zone, depth)
-    assert isinstance(spec, PromptSpec)
+    scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
     typer.echo(render_text(spec))
     if save_images is not None:
         save_images.mkdir(parents=True, exist_ok=True)
@@ -211,19 +214,13 @@ def ask(
 
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
-    from harvestbench.vlm.prompt import PromptSpec
     from harvestbench.vlm.providers import make_provider
     from harvestbench.vlm.query import Querier, RetryPolicy
     from harvestbench.vlm.registry import load_registry, resolve_model
     from harvestbench.vlm.route import ask_record, build_request
     from harvestbench.vlm.types import MissingKeyError
 
-    try:
-        scene = load_scene(scene_dir)
-    except SceneError as exc:
-        raise _fail(str(exc)) from None
-    spec = _prompt_spec(scene.crop, arms, variant, zone, depth)
-    assert isinstance(spec, PromptSpec)
+    scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
     try:
         entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
         provider = make_provider(entry, timeout_s=timeout)

@@ -46,7 +46,7 @@ def read_mat_depth(path: Path) -> np.ndarray:
 
     try:
         data = loadmat(path)
-    except (OSError, ValueError, NotImplementedError) as exc:
+    except (OSError, ValueError, NotImplementedError) as exc:  # scipy raises NotImplementedError for MATLAB v7.3
         raise SceneError(f"{path}: not a readable MATLAB file ({exc})") from exc
     arrays = [v for k, v in data.items() if not k.startswith("__") and getattr(v, "ndim", 0) == 2]
     if len(arrays) != 1:

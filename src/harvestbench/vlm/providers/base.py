@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import re
 from abc import ABC, abstractmethod
+from types import ModuleType
 
 from harvestbench.vlm.images import ImageLimits
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.types import ModelReply, ModelRequest
+from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError
 
 
 def parse_retry_after(value: str | None) -> float | None:
@@ -18,6 +19,25 @@ def parse_retry_after(value: str | None) -> float | None:
         return max(0.0, float(value.strip()))
     except ValueError:
         return None
+
+
+def sdk_error(sdk: ModuleType, exc: Exception, message: str) -> ProviderError | None:
+    """The ProviderError for an exception of the `openai` or `anthropic` SDK (both share one error
+    hierarchy), or None when it is not one of theirs."""
+    if isinstance(exc, sdk.RateLimitError):
+        return ProviderError("rate_limit", message, 429, parse_retry_after(exc.response.headers.get("retry-after")))
+    if isinstance(exc, sdk.APITimeoutError):  # a subclass of APIConnectionError: test it first
+        return ProviderError("timeout", message)
+    if isinstance(exc, sdk.APIConnectionError):
+        return ProviderError("connection", message)
+    if isinstance(exc, sdk.AuthenticationError | sdk.PermissionDeniedError):
+        return ProviderError("auth", message, exc.status_code)
+    if isinstance(exc, sdk.APIStatusError):
+        kind: ErrorKind = "server" if exc.status_code >= 500 else "client"
+        return ProviderError(kind, message, exc.status_code, parse_retry_after(exc.response.headers.get("retry-after")))
+    if isinstance(exc, sdk.APIResponseValidationError | ValueError):
+        return ProviderError("malformed", message)
+    return None
 
 
 def redact(text: str, secrets: list[str | None]) -> str:

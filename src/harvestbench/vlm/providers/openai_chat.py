@@ -6,9 +6,9 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, parse_retry_after, redact
+from harvestbench.vlm.providers.base import Provider, redact, sdk_error
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError, Usage
+from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
 
 
 class OpenAIProvider(Provider):
@@ -46,23 +46,11 @@ class OpenAIProvider(Provider):
                 timeout=request.timeout_s,
                 **kwargs,
             )
-        except openai.RateLimitError as exc:
-            raise ProviderError(
-                "rate_limit", self._msg(exc), 429, parse_retry_after(exc.response.headers.get("retry-after"))
-            ) from None
-        except openai.APITimeoutError as exc:
-            raise ProviderError("timeout", self._msg(exc)) from None
-        except openai.APIConnectionError as exc:
-            raise ProviderError("connection", self._msg(exc)) from None
-        except (openai.AuthenticationError, openai.PermissionDeniedError) as exc:
-            raise ProviderError("auth", self._msg(exc), exc.status_code) from None
-        except openai.APIStatusError as exc:
-            kind: ErrorKind = "server" if exc.status_code >= 500 else "client"
-            raise ProviderError(
-                kind, self._msg(exc), exc.status_code, parse_retry_after(exc.response.headers.get("retry-after"))
-            ) from None
-        except (openai.APIResponseValidationError, ValueError) as exc:
-            raise ProviderError("malformed", self._msg(exc)) from None
+        except Exception as exc:
+            err = sdk_error(openai, exc, self._msg(exc))
+            if err is None:
+                raise
+            raise err from None
         latency = time.perf_counter() - t0
         if not getattr(resp, "choices", None):
             raise ProviderError("malformed", "response without choices")
