@@ -4,7 +4,11 @@
 #   chat-completions API: vLLM, Ollama, SGLang, LM Studio, hosted GLM endpoints)
 # model_id: the id the provider expects
 # base_url: optional; every provider accepts one (--base-url overrides it)
-# api_key_env: the environment variable holding the key (keys are never written anywhere)
+# base_url_env: an environment variable holding the base URL (for a server you run yourself);
+#   an openai-compatible model with no base URL is not called, and `models: keyed` skips it
+# api_key_env: the environment variable holding the key (keys are never written anywhere); a
+#   key is only ever sent to its own provider's endpoint
+# key_required: default true for openai, anthropic and gemini, false for openai-compatible
 # params: default generation parameters (temperature 0 where the model allows it)
 # price_per_mtok: USD per million input / output tokens, with its source and date; leave
 #   input/output empty (null) when unknown: cost is then reported as unknown, never as 0.
@@ -52,7 +56,8 @@ models:
   qwen2.5-vl-7b:
     provider: openai-compatible
     model_id: Qwen/Qwen2.5-VL-7B-Instruct
-    base_url: http://127.0.0.1:8000/v1
+    # your vLLM / SGLang server, e.g. HARVESTBENCH_QWEN_BASE_URL=http://127.0.0.1:8000/v1
+    base_url_env: HARVESTBENCH_QWEN_BASE_URL
     api_key_env: HARVESTBENCH_OPENAI_COMPATIBLE_KEY
     params: {temperature: 0.0, max_output_tokens: 4096}
     price_per_mtok: {input: null, output: null, source: "self-hosted: no per-token price", date: null}
@@ -61,5 +66,6 @@ models:
     model_id: glm-4.5v
     base_url: https://open.bigmodel.cn/api/paas/v4
     api_key_env: ZHIPUAI_API_KEY
+    key_required: true
     params: {temperature: 0.0, max_output_tokens: 4096}
     price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}

@@ -226,10 +226,14 @@ def test_ask_cli_against_openai_compatible_server(
     rec = json.loads(res.stdout)
     assert set(rec) >= {"reply", "parse_status", "metrics", "usage", "latency_s", "cost_usd", "cached"}
     assert rec["cached"] is False and rec["cost_usd"] is None and rec["parse_status"] == "ok"
-    assert set(rec["usage"]) == {"input_tokens", "output_tokens", "reasoning_tokens", "total_tokens"}
+    assert rec["status"] == "done" and rec["error"] is None
+    assert rec["usage"] == {
+        "input_tokens": 1200, "output_tokens": 150, "reasoning_tokens": 40, "cached_tokens": 0, "total_tokens": 1350,
+    }  # fmt: skip
     (tmp_path / "reply.txt").write_text(rec["reply"])
     scored = runner.invoke(app, ["score", str(scene_dir), str(tmp_path / "reply.txt"), "--arms", "2", "--json"])
-    assert json.loads(scored.stdout) == rec["metrics"]
+    spec6 = json.loads(scored.stdout)
+    assert spec6 == {k: rec["metrics"][k] for k in spec6}  # the record holds the SPEC 6 keys and more
     again = json.loads(runner.invoke(app, args).stdout)
     assert again["cached"] is True and server.state.calls == 1
     assert "HBSECRET" not in res.stdout

@@ -113,7 +113,7 @@ def test_dry_run_counts_samples_and_calls_nothing(tmp_path: Path, synth_dir: Pat
     cfg = _config(tmp_path, synth_dir)
     res = runner.invoke(app, ["run", str(cfg), "--dry-run", "--registry", str(_registry(tmp_path, server.url))])
     assert res.exit_code == 0, res.output
-    assert "18 samples in all" in res.output  # 6 scenes x (1 planner + 1 model x 2 variants)
+    assert "18 samples, 18 to run" in res.output  # 6 scenes x (1 planner + 1 model x 2 variants)
     assert "model    local-fake" in res.output and server.state.calls == 0
 
 
@@ -268,7 +268,7 @@ def test_depth_lifting_adds_its_own_rows(
     assert res.exit_code == 0 and "0 changed" in res.output
 
 
-def test_a_corrupt_image_is_a_recorded_failure_and_the_run_goes_on(
+def test_a_corrupt_image_is_an_error_record_and_the_run_goes_on(
     tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     data = tmp_path / "data"
@@ -283,13 +283,13 @@ def test_a_corrupt_image_is_a_recorded_failure_and_the_run_goes_on(
     res = runner.invoke(
         app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(_registry(tmp_path, server.url))]
     )
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 3, res.output  # some samples errored: a distinct exit status
     recs = {(r["sample"]["scene"], r["sample"]["method"]): r for r in read_records(run_dir)}
     assert len(recs) == 6
-    failed = {k for k, r in recs.items() if r["status"] == "failed"}
+    failed = {k for k, r in recs.items() if r["status"] == "error"}
     assert failed == {("apple-1", "traditional"), ("apple-1", "local-fake")}
-    for k in failed:
-        assert "rgb.png" in recs[k]["error"] and recs[k]["metrics"]["n_harvested"]["1.0"] == 0
+    for k in failed:  # no output: no metrics at all, the input named
+        assert "rgb.png" in recs[k]["error"] and recs[k]["error_kind"] == "input" and recs[k]["metrics"] is None
     assert recs[("apple-1", "zone")]["status"] == "done"  # the zone planner never reads the image
     assert server.state.calls == 1
     assert "| Traditional pipeline |" in (run_dir / "tables" / "main.md").read_text()
@@ -318,14 +318,15 @@ def test_failed_samples_are_recorded_and_retried_on_resume(
     cfg = _config(tmp_path, synth_dir, planners=[], variants=["V1"], limit=2, max_attempts=2, retry_base_s=0.01)
     run_dir = tmp_path / "run"
     res = runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache"])
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 3, res.output
     recs = read_records(run_dir)
-    assert [r["status"] for r in recs].count("failed") == 1 and len(recs) == 2
-    failed = next(r for r in recs if r["status"] == "failed")
-    assert failed["error"] and failed["metrics"]["parse_status"] == "failed" and failed["attempts"] == 2
+    assert [r["status"] for r in recs].count("error") == 1 and len(recs) == 2
+    failed = next(r for r in recs if r["status"] == "error")
+    assert failed["error_kind"] == "server" and failed["metrics"] is None and failed["attempts"] == 2
     assert failed["usage"] is not None  # usage of failed attempts is kept (zero here: 500s carry none)
+    assert "local-fake: 1 x server" in res.output  # the error summary
     res = runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache"])
-    assert res.exit_code == 0 and "1 already done, 1 done now, 0 failed" in res.output
+    assert res.exit_code == 0 and "1 already done, 1 done now, 0 errors" in res.output
 
 
 def test_html_report_renders_in_headless_chromium(

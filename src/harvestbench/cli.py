@@ -149,7 +149,8 @@ DepthModeOpt = Annotated[str, typer.Option(help="Depth given to the model: none 
 
 def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: str) -> tuple[Scene, PromptSpec]:
     """The scene and the prompt options of `prompt` and `ask`, checked (bad flags, bad scene: exit 2)."""
-    from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES, PromptSpec
+    from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES
+    from harvestbench.vlm.route import prompt_spec
 
     try:
         scene = load_scene(scene_dir)
@@ -161,7 +162,10 @@ def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: 
         raise typer.BadParameter(f"expected one of {', '.join(ZONES)}", param_hint="--zone")
     if depth not in DEPTH_MODES:
         raise typer.BadParameter(f"expected one of {', '.join(DEPTH_MODES)}", param_hint="--depth")
-    return scene, PromptSpec(scene.crop, arms, variant, zone, depth)
+    try:
+        return scene, prompt_spec(scene, arms, variant, zone, depth)
+    except ValueError as exc:  # an unknown crop
+        raise _fail(f"{scene_dir / 'scene.json'}: crop: {exc}") from None
 
 
 @app.command()
@@ -203,16 +207,21 @@ def ask(
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the model.")] = False,
     cache: Annotated[Path | None, typer.Option(help="Response cache (SQLite) path.")] = None,
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
-    max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before a recorded failure.")] = 5,
-    timeout: Annotated[float, typer.Option(min=0.1, help="Per-call timeout, s.")] = 120.0,
+    max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before an error record.")] = 5,
+    timeout: Annotated[
+        float, typer.Option(min=0.1, help="Wall-clock deadline per call (connect, wait, body), s.")
+    ] = 120.0,
     lift_depth: Annotated[
         bool, typer.Option("--lift-depth", help="Also score the plan with waypoints lifted onto the depth image.")
     ] = False,
 ) -> None:
-    """One model call (or cache hit) for one scene; prints the scored record."""
+    """One model call (or cache hit) for one scene; prints the scored record.
+
+    Exit status 3 when no usable reply came (the record has status error, its kind and reason)."""
     import asyncio
 
     from harvestbench.data.suites import cache_root
+    from harvestbench.runner import EXIT_ERRORS
     from harvestbench.vlm.cache import ResponseCache
     from harvestbench.vlm.providers import make_provider
     from harvestbench.vlm.query import Querier, RetryPolicy
@@ -240,6 +249,9 @@ def ask(
     outcome = asyncio.run(go())
     record = ask_record(scene, entry, outcome, RobotConfig.uniform(arms), lift_depth)  # type: ignore[arg-type]
     typer.echo(json.dumps(record) if as_json else json.dumps(record, indent=1))
+    if record["status"] == "error":
+        typer.echo(f"error: no usable reply ({record['error_kind']}): {record['error']}", err=True)
+        raise typer.Exit(EXIT_ERRORS)
 
 
 def _parse_range(text: str) -> tuple[int, int]:
@@ -397,34 +409,47 @@ def run_cmd(
         str | None, typer.Option(help="Comma-separated models, overriding the config ('' for none).")
     ] = None,
     limit: Annotated[int | None, typer.Option(min=1, help="Scenes per dataset, overriding the config.")] = None,
-    dry_run: Annotated[bool, typer.Option("--dry-run", help="List the samples; run nothing.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Check and list the samples; call nothing.")] = False,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the models.")] = False,
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    base_url: Annotated[
+        str | None, typer.Option("--base-url", help="Base URL for OpenAI-compatible models (overrides the config).")
+    ] = None,
+    timeout: Annotated[
+        float | None, typer.Option("--timeout", min=0.1, help="Wall-clock deadline per model call, s (config).")
+    ] = None,
     report: Annotated[bool, typer.Option(help="Build the report when the run ends.")] = True,
 ) -> None:
-    """Run an experiment; resumes a run directory where it stopped."""
-    from collections import Counter
+    """Run an experiment; resumes a run directory where it stopped (error samples are retried).
 
+    Exit status: 0 every sample done; 2 a usage or config error (nothing run); 3 some samples got
+    no usable reply (their records say why; rerun to retry them); 130 interrupted."""
     from harvestbench import runner
 
     run_dir = out or Path("runs") / config.stem
     try:
         cfg = runner.load_config(config)
+        update: dict[str, object] = {}
         if limit is not None:
-            cfg = cfg.model_copy(update={"limit": limit})
+            update["limit"] = limit
+        if timeout is not None:
+            update["timeout_s"] = timeout
+        cfg = cfg.model_copy(update=update)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
-        names = runner.resolve_models(cfg, override, registry)
-        if not dry_run:
-            _check_keys(names, registry)
+        choice = runner.select_models(cfg, override, registry, base_url)
+        for name, why in choice.skipped:
+            typer.echo(f"skipped model {name}: {why}", err=True)
         run_dir = out or Path("runs") / cfg.name
         if dry_run:
-            samples = list(runner.expand(cfg, names))
-            counts = Counter((s.kind, s.method) for s in samples)
-            for (kind, method), n in sorted(counts.items()):
-                typer.echo(f"{kind:8s} {method:40s} {n} samples")
-            typer.echo(f"{len(samples)} samples in all; nothing was run")
+            from harvestbench.dryrun import dry_run as plan_dry
+            from harvestbench.dryrun import dry_run_lines
+
+            for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
+                typer.echo(line)
             return
-        summary = runner.run_experiment(cfg, run_dir, names, registry, use_cache=not no_cache, argv=sys.argv)
+        summary = runner.run_experiment(
+            cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv, base_url=base_url
+        )
     except KeyboardInterrupt:
         typer.echo(f"interrupted: finished samples are kept in {run_dir / runner.RECORDS}; rerun to resume", err=True)
         raise typer.Exit(130) from None
@@ -432,7 +457,7 @@ def run_cmd(
         raise _fail(str(exc).strip("'\"")) from None
     typer.echo(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
-        f"{summary.failed} failed, {summary.cached} from cache -> {run_dir / runner.RECORDS}"
+        f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / runner.RECORDS}"
     )
     if report:
         from harvestbench.report.build import build_report
@@ -440,18 +465,13 @@ def run_cmd(
         path = build_report(run_dir)
         typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
         typer.echo(f"report: {path}")
-
-
-def _check_keys(names: list[str], registry: Path | None) -> None:
-    from harvestbench.vlm.registry import load_registry, resolve_model
-    from harvestbench.vlm.types import MissingKeyError
-
-    reg = load_registry(registry)
-    for name in names:
-        try:
-            resolve_model(name, reg).api_key()
-        except MissingKeyError as exc:
-            raise _fail(f"{exc} (or leave the model out with --models)") from None
+    if summary.failed:
+        latest = list(runner.latest_by_key(runner.read_records(run_dir)).values())
+        typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
+        for line in runner.error_summary(latest):
+            typer.echo(f"  {line}", err=True)
+        typer.echo("rerun the same command to retry exactly these samples", err=True)
+        raise typer.Exit(runner.EXIT_ERRORS)
 
 
 @app.command("report")
@@ -492,7 +512,10 @@ def demo(
     from harvestbench.demo import run_demo
 
     if dry_run:
-        list_requests(scenes or 12, arms or 3, registry)
+        try:
+            list_requests(scenes, arms, out, registry)
+        except (ValueError, SceneError) as exc:
+            raise _fail(str(exc)) from None
         return
     run_demo(scenes, arms, out, registry=registry, resume=resume)
 

@@ -12,10 +12,11 @@ import json
 import os
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -25,6 +26,8 @@ from harvestbench.scene import Scene, load_scene
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 RECORDS = "records.jsonl"
+DEFAULT_TIMEOUT_S = 120.0
+EXIT_ERRORS = 3  # `run` and `ask`: some sample got no usable reply (its record says why); rerun to retry
 PLANNERS = ("optimal", "traditional", "zone", "greedy", "xzone-bottom-up")
 PLANNER_LABELS = {
     "optimal": "Optimal planner",
@@ -65,8 +68,8 @@ class RunConfig(BaseModel):
     variants: list[Variant] = Field(default_factory=lambda: list[Variant](["V1"]))
     zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
     depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
-    arms: list[int] = Field(default_factory=lambda: [3])
-    repeats: int = Field(default=1, ge=1)
+    arms: list[Annotated[int, Field(ge=1, le=64)]] = Field(default_factory=lambda: [3], min_length=1)
+    repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
     lift_depth: bool = False
     time_limit_s: float = Field(default=2.0, gt=0)
     seed: int = 0
@@ -75,6 +78,8 @@ class RunConfig(BaseModel):
     concurrency: int | None = Field(default=None, ge=1)  # per provider; default: the registry's
     max_attempts: int = Field(default=5, ge=1)
     retry_base_s: float = Field(default=1.0, gt=0)
+    timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
+    base_url: str | None = None  # for openai-compatible models that have none in the registry
 
 
 def load_config(path: Path) -> RunConfig:
@@ -182,14 +187,62 @@ def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
                                     )  # fmt: skip
 
 
-def resolve_models(cfg: RunConfig, override: list[str] | None, registry: Path | None) -> list[str]:
+@dataclass(frozen=True)
+class ModelChoice:
+    """The models a run calls, and the ones `models: keyed` left out with the reason."""
+
+    names: list[str]
+    skipped: list[tuple[str, str]]
+
+
+def select_models(
+    cfg: RunConfig, override: list[str] | None, registry: Path | None, base_url: str | None = None
+) -> ModelChoice:
+    """The run's models: the config's list (or `override`), or with `keyed` every registry model
+    that can be called now (its key set; for an OpenAI-compatible model, a base URL given)."""
     from harvestbench.vlm.registry import load_registry
 
     reg = load_registry(registry)
     names = override if override is not None else cfg.models
-    if names == "keyed":
-        return [e.name for e in reg.values() if e.has_key()]
-    return list(names)
+    if names != "keyed":
+        return ModelChoice(list(names), [])
+    chosen, skipped = [], []
+    for entry in reg.values():
+        why = entry.with_base_url(_base_url_for(entry.provider, cfg, base_url)).unavailable()
+        if why is None:
+            chosen.append(entry.name)
+        else:
+            skipped.append((entry.name, why))
+    return ModelChoice(chosen, skipped)
+
+
+def _base_url_for(provider: str, cfg: RunConfig, override: str | None) -> str | None:
+    """A run-wide base URL (`--base-url`, else the config's `base_url`) applies to OpenAI-compatible
+    models only, so a hosted provider's key never goes to another server."""
+    return (override or cfg.base_url) if provider == "openai-compatible" else None
+
+
+def resolve_entries(cfg: RunConfig, names: list[str], registry: Path | None, base_url: str | None = None) -> list[Any]:
+    """The registry entries of `names`, base URLs resolved; unknown models, missing keys and
+    OpenAI-compatible models without a base URL are one ConfigError before anything runs."""
+    from harvestbench.vlm.registry import load_registry, resolve_model
+
+    reg = load_registry(registry)
+    out, problems = [], []
+    for name in names:
+        try:
+            entry = resolve_model(name, reg)
+        except KeyError as exc:
+            problems.append(str(exc).strip("'\""))
+            continue
+        entry = entry.with_base_url(_base_url_for(entry.provider, cfg, base_url))
+        why = entry.unavailable()
+        if why is not None:
+            problems.append(f"{name}: {why} (or leave the model out with --models)")
+        out.append(entry)
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return out
 
 
 # ---------------------------------------------------------------- records
@@ -307,6 +360,7 @@ def planner_record(sample: Sample, scene: Scene, cfg: RunConfig) -> dict[str, An
     from harvestbench.metrics import score_plan
     from harvestbench.perception.traditional import plan_traditional
     from harvestbench.planners import Instance, run_planner
+    from harvestbench.vlm.route import metrics_record
 
     robot = RobotConfig.uniform(sample.arms)
     started = _now()
@@ -330,6 +384,7 @@ def planner_record(sample: Sample, scene: Scene, cfg: RunConfig) -> dict[str, An
         "usage": None,
         "latency_s": time.perf_counter() - t0,
         "cost_usd": 0.0,
+        "error_kind": None,
         "error": None,
         "started_at": started,
         "finished_at": _now(),
@@ -338,42 +393,24 @@ def planner_record(sample: Sample, scene: Scene, cfg: RunConfig) -> dict[str, An
 
 
 def lifted_metrics(scene: Scene, parsed: Any, robot: RobotConfig) -> dict[str, Any] | None:
-    from harvestbench.vlm.route import lifted_score
+    from harvestbench.vlm.route import lifted_score, metrics_record
 
     score = lifted_score(scene, parsed, robot)
     return None if score is None else metrics_record(score)
 
 
-def metrics_record(score: Any) -> dict[str, Any]:
-    """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
-    return {
-        **score.to_record(),
-        "lateral_errors_m": list(score.lateral_errors_m),
-        "depth_errors_m": list(score.depth_errors_m),
-    }
-
-
 def model_record(
     sample: Sample, scene: Scene, entry: Any, outcome: Any, request: Any, lift: bool, started: str | None = None
 ) -> dict[str, Any]:
-    from harvestbench.metrics import score_plan
-    from harvestbench.plan import parse_reply
+    """The run record of one model sample: the `ask` record (scored once) plus the sample."""
     from harvestbench.vlm.route import ask_record
 
-    robot = RobotConfig.uniform(sample.arms)
-    rec = ask_record(scene, entry, outcome, robot)
-    parsed = parse_reply(rec["reply"], robot.num_arms)
-    score = score_plan(scene, parsed, robot)
-    failed = outcome.reply is None
-    extra = {"metrics_depth_lifted": lifted_metrics(scene, parsed, robot)} if lift else {}
+    rec = ask_record(scene, entry, outcome, RobotConfig.uniform(sample.arms), lift_depth=lift)
     return {
         **rec,
-        **extra,
         "key": sample.key,
         "sample": sample.to_json(),
         "scene_dir": sample.scene_dir,
-        "status": "failed" if failed else "done",
-        "metrics": metrics_record(score),
         "prompt_sha256": hashlib.sha256(request.text.encode()).hexdigest(),
         "image_sha256": [im.sha256 for im in request.images],
         "started_at": started,
@@ -381,13 +418,58 @@ def model_record(
     }
 
 
+def error_record(sample: Sample, exc: BaseException, started: str | None = None) -> dict[str, Any]:
+    """A sample that produced no output (an unreadable scene file, a fault of the harness): status
+    `error`, no metrics, the kind and a one-line reason; resuming the run retries it."""
+    from harvestbench.scene import SceneError
+
+    kind = "input" if isinstance(exc, SceneError | OSError) else "internal"
+    message = (str(exc) or type(exc).__name__).splitlines()[0][:500]
+    return {
+        "key": sample.key,
+        "sample": sample.to_json(),
+        "scene_dir": sample.scene_dir,
+        "status": "error",
+        "error_kind": kind,
+        "error": f"{type(exc).__name__}: {message}",
+        "plan": None,
+        "reply": None,
+        "parse_status": None,
+        "metrics": None,
+        "usage": None,
+        "latency_s": 0.0,
+        "cost_usd": None,
+        "started_at": started or _now(),
+        "finished_at": _now(),
+    }
+
+
+def is_error(rec: dict[str, Any]) -> bool:
+    """An `error` record (or a `failed` one, as runs before the two statuses wrote them)."""
+    return rec.get("status") != "done"
+
+
 @dataclass
 class RunSummary:
     total: int
     skipped: int
     done: int
-    failed: int
+    errors: Counter[str]
     cached: int
+
+    @property
+    def failed(self) -> int:
+        return sum(self.errors.values())
+
+
+def error_summary(records: list[dict[str, Any]]) -> list[str]:
+    """One line per (method, error kind) of the latest records that errored, with a sample reason."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for rec in records:
+        if is_error(rec):
+            key = (str(rec["sample"]["method"]), str(rec.get("error_kind") or "unknown"))
+            groups.setdefault(key, []).append(str(rec.get("error") or ""))
+    return [f"{method}: {len(msgs)} x {kind} (e.g. {msgs[0][:160]})" for (method, kind), msgs in sorted(groups.items())]
 
 
 def run_experiment(
@@ -397,6 +479,7 @@ def run_experiment(
     registry: Path | None = None,
     use_cache: bool = True,
     argv: list[str] | None = None,
+    base_url: str | None = None,
 ) -> RunSummary:
     """Run every sample not yet done in `run_dir`; append a record as each finishes."""
     import asyncio
@@ -412,19 +495,20 @@ def run_experiment(
     )
 
     check_resumable(cfg, run_dir)
+    entries = resolve_entries(cfg, models, registry, base_url)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False), encoding="utf-8")
     (run_dir / "provenance.json").write_text(json.dumps(provenance(cfg, argv or sys.argv), indent=1), encoding="utf-8")
     samples = list(expand(cfg, models))
-    finished = {k for k, r in latest_by_key(read_records(run_dir)).items() if r.get("status") == "done"}
+    finished = {k for k, r in latest_by_key(read_records(run_dir)).items() if not is_error(r)}
     todo = [s for s in samples if s.key not in finished]
-    summary = RunSummary(len(samples), len(samples) - len(todo), 0, 0, 0)
+    summary = RunSummary(len(samples), len(samples) - len(todo), 0, Counter(), 0)
     writer = RecordWriter(run_dir / RECORDS)
-    stats = {"tokens": 0, "cost": 0.0, "cost_unknown": False}
+    stats: dict[str, Any] = {"tokens": 0, "tokens_unknown": False, "cost": 0.0, "cost_unknown": False}
     console = Console(stderr=True)
     cols = (
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("done {task.fields[done]} failed {task.fields[failed]} cached {task.fields[cached]} "
+        TextColumn("done {task.fields[done]} errors {task.fields[errors]} cached {task.fields[cached]} "
                    "tokens {task.fields[tokens]} cost {task.fields[cost]}"),
         TimeElapsedColumn(), TimeRemainingColumn(),
     )  # fmt: skip
@@ -437,59 +521,70 @@ def run_experiment(
 
     try:
         with Progress(*cols, console=console, transient=False) as progress:
-            task = progress.add_task(cfg.name, total=len(todo), done=0, failed=0, cached=0, tokens=0, cost="$0.00")
+            task = progress.add_task(cfg.name, total=len(todo), done=0, errors=0, cached=0, tokens=0, cost="$0.00")
 
             def finish(rec: dict[str, Any]) -> None:
                 writer.write(rec)
-                if rec["status"] == "done":
+                if is_error(rec):
+                    summary.errors[str(rec.get("error_kind"))] += 1
+                else:
                     summary.done += 1
-                else:
-                    summary.failed += 1
+                    _add_usage(stats, rec)
                 summary.cached += bool(rec.get("cached"))
-                usage = rec.get("usage") or {}
-                stats["tokens"] += int(usage.get("total_tokens") or 0)
-                if rec.get("cost_usd") is None:
-                    stats["cost_unknown"] = True
-                else:
-                    stats["cost"] += float(rec["cost_usd"])
+                tokens = f"{stats['tokens']}" + ("+unknown" if stats["tokens_unknown"] else "")
                 cost = f"${stats['cost']:.2f}" + ("+unknown" if stats["cost_unknown"] else "")
                 progress.update(
-                    task, advance=1, done=summary.done, failed=summary.failed, cached=summary.cached,
-                    tokens=stats["tokens"], cost=cost,
+                    task, advance=1, done=summary.done, errors=summary.failed, cached=summary.cached,
+                    tokens=tokens, cost=cost,
                 )  # fmt: skip
 
             for s in (s for s in todo if s.kind == "planner"):
+                started = _now()
                 try:
                     rec = planner_record(s, scene_of(s), cfg)
-                except Exception as exc:  # a broken scene file: a recorded failure, the run goes on
-                    rec = failed_record(s, scene_of, exc)
+                except Exception as exc:  # a broken scene file: an error record, the run goes on
+                    rec = error_record(s, exc, started)
                 finish(rec)
             model_samples = [s for s in todo if s.kind == "model"]
             if model_samples:
-                asyncio.run(_run_models(cfg, model_samples, scene_of, registry, use_cache, finish))
+                by_name = {e.name: e for e in entries}
+                asyncio.run(_run_models(cfg, model_samples, scene_of, by_name, use_cache, finish))
     finally:
         writer.close()
     return summary
+
+
+def _add_usage(stats: dict[str, Any], rec: dict[str, Any]) -> None:
+    if rec["sample"]["kind"] != "model":
+        return
+    total = (rec.get("usage") or {}).get("total_tokens")
+    if total is None:
+        stats["tokens_unknown"] = True
+    else:
+        stats["tokens"] += int(total)
+    if rec.get("cost_usd") is None:
+        stats["cost_unknown"] = True
+    else:
+        stats["cost"] += float(rec["cost_usd"])
 
 
 async def _run_models(
     cfg: RunConfig,
     samples: list[Sample],
     scene_of: Any,
-    registry: Path | None,
+    entries: dict[str, Any],
     use_cache: bool,
     finish: Any,
 ) -> None:
     """Every model at once, each with its own connection limit; a request is built only when
-    its slot opens (so thousands of encoded images never sit in memory together)."""
+    its slot opens (so thousands of encoded images never sit in memory together). No exception
+    of one sample reaches another: each ends as a `done` or an `error` record."""
     import asyncio
 
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
     from harvestbench.vlm.query import Querier, RetryPolicy
-    from harvestbench.vlm.registry import load_registry, resolve_model
 
-    reg = load_registry(registry)
     cache = ResponseCache(cache_root() / "responses.sqlite") if use_cache else None
     querier = Querier(cache, RetryPolicy(max_attempts=cfg.max_attempts, base_s=cfg.retry_base_s), seed=cfg.seed)
     by_model: dict[str, list[Sample]] = {}
@@ -497,12 +592,16 @@ async def _run_models(
         by_model.setdefault(s.method, []).append(s)
 
     async def one_model(name: str, group: list[Sample]) -> None:
-        from harvestbench.vlm.prompt import PromptSpec
         from harvestbench.vlm.providers import make_provider
-        from harvestbench.vlm.route import build_request
+        from harvestbench.vlm.route import build_request, prompt_spec
 
-        entry = resolve_model(name, reg)
-        provider = make_provider(entry)
+        entry = entries[name]
+        try:
+            provider = make_provider(entry, timeout_s=cfg.timeout_s)
+        except Exception as exc:  # e.g. an SDK that cannot start: every sample of this model errs
+            for s in group:
+                finish({**error_record(s, exc), "error_kind": "config"})
+            return
         slots = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
 
         async def one(s: Sample) -> None:
@@ -510,13 +609,13 @@ async def _run_models(
                 started = _now()
                 try:
                     scene = scene_of(s)
-                    spec = PromptSpec(scene.crop, s.arms, variant=s.variant, zone=s.zone, depth=s.depth)  # type: ignore[arg-type]
-                    request = build_request(scene, entry, spec, provider.limits)
-                except Exception as exc:  # a broken scene file: a recorded failure, the run goes on
-                    finish(failed_record(s, scene_of, exc))
-                    return
-                outcome = await querier.ask(provider, request)
-            finish(model_record(s, scene_of(s), entry, outcome, request, cfg.lift_depth, started))
+                    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
+                    request = build_request(scene, entry, spec, provider.limits, cfg.timeout_s, s.repeat)
+                    outcome = await querier.ask(provider, request)
+                    rec = model_record(s, scene, entry, outcome, request, cfg.lift_depth, started)
+                except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
+                    rec = error_record(s, exc, started)
+            finish(rec)
 
         try:
             await asyncio.gather(*(one(s) for s in group))
@@ -530,41 +629,11 @@ async def _run_models(
             cache.close()
 
 
-def failed_record(sample: Sample, scene_of: Any, exc: BaseException) -> dict[str, Any]:
-    """A sample that could not run (e.g. an unreadable image): scored as an empty plan, marked failed."""
-    from harvestbench.metrics import score_plan
-    from harvestbench.plan import ParseResult, Plan
-
-    robot = RobotConfig.uniform(sample.arms)
-    message = str(exc) or type(exc).__name__
-    try:
-        scene = scene_of(sample)
-        score: Any = score_plan(scene, ParseResult(Plan.empty(robot.num_arms), "failed", error=message), robot)
-        metrics = metrics_record(score)
-    except Exception:
-        metrics = None
-    return {
-        "key": sample.key,
-        "sample": sample.to_json(),
-        "scene_dir": sample.scene_dir,
-        "status": "failed",
-        "plan": None,
-        "reply": None,
-        "parse_status": "failed",
-        "metrics": metrics,
-        "usage": None,
-        "latency_s": 0.0,
-        "cost_usd": 0.0,  # nothing was called
-        "error": f"{type(exc).__name__}: {message}",
-        "started_at": _now(),
-        "finished_at": _now(),
-    }
-
-
 def rescore_run(run_dir: Path) -> tuple[int, int]:
     """Re-score every saved reply or plan with the current scorer, offline; (records, changed)."""
     from harvestbench.metrics import score_plan
     from harvestbench.plan import parse_reply, plan_from_object
+    from harvestbench.vlm.route import metrics_record
 
     records = read_records(run_dir)
     scenes: dict[str, Scene] = {}
@@ -573,7 +642,7 @@ def rescore_run(run_dir: Path) -> tuple[int, int]:
     for rec in records:
         s = rec["sample"]
         folder = rec.get("scene_dir")
-        if folder is None:
+        if folder is None or is_error(rec):  # an error record has no output to score
             out.append(rec)
             continue
         scene = scenes.setdefault(folder, load_scene(folder))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,23 +50,41 @@ def label(rec: dict[str, Any]) -> str:
 
 @dataclass(frozen=True)
 class Group:
+    """One table row: its `done` records (aggregated) and its `error` records (counted only)."""
+
     keys: tuple[tuple[str, str], ...]  # (field, value)
     records: tuple[dict[str, Any], ...]
-    agg: Aggregate
+    agg: Aggregate | None  # None when no sample of the row produced output: no metric is shown
+    errors: tuple[dict[str, Any], ...] = ()
 
     def get(self, name: str) -> str:
         return dict(self.keys).get(name, "")
 
     @property
+    def is_model(self) -> bool:
+        return any(r["sample"]["kind"] == "model" for r in (*self.records, *self.errors))
+
+    @property
     def avg_tokens(self) -> float | None:
-        toks = [(r.get("usage") or {}).get("total_tokens") for r in self.records]
-        vals = [t for t in toks if t is not None]
+        """Mean tokens per scene over the samples whose usage is known (None: none known)."""
+        vals = [t for t in self._tokens() if t is not None]
         return float(np.mean(vals)) if vals else None
 
     @property
+    def tokens_unknown(self) -> int:
+        return sum(t is None for t in self._tokens())
+
+    def _tokens(self) -> list[int | None]:
+        return [(r.get("usage") or {}).get("total_tokens") for r in self.records if r["sample"]["kind"] == "model"]
+
+    @property
     def cost_usd(self) -> float | None:
+        """Summed over the done samples; None (unknown) when any of them has an unknown cost."""
         costs = [r.get("cost_usd") for r in self.records]
         return None if any(c is None for c in costs) else float(sum(costs))  # type: ignore[arg-type]
+
+    def error_reasons(self) -> Counter[str]:
+        return Counter(str(r.get("error_kind") or "unknown") for r in self.errors)
 
 
 def field_value(rec: dict[str, Any], name: str) -> str:
@@ -75,18 +94,28 @@ def field_value(rec: dict[str, Any], name: str) -> str:
     return str(s.get(name, ""))
 
 
+def is_error(rec: dict[str, Any]) -> bool:
+    """A sample that produced no output (status `error`, or `failed` as older runs wrote it)."""
+    return rec.get("status") != "done" or rec.get("metrics") is None
+
+
 def group_records(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[Group]:
+    """Rows by the fields `by`; error records are kept apart and take part in no aggregate."""
     buckets: dict[tuple[str, ...], list[dict[str, Any]]] = {}
     for rec in records:
-        if rec.get("metrics") is None:  # a sample whose scene could not be scored at all
-            continue
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
     out = []
     for vals in sorted(buckets, key=_group_order):
-        recs = buckets[vals]
-        agg = aggregate([score_from_record(r) for r in recs])
-        out.append(Group(tuple(zip(by, vals, strict=True)), tuple(recs), agg))
+        done = [r for r in buckets[vals] if not is_error(r)]
+        errors = tuple(r for r in buckets[vals] if is_error(r))
+        agg = aggregate([score_from_record(r) for r in done]) if done else None
+        out.append(Group(tuple(zip(by, vals, strict=True)), tuple(done), agg, errors))
     return out
+
+
+def scored_groups(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[tuple[Group, Aggregate]]:
+    """The rows that have metrics, each with its aggregate (what figures plot)."""
+    return [(g, g.agg) for g in group_records(records, by) if g.agg is not None]
 
 
 def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
@@ -133,20 +162,22 @@ def _fmt(e: Estimate, kind: str, latex: bool = False) -> str:
 
 
 def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
-    """(row, metric) cells that are best within their dataset (crop)."""
+    """(row, metric) cells that are best within their dataset (crop); rows without metrics
+    (every sample errored) take no part."""
     marks: set[tuple[int, int]] = set()
     datasets = sorted({g.get("dataset") for g in groups})
+    aggs = {i: g.agg for i, g in enumerate(groups) if g.agg is not None}
     for ds in datasets:
-        rows = [i for i, g in enumerate(groups) if g.get("dataset") == ds]
+        rows = [i for i, g in enumerate(groups) if g.get("dataset") == ds and i in aggs]
         if len(rows) < 2:
             continue
         # A plan that skips fruit is shorter, not better: distance and makespan compete only among
         # the rows with the dataset's best harvested ratio at the tightest delta.
-        tight = [groups[i].agg.harvested[min(DELTAS)].value for i in rows]
+        tight = [aggs[i].harvested[min(DELTAS)].value for i in rows]
         complete = [i for i, h in zip(rows, tight, strict=True) if math.isclose(h, max(tight), abs_tol=1e-12)]
         for j, (name, _, higher) in enumerate(METRICS):
             pool = complete if name in EFFORT_COLUMNS else rows
-            vals = [metric_estimates(groups[i].agg)[j].value for i in pool]
+            vals = [metric_estimates(aggs[i])[j].value for i in pool]
             best = max(vals) if higher else min(vals)
             marks |= {(i, j) for i, v in zip(pool, vals, strict=True) if math.isclose(v, best, abs_tol=1e-12)}
     return marks
@@ -155,13 +186,43 @@ def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
 def header(by: Sequence[str]) -> list[str]:
     names = {"method": "Method", "dataset": "Dataset", "variant": "Variant", "arms": "Arms", "fruit_group": "Fruit",
              "zone": "Zone", "depth": "Depth"}  # fmt: skip
-    return [names.get(b, b) for b in by] + ["Scenes", *(m[0] for m in METRICS), "Avg tokens", "Cost USD"]
+    return [names.get(b, b) for b in by] + ["Scenes", "Errors", *(m[0] for m in METRICS), "Avg tokens", "Cost USD"]
+
+
+NO_VALUE = "–"  # a row whose samples all errored: no metric exists, so none is shown
+
+
+def metric_cells(g: Group, latex: bool = False) -> list[str]:
+    """The metric cells of a row (value [CI]), or NO_VALUE for each when the row has no metrics."""
+    if g.agg is None:
+        return [NO_VALUE] * len(METRICS)
+    return [_fmt(e, METRICS[j][1], latex) for j, e in enumerate(metric_estimates(g.agg))]
 
 
 def _tail(g: Group) -> list[str]:
-    tok = "-" if g.avg_tokens is None else f"{g.avg_tokens:.0f}"
+    if not g.is_model:
+        tok = "-"
+    elif g.avg_tokens is None:
+        tok = "unknown" if g.records else NO_VALUE
+    else:
+        tok = f"{g.avg_tokens:.0f}" + (f" ({g.tokens_unknown} unknown)" if g.tokens_unknown else "")
     cost = "unknown" if g.cost_usd is None else f"{g.cost_usd:.2f}"
-    return [tok, cost]
+    return [tok, cost if g.records or not g.is_model else NO_VALUE]
+
+
+def _lead(g: Group) -> list[str]:
+    return [str(g.agg.n_scenes if g.agg is not None else 0), str(len(g.errors))]
+
+
+def error_notes(groups: Sequence[Group]) -> list[str]:
+    """One line per row with errored samples: how many, by reason."""
+    out = []
+    for g in groups:
+        if g.errors:
+            reasons = ", ".join(f"{n} {k}" for k, n in sorted(g.error_reasons().items()))
+            name = ", ".join(v for _, v in g.keys)
+            out.append(f"{name}: {len(g.errors)} samples errored ({reasons}); not scored, in no metric")
+    return out
 
 
 def markdown(groups: list[Group], by: Sequence[str]) -> str:
@@ -169,17 +230,17 @@ def markdown(groups: list[Group], by: Sequence[str]) -> str:
     cols = header(by)
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for i, g in enumerate(groups):
-        cells = [v for _, v in g.keys] + [str(g.agg.n_scenes)]
-        for j, e in enumerate(metric_estimates(g.agg)):
-            c = _fmt(e, METRICS[j][1])
-            cells.append(f"**{c}**" if (i, j) in best else c)
+        cells = [v for _, v in g.keys] + _lead(g)
+        cells += [f"**{c}**" if (i, j) in best else c for j, c in enumerate(metric_cells(g))]
         lines.append("| " + " | ".join(cells + _tail(g)) + " |")
     note = (
         "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset "
-        "(distance and makespan: best among the rows with the best harvested ratio at δ=0.25)."
+        "(distance and makespan: best among the rows with the best harvested ratio at δ=0.25). Errors = "
+        f"samples that got no usable reply (provider or input faults), excluded from every metric; {NO_VALUE} = "
+        "no sample of the row produced output."
     )
-    solver = solver_notes(groups)
-    return "\n".join(lines) + "\n\n" + note + "\n" + "".join(f"\n- {s}" for s in solver) + ("\n" if solver else "")
+    notes = solver_notes(groups) + error_notes(groups)
+    return "\n".join(lines) + "\n\n" + note + "\n" + "".join(f"\n- {s}" for s in notes) + ("\n" if notes else "")
 
 
 def solver_notes(groups: Sequence[Group]) -> list[str]:
@@ -209,10 +270,8 @@ def latex(groups: list[Group], by: Sequence[str]) -> str:
     out = [r"\begin{tabular}{" + spec + "}", r"\toprule", " & ".join(esc) + r" \\", r"\midrule"]
     for i, g in enumerate(groups):
         cells = [v.replace("%", r"\%").replace("_", r"\_").replace("<", r"$<$").replace(">", r"$>$") for _, v in g.keys]
-        cells.append(str(g.agg.n_scenes))
-        for j, e in enumerate(metric_estimates(g.agg)):
-            c = _fmt(e, METRICS[j][1], latex=True)
-            cells.append(r"\textbf{" + c + "}" if (i, j) in best else c)
+        cells += _lead(g)
+        cells += [r"\textbf{" + c + "}" if (i, j) in best else c for j, c in enumerate(metric_cells(g, latex=True))]
         out.append(" & ".join(cells + _tail(g)) + r" \\")
     out += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(out) + "\n"
@@ -222,15 +281,17 @@ def csv_text(groups: list[Group], by: Sequence[str]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     names = [m[0] for m in METRICS]
-    w.writerow([*by, "n_scenes", "n_fruit", *(f"{n} {s}" for n in names for s in ("value", "lo", "hi")),
-                "avg_tokens", "cost_usd"])  # fmt: skip
+    w.writerow([*by, "n_scenes", "n_fruit", "n_errors", *(f"{n} {s}" for n in names for s in ("value", "lo", "hi")),
+                "avg_tokens", "tokens_unknown", "cost_usd"])  # fmt: skip
     for g in groups:
         vals: list[Any] = []
-        for e in metric_estimates(g.agg):
+        for e in metric_estimates(g.agg) if g.agg is not None else []:
             vals += [f"{e.value:.6g}", f"{e.lo:.6g}", f"{e.hi:.6g}"]
+        vals = vals or [""] * (3 * len(METRICS))  # empty = no value (every sample errored), never 0
         tok = "" if g.avg_tokens is None else f"{g.avg_tokens:.6g}"
         cost = "" if g.cost_usd is None else f"{g.cost_usd:.6g}"
-        w.writerow([*(v for _, v in g.keys), g.agg.n_scenes, g.agg.n_fruit, *vals, tok, cost])
+        n_scenes, n_fruit = (g.agg.n_scenes, g.agg.n_fruit) if g.agg is not None else (0, 0)
+        w.writerow([*(v for _, v in g.keys), n_scenes, n_fruit, len(g.errors), *vals, tok, g.tokens_unknown, cost])
     return buf.getvalue()
 
 
@@ -242,6 +303,8 @@ def variant_summary(records: Sequence[dict[str, Any]]) -> str:
     groups = group_records(models, ["variant", "dataset", "method"])
     cells: dict[tuple[str, str], list[list[float]]] = {}
     for g in groups:
+        if g.agg is None:
+            continue
         vals = [e.value for e in metric_estimates(g.agg)]
         cells.setdefault((g.get("variant"), g.get("dataset")), []).append(vals)
     cols = ["Variant", "Dataset", "Models", *(m[0] for m in METRICS)]
@@ -304,7 +367,7 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
         (tables / "variants.md").write_text(summary, encoding="utf-8")
     from harvestbench.report.figures import make_figures
 
-    fig_paths = make_figures(records, run_dir / "figures", figs)
+    fig_paths = make_figures([r for r in records if not is_error(r)], run_dir / "figures", figs)
     from harvestbench.report.html import write_html
 
     return write_html(run_dir, records, groups, by, summary, fig_paths, cfg)

@@ -44,15 +44,15 @@ def make_figures(records: Sequence[dict[str, Any]], out: Path, names: Sequence[s
 
 
 def fig_harvested_vs_delta(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
-    from harvestbench.report.build import group_records
+    from harvestbench.report.build import scored_groups
 
     plt = _plt()
     datasets = sorted({r["sample"]["dataset"] for r in records})
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
-        for g in group_records([r for r in records if r["sample"]["dataset"] == ds], ["method"]):
-            ds_ = sorted(g.agg.harvested)
-            ax.plot(ds_, [100 * g.agg.harvested[d].value for d in ds_], "-o", label=g.get("method"))
+        for g, agg in scored_groups([r for r in records if r["sample"]["dataset"] == ds], ["method"]):
+            ds_ = sorted(agg.harvested)
+            ax.plot(ds_, [100 * agg.harvested[d].value for d in ds_], "-o", label=g.get("method"))
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("harvested %")
         ax.set_title(ds)
@@ -63,16 +63,16 @@ def fig_harvested_vs_delta(records: Sequence[dict[str, Any]], out: Path) -> list
 
 
 def _versus(records: Sequence[dict[str, Any]], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
-    from harvestbench.report.build import group_records
+    from harvestbench.report.build import group_records, scored_groups
 
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     for g_method in group_records(records, ["method"]):
-        groups = group_records(list(g_method.records), [field])
-        xs = [g.get(field) for g in groups]
-        axes[0].plot(xs, [100 * g.agg.harvested[0.25].value for g in groups], "-o", label=g_method.get("method"))
-        axes[1].plot(xs, [100 * g.agg.order_violation.value for g in groups], "-o")
-        axes[2].plot(xs, [g.agg.trajectory_distance_m.value for g in groups], "-o")
+        groups = scored_groups(list(g_method.records), [field])
+        xs = [g.get(field) for g, _ in groups]
+        axes[0].plot(xs, [100 * a.harvested[0.25].value for _, a in groups], "-o", label=g_method.get("method"))
+        axes[1].plot(xs, [100 * a.order_violation.value for _, a in groups], "-o")
+        axes[2].plot(xs, [a.trajectory_distance_m.value for _, a in groups], "-o")
     for ax, yl in zip(axes, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(yl)

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from harvestbench.report.build import METRICS, Group, _fmt, header, label, metric_estimates, solver_notes
+from harvestbench.report.build import Group, _lead, _tail, error_notes, header, label, metric_cells, solver_notes
 from harvestbench.report.figures import _scene_dir, plan_points
 
 THUMB_W = 480
@@ -23,13 +23,10 @@ def _table_html(groups: list[Group], by: Sequence[str]) -> str:
     head = "".join(f'<th class="{"t" if i < n_text else "n"}">{html.escape(c)}</th>' for i, c in enumerate(header(by)))
     rows = []
     for g in groups:
-        cells = [html.escape(v) for _, v in g.keys] + [str(g.agg.n_scenes)]
-        cells += [html.escape(_fmt(e, METRICS[j][1])) for j, e in enumerate(metric_estimates(g.agg))]
-        cells.append("-" if g.avg_tokens is None else f"{g.avg_tokens:.0f}")
-        cells.append("unknown" if g.cost_usd is None else f"{g.cost_usd:.2f}")
+        cells = [html.escape(c) for c in [*(v for _, v in g.keys), *_lead(g), *metric_cells(g), *_tail(g)]]
         tds = "".join(f'<td class="{"t" if i < n_text else "n"}">{c}</td>' for i, c in enumerate(cells))
         rows.append(f"<tr>{tds}</tr>")
-    notes = "".join(f"<li>{html.escape(n)}</li>" for n in solver_notes(groups))
+    notes = "".join(f"<li>{html.escape(n)}</li>" for n in solver_notes(groups) + error_notes(groups))
     table = f'<table class="results"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
     return table + (f'<ul class="notes">{notes}</ul>' if notes else "")
 

@@ -16,7 +16,8 @@ class Row:
 
     method: str
     dataset: str
-    agg: Aggregate
+    agg: Aggregate | None  # None: every sample of the row errored (no metric is shown)
+    errors: int = 0
 
 
 def _pct(e: Estimate, sep: str = " ") -> str:
@@ -57,11 +58,14 @@ SHORT_COLUMNS = (
     "Dist m",
     "Makespan s",
     "ParseFail %",
+    "Err",
 )
 
 
 def row_cells(row: Row, sep: str = " ") -> list[str]:
     a = row.agg
+    if a is None:
+        return [row.method, row.dataset, "0", "0", *(["–"] * (len(COLUMNS) - 4))]
     harvested = [a.harvested[d] for d in sorted(a.harvested, reverse=True)]
     return [
         row.method,
@@ -82,7 +86,8 @@ def rich_table(rows: Sequence[Row], title: str = "HarvestBench") -> Table:
     """A terminal table: each cell shows the value over its 95 % interval."""
     table = Table(
         title=title,
-        caption="value over [95 % bootstrap CI over scenes]; n = scenes/fruit; ratios pooled over fruit",
+        caption="value over [95 % bootstrap CI over scenes]; n = scenes/fruit; ratios pooled over fruit; "
+        "Err = samples with no usable reply (in no metric); – = no value",
     )
     for c in SHORT_COLUMNS:
         left = c in ("Method", "Dataset")
@@ -90,7 +95,7 @@ def rich_table(rows: Sequence[Row], title: str = "HarvestBench") -> Table:
     for r in rows:
         cells = row_cells(r, sep="\n")
         cells = [c.replace(".0, ", ", ").replace(".0]", "]").replace(", ", "–") for c in cells]
-        table.add_row(cells[0], cells[1], f"{cells[2]}/{cells[3]}", *cells[4:])
+        table.add_row(cells[0], cells[1], f"{cells[2]}/{cells[3]}", *cells[4:], str(r.errors))
     return table
 
 

@@ -2,7 +2,9 @@
 
 The key covers everything that decides a reply (SPEC 8): provider, model id, base URL, the
 rendered message (text and the hashes of the exact image bytes), generation parameters, the
-template version and the package version. Only successful replies are stored.
+template version, the package version and the repeat index (so N repeats are N calls). Only
+replies that passed the provider's body checks are stored; a row that cannot be read back is
+a miss, never an error.
 """
 
 from __future__ import annotations
@@ -27,9 +29,10 @@ def package_version() -> str:
         return "0+unknown"
 
 
-def cache_key(provider: str, request: ModelRequest, template_version: str) -> str:
+def cache_key(provider: str, request: ModelRequest, template_version: str, repeat: int = 0) -> str:
     payload = {
         "provider": provider,
+        "repeat": repeat,
         "request": request.describe(),
         "template_version": template_version,
         "package_version": package_version(),
@@ -55,10 +58,14 @@ class ResponseCache:
             row = self._db.execute(
                 "SELECT reply, usage, latency, request_id, finish_reason FROM responses WHERE key = ?", (key,)
             ).fetchone()
-        if row is None:
+        if row is None or not isinstance(row[0], str):
             return None
-        usage: dict[str, Any] = json.loads(row[1])
-        return ModelReply(row[0], Usage.from_json(usage), float(row[2]), row[3], row[4])
+        try:
+            usage: Any = json.loads(row[1]) if row[1] else None
+            latency = float(row[2] or 0.0)
+        except (TypeError, ValueError):
+            return None
+        return ModelReply(row[0], Usage.from_json(usage), latency, row[3], row[4])
 
     def put(self, key: str, provider: str, model_id: str, reply: ModelReply) -> None:
         with self._lock:

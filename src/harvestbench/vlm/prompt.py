@@ -129,7 +129,12 @@ class PromptSpec:
     zone: Zone = "none"
     depth: DepthMode = "none"
     priors: Priors = Priors()
-    depth_scale_m: tuple[float, float] = (0.5, 6.0)  # colour scale of the attached depth image
+    depth_scale_m: tuple[float, float] | None = None  # colour scale of the depth image; None: priors.depth_m
+
+    @property
+    def depth_scale(self) -> tuple[float, float]:
+        """The depth image's colour scale, in metres: the prompt's depth range unless set apart."""
+        return self.depth_scale_m or self.priors.depth_m
 
 
 def grid_shape(arms: int) -> tuple[int, int]:
@@ -157,8 +162,8 @@ def render_text(spec: PromptSpec) -> str:
         "{DEPTH_RANGE}": f"{_fmt(p.depth_m[0], 1)}m-{_fmt(p.depth_m[1], 1)}m",
         "{COLS}": str(cols),
         "{ROWS}": str(rows),
-        "{DEPTH_MIN}": _fmt(spec.depth_scale_m[0], 1),
-        "{DEPTH_MAX}": _fmt(spec.depth_scale_m[1], 1),
+        "{DEPTH_MIN}": _fmt(spec.depth_scale[0], 1),
+        "{DEPTH_MAX}": _fmt(spec.depth_scale[1], 1),
     }
     removed = REMOVED[spec.variant]
     parts = []

@@ -1,8 +1,12 @@
 """Asynchronous model calls: per-provider connection limits, cache, retries with backoff.
 
-A retryable failure (429, 5xx, timeout, dropped connection, malformed body) is retried with
-exponential backoff and jitter, honouring Retry-After; after `max_attempts` the sample is a
-recorded failure and the run goes on. Usage reported by failed attempts is kept.
+Each attempt runs under a wall-clock deadline (`ModelRequest.timeout_s`) that covers the whole
+call: connecting, waiting and reading the body, so a server that trickles its body is cut off.
+A retryable failure (429, 5xx, deadline, dropped connection, malformed body) is retried with
+exponential backoff and jitter, waiting at least Retry-After (seconds or an HTTP date) up to
+`RetryPolicy.max_retry_after_s`; after `max_attempts` the outcome carries the error and the
+sample is an `error` record: no model result. No exception of one call escapes `ask`. Usage
+reported by failed attempts is kept.
 """
 
 from __future__ import annotations
@@ -41,10 +45,11 @@ class RetryPolicy:
     base_s: float = 1.0
     max_s: float = 60.0
     jitter: float = 0.5  # the delay is multiplied by a factor in [1 - jitter, 1 + jitter]
+    max_retry_after_s: float = 120.0  # a longer Retry-After is cut to this
 
     def delay(self, attempt: int, retry_after: float | None, rng: random.Random) -> float:
         if retry_after is not None:
-            return min(self.max_s, retry_after)
+            return min(self.max_retry_after_s, retry_after)
         d = min(self.max_s, self.base_s * 2.0 ** (attempt - 1))
         return float(d * (1.0 + self.jitter * (2.0 * rng.random() - 1.0)))
 
@@ -77,9 +82,9 @@ class Querier:
             try:
                 if limit is not None:
                     async with limit:
-                        reply = await provider.complete(request)
+                        reply = await _attempt(provider, request)
                 else:
-                    reply = await provider.complete(request)
+                    reply = await _attempt(provider, request)
             except ProviderError as exc:
                 out.usage.add(exc.usage)
                 out.error, out.error_kind = str(exc), exc.kind
@@ -113,3 +118,18 @@ class Querier:
 
         await asyncio.gather(*(one(i, p, r) for i, (p, r) in enumerate(items)))
         return [r for r in results if r is not None]
+
+
+async def _attempt(provider: Provider, request: ModelRequest) -> ModelReply:
+    """One call under the request's wall-clock deadline; every failure becomes a ProviderError."""
+    try:
+        reply = await asyncio.wait_for(provider.complete(request), request.timeout_s)
+    except ProviderError:
+        raise
+    except TimeoutError:
+        raise ProviderError("timeout", f"no complete reply within the {request.timeout_s:g} s deadline") from None
+    except Exception as exc:  # a bug or an SDK surprise: this sample's error, never the run's
+        raise ProviderError("internal", f"{type(exc).__name__}: {exc}"[:300]) from None
+    if not isinstance(reply.text, str):
+        raise ProviderError("malformed", f"reply text is {type(reply.text).__name__}")
+    return reply

@@ -17,7 +17,8 @@ KEY_ENV: dict[str, tuple[str, ...]] = {
     "openai": ("OPENAI_API_KEY",),
     "anthropic": ("ANTHROPIC_API_KEY",),
     "gemini": ("GEMINI_API_KEY", "GOOGLE_API_KEY"),
-    "openai-compatible": ("HARVESTBENCH_OPENAI_COMPATIBLE_KEY", "OPENAI_API_KEY"),
+    # Never OPENAI_API_KEY: a key is only sent to the endpoint it belongs to.
+    "openai-compatible": ("HARVESTBENCH_OPENAI_COMPATIBLE_KEY",),
     "replay": (),
 }
 
@@ -42,7 +43,9 @@ class ModelEntry(BaseModel):
     provider: ProviderName
     model_id: str
     base_url: str | None = None
+    base_url_env: str | None = None  # an environment variable holding the base URL (a local server)
     api_key_env: str | None = None
+    key_required: bool | None = None  # default: hosted providers need a key, openai-compatible does not
     params: dict[str, Any] = Field(default_factory=dict)
     price_per_mtok: Price = Field(default_factory=Price)
     concurrency: int = Field(default=8, ge=1, le=1024)
@@ -56,19 +59,43 @@ class ModelEntry(BaseModel):
     def key_envs(self) -> tuple[str, ...]:
         return (self.api_key_env,) if self.api_key_env else KEY_ENV[self.provider]
 
+    @property
+    def needs_key(self) -> bool:
+        if self.key_required is not None:
+            return self.key_required
+        return self.provider not in ("openai-compatible", "replay")
+
+    @property
+    def needs_base_url(self) -> bool:
+        return self.provider == "openai-compatible"
+
     def api_key(self, required: bool | None = None) -> str | None:
         """The key from the environment; a missing required key names its variable."""
         for var in self.key_envs():
             value = os.environ.get(var)
             if value:
                 return value
-        needed = self.provider not in ("openai-compatible", "replay") if required is None else required
-        if needed:
+        if self.needs_key if required is None else required:
             raise MissingKeyError(f"{self.name}: set {' or '.join(self.key_envs())} to call {self.provider}")
         return None
 
     def has_key(self) -> bool:
         return any(os.environ.get(v) for v in self.key_envs())
+
+    def with_base_url(self, override: str | None = None) -> ModelEntry:
+        """This entry with its base URL resolved: `override` (a flag or the run config), else the
+        registry's `base_url`, else the variable named by `base_url_env` (unset: none)."""
+        url = override or self.base_url or (os.environ.get(self.base_url_env) if self.base_url_env else None)
+        return self if url == self.base_url else self.model_copy(update={"base_url": url or None})
+
+    def unavailable(self) -> str | None:
+        """Why this (resolved) entry cannot be called now, or None when it can."""
+        if self.needs_key and not self.has_key():
+            return f"no key ({' or '.join(self.key_envs())} unset)"
+        if self.needs_base_url and not self.base_url:
+            hint = f"{self.base_url_env} unset" if self.base_url_env else "no base_url in the registry"
+            return f"no base URL ({hint}; give --base-url or base_url in the run config)"
+        return None
 
 
 def load_registry(path: Path | None = None) -> dict[str, ModelEntry]:
@@ -87,14 +114,16 @@ def load_registry(path: Path | None = None) -> dict[str, ModelEntry]:
 
 
 def resolve_model(name: str, registry: dict[str, ModelEntry] | None = None, base_url: str | None = None) -> ModelEntry:
-    """A registry name, or `openai-compatible:<model-id>`, with an optional base URL override."""
+    """A registry name, or `openai-compatible:<model-id>`, with its base URL resolved
+    (`base_url` overrides the registry's; see `ModelEntry.with_base_url`)."""
     if name.startswith("openai-compatible:"):
-        entry = ModelEntry(name=name, provider="openai-compatible", model_id=name.split(":", 1)[1])
+        model_id = name.split(":", 1)[1]
+        if not model_id:
+            raise KeyError(f"{name!r}: give the server's model id after 'openai-compatible:'")
+        entry = ModelEntry(name=name, provider="openai-compatible", model_id=model_id)
     else:
         reg = registry if registry is not None else load_registry()
         if name not in reg:
             raise KeyError(f"unknown model {name!r}; registry models: {', '.join(reg)} (or openai-compatible:<id>)")
         entry = reg[name]
-    if base_url:
-        entry = entry.model_copy(update={"base_url": base_url})
-    return entry
+    return entry.with_base_url(base_url)

@@ -8,7 +8,11 @@ import hashlib
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-ErrorKind = Literal["rate_limit", "server", "timeout", "connection", "client", "auth", "malformed"]
+# Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
+# an unreadable scene file; "internal" an unexpected exception inside the harness.
+ErrorKind = Literal[
+    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal"
+]
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 
 
@@ -60,7 +64,7 @@ class ModelRequest:
     images: tuple[ImagePart, ...]
     params: GenerationParams
     base_url: str | None = None
-    timeout_s: float = 120.0
+    timeout_s: float = 120.0  # wall-clock deadline of one call: connect, wait and body
     tag: str | None = None  # e.g. the scene id; not part of the cache key
     cache_key: str | None = None
 
@@ -76,26 +80,48 @@ class ModelRequest:
         }
 
 
+def _count(value: Any) -> int | None:
+    """A token count as a provider reports it, or None when it is absent or not a count."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        return None
+    return value
+
+
+def _add(a: int | None, b: int | None) -> int | None:
+    return None if a is None or b is None else a + b
+
+
 @dataclass
 class Usage:
-    """Tokens as the provider reports them (reasoning tokens are part of output tokens)."""
+    """Tokens as the provider reports them (reasoning tokens are part of output tokens).
 
-    input_tokens: int = 0
-    output_tokens: int = 0
-    reasoning_tokens: int = 0
-    cached_tokens: int = 0
+    None means unknown (the provider reported no usage, or a value that is not a count):
+    unknown is never 0, and a sum with an unknown part is unknown."""
+
+    input_tokens: int | None = 0
+    output_tokens: int | None = 0
+    reasoning_tokens: int | None = 0
+    cached_tokens: int | None = 0
+
+    @classmethod
+    def unknown(cls) -> Usage:
+        return cls(None, None, None, None)
 
     @property
-    def total_tokens(self) -> int:
-        return self.input_tokens + self.output_tokens
+    def known(self) -> bool:
+        return self.input_tokens is not None and self.output_tokens is not None
+
+    @property
+    def total_tokens(self) -> int | None:
+        return _add(self.input_tokens, self.output_tokens)
 
     def add(self, other: Usage) -> None:
-        self.input_tokens += other.input_tokens
-        self.output_tokens += other.output_tokens
-        self.reasoning_tokens += other.reasoning_tokens
-        self.cached_tokens += other.cached_tokens
+        self.input_tokens = _add(self.input_tokens, other.input_tokens)
+        self.output_tokens = _add(self.output_tokens, other.output_tokens)
+        self.reasoning_tokens = _add(self.reasoning_tokens, other.reasoning_tokens)
+        self.cached_tokens = _add(self.cached_tokens, other.cached_tokens)
 
-    def to_json(self) -> dict[str, int]:
+    def to_json(self) -> dict[str, int | None]:
         return {
             "input_tokens": self.input_tokens,
             "output_tokens": self.output_tokens,
@@ -105,12 +131,14 @@ class Usage:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> Usage:
+    def from_json(cls, d: Any) -> Usage:
+        if not isinstance(d, dict):
+            return cls.unknown()
         return cls(
-            int(d.get("input_tokens", 0)),
-            int(d.get("output_tokens", 0)),
-            int(d.get("reasoning_tokens", 0)),
-            int(d.get("cached_tokens", 0)),
+            _count(d.get("input_tokens")),
+            _count(d.get("output_tokens")),
+            _count(d.get("reasoning_tokens", 0)),
+            _count(d.get("cached_tokens", 0)),
         )
 
 
@@ -138,7 +166,7 @@ class ProviderError(Exception):
         self.kind = kind
         self.status = status
         self.retry_after_s = retry_after_s
-        self.usage = usage or Usage()
+        self.usage = usage if usage is not None else Usage()
 
     @property
     def retryable(self) -> bool:

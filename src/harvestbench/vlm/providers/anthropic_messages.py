@@ -6,9 +6,9 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, redact, sdk_error
+from harvestbench.vlm.providers.base import Provider, json_body, malformed, redact, sdk_error, token_count
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
+from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
 
 class AnthropicProvider(Provider):
@@ -41,34 +41,53 @@ class AnthropicProvider(Provider):
         kwargs: dict[str, Any] = {"extra_body": body} if body else {}
         t0 = time.perf_counter()
         try:
-            resp = await self.client.messages.create(
+            raw = await self.client.messages.with_raw_response.create(
                 model=request.model_id,
                 max_tokens=request.params.max_output_tokens,
                 messages=[{"role": "user", "content": content}],  # type: ignore[list-item,misc]
                 timeout=request.timeout_s,
                 **kwargs,
             )
+            data = await raw.read()
         except Exception as exc:
             err = sdk_error(sdk, exc, self._msg(exc))
             if err is None:
                 raise
             raise err from None
         latency = time.perf_counter() - t0
-        blocks = getattr(resp, "content", None)
-        if blocks is None:
-            raise ProviderError("malformed", "response without content")
-        text = "".join(getattr(b, "text", "") or "" for b in blocks if getattr(b, "type", "") == "text")
-        u = resp.usage
-        usage = Usage(
-            input_tokens=int(getattr(u, "input_tokens", 0) or 0),
-            output_tokens=int(getattr(u, "output_tokens", 0) or 0),
-            cached_tokens=int(getattr(u, "cache_read_input_tokens", 0) or 0),
-        )
-        request_id = getattr(resp, "_request_id", None) or getattr(resp, "id", None)
-        return ModelReply(text, usage, latency, request_id, getattr(resp, "stop_reason", None))
+        text, usage, stop, body_id = messages_reply(json_body(data))
+        return ModelReply(text, usage, latency, raw.request_id or body_id, stop)
 
     def _msg(self, exc: Exception) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
 
     async def aclose(self) -> None:
         await self.client.close()
+
+
+def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
+    """(text, usage, stop reason, id) of a Messages API body, checked field by field."""
+    if not isinstance(body, dict):
+        raise malformed(f"expected a JSON object, got {type(body).__name__}")
+    blocks = body.get("content")
+    if not isinstance(blocks, list):
+        raise malformed(f"'content' is {type(blocks).__name__ if blocks is not None else 'missing'}, not a list")
+    parts = []
+    for b in blocks:
+        if not isinstance(b, dict):
+            raise malformed(f"content block is {type(b).__name__}")
+        if b.get("type") == "text":
+            if not isinstance(b.get("text"), str):
+                raise malformed("text block without text")
+            parts.append(b["text"])
+    u = body.get("usage")
+    usage = Usage.unknown()
+    if isinstance(u, dict):
+        usage = Usage(
+            token_count(u, "input_tokens"),
+            token_count(u, "output_tokens"),
+            0,
+            token_count(u, "cache_read_input_tokens") or 0,
+        )
+    stop, ident = body.get("stop_reason"), body.get("id")
+    return "".join(parts), usage, stop if isinstance(stop, str) else None, ident if isinstance(ident, str) else None

@@ -2,23 +2,62 @@
 
 from __future__ import annotations
 
+import datetime
+import email.utils
+import json
+import math
 import re
+import time
 from abc import ABC, abstractmethod
 from types import ModuleType
+from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError
 
 
-def parse_retry_after(value: str | None) -> float | None:
-    """Seconds from a Retry-After header (delta-seconds form; HTTP dates are ignored)."""
-    if not value:
+def parse_retry_after(value: str | None, now: float | None = None) -> float | None:
+    """Seconds to wait from a Retry-After header: delta-seconds, or an HTTP date (RFC 9110)."""
+    if not value or not isinstance(value, str):
         return None
+    text = value.strip()
     try:
-        return max(0.0, float(value.strip()))
+        seconds = float(text)
     except ValueError:
+        try:
+            when = email.utils.parsedate_to_datetime(text)
+        except (TypeError, ValueError, IndexError):
+            return None
+        if when.tzinfo is None:  # HTTP dates are GMT
+            when = when.replace(tzinfo=datetime.UTC)
+        seconds = when.timestamp() - (time.time() if now is None else now)
+    return max(0.0, seconds) if math.isfinite(seconds) else None
+
+
+def malformed(what: str) -> ProviderError:
+    """A 200 response whose body is not what the wire format promises."""
+    return ProviderError("malformed", f"malformed response body: {what}")
+
+
+def token_count(obj: Any, *names: str) -> int | None:
+    """A non-negative integer count from `obj[name]` (the first name present), else None (unknown)."""
+    if not isinstance(obj, dict):
         return None
+    for name in names:
+        if name in obj:
+            v = obj[name]
+            return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None
+    return None
+
+
+def json_body(content: bytes) -> Any:
+    """The decoded JSON body of a response, or a malformed-body error."""
+    try:
+        return json.loads(content)
+    except (ValueError, UnicodeDecodeError):
+        head = content[:60].decode("utf-8", errors="replace").replace("\n", " ")
+        raise malformed(f"not JSON ({head!r}...)") from None
 
 
 def sdk_error(sdk: ModuleType, exc: Exception, message: str) -> ProviderError | None:

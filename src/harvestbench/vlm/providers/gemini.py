@@ -6,7 +6,7 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, parse_retry_after, redact
+from harvestbench.vlm.providers.base import Provider, malformed, parse_retry_after, redact
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
 
@@ -78,26 +78,33 @@ class GeminiProvider(Provider):
         except (ValueError, KeyError, TypeError) as exc:
             raise ProviderError("malformed", self._msg(exc)) from None
         latency = time.perf_counter() - t0
+        try:
+            return self._reply(resp, latency)
+        except (AttributeError, TypeError, ValueError, IndexError) as exc:
+            raise malformed(f"{type(exc).__name__}: {exc}") from None
+
+    @staticmethod
+    def _reply(resp: Any, latency: float) -> ModelReply:
         candidates = getattr(resp, "candidates", None)
         if not candidates:
-            raise ProviderError("malformed", "response without candidates")
-        text = (
-            "".join(
-                p.text
-                for p in (candidates[0].content.parts or [])
-                if getattr(p, "text", None) and not getattr(p, "thought", False)
-            )
-            if candidates[0].content is not None
-            else ""
+            raise malformed("response without candidates")
+        content = candidates[0].content
+        text = "".join(
+            p.text
+            for p in ((content.parts if content is not None else None) or [])
+            if isinstance(getattr(p, "text", None), str) and not getattr(p, "thought", False)
         )
         m = resp.usage_metadata
-        thoughts = int(getattr(m, "thoughts_token_count", 0) or 0)
+        thoughts = _count(getattr(m, "thoughts_token_count", None)) or 0
+        visible = _count(getattr(m, "candidates_token_count", None))
         usage = Usage(
-            input_tokens=int(getattr(m, "prompt_token_count", 0) or 0),
-            output_tokens=int(getattr(m, "candidates_token_count", 0) or 0) + thoughts,
+            input_tokens=_count(getattr(m, "prompt_token_count", None)),
+            output_tokens=None if visible is None else visible + thoughts,
             reasoning_tokens=thoughts,
-            cached_tokens=int(getattr(m, "cached_content_token_count", 0) or 0),
+            cached_tokens=_count(getattr(m, "cached_content_token_count", None)) or 0,
         )
+        if m is None:
+            usage = Usage.unknown()
         finish = candidates[0].finish_reason
         return ModelReply(
             text,
@@ -114,3 +121,7 @@ class GeminiProvider(Provider):
         aclose = getattr(self.client.aio, "aclose", None)
         if aclose is not None:
             await aclose()
+
+
+def _count(v: Any) -> int | None:
+    return v if isinstance(v, int) and not isinstance(v, bool) and v >= 0 else None

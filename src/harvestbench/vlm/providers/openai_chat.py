@@ -6,9 +6,9 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, redact, sdk_error
+from harvestbench.vlm.providers.base import Provider, json_body, malformed, redact, sdk_error, token_count
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
+from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
 
 class OpenAIProvider(Provider):
@@ -40,33 +40,23 @@ class OpenAIProvider(Provider):
             kwargs["temperature"] = request.params.temperature
         t0 = time.perf_counter()
         try:
-            resp = await self.client.chat.completions.create(
+            # The raw body is read and checked here: the SDK does not validate what it parses, and
+            # servers that speak "OpenAI-compatible" differ (content as a list of parts, no usage).
+            raw = await self.client.chat.completions.with_raw_response.create(
                 model=request.model_id,
                 messages=self._messages(request),  # type: ignore[arg-type]
                 timeout=request.timeout_s,
                 **kwargs,
             )
+            content = raw.content
         except Exception as exc:
             err = sdk_error(openai, exc, self._msg(exc))
             if err is None:
                 raise
             raise err from None
         latency = time.perf_counter() - t0
-        if not getattr(resp, "choices", None):
-            raise ProviderError("malformed", "response without choices")
-        choice = resp.choices[0]
-        text = choice.message.content if choice.message is not None else None
-        u = resp.usage
-        usage = Usage()
-        if u is not None:
-            usage.input_tokens = int(u.prompt_tokens or 0)
-            usage.output_tokens = int(u.completion_tokens or 0)
-            details = getattr(u, "completion_tokens_details", None)
-            usage.reasoning_tokens = int(getattr(details, "reasoning_tokens", 0) or 0)
-            pdetails = getattr(u, "prompt_tokens_details", None)
-            usage.cached_tokens = int(getattr(pdetails, "cached_tokens", 0) or 0)
-        request_id = getattr(resp, "_request_id", None) or getattr(resp, "id", None)
-        return ModelReply(text or "", usage, latency, request_id, choice.finish_reason)
+        text, usage, finish, body_id = chat_completion(json_body(content))
+        return ModelReply(text, usage, latency, raw.request_id or body_id, finish)
 
     def _msg(self, exc: Exception) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
@@ -82,5 +72,63 @@ class OpenAICompatibleProvider(OpenAIProvider):
     token_param = "max_tokens"
 
     def __init__(self, entry: ModelEntry, api_key: str | None = None, timeout_s: float = 120.0) -> None:
-        key = api_key if api_key is not None else entry.api_key(required=False)
+        if not entry.base_url:
+            raise ValueError(
+                f"{entry.name}: an OpenAI-compatible model needs a base URL (--base-url, base_url in the run "
+                "config, or base_url / base_url_env in the registry); it is never sent to a hosted API by default"
+            )
+        key = api_key if api_key is not None else entry.api_key()
         super().__init__(entry, api_key=key or "", timeout_s=timeout_s)
+
+
+def chat_completion(body: Any) -> tuple[str, Usage, str | None, str | None]:
+    """(text, usage, finish reason, id) of a chat-completions body, checked field by field.
+
+    Text content given as a list of parts is joined; null content is an empty reply (the model
+    said nothing); anything else that is not the wire format is a malformed-body error. Usage
+    that is missing or not a count is unknown, never 0."""
+    if not isinstance(body, dict):
+        raise malformed(f"expected a JSON object, got {type(body).__name__}")
+    choices = body.get("choices")
+    if not isinstance(choices, list):
+        if "error" in body:
+            raise malformed(f"error object in a 200 response: {str(body['error'])[:200]}")
+        raise malformed(f"'choices' is {type(choices).__name__ if choices is not None else 'missing'}, not a list")
+    if not choices:
+        raise malformed("'choices' is empty")
+    choice = choices[0]
+    message = choice.get("message") if isinstance(choice, dict) else None
+    if not isinstance(message, dict):
+        raise malformed("choices[0].message is not an object")
+    text = message_text(message.get("content"))
+    u = body.get("usage")
+    usage = Usage.unknown()
+    if isinstance(u, dict):
+        usage = Usage(
+            token_count(u, "prompt_tokens"),
+            token_count(u, "completion_tokens"),
+            token_count(u.get("completion_tokens_details") or {}, "reasoning_tokens") or 0,
+            token_count(u.get("prompt_tokens_details") or {}, "cached_tokens") or 0,
+        )
+    finish = choice.get("finish_reason")
+    ident = body.get("id")
+    return text, usage, finish if isinstance(finish, str) else None, ident if isinstance(ident, str) else None
+
+
+def message_text(content: Any) -> str:
+    """A message's text: a string, null (empty), or a list of parts whose text parts are joined."""
+    if content is None:
+        return ""
+    if isinstance(content, str):
+        return content
+    if isinstance(content, list):
+        out = []
+        for part in content:
+            if isinstance(part, str):
+                out.append(part)
+            elif isinstance(part, dict) and isinstance(part.get("text"), str):
+                out.append(part["text"])
+            elif not isinstance(part, dict):
+                raise malformed(f"content part is {type(part).__name__}")
+        return "".join(out)
+    raise malformed(f"message content is {type(content).__name__}, not text")

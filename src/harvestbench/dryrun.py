@@ -1,0 +1,87 @@
+"""What a run would do, checked as the run checks it, with nothing called (`run --dry-run`)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvestbench.runner import RunConfig, Sample, expand, is_error, latest_by_key, read_records, resolve_entries
+from harvestbench.scene import Scene, load_scene
+from harvestbench.vlm.estimate import prompt_tokens
+from harvestbench.vlm.prompt import render_text
+from harvestbench.vlm.registry import ModelEntry
+
+
+@dataclass(frozen=True)
+class DryRow:
+    kind: str  # planner or model
+    method: str
+    provider: str
+    samples: int
+    to_run: int  # not yet done in the run folder
+    input_tokens: int | None  # estimated, over the samples to run (models)
+    max_output_tokens: int | None
+    cost_usd: float | None  # upper bound: estimated input + the full output budget; None = unknown price
+
+
+def dry_run(
+    cfg: RunConfig, names: list[str], registry: Path | None, run_dir: Path | None, base_url: str | None = None
+) -> list[DryRow]:
+    """Validate everything `run` would reject (unknown models, missing keys or base URLs, bad
+    scenes), then count samples per row with token and cost estimates for the model rows."""
+    entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url)}
+    samples = list(expand(cfg, names))
+    done: set[str] = set()
+    if run_dir is not None:
+        done = {k for k, r in latest_by_key(read_records(run_dir)).items() if not is_error(r)}
+    by_method: dict[tuple[str, str], list[Sample]] = {}
+    for s in samples:
+        by_method.setdefault((s.kind, s.method), []).append(s)
+    scenes: dict[str, Scene] = {}
+    rows = []
+    for (kind, method), group in by_method.items():
+        todo = [s for s in group if s.key not in done]
+        if kind == "planner":
+            rows.append(DryRow(kind, method, "-", len(group), len(todo), None, None, 0.0))
+            continue
+        entry = entries[method]
+        tokens = sum(_estimate(entry, s, scenes) for s in todo)
+        max_out = entry.generation().max_output_tokens * len(todo)
+        cost = entry.price_per_mtok.cost(tokens, max_out)
+        rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost))
+    return rows
+
+
+def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int:
+    from harvestbench.vlm.route import prompt_spec
+
+    if s.scene_dir not in scenes:
+        scenes[s.scene_dir] = load_scene(s.scene_dir)
+    scene = scenes[s.scene_dir]
+    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
+    size = (scene.camera.width, scene.camera.height)
+    images = [size, size] if s.depth == "image" else [size]
+    return prompt_tokens(entry.provider, render_text(spec), images)
+
+
+def dry_run_lines(rows: list[DryRow]) -> list[str]:
+    """The dry run as text: one line per row, then the totals."""
+    out = [f"{'kind':8s} {'method':32s} {'provider':18s} {'samples':>8s} {'to run':>7s} "
+           f"{'est. input tok':>15s} {'max output tok':>15s} {'cost USD (upper)':>17s}"]  # fmt: skip
+    for r in rows:
+        tok = "-" if r.input_tokens is None else f"~{r.input_tokens}"
+        out_tok = "-" if r.max_output_tokens is None else str(r.max_output_tokens)
+        cost = "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}"
+        out.append(f"{r.kind:8s} {r.method:32s} {r.provider:18s} {r.samples:8d} {r.to_run:7d} {tok:>15s} "
+                   f"{out_tok:>15s} {cost:>17s}")  # fmt: skip
+    calls = Counter({r.method: r.to_run for r in rows if r.kind == "model"})
+    total = sum(r.samples for r in rows)
+    costs = [r.cost_usd for r in rows if r.kind == "model"]
+    cost_text = "unknown" if any(c is None for c in costs) else f"{sum(c or 0.0 for c in costs):.2f}"
+    out.append(
+        f"{total} samples, {sum(r.to_run for r in rows)} to run, {sum(calls.values())} model calls at most "
+        f"(cache hits make fewer); cost upper bound {cost_text} USD. Token counts are estimates; "
+        "runs record what each provider reports. Nothing was called."
+    )
+    return out
