@@ -1,5 +1,6 @@
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -133,3 +134,41 @@ def test_prompt_command_prints_text_and_saves_images(synth_dir: Path, tmp_path: 
         assert r.exit_code == 0 and r.stdout.strip() == render_text(PromptSpec("apple", 3, v)).strip()  # type: ignore[arg-type]
     bad = CliRunner().invoke(app, ["prompt", str(synth_dir / "apple-1"), "--variant", "V9"])
     assert bad.exit_code == 2
+
+
+def test_prompt_states_each_ak_fuji_scenes_depth_range_and_the_depth_image_spans_it(tmp_path: Path) -> None:
+    import cv2
+
+    from harvestbench.data.suites import ensure_ak_fuji
+    from harvestbench.scene import load_scene
+    from harvestbench.vlm.images import colorize_depth
+
+    folders = ensure_ak_fuji()
+    assert len(folders) == 4
+    for folder in folders:
+        scene = load_scene(folder)
+        near, far = scene.source["depth_prior_m"]
+        assert (near, far) == (0.9, 2.0)
+        out = tmp_path / folder.name
+        res = CliRunner().invoke(
+            app, ["prompt", str(folder), "--arms", "3", "--depth", "image", "--save-images", str(out)]
+        )
+        assert res.exit_code == 0, res.output
+        assert "approx 0.9m-2.0m" in res.stdout and "approx 2.5m-3.5m" not in res.stdout
+        assert "from 0.9 m (blue) to 2.0 m (red)" in res.stdout
+        sent = cv2.imread(str(out / "depth.png"))[:, :, ::-1]
+        assert np.array_equal(sent, colorize_depth(scene.depth_m(), near, far))  # the stated scale, exactly
+        depth = scene.depth_m()
+        fruit = np.isfinite(depth) & (depth > near) & (depth < far)
+        hues = cv2.cvtColor(np.ascontiguousarray(sent), cv2.COLOR_RGB2HSV)[..., 0][fruit]
+        assert np.ptp(hues) > 90  # the fruit's depths span the colour scale, not one colour
+
+
+def test_synthetic_priors_stay_the_papers_numbers(synth_dir: Path) -> None:
+    from harvestbench.scene import load_scene
+    from harvestbench.vlm.route import prompt_spec
+
+    spec = prompt_spec(load_scene(synth_dir / "apple-1"), 3)
+    text = render_text(spec)
+    assert "approx 2.5m-3.5m" in text and "6-10 cm (0.06-0.10 m)" in text
+    assert spec.depth_scale == (2.5, 3.5)
