@@ -142,8 +142,17 @@ def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     table = (tmp_path / "demo" / "tables" / "main.md").read_text()
     assert "| Optimal planner | synthetic-apple | 2 |" in table and "| Traditional pipeline | ak-fuji | 2 |" in table
     assert (tmp_path / "demo" / "report.html").stat().st_size > 50_000
+    before = (tmp_path / "demo" / "records.jsonl").read_bytes()
     again = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
-    assert again.exit_code == 0 and (tmp_path / "demo.prev" / "records.jsonl").is_file()  # the last run is kept
+    assert again.exit_code == 0 and "Optimal planner" in again.stdout  # continued: nothing to run, table again
+    assert (tmp_path / "demo" / "records.jsonl").read_bytes() == before and not (tmp_path / "demo.prev").exists()
+    other = runner.invoke(app, ["demo", "--scenes", "2", "--arms", "2", "--out", str(tmp_path / "demo")])
+    assert other.exit_code == 2 and "arms" in other.output and "--new" in other.output
+    assert (tmp_path / "demo" / "records.jsonl").read_bytes() == before  # refused: nothing touched
+    beside = runner.invoke(app, ["demo", "--scenes", "1", "--arms", "2", "--new", "--out", str(tmp_path / "demo")])
+    assert beside.exit_code == 0, beside.output
+    assert (tmp_path / "demo-2" / "records.jsonl").is_file()
+    assert (tmp_path / "demo" / "records.jsonl").read_bytes() == before
 
 
 def test_plan_writes_schedule_report_and_plot(synth_dir: Path, tmp_path: Path) -> None:

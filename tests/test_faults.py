@@ -135,9 +135,9 @@ def test_every_fault_is_an_error_or_a_model_result_and_a_rerun_retries_only_erro
     assert kinds["f-500"] == kinds["f-502"] == kinds["f-503"] == "server"
     assert (kinds["f-400"], kinds["f-401"], kinds["f-reset"]) == ("client", "auth", "connection")
     assert kinds["f-hang"] == kinds["f-trickle"] == "timeout"
-    assert {kinds[k] for k in ("f-invalid-json", "f-choices-string", "f-content-dict", "f-empty-choices", "f-html")} == {
-        "malformed"
-    }
+    assert {
+        kinds[k] for k in ("f-invalid-json", "f-choices-string", "f-content-dict", "f-empty-choices", "f-html")
+    } == {"malformed"}
     assert by["f-400"]["attempts"] == 1 and by["f-401"]["attempts"] == 1  # client errors are not retried
     assert by["f-500"]["attempts"] == 2
     # replies that were readable are model results, scored; unknown usage stays unknown

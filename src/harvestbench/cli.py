@@ -419,6 +419,9 @@ def run_cmd(
         float | None, typer.Option("--timeout", min=0.1, help="Wall-clock deadline per model call, s (config).")
     ] = None,
     report: Annotated[bool, typer.Option(help="Build the report when the run ends.")] = True,
+    new: Annotated[
+        bool, typer.Option("--new", help="Start a fresh folder beside an existing run (<dir>-2, ...).")
+    ] = False,
 ) -> None:
     """Run an experiment; resumes a run directory where it stopped (error samples are retried).
 
@@ -437,9 +440,12 @@ def run_cmd(
         cfg = cfg.model_copy(update=update)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
         choice = runner.select_models(cfg, override, registry, base_url)
-        for name, why in choice.skipped:
-            typer.echo(f"skipped model {name}: {why}", err=True)
+        if skipped := runner.skipped_line(choice.skipped):
+            typer.echo(skipped, err=True)
         run_dir = out or Path("runs") / cfg.name
+        if new:
+            run_dir = runner.fresh_dir(run_dir)
+            typer.echo(f"run folder: {run_dir}", err=True)
         if dry_run:
             from harvestbench.dryrun import dry_run as plan_dry
             from harvestbench.dryrun import dry_run_lines
@@ -462,9 +468,13 @@ def run_cmd(
     if report:
         from harvestbench.report.build import build_report
 
-        path = build_report(run_dir)
-        typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
-        typer.echo(f"report: {path}")
+        try:
+            path = build_report(run_dir)
+        except (ValueError, SceneError, OSError) as exc:
+            typer.echo(f"error: the report could not be built: {exc}", err=True)
+        else:
+            typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
+            typer.echo(f"report: {path}")
     if summary.failed:
         latest = list(runner.latest_by_key(runner.read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
@@ -479,9 +489,11 @@ def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]
     """Rebuild every table, figure and report.html from the run's records alone."""
     from harvestbench.report.build import build_report
 
+    if not (run_dir / "records.jsonl").is_file():
+        raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")
     try:
         path = build_report(run_dir)
-    except (ValueError, SceneError) as exc:
+    except (ValueError, SceneError, OSError) as exc:
         raise _fail(str(exc)) from None
     typer.echo(f"report: {path}")
 
@@ -489,12 +501,16 @@ def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]
 @app.command("rescore")
 def rescore_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Re-score saved replies and plans with the current scorer, offline (no model call)."""
-    from harvestbench.runner import rescore_run
+    from harvestbench.runner import RECORDS, rescore_run
 
+    if not (run_dir / RECORDS).is_file():
+        raise _fail(f"{run_dir}: not a run folder (no {RECORDS})")
     try:
         n, changed = rescore_run(run_dir)
-    except SceneError as exc:
+    except (SceneError, OSError, ValueError) as exc:
         raise _fail(str(exc)) from None
+    if n == 0:
+        raise _fail(f"{run_dir / RECORDS}: no records to rescore")
     typer.echo(f"rescored {n} records; {changed} changed")
 
 
@@ -505,9 +521,14 @@ def demo(
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/demo"),
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue the last demo run.")] = False,
+    new: Annotated[
+        bool, typer.Option("--new", help="Start a fresh folder beside an existing demo run (<out>-2, ...).")
+    ] = False,
 ) -> None:
-    """configs/demo.yaml: the rows that need no key, plus every registry model whose key is set."""
+    """configs/demo.yaml: the rows that need no key, plus every registry model whose key is set.
+
+    Running it again continues the same folder (nothing finished is run again); a demo with other
+    options (--arms) into a folder that holds another run is refused unless --new or --out."""
     from harvestbench.demo import dry_run as list_requests
     from harvestbench.demo import run_demo
 
@@ -517,7 +538,14 @@ def demo(
         except (ValueError, SceneError) as exc:
             raise _fail(str(exc)) from None
         return
-    run_demo(scenes, arms, out, registry=registry, resume=resume)
+    from harvestbench.runner import EXIT_ERRORS, fresh_dir
+
+    try:
+        _, errors = run_demo(scenes, arms, fresh_dir(out) if new else out, registry=registry)
+    except (ValueError, SceneError) as exc:
+        raise _fail(str(exc)) from None
+    if errors:
+        raise typer.Exit(EXIT_ERRORS)
 
 
 def main() -> None:

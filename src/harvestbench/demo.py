@@ -4,14 +4,13 @@ through the experiment runner, ending with the master table and the path of repo
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
 from rich.console import Console
 
 from harvestbench.report.tables import Row, rich_table
-from harvestbench.runner import RunConfig, load_config, run_experiment, select_models
+from harvestbench.runner import RunConfig, error_summary, load_config, run_experiment, select_models, skipped_line
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
@@ -36,16 +35,15 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
     console = Console()
     cfg = demo_config(n_scenes, arms)
     choice = select_models(cfg, None, registry)
-    for name, why in choice.skipped:
-        console.print(f"skipped model {name}: {why}")
+    if skipped := skipped_line(choice.skipped):
+        console.print(skipped, highlight=False)
     for line in dry_run_lines(plan_dry(cfg, choice.names, registry, out)):
         console.print(line, highlight=False, soft_wrap=True)
 
 
-def run_demo(
-    n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None, resume: bool = False
-) -> Path:
-    """Run the demo config into `out` (the previous demo run is kept as `<out>.prev` unless resuming)."""
+def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None) -> tuple[Path, int]:
+    """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
+    or renamed; a folder holding another config's run is refused)."""
     from harvestbench.report.build import build_report, group_records, load_run
 
     console = Console()
@@ -55,18 +53,19 @@ def run_demo(
     models = choice.names
     if models:
         console.print(f"models with a key set: {', '.join(models)}")
-    for name, why in choice.skipped:
-        console.print(f"skipped model {name}: {why}")
-    if out.exists() and not resume:
-        prev = out.with_name(out.name + ".prev")
-        shutil.rmtree(prev, ignore_errors=True)
-        out.rename(prev)
-    run_experiment(cfg, out, models, registry, argv=sys.argv)
+    if skipped := skipped_line(choice.skipped):
+        console.print(skipped, highlight=False)
+    summary = run_experiment(cfg, out, models, registry, argv=sys.argv)
     report = build_report(out)
-    groups = group_records(load_run(out), ["method", "dataset"])
+    latest = load_run(out)
+    groups = group_records(latest, ["method", "dataset"])
     rows = [Row(g.get("method"), g.get("dataset"), g.agg, len(g.errors)) for g in groups]
     console.print(
         rich_table(rows, title=f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset")
     )
     console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")
-    return report
+    if summary.failed:
+        console.print(f"{summary.failed} samples got no usable reply (in no metric); rerun to retry them:")
+        for line in error_summary(latest):
+            console.print(f"  {line}", highlight=False)
+    return report, summary.failed

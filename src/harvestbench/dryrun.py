@@ -6,8 +6,16 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from harvestbench.runner import RunConfig, Sample, expand, is_error, latest_by_key, read_records, resolve_entries
-from harvestbench.scene import Scene, load_scene
+from harvestbench.runner import (
+    RunConfig,
+    Sample,
+    is_error,
+    latest_by_key,
+    read_records,
+    resolve_entries,
+    samples_of,
+)
+from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.estimate import prompt_tokens
 from harvestbench.vlm.prompt import render_text
 from harvestbench.vlm.registry import ModelEntry
@@ -31,7 +39,7 @@ def dry_run(
     """Validate everything `run` would reject (unknown models, missing keys or base URLs, bad
     scenes), then count samples per row with token and cost estimates for the model rows."""
     entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url)}
-    samples = list(expand(cfg, names))
+    samples = samples_of(cfg, names)
     done: set[str] = set()
     if run_dir is not None:
         done = {k for k, r in latest_by_key(read_records(run_dir)).items() if not is_error(r)}
@@ -46,18 +54,23 @@ def dry_run(
             rows.append(DryRow(kind, method, "-", len(group), len(todo), None, None, 0.0))
             continue
         entry = entries[method]
-        tokens = sum(_estimate(entry, s, scenes) for s in todo)
+        tokens = sum(_estimate(entry, s, scenes) or 0 for s in todo)
         max_out = entry.generation().max_output_tokens * len(todo)
         cost = entry.price_per_mtok.cost(tokens, max_out)
         rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost))
     return rows
 
 
-def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int:
+def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int | None:
+    """Estimated input tokens of one sample; None for a scene that does not load (the run
+    records it as an error)."""
     from harvestbench.vlm.route import prompt_spec
 
     if s.scene_dir not in scenes:
-        scenes[s.scene_dir] = load_scene(s.scene_dir)
+        try:
+            scenes[s.scene_dir] = load_scene(s.scene_dir)
+        except SceneError:
+            return None
     scene = scenes[s.scene_dir]
     spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
     size = (scene.camera.width, scene.camera.height)

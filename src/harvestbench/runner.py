@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import sys
 import time
 from collections import Counter
@@ -19,10 +20,10 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from harvestbench.robot import RobotConfig
-from harvestbench.scene import Scene, load_scene
+from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 RECORDS = "records.jsonl"
@@ -44,10 +45,12 @@ DEPENDENCIES = (
 )
 
 
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat")
-# Config fields that change what a sample's record holds: a run directory keeps the values it
-# was started with, and resuming it under other values is refused.
-RESULT_FIELDS = ("datasets", "fruit_groups", "scenes", "time_limit_s", "lift_depth", "seed", "max_attempts")
+# A run directory is bound to the config it was started with: resuming it under a config that
+# differs in any field but these is refused. `limit` and `models` choose among the config's own
+# samples (a run may grow); the others only decide how calls are made, not what a record holds.
+FREE_FIELDS = ("description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts")
 
 
 class ConfigError(ValueError):
@@ -57,7 +60,7 @@ class ConfigError(ValueError):
 class RunConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str
+    name: str  # the run folder's name under runs/: letters, digits, '.', '_', '-'
     description: str = ""
     datasets: list[str] = Field(min_length=1)  # built-in suite names, "ak-fuji", or scene-folder paths
     limit: int | None = Field(default=None, ge=1)  # scenes per dataset
@@ -80,6 +83,23 @@ class RunConfig(BaseModel):
     retry_base_s: float = Field(default=1.0, gt=0)
     timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
     base_url: str | None = None  # for openai-compatible models that have none in the registry
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not SAFE_NAME.fullmatch(v):
+            raise ValueError(
+                f"must be a plain folder name (letters, digits, '.', '_', '-', not starting with '.'), got {v!r}"
+            )
+        return v
+
+    @field_validator("datasets")
+    @classmethod
+    def _unique_datasets(cls, v: list[str]) -> list[str]:
+        twice = sorted({d for d in v if v.count(d) > 1})
+        if twice:
+            raise ValueError(f"listed more than once: {', '.join(twice)}")
+        return v
 
 
 def load_config(path: Path) -> RunConfig:
@@ -107,19 +127,40 @@ def load_config(path: Path) -> RunConfig:
     return cfg
 
 
-def check_resumable(cfg: RunConfig, run_dir: Path) -> None:
-    """Refuse to resume a run directory whose saved config differs in a field that changes results."""
+def config_diff(cfg: RunConfig, run_dir: Path) -> list[str]:
+    """The fields in which `cfg` differs from the config `run_dir` was started with ([] when the
+    folder holds no records yet, or the same config)."""
     saved_path = run_dir / "config.yaml"
-    if not saved_path.is_file() or not (run_dir / RECORDS).is_file():
-        return
-    saved = yaml.safe_load(saved_path.read_text(encoding="utf-8")) or {}
+    if not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0:
+        return []
+    if not saved_path.is_file():
+        return ["(no config.yaml beside the records)"]
+    try:  # through the schema, so fields an older version did not write compare as their defaults
+        saved = RunConfig.model_validate(yaml.safe_load(saved_path.read_text(encoding="utf-8"))).model_dump(mode="json")
+    except (yaml.YAMLError, ValidationError):
+        return [f"(its config.yaml does not load: {saved_path})"]
     now = cfg.model_dump(mode="json")
-    diff = [f for f in RESULT_FIELDS if f in saved and saved[f] != now.get(f)]
+    return [f for f in now if f not in FREE_FIELDS and saved.get(f) != now[f]]
+
+
+def check_resumable(cfg: RunConfig, run_dir: Path) -> None:
+    """Refuse to resume a run directory under a config that differs from its own (FREE_FIELDS aside)."""
+    diff = config_diff(cfg, run_dir)
     if diff:
         raise ConfigError(
-            f"{run_dir} was started with other values of {', '.join(diff)}; "
-            "resume it with the same config, or choose another --out"
+            f"{run_dir} holds a run of another config (it differs in {', '.join(diff)}); resume it with the "
+            "same config, or give --new to start a fresh folder beside it, or choose another --out"
         )
+
+
+def fresh_dir(run_dir: Path) -> Path:
+    """`run_dir` itself when it holds no run yet, else the first free `<name>-2`, `<name>-3`, ..."""
+    if not (run_dir / RECORDS).exists():
+        return run_dir
+    n = 2
+    while (run_dir.with_name(f"{run_dir.name}-{n}") / RECORDS).exists():
+        n += 1
+    return run_dir.with_name(f"{run_dir.name}-{n}")
 
 
 @dataclass(frozen=True)
@@ -158,33 +199,67 @@ def dataset_scenes(name: str, limit: int | None) -> list[Path]:
     found = sorted(p.parent for p in folder.glob("*/scene.json"))
     if not found and (folder / "scene.json").is_file():
         found = [folder]
+    if not found:
+        raise ConfigError(f"dataset {name!r}: no scene folder in {folder} (none has a scene.json)")
     return found[:limit]
 
 
+UNREADABLE = "unreadable"  # the fruit group of a scene whose scene.json does not load
+
+
 def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
-    """Every sample of the config, in a fixed order."""
+    """Every sample of the config, in a fixed order. A scene folder whose scene.json does not
+    load still yields its samples (under the folder's name): each becomes an `error` record
+    naming the file and field, and the other samples run."""
     from harvestbench.data.suites import fruit_group
 
     for dataset in cfg.datasets:
         for folder in dataset_scenes(dataset, cfg.limit):
-            scene = load_scene(folder)
-            group = fruit_group(len(scene.fruits))
-            if cfg.fruit_groups is not None and group not in cfg.fruit_groups:
+            try:
+                scene = load_scene(folder)
+                scene_id, group = scene.id, fruit_group(len(scene.fruits))
+            except SceneError:
+                scene_id, group = folder.name, UNREADABLE
+            if cfg.fruit_groups is not None and group not in (*cfg.fruit_groups, UNREADABLE):
                 continue
-            if cfg.scenes is not None and scene.id not in cfg.scenes:
+            if cfg.scenes is not None and scene_id not in cfg.scenes:
                 continue
             for arms in cfg.arms:
                 for planner in cfg.planners:
-                    yield Sample(dataset, str(folder), scene.id, group, planner, "planner", "-", "-", "-", arms, 0)
+                    yield Sample(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
                 for model in models:
                     for variant in cfg.variants:
                         for zone in cfg.zones:
                             for depth in cfg.depth:
                                 for r in range(cfg.repeats):
                                     yield Sample(
-                                        dataset, str(folder), scene.id, group, model, "model",
+                                        dataset, str(folder), scene_id, group, model, "model",
                                         variant, zone, depth, arms, r,
                                     )  # fmt: skip
+
+
+def samples_of(cfg: RunConfig, models: list[str]) -> list[Sample]:
+    """The config's samples; unknown scene ids and a config that expands to nothing are errors
+    that say why."""
+    samples = list(expand(cfg, models))
+    if cfg.scenes is not None:
+        missing = sorted(set(cfg.scenes) - {s.scene for s in samples})
+        if missing and (cfg.planners or models):
+            where = f"the first {cfg.limit} scenes of each dataset" if cfg.limit else "the datasets"
+            raise ConfigError(f"scenes: {', '.join(missing)} not found in {where} ({', '.join(cfg.datasets)})")
+    if not samples:
+        if not cfg.planners and not models:
+            why = "no planners, and no models (models: keyed found no model that can be called)"
+        elif cfg.fruit_groups is not None:
+            why = f"no scene of {', '.join(cfg.datasets)} falls in fruit_groups {cfg.fruit_groups}"
+        else:
+            why = "no scene matches"
+        raise ConfigError(f"config {cfg.name!r} expands to 0 samples: {why}")
+    keys = [s.key for s in samples]
+    if len(set(keys)) != len(keys):  # two folders with one scene id in a dataset
+        twice = sorted({s.scene for s in samples if keys.count(s.key) > 1})
+        raise ConfigError(f"scene ids occur twice within a dataset: {', '.join(twice)}")
+    return samples
 
 
 @dataclass(frozen=True)
@@ -214,6 +289,13 @@ def select_models(
         else:
             skipped.append((entry.name, why))
     return ModelChoice(chosen, skipped)
+
+
+def skipped_line(skipped: list[tuple[str, str]]) -> str | None:
+    """One line naming the models `keyed` left out and why (None when none was)."""
+    if not skipped:
+        return None
+    return "models skipped: " + "; ".join(f"{name} ({why})" for name, why in skipped)
 
 
 def _base_url_for(provider: str, cfg: RunConfig, override: str | None) -> str | None:
@@ -298,6 +380,29 @@ class RecordWriter:
 
     def close(self) -> None:
         self.fh.close()
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a file whole or not at all (a temporary file beside it, then renamed over it)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_run_files(cfg: RunConfig, run_dir: Path, argv: list[str], models: list[str]) -> None:
+    """`config.yaml` and `provenance.json` when the folder starts a run (never overwritten once
+    records exist), and one line per invocation in `invocations.jsonl`."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fresh = not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0
+    prov = provenance(cfg, argv)
+    if fresh or not (run_dir / "config.yaml").is_file():
+        write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    if fresh or not (run_dir / "provenance.json").is_file():
+        write_text_atomic(run_dir / "provenance.json", json.dumps(prov, indent=1))
+    line = {"at": _now(), "command": argv, "models": models, "limit": cfg.limit,
+            "package_version": prov["package_version"], "git_revision": prov["git_revision"]}  # fmt: skip
+    with (run_dir / "invocations.jsonl").open("a", encoding="utf-8") as fh:
+        fh.write(json.dumps(line, sort_keys=True) + "\n")
 
 
 def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
@@ -496,10 +601,8 @@ def run_experiment(
 
     check_resumable(cfg, run_dir)
     entries = resolve_entries(cfg, models, registry, base_url)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False), encoding="utf-8")
-    (run_dir / "provenance.json").write_text(json.dumps(provenance(cfg, argv or sys.argv), indent=1), encoding="utf-8")
-    samples = list(expand(cfg, models))
+    samples = samples_of(cfg, models)
+    write_run_files(cfg, run_dir, argv or sys.argv, models)
     finished = {k for k, r in latest_by_key(read_records(run_dir)).items() if not is_error(r)}
     todo = [s for s in samples if s.key not in finished]
     summary = RunSummary(len(samples), len(samples) - len(todo), 0, Counter(), 0)
