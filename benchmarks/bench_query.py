@@ -2,8 +2,9 @@
 
 The server (a minimal asyncio HTTP/1.1 endpoint in its own process, answering in the OpenAI
 chat-completions shape) answers every request after 0.5 s; the ideal wall time is
-1000 x 0.5 / 64 = 7.8 s. Each request is a real one: the rendered prompt and a 640x480 PNG
-(and, in a second run, a 64x48 thumbnail), through the official `openai` SDK. Reports wall time as a
+1000 x 0.5 / 64 = 7.8 s. Each sample takes the path `run` takes (the local executor's model path): the request is
+built (rendered prompt and a 640x480 PNG), sent through the official `openai` SDK, and the reply
+parsed and scored into a record. Reports wall time as a
 ratio to the ideal (target: within 1.3x), the harness overhead per sample, and the process's
 resident memory as the run progresses (target: flat).
 
@@ -17,14 +18,8 @@ import json
 import multiprocessing
 import time
 
-from harvestbench.data.suites import load_suite
-from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.prompt import PromptSpec
-from harvestbench.vlm.providers import make_provider
-from harvestbench.vlm.query import Querier
+from harvestbench.data.suites import ensure_suite
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.route import build_request
-from harvestbench.vlm.types import ModelRequest
 
 N, CONCURRENCY, DELAY = 1000, 64, 0.5
 
@@ -86,9 +81,16 @@ def _serve(port_q: multiprocessing.Queue, stop: multiprocessing.Event) -> None: 
     asyncio.run(run())
 
 
-def main(small_images: bool = False) -> float:
-    """One run; with `small_images` the requests carry a 64x48 thumbnail instead of the scene."""
-    scenes = load_suite("synthetic-apple", 10)
+def main() -> float:
+    """One run of N samples through the local executor's model path, the one `run` takes."""
+    from harvestbench.data.samples import Sample
+    from harvestbench.experiments.config import RunConfig
+    from harvestbench.experiments.executors import RunContext
+    from harvestbench.experiments.executors.local import SceneCache, model_samples
+    from harvestbench.records import Record
+
+    folders = ensure_suite("synthetic-apple", 10)
+    scenes = SceneCache()
     # the server runs in its own process, so that it does not share the client's interpreter
     port_q: multiprocessing.Queue = multiprocessing.Queue()  # type: ignore[type-arg]
     stop = multiprocessing.Event()
@@ -97,45 +99,35 @@ def main(small_images: bool = False) -> float:
     url = port_q.get(timeout=30)
     try:
         entry = ModelEntry(name="load", provider="openai-compatible", model_id="fake", base_url=url + "/v1")
-        provider = make_provider(entry, api_key="x", timeout_s=60)
-        limits = ImageLimits(max_long_edge=64) if small_images else provider.limits
-        base = [build_request(sc, entry, PromptSpec("apple", 3), limits) for sc in scenes]
-        reqs = [
-            ModelRequest(b.model_id, b.text, b.images, b.params, b.base_url, b.timeout_s, f"{b.tag}-{i}", None)
-            for i, b in enumerate(base[i % len(base)] for i in range(N))
-        ]
+        samples = []
+        for i in range(N):
+            f = folders[i % len(folders)]
+            samples.append(Sample("bench", str(f), f.name, "5-10", "load", "model", "V1", "none", "none", 3, i))
+        cfg = RunConfig(name="bench", datasets=["synthetic-apple"], concurrency=CONCURRENCY, timeout_s=60)
+        ctx = RunContext(cfg, {"load": entry}, use_cache=False)
         memory: list[tuple[int, float]] = [(0, rss_mb())]
-        done = [0]
+        out: list[Record] = []
 
-        def on_done(i: int, _: object) -> None:
-            done[0] += 1
-            if done[0] % 250 == 0:
-                memory.append((done[0], rss_mb()))
+        def emit(rec: Record) -> None:
+            out.append(rec)
+            if len(out) % 250 == 0:
+                memory.append((len(out), rss_mb()))
 
-        async def go() -> float:
-            t = time.perf_counter()
-            out = await Querier(None).ask_many([(provider, r) for r in reqs], CONCURRENCY, on_done)
-            elapsed = time.perf_counter() - t
-            await provider.aclose()
-            assert all(o.ok for o in out), [o.error for o in out if not o.ok][:3]
-            return elapsed
-
-        wall = asyncio.run(go())
+        t = time.perf_counter()
+        asyncio.run(model_samples(samples, ctx, emit, scenes))
+        wall = time.perf_counter() - t
+        assert len(out) == N and all(r.status == "done" for r in out), [r.error for r in out if r.error][:3]
     finally:
         stop.set()
         proc.join(timeout=10)
     ideal = N * DELAY / CONCURRENCY
-    img = base[0].images[0]
-    size = f"{img.width}x{img.height} {img.mime}, {len(img.data) // 1024} KiB"
-    print(f"{N} requests ({size}), concurrency {CONCURRENCY}, server delay {DELAY} s")
+    print(f"{N} samples (640x480 PNG + prompt, scored), concurrency {CONCURRENCY}, server delay {DELAY} s")
     print(f"  wall {wall:.2f} s, ideal {ideal:.2f} s")
     print(f"  ratio to ideal: {wall / ideal:.3f} (target <= 1.3)")
-    print(f"  harness overhead per sample: {(wall - ideal) / N * 1000:.2f} ms (wall minus ideal, per request)")
+    print(f"  harness overhead per sample: {(wall - ideal) / N * 1000:.2f} ms (wall minus ideal, per sample)")
     print("  resident memory (MB) after n samples: " + ", ".join(f"{n}: {m:.0f}" for n, m in memory))
     return wall / ideal
 
 
 if __name__ == "__main__":
-    main(small_images=False)
-    print()
-    main(small_images=True)
+    main()

@@ -16,8 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from harvestbench.experiments import RunConfig, run_experiment
+from harvestbench.records import RECORDS, read_records
 from harvestbench.report.build import build_report
-from harvestbench.runner import RECORDS, RunConfig, read_records, run_experiment
 
 
 def fake_model_records(base: list[dict], n: int) -> list[dict]:
@@ -27,7 +28,8 @@ def fake_model_records(base: list[dict], n: int) -> list[dict]:
         rec = json.loads(json.dumps(base[i % len(base)]))
         rec["key"] = f"bench{i:06d}"
         rec["sample"].update(kind="model", method=f"model-{i % 7}", variant=f"V{1 + i % 6}", repeat=i)
-        rec.update(plan=None, reply=reply * 3, usage={"total_tokens": 1500}, cost_usd=0.004)
+        plan = {"trajectory_steps_meters": {"Arm_1": [[0.0, 3.0, 0.0]] * 8, "Arm_2": [], "Arm_3": []}}
+        rec.update(plan=plan, reply=reply * 3, usage={"total_tokens": 1500}, cost_usd=0.004, solver=None)
         out.append(rec)
     return out
 
@@ -46,7 +48,7 @@ def main() -> None:
     cfg = RunConfig(name="bench", datasets=["synthetic-apple", "synthetic-citrus"], limit=30, planners=["zone"],
                     models=[], figures=["harvested_vs_delta"])  # fmt: skip
     run_experiment(cfg, tmp / "base", [], argv=["bench"])
-    base = read_records(tmp / "base")
+    base = [r.to_json() for r in read_records(tmp / "base")]
     chromium = shutil.which("chromium")
     print("| samples | report build s | report.html MB | Chromium load+render ms |")
     print("|---|---|---|---|")

@@ -19,7 +19,9 @@ import pytest
 import yaml
 
 from fault_server import FAULTS
-from harvestbench.runner import EXIT_ERRORS, RECORDS, read_records
+from harvestbench.experiments.config import EXIT_ERRORS
+from harvestbench.records import RECORDS
+from recs import read_records
 
 HERE = Path(__file__).resolve().parent
 CANARY = "sk-canary-0123456789abcdefghij"
@@ -213,7 +215,8 @@ def test_openai_compatible_without_a_base_url_is_a_clear_error(tmp_path: Path, s
 def test_keyed_skips_an_openai_compatible_model_without_a_base_url(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from harvestbench.runner import RunConfig, select_models
+    from harvestbench.experiments.config import RunConfig
+    from harvestbench.experiments.models import select_models
 
     for var in ("OPENAI_API_KEY", "ANTHROPIC_API_KEY", "GEMINI_API_KEY", "GOOGLE_API_KEY", "ZHIPUAI_API_KEY",
                 "HARVESTBENCH_QWEN_BASE_URL"):  # fmt: skip

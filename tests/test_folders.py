@@ -11,7 +11,8 @@ import yaml
 from typer.testing import CliRunner
 
 from harvestbench.cli import app
-from harvestbench.runner import RECORDS, read_records
+from harvestbench.records import RECORDS
+from recs import read_records
 
 runner = CliRunner()
 

@@ -10,7 +10,10 @@ from typer.testing import CliRunner
 
 from fake_providers import FakeProviderServer
 from harvestbench.cli import app
+from harvestbench.data.samples import Sample
+from harvestbench.experiments.work import outcome_record
 from harvestbench.metrics import score_reply
+from harvestbench.records import RobotParams
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, load_scene
 from harvestbench.vlm.cache import ResponseCache
@@ -18,7 +21,7 @@ from harvestbench.vlm.prompt import PromptSpec
 from harvestbench.vlm.providers import make_provider
 from harvestbench.vlm.query import Outcome, Querier, RetryPolicy
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.route import ask_record, build_request
+from harvestbench.vlm.route import build_request
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
 WIRES = ["openai", "openai-compatible", "anthropic", "gemini"]
@@ -186,7 +189,11 @@ def test_no_key_in_records_logs_or_errors(
     for wire in WIRES:
         server.state.script.clear()
         out = _ask(wire, server, scene, ["500", "500"], attempts=2)
-        record = ask_record(scene, _entry(wire, server), out, RobotConfig.uniform(2))
+        entry = _entry(wire, server)
+        request = build_request(scene, entry, PromptSpec(scene.crop, 2), make_provider(entry, api_key=FAKE_KEY).limits)
+        sample = Sample("t", str(scene.root), scene.id, "5-10", entry.name, "model", "V1", "none", "none", 2, 0)
+        record = outcome_record(sample, scene, entry, out, request, RobotParams()).to_json()
+        assert record["status"] == "error" and record["error_kind"] == "server"
         text = json.dumps(record) + (out.error or "")
         assert "HBSECRET" not in text
     cache = ResponseCache(tmp_path / "c.sqlite")

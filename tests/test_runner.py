@@ -21,9 +21,12 @@ from typer.testing import CliRunner
 
 from fake_providers import FakeProviderServer
 from harvestbench.cli import app
+from harvestbench.data.samples import expand
+from harvestbench.experiments.config import load_config
+from harvestbench.records import RECORDS
 from harvestbench.report.build import build_report
-from harvestbench.runner import RECORDS, expand, load_config, read_records
 from harvestbench.scene import load_scene
+from recs import read_records
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
 runner = CliRunner()
@@ -358,6 +361,7 @@ def test_html_report_renders_in_headless_chromium(
 
 
 def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_dir: Path) -> None:
+    from harvestbench.records import Record
     from harvestbench.report.build import group_records, markdown
 
     run_dir = tmp_path / "run"
@@ -369,9 +373,10 @@ def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_
         m = {**r["metrics"], "trajectory_distance_m": 0.0, "makespan_s": 0.0}
         m["n_harvested"] = dict.fromkeys(m["n_harvested"], 0)
         lazy.append({**r, "key": r["key"] + "x", "sample": {**r["sample"], "method": "idle"}, "metrics": m})
-    md = markdown(group_records(recs + lazy, ["method", "dataset"]), ["method", "dataset"])
+    typed = [Record.from_json(r) for r in recs + lazy]
+    md = markdown(group_records(typed, ["method", "dataset"]), ["method", "dataset"])
     idle = next(line for line in md.splitlines() if line.startswith("| idle |"))
     optimal = next(line for line in md.splitlines() if line.startswith("| Optimal planner |"))
     assert "**0.00 [0.00, 0.00]**" not in idle  # shortest, but it harvests nothing
-    cells = optimal.split(" | ")  # [0] "| Optimal planner", [9] distance, [10] makespan
-    assert cells[9].startswith("**") and cells[10].startswith("**"), optimal
+    cells = optimal.split(" | ")  # [0] "| Optimal planner", [3] errors, [10] distance, [11] makespan
+    assert cells[3] == "0" and cells[10].startswith("**") and cells[11].startswith("**"), optimal

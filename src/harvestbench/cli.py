@@ -214,43 +214,44 @@ def ask(
     lift_depth: Annotated[
         bool, typer.Option("--lift-depth", help="Also score the plan with waypoints lifted onto the depth image.")
     ] = False,
+    speed: SpeedOpt = 1.0,
+    accel: AccelOpt = 2.0,
+    detach_time: DetachOpt = 1.0,
+    min_gap: GapOpt = 0.10,
+    padding: PadOpt = 0.10,
 ) -> None:
-    """One model call (or cache hit) for one scene; prints the scored record.
+    """One model call (or cache hit) for one scene, through the run's executor; prints its record.
 
     Exit status 3 when no usable reply came (the record has status error, its kind and reason)."""
     import asyncio
 
-    from harvestbench.data.suites import cache_root
-    from harvestbench.runner import EXIT_ERRORS
-    from harvestbench.vlm.cache import ResponseCache
-    from harvestbench.vlm.providers import make_provider
-    from harvestbench.vlm.query import Querier, RetryPolicy
+    from harvestbench.data.samples import Sample
+    from harvestbench.data.suites import fruit_group
+    from harvestbench.experiments.config import EXIT_ERRORS, RunConfig
+    from harvestbench.experiments.executors import RunContext
+    from harvestbench.experiments.executors.local import SceneCache, model_samples
+    from harvestbench.records import Record, RobotParams
     from harvestbench.vlm.registry import load_registry, resolve_model
-    from harvestbench.vlm.route import ask_record, build_request
-    from harvestbench.vlm.types import MissingKeyError
 
-    scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
+    scene, _ = _scene_and_spec(scene_dir, arms, variant, zone, depth)
     try:
         entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
-        provider = make_provider(entry, timeout_s=timeout)
     except (KeyError, ValueError) as exc:
         raise _fail(str(exc).strip('"')) from None
-    except MissingKeyError as exc:
-        raise _fail(str(exc)) from None
-    request = build_request(scene, entry, spec, provider.limits, timeout)
-    store = None if no_cache else ResponseCache(cache or cache_root() / "responses.sqlite")
-
-    async def go() -> object:
-        try:
-            return await Querier(store, RetryPolicy(max_attempts=max_attempts)).ask(provider, request)
-        finally:
-            await provider.aclose()
-
-    outcome = asyncio.run(go())
-    record = ask_record(scene, entry, outcome, RobotConfig.uniform(arms), lift_depth)  # type: ignore[arg-type]
+    if (why := entry.unavailable()) is not None:
+        raise _fail(f"{model}: {why}")
+    robot = RobotParams(speed=speed, accel=accel, detach_time_s=detach_time, min_gap_m=min_gap, padding_m=padding)
+    cfg = RunConfig(name="ask", datasets=[str(scene_dir)], max_attempts=max_attempts, timeout_s=timeout,
+                    lift_depth=lift_depth, robot=robot)  # fmt: skip
+    sample = Sample("ask", str(scene_dir), scene.id, fruit_group(len(scene.fruits)), entry.name, "model",
+                    variant, zone, depth, arms, 0)  # fmt: skip
+    out: list[Record] = []
+    ctx = RunContext(cfg, {entry.name: entry}, use_cache=not no_cache, cache_path=cache)
+    asyncio.run(model_samples([sample], ctx, out.append, SceneCache()))
+    record = out[0].to_json()
     typer.echo(json.dumps(record) if as_json else json.dumps(record, indent=1))
-    if record["status"] == "error":
-        typer.echo(f"error: no usable reply ({record['error_kind']}): {record['error']}", err=True)
+    if out[0].status == "error":
+        typer.echo(f"error: no usable reply ({out[0].error_kind}): {out[0].error}", err=True)
         raise typer.Exit(EXIT_ERRORS)
 
 
@@ -427,11 +428,14 @@ def run_cmd(
 
     Exit status: 0 every sample done; 2 a usage or config error (nothing run); 3 some samples got
     no usable reply (their records say why; rerun to retry them); 130 interrupted."""
-    from harvestbench import runner
+    from harvestbench.experiments import config as xcfg
+    from harvestbench.experiments import models as xmodels
+    from harvestbench.experiments.run import error_summary, run_experiment
+    from harvestbench.records import RECORDS, latest_by_key, read_records
 
     run_dir = out or Path("runs") / config.stem
     try:
-        cfg = runner.load_config(config)
+        cfg = xcfg.load_config(xcfg.shipped_config(config))
         update: dict[str, object] = {}
         if limit is not None:
             update["limit"] = limit
@@ -439,31 +443,31 @@ def run_cmd(
             update["timeout_s"] = timeout
         cfg = cfg.model_copy(update=update)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
-        choice = runner.select_models(cfg, override, registry, base_url)
-        if skipped := runner.skipped_line(choice.skipped):
+        choice = xmodels.select_models(cfg, override, registry, base_url)
+        if skipped := xmodels.skipped_line(choice.skipped):
             typer.echo(skipped, err=True)
         run_dir = out or Path("runs") / cfg.name
         if new:
-            run_dir = runner.fresh_dir(run_dir)
+            run_dir = xcfg.fresh_dir(run_dir)
             typer.echo(f"run folder: {run_dir}", err=True)
         if dry_run:
-            from harvestbench.dryrun import dry_run as plan_dry
-            from harvestbench.dryrun import dry_run_lines
+            from harvestbench.experiments.dryrun import dry_run as plan_dry
+            from harvestbench.experiments.dryrun import dry_run_lines
 
             for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
                 typer.echo(line)
             return
-        summary = runner.run_experiment(
+        summary = run_experiment(
             cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv, base_url=base_url
         )
     except KeyboardInterrupt:
-        typer.echo(f"interrupted: finished samples are kept in {run_dir / runner.RECORDS}; rerun to resume", err=True)
+        typer.echo(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume", err=True)
         raise typer.Exit(130) from None
     except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
         raise _fail(str(exc).strip("'\"")) from None
     typer.echo(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
-        f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / runner.RECORDS}"
+        f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
     )
     if report:
         from harvestbench.report.build import build_report
@@ -476,12 +480,12 @@ def run_cmd(
             typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
             typer.echo(f"report: {path}")
     if summary.failed:
-        latest = list(runner.latest_by_key(runner.read_records(run_dir)).values())
+        latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
-        for line in runner.error_summary(latest):
+        for line in error_summary(latest):
             typer.echo(f"  {line}", err=True)
         typer.echo("rerun the same command to retry exactly these samples", err=True)
-        raise typer.Exit(runner.EXIT_ERRORS)
+        raise typer.Exit(xcfg.EXIT_ERRORS)
 
 
 @app.command("report")
@@ -501,7 +505,8 @@ def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]
 @app.command("rescore")
 def rescore_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Re-score saved replies and plans with the current scorer, offline (no model call)."""
-    from harvestbench.runner import RECORDS, rescore_run
+    from harvestbench.experiments.rescore import rescore_run
+    from harvestbench.records import RECORDS
 
     if not (run_dir / RECORDS).is_file():
         raise _fail(f"{run_dir}: not a run folder (no {RECORDS})")
@@ -538,7 +543,7 @@ def demo(
         except (ValueError, SceneError) as exc:
             raise _fail(str(exc)) from None
         return
-    from harvestbench.runner import EXIT_ERRORS, fresh_dir
+    from harvestbench.experiments.config import EXIT_ERRORS, fresh_dir
 
     try:
         _, errors = run_demo(scenes, arms, fresh_dir(out) if new else out, registry=registry)

@@ -9,16 +9,27 @@ from pathlib import Path
 
 from rich.console import Console
 
+from harvestbench.experiments.config import RunConfig, load_config
+from harvestbench.experiments.models import select_models, skipped_line
+from harvestbench.experiments.run import error_summary, run_experiment
 from harvestbench.report.tables import Row, rich_table
-from harvestbench.runner import RunConfig, error_summary, load_config, run_experiment, select_models, skipped_line
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data
 DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
 
 
 def demo_config(n_scenes: int | None, arms: int | None) -> RunConfig:
+    from harvestbench.data.suites import AK_FUJI, ak_fuji_available
+
     cfg = load_config(DEMO_CONFIG)
     update: dict[str, object] = {}
+    if AK_FUJI in cfg.datasets and not ak_fuji_available():
+        Console(stderr=True).print(
+            "ak-fuji-rgbd not found (set HARVESTBENCH_AK_FUJI to the dataset folder): the demo runs without "
+            "the real scenes",
+            highlight=False,
+        )
+        update["datasets"] = [d for d in cfg.datasets if d != AK_FUJI]
     if n_scenes is not None:
         update["limit"] = n_scenes
     if arms is not None:
@@ -29,8 +40,8 @@ def demo_config(n_scenes: int | None, arms: int | None) -> RunConfig:
 def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None) -> None:
     """What the demo would run, through the same checks and counts as `run --dry-run`: every
     dataset of the demo config (the real ak-fuji scenes too), token estimates and cost."""
-    from harvestbench.dryrun import dry_run as plan_dry
-    from harvestbench.dryrun import dry_run_lines
+    from harvestbench.experiments.dryrun import dry_run as plan_dry
+    from harvestbench.experiments.dryrun import dry_run_lines
 
     console = Console()
     cfg = demo_config(n_scenes, arms)

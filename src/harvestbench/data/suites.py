@@ -132,11 +132,20 @@ def shared_ak_fuji() -> Path | None:
     return next((c for c in candidates if (c / "preprocessed_data" / "sets_all.txt").is_file()), None)
 
 
+def _ak_fuji_dest() -> Path:
+    return cache_root() / "suites" / f"{AK_FUJI}--{AK_FUJI_VERSION}"
+
+
+def ak_fuji_available() -> bool:
+    """Whether the ak-fuji scenes can be had: imported already, or the dataset folder found."""
+    return (_ak_fuji_dest() / "COMPLETE").is_file() or shared_ak_fuji() is not None
+
+
 def ensure_ak_fuji(src: Path | None = None) -> list[Path]:
     """The four real ak-fuji scenes, imported once into the cache (atomically)."""
     from harvestbench.data.akfuji import import_ak_fuji
 
-    dest = cache_root() / "suites" / f"{AK_FUJI}--{AK_FUJI_VERSION}"
+    dest = _ak_fuji_dest()
     if (dest / "COMPLETE").is_file():
         return sorted(p for p in dest.iterdir() if p.is_dir())
     source = src or shared_ak_fuji()

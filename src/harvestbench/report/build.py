@@ -18,14 +18,15 @@ from typing import Any
 
 import numpy as np
 
+from harvestbench.methods import PLANNERS, planner_label
 from harvestbench.metrics import Aggregate, Estimate, SceneScore, aggregate
-from harvestbench.runner import PLANNER_LABELS, latest_by_key, read_records
+from harvestbench.records import Record, latest_by_key, read_records
 
 DELTAS = (1.0, 0.5, 0.25)
 
 
-def score_from_record(rec: dict[str, Any]) -> SceneScore:
-    m = rec["metrics"]
+def score_from_record(rec: Record) -> SceneScore:
+    m = rec.metrics or {}
     return SceneScore(
         scene=m["scene"],
         parse_status=m["parse_status"],
@@ -42,10 +43,8 @@ def score_from_record(rec: dict[str, Any]) -> SceneScore:
     )
 
 
-def label(rec: dict[str, Any]) -> str:
-    s = rec["sample"]
-    method = str(s["method"])
-    return PLANNER_LABELS.get(method, method) if s["kind"] == "planner" else method
+def label(rec: Record) -> str:
+    return planner_label(rec.method) if rec.sample.kind == "planner" else rec.method
 
 
 @dataclass(frozen=True)
@@ -53,16 +52,16 @@ class Group:
     """One table row: its `done` records (aggregated) and its `error` records (counted only)."""
 
     keys: tuple[tuple[str, str], ...]  # (field, value)
-    records: tuple[dict[str, Any], ...]
+    records: tuple[Record, ...]
     agg: Aggregate | None  # None when no sample of the row produced output: no metric is shown
-    errors: tuple[dict[str, Any], ...] = ()
+    errors: tuple[Record, ...] = ()
 
     def get(self, name: str) -> str:
         return dict(self.keys).get(name, "")
 
     @property
     def is_model(self) -> bool:
-        return any(r["sample"]["kind"] == "model" for r in (*self.records, *self.errors))
+        return any(r.sample.kind == "model" for r in (*self.records, *self.errors))
 
     @property
     def avg_tokens(self) -> float | None:
@@ -75,51 +74,45 @@ class Group:
         return sum(t is None for t in self._tokens())
 
     def _tokens(self) -> list[int | None]:
-        return [(r.get("usage") or {}).get("total_tokens") for r in self.records if r["sample"]["kind"] == "model"]
+        return [(r.usage or {}).get("total_tokens") for r in self.records if r.sample.kind == "model"]
 
     @property
     def cost_usd(self) -> float | None:
         """Summed over the done samples; None (unknown) when any of them has an unknown cost."""
-        costs = [r.get("cost_usd") for r in self.records]
-        return None if any(c is None for c in costs) else float(sum(costs))  # type: ignore[arg-type]
+        costs = [r.cost_usd for r in self.records]
+        return None if any(c is None for c in costs) else float(sum(c or 0.0 for c in costs))
 
     def error_reasons(self) -> Counter[str]:
-        return Counter(str(r.get("error_kind") or "unknown") for r in self.errors)
+        return Counter(r.error_kind or "unknown" for r in self.errors)
 
 
-def field_value(rec: dict[str, Any], name: str) -> str:
+def field_value(rec: Record, name: str) -> str:
     if name == "method":
         return label(rec)
-    s = rec["sample"]
-    return str(s.get(name, ""))
+    return str(getattr(rec.sample, name, ""))
 
 
-def is_error(rec: dict[str, Any]) -> bool:
-    """A sample that produced no output (status `error`, or `failed` as older runs wrote it)."""
-    return rec.get("status") != "done" or rec.get("metrics") is None
-
-
-def group_records(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[Group]:
+def group_records(records: Sequence[Record], by: Sequence[str]) -> list[Group]:
     """Rows by the fields `by`; error records are kept apart and take part in no aggregate."""
-    buckets: dict[tuple[str, ...], list[dict[str, Any]]] = {}
+    buckets: dict[tuple[str, ...], list[Record]] = {}
     for rec in records:
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
     out = []
     for vals in sorted(buckets, key=_group_order):
-        done = [r for r in buckets[vals] if not is_error(r)]
-        errors = tuple(r for r in buckets[vals] if is_error(r))
+        done = [r for r in buckets[vals] if r.ok]
+        errors = tuple(r for r in buckets[vals] if not r.ok)
         agg = aggregate([score_from_record(r) for r in done]) if done else None
         out.append(Group(tuple(zip(by, vals, strict=True)), tuple(done), agg, errors))
     return out
 
 
-def scored_groups(records: Sequence[dict[str, Any]], by: Sequence[str]) -> list[tuple[Group, Aggregate]]:
+def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Group, Aggregate]]:
     """The rows that have metrics, each with its aggregate (what figures plot)."""
     return [(g, g.agg) for g in group_records(records, by) if g.agg is not None]
 
 
 def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
-    order = {v: i for i, v in enumerate(PLANNER_LABELS.values())}
+    order = {spec.label: i for i, spec in enumerate(PLANNERS.values())}
     fruit = {"<5": 0, "5-10": 1, ">10": 2}
     return tuple((order.get(v, len(order)), fruit.get(v, 9), int(v) if v.isdigit() else 0, v) for v in vals)
 
@@ -247,7 +240,7 @@ def solver_notes(groups: Sequence[Group]) -> list[str]:
     """For rows planned by the optimal planner: on how many scenes optimality was proven."""
     out = []
     for g in groups:
-        reports = [r.get("solver") or {} for r in g.records if r.get("solver")]
+        reports = [r.solver for r in g.records if r.solver]
         reports = [s for s in reports if s.get("planner") == "optimal"]
         if not reports:
             continue
@@ -295,9 +288,9 @@ def csv_text(groups: list[Group], by: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def variant_summary(records: Sequence[dict[str, Any]]) -> str:
+def variant_summary(records: Sequence[Record]) -> str:
     """Table 3 shape: per variant and dataset, mean and std across models of each model's metric."""
-    models = [r for r in records if r["sample"]["kind"] == "model" and not r["sample"]["method"].endswith(LIFTED)]
+    models = [r for r in records if r.sample.kind == "model" and not r.method.endswith(LIFTED)]
     if not models:
         return ""
     groups = group_records(models, ["variant", "dataset", "method"])
@@ -328,18 +321,18 @@ def variant_summary(records: Sequence[dict[str, Any]]) -> str:
 LIFTED = " + depth lifting"
 
 
-def load_run(run_dir: Path) -> list[dict[str, Any]]:
+def load_run(run_dir: Path) -> list[Record]:
     """The latest record of every sample, by key; a model record scored with depth-lifted
     waypoints as well adds a derived row "<model> + depth lifting"."""
     recs = latest_by_key(read_records(run_dir))
-    out: list[dict[str, Any]] = []
+    out: list[Record] = []
     for k in sorted(recs):
         rec = recs[k]
         out.append(rec)
-        lifted = rec.get("metrics_depth_lifted")
-        if isinstance(lifted, dict) and "n_harvested" in lifted:
-            sample = {**rec["sample"], "method": rec["sample"]["method"] + LIFTED}
-            out.append({**rec, "key": k + "-lifted", "sample": sample, "metrics": lifted})
+        lifted = rec.metrics_depth_lifted
+        if rec.ok and lifted is not None and "n_harvested" in lifted:
+            sample = rec.sample.model_copy(update={"method": rec.method + LIFTED})
+            out.append(rec.model_copy(update={"key": k + "-lifted", "sample": sample, "metrics": lifted}))
     return out
 
 
@@ -367,7 +360,7 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
         (tables / "variants.md").write_text(summary, encoding="utf-8")
     from harvestbench.report.figures import make_figures
 
-    fig_paths = make_figures([r for r in records if not is_error(r)], run_dir / "figures", figs)
+    fig_paths = make_figures([r for r in records if r.ok], run_dir / "figures", figs)
     from harvestbench.report.html import write_html
 
     return write_html(run_dir, records, groups, by, summary, fig_paths, cfg)

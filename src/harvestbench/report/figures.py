@@ -5,9 +5,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from harvestbench.records import Record
 
 FIGURES = ("harvested_vs_delta", "fruit_count", "arm_count", "errors", "qualitative")
 
@@ -33,7 +36,7 @@ def _save(fig: Any, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def make_figures(records: Sequence[dict[str, Any]], out: Path, names: Sequence[str]) -> list[Path]:
+def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> list[Path]:
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise ValueError(f"unknown figures {unknown}; choose from {', '.join(FIGURES)}")
@@ -43,14 +46,14 @@ def make_figures(records: Sequence[dict[str, Any]], out: Path, names: Sequence[s
     return paths
 
 
-def fig_harvested_vs_delta(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
     from harvestbench.report.build import scored_groups
 
     plt = _plt()
-    datasets = sorted({r["sample"]["dataset"] for r in records})
+    datasets = sorted({r.sample.dataset for r in records})
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
-        for g, agg in scored_groups([r for r in records if r["sample"]["dataset"] == ds], ["method"]):
+        for g, agg in scored_groups([r for r in records if r.sample.dataset == ds], ["method"]):
             ds_ = sorted(agg.harvested)
             ax.plot(ds_, [100 * agg.harvested[d].value for d in ds_], "-o", label=g.get("method"))
         ax.set_xlabel("δ (m)")
@@ -62,7 +65,7 @@ def fig_harvested_vs_delta(records: Sequence[dict[str, Any]], out: Path) -> list
     return _save(fig, out, "harvested_vs_delta")
 
 
-def _versus(records: Sequence[dict[str, Any]], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
+def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
     from harvestbench.report.build import group_records, scored_groups
 
     plt = _plt()
@@ -81,22 +84,22 @@ def _versus(records: Sequence[dict[str, Any]], out: Path, field: str, name: str,
     return _save(fig, out, name)
 
 
-def fig_fruit_count(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def fig_fruit_count(records: Sequence[Record], out: Path) -> list[Path]:
     return _versus(records, out, "fruit_group", "fruit_count", "fruit per scene")
 
 
-def fig_arm_count(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def fig_arm_count(records: Sequence[Record], out: Path) -> list[Path]:
     return _versus(records, out, "arms", "arm_count", "arms")
 
 
-def fig_errors(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
     from harvestbench.report.build import group_records
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     for g in group_records(records, ["method"]):
-        lat = [e for r in g.records for e in r["metrics"].get("lateral_errors_m", [])]
-        dep = [e for r in g.records for e in r["metrics"].get("depth_errors_m", [])]
+        lat = [e for r in g.records for e in (r.metrics or {}).get("lateral_errors_m", [])]
+        dep = [e for r in g.records for e in (r.metrics or {}).get("depth_errors_m", [])]
         if lat:
             ax.scatter(np.median(lat), np.median(dep), s=60, label=g.get("method"))
     ax.set_xlabel("median lateral error (m)")
@@ -106,34 +109,32 @@ def fig_errors(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     return _save(fig, out, "errors")
 
 
-def plan_points(rec: dict[str, Any]) -> list[list[list[float]]]:
-    """Each arm's waypoints of a record (planner plan, or the parsed model reply)."""
-    from harvestbench.plan import parse_reply
-
-    if rec.get("plan") is not None:
-        arms = rec["plan"].get("trajectory_steps_meters", {})
-        return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
-    parsed = parse_reply(rec.get("reply") or "", int(rec["sample"]["arms"]))
-    return [[list(p) for p in arm] for arm in parsed.plan.waypoints]
+def plan_points(rec: Record) -> list[list[list[float]]]:
+    """Each arm's waypoints of the plan a record scored (a planner's, or the parsed reply)."""
+    arms = (rec.plan or {}).get("trajectory_steps_meters", {})
+    return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
 
 
-def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
     from harvestbench.report.build import label
-    from harvestbench.robot import RobotConfig, home_positions
+    from harvestbench.robot import home_positions
     from harvestbench.scene import SceneError, load_scene
 
     plt = _plt()
     paths: list[Path] = []
-    scenes = sorted({(r["sample"]["dataset"], r["sample"]["scene"]) for r in records})
+    scenes = sorted({(r.sample.dataset, r.sample.scene) for r in records})
     for ds, sid in scenes[:4]:
-        recs = [r for r in records if r["sample"]["scene"] == sid and r["sample"]["dataset"] == ds]
-        scene_dir = recs[0].get("scene_dir") or _scene_dir(ds, sid)
+        recs = [r for r in records if r.sample.scene == sid and r.sample.dataset == ds]
+        scene_dir = recs[0].scene_dir
         if scene_dir is None:
             continue
-        scene = load_scene(scene_dir)
-        others = [r for r in recs if r["sample"]["method"] != "optimal"]
-        opt = next((r for r in recs if r["sample"]["method"] == "optimal"), None)
+        try:
+            scene = load_scene(scene_dir)
+        except SceneError:
+            continue
+        others = [r for r in recs if r.method != "optimal"]
+        opt = next((r for r in recs if r.method == "optimal"), None)
         n = 2 + (opt is not None) + len(others)
         fig = plt.figure(figsize=(4 * n, 4))
         ax = fig.add_subplot(1, n, 1)
@@ -146,9 +147,9 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         ax3 = fig.add_subplot(1, n, 2, projection="3d")
         c = np.array(scene.centers)
         ax3.scatter(c[:, 0], c[:, 1], c[:, 2], c="#c0392b", s=30, label="ground truth")
-        trad = next((r for r in recs if r.get("perception")), None)
-        if trad is not None and trad["perception"]["centers"]:
-            q = np.array(trad["perception"]["centers"], float)
+        trad = next((r for r in recs if r.perception), None)
+        if trad is not None and trad.perception and trad.perception["centers"]:
+            q = np.array(trad.perception["centers"], float)
             ax3.scatter(q[:, 0], q[:, 1], q[:, 2], c="#2980b9", marker="^", s=30, label="perceived (colour + lifting)")
         ax3.legend(fontsize=7)
         ax3.set_title("3D fruit localisation")
@@ -159,7 +160,7 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         for k, rec in enumerate(panels, start=3):
             ax = fig.add_subplot(1, n, k)
             arms = plan_points(rec)
-            robot = RobotConfig.uniform(int(rec["sample"]["arms"]))
+            robot = rec.robot_config()
             homes = home_positions(scene.workspace(robot.padding_m), robot)
             picked = _picked(c, arms)
             ax.scatter(c[~picked, 0], c[~picked, 2], c="#999999", s=50, zorder=3)
@@ -171,7 +172,7 @@ def fig_qualitative(records: Sequence[dict[str, Any]], out: Path) -> list[Path]:
                 if pts:
                     p = np.array(([list(home)] if home is not None else []) + [q for q in pts if len(q) == 3], float)
                     ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
-            dist = rec["metrics"]["trajectory_distance_m"]
+            dist = (rec.metrics or {})["trajectory_distance_m"]
             ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
@@ -190,15 +191,3 @@ def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0
     d = np.linalg.norm(centers[:, None, :] - np.array(pts, float)[None], axis=2)
     out: np.ndarray = d.min(axis=1) <= delta
     return out
-
-
-def _scene_dir(dataset: str, scene_id: str) -> str | None:
-    from harvestbench.runner import dataset_scenes
-
-    try:
-        for p in dataset_scenes(dataset, None):
-            if p.name == scene_id:
-                return str(p)
-    except ValueError:
-        return None
-    return None

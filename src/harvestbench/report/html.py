@@ -11,8 +11,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from harvestbench.records import Record
 from harvestbench.report.build import Group, _lead, _tail, error_notes, header, label, metric_cells, solver_notes
-from harvestbench.report.figures import _scene_dir, plan_points
+from harvestbench.report.figures import plan_points
 
 THUMB_W = 480
 REPLY_CHARS = 20000
@@ -41,15 +42,15 @@ def _thumb(scene: Any) -> tuple[str, float]:
     return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode(), scale
 
 
-def _scene_payload(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def _scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
     from harvestbench.scene import SceneError, load_scene
 
-    by_scene: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    by_scene: dict[tuple[str, str], list[Record]] = {}
     for r in records:
-        by_scene.setdefault((r["sample"]["dataset"], r["sample"]["scene"]), []).append(r)
+        by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
     out = []
     for (ds, sid), recs in sorted(by_scene.items()):
-        folder = recs[0].get("scene_dir") or _scene_dir(ds, sid)
+        folder = recs[0].scene_dir
         try:
             scene = load_scene(folder) if folder else None
         except SceneError:
@@ -74,18 +75,18 @@ def _scene_payload(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 item["fruit"] = [{"x": f.center[0], "y": f.center[1], "z": f.center[2]} for f in scene.fruits]
         for r in recs:
             arms = plan_points(r)
-            m = r.get("metrics") or {}
+            m = r.metrics or {}
             item["samples"].append(
                 {
                     "method": label(r),
-                    "variant": r["sample"]["variant"],
-                    "zone": r["sample"]["zone"],
-                    "depth": r["sample"]["depth"],
-                    "arms": r["sample"]["arms"],
-                    "status": r.get("status"),
-                    "parse_status": r.get("parse_status"),
-                    "reply": (r.get("reply") or "")[:REPLY_CHARS],
-                    "error": r.get("error"),
+                    "variant": r.sample.variant,
+                    "zone": r.sample.zone,
+                    "depth": r.sample.depth,
+                    "arms": r.sample.arms,
+                    "status": r.status,
+                    "parse_status": r.parse_status,
+                    "reply": (r.reply or "")[:REPLY_CHARS],
+                    "error": r.error,
                     "metrics": {k: m.get(k) for k in ("detection_ratio", "harvested_ratio", "order_violation",
                                                        "kinematic_collision", "trajectory_distance_m", "makespan_s")},
                     "paths": [[_proj(cam, p, scale) if cam else {"x": p[0], "y": p[1], "z": p[2]} for p in arm
@@ -109,7 +110,7 @@ def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
 
 def write_html(
     run_dir: Path,
-    records: Sequence[dict[str, Any]],
+    records: Sequence[Record],
     groups: list[Group],
     by: Sequence[str],
     summary: str,

@@ -21,12 +21,9 @@ from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
 
 def package_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from harvestbench import _version
 
-    try:
-        return version("harvestbench")
-    except PackageNotFoundError:
-        return "0+unknown"
+    return _version()
 
 
 def cache_key(provider: str, request: ModelRequest, template_version: str, repeat: int = 0) -> str:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import random
 import time
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 from harvestbench.vlm.cache import ResponseCache
@@ -99,25 +99,6 @@ class Querier:
             break
         out.latency_s = time.perf_counter() - t0
         return out
-
-    async def ask_many(
-        self,
-        items: Sequence[tuple[Provider, ModelRequest]],
-        concurrency: int = 8,
-        on_done: Callable[[int, Outcome], None] | None = None,
-    ) -> list[Outcome]:
-        """All requests, at most `concurrency` in flight per provider; results in input order."""
-        limits: dict[int, asyncio.Semaphore] = {}
-        results: list[Outcome | None] = [None] * len(items)
-
-        async def one(i: int, provider: Provider, request: ModelRequest) -> None:
-            sem = limits.setdefault(id(provider), asyncio.Semaphore(concurrency))
-            results[i] = await self.ask(provider, request, sem)
-            if on_done is not None:
-                on_done(i, results[i])  # type: ignore[arg-type]
-
-        await asyncio.gather(*(one(i, p, r) for i, (p, r) in enumerate(items)))
-        return [r for r in results if r is not None]
 
 
 async def _attempt(provider: Provider, request: ModelRequest) -> ModelReply:

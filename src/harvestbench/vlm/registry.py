@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from harvestbench.vlm.types import GenerationParams, MissingKeyError
 
 ProviderName = Literal["openai", "anthropic", "gemini", "openai-compatible", "replay"]
-DEFAULT_REGISTRY = Path(__file__).resolve().parents[3] / "configs" / "models.yaml"
+DEFAULT_REGISTRY = Path(__file__).resolve().parents[1] / "configs" / "models.yaml"  # package data
 KEY_ENV: dict[str, tuple[str, ...]] = {
     "openai": ("OPENAI_API_KEY",),
     "anthropic": ("ANTHROPIC_API_KEY",),

@@ -1,4 +1,4 @@
-"""From a scene to a model request, and from an outcome to a scored record."""
+"""From a scene to a model request: the prompt with the scene's priors, the images, the cache key."""
 
 from __future__ import annotations
 
@@ -6,15 +6,10 @@ import math
 from typing import Any
 
 from harvestbench.crops import crop_profile
-from harvestbench.metrics import SceneScore, score_plan
-from harvestbench.plan import ParseResult, parse_reply
-from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
 from harvestbench.vlm.cache import cache_key
 from harvestbench.vlm.images import ImageLimits, colorize_depth, encode_image
-from harvestbench.vlm.lift import lift_plan
 from harvestbench.vlm.prompt import TEMPLATE_VERSION, Priors, PromptSpec, render_text
-from harvestbench.vlm.query import Outcome
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ImagePart, ModelRequest
 
@@ -81,83 +76,3 @@ def build_request(
     )
     key = cache_key(entry.provider, req, TEMPLATE_VERSION, repeat)
     return ModelRequest(req.model_id, req.text, req.images, req.params, req.base_url, req.timeout_s, req.tag, key)
-
-
-def metrics_record(score: SceneScore) -> dict[str, Any]:
-    """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
-    return {
-        **score.to_record(),
-        "lateral_errors_m": list(score.lateral_errors_m),
-        "depth_errors_m": list(score.depth_errors_m),
-    }
-
-
-def ask_record(
-    scene: Scene, entry: ModelEntry, outcome: Outcome, robot: RobotConfig, lift_depth: bool = False
-) -> dict[str, Any]:
-    """The record of one model call, scored once (SPEC 8).
-
-    A call that got a reply is `done`, whatever the reply says (one that does not parse is a
-    model failure, counted in the parse-failure rate). A call that got no usable reply is
-    `error`: it has no metrics, names the error's kind and reason, and takes part in no
-    aggregate. With `lift_depth`, `metrics_depth_lifted` scores the same plan with depth-lifted
-    waypoints (its own result, never mixed into `metrics`)."""
-    u = outcome.usage
-    cost = None if not u.known else entry.price_per_mtok.cost(u.input_tokens or 0, u.output_tokens or 0)
-    base: dict[str, Any] = {
-        "scene": scene.id,
-        "model": entry.name,
-        "usage": u.to_json(),
-        "latency_s": outcome.latency_s,
-        "cost_usd": cost,
-        "cached": outcome.cached,
-        "attempts": outcome.attempts,
-        "template_version": TEMPLATE_VERSION,
-    }
-    if outcome.reply is None:
-        return {
-            **base,
-            "status": "error",
-            "error_kind": outcome.error_kind or "internal",
-            "error": outcome.error or "no reply",
-            "reply": None,
-            "parse_status": None,
-            "metrics": None,
-            "finish_reason": None,
-            "request_id": None,
-        }
-    reply = outcome.reply.text
-    parsed = parse_reply(reply, robot.num_arms)
-    score = score_plan(scene, parsed, robot)
-    return {
-        **base,
-        "status": "done",
-        "error_kind": None,
-        "error": None,
-        "reply": reply,
-        "parse_status": score.parse_status,
-        "metrics": metrics_record(score),
-        "finish_reason": outcome.reply.finish_reason,
-        "request_id": outcome.reply.request_id,
-        **({"metrics_depth_lifted": _lifted(scene, parsed, robot)} if lift_depth else {}),
-    }
-
-
-def _lifted(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
-    score = lifted_score(scene, parsed, robot)
-    return None if score is None else metrics_record(score)
-
-
-def lifted_score(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> SceneScore | None:
-    """The plan's score with every waypoint lifted onto the depth image (None without depth)."""
-    depth = scene.depth_m()
-    if depth is None:
-        return None
-    radius = sum(f.diameter_m for f in scene.fruits) / (2 * len(scene.fruits))
-    lifted = ParseResult(
-        lift_plan(parsed.plan, depth, scene.camera, radius),
-        parsed.status,
-        parsed.dropped_waypoints,
-        parsed.dropped_arms,
-    )
-    return score_plan(scene, lifted, robot)

@@ -6,15 +6,10 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from harvestbench.runner import (
-    RunConfig,
-    Sample,
-    is_error,
-    latest_by_key,
-    read_records,
-    resolve_entries,
-    samples_of,
-)
+from harvestbench.data.samples import Sample, samples_of
+from harvestbench.experiments.config import RunConfig
+from harvestbench.experiments.models import resolve_entries
+from harvestbench.records import finished_keys
 from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.estimate import prompt_tokens
 from harvestbench.vlm.prompt import render_text
@@ -40,9 +35,7 @@ def dry_run(
     scenes), then count samples per row with token and cost estimates for the model rows."""
     entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url)}
     samples = samples_of(cfg, names)
-    done: set[str] = set()
-    if run_dir is not None:
-        done = {k for k, r in latest_by_key(read_records(run_dir)).items() if not is_error(r)}
+    done = finished_keys(run_dir) if run_dir is not None else set()
     by_method: dict[tuple[str, str], list[Sample]] = {}
     for s in samples:
         by_method.setdefault((s.kind, s.method), []).append(s)

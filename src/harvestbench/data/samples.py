@@ -1,0 +1,119 @@
+"""Samples: a config's datasets resolved to scene folders and expanded into one sample per
+(scene, planner or model, variant, zone, depth, arms, repeat), each with a stable key."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+from harvestbench.scene import SceneError, load_scene
+
+if TYPE_CHECKING:
+    from harvestbench.experiments.config import RunConfig
+
+
+class DatasetError(ValueError):
+    """A dataset or scene selection that cannot be expanded; the message says why."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    dataset: str
+    scene_dir: str
+    scene: str
+    fruit_group: str
+    method: str  # planner name or model name
+    kind: Literal["planner", "model"]
+    variant: str
+    zone: str
+    depth: str
+    arms: int
+    repeat: int
+
+    @property
+    def key(self) -> str:
+        ident = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms, self.repeat]
+        return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "scene_dir"}
+
+
+def dataset_scenes(name: str, limit: int | None) -> list[Path]:
+    from harvestbench.data.suites import AK_FUJI, SUITES, ensure_ak_fuji, ensure_suite
+
+    if name in SUITES:
+        return ensure_suite(name, limit)
+    if name == AK_FUJI:
+        return ensure_ak_fuji()[:limit]
+    folder = Path(name)
+    if not folder.is_dir():
+        raise DatasetError(f"dataset {name!r} is neither a built-in suite, ak-fuji, nor a folder")
+    found = sorted(p.parent for p in folder.glob("*/scene.json"))
+    if not found and (folder / "scene.json").is_file():
+        found = [folder]
+    if not found:
+        raise DatasetError(f"dataset {name!r}: no scene folder in {folder} (none has a scene.json)")
+    return found[:limit]
+
+
+UNREADABLE = "unreadable"  # the fruit group of a scene whose scene.json does not load
+
+
+def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
+    """Every sample of the config, in a fixed order. A scene folder whose scene.json does not
+    load still yields its samples (under the folder's name): each becomes an `error` record
+    naming the file and field, and the other samples run."""
+    from harvestbench.data.suites import fruit_group
+
+    for dataset in cfg.datasets:
+        for folder in dataset_scenes(dataset, cfg.limit):
+            try:
+                scene = load_scene(folder)
+                scene_id, group = scene.id, fruit_group(len(scene.fruits))
+            except SceneError:
+                scene_id, group = folder.name, UNREADABLE
+            if cfg.fruit_groups is not None and group not in (*cfg.fruit_groups, UNREADABLE):
+                continue
+            if cfg.scenes is not None and scene_id not in cfg.scenes:
+                continue
+            for arms in cfg.arms:
+                for planner in cfg.planners:
+                    yield Sample(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
+                for model in models:
+                    for variant in cfg.variants:
+                        for zone in cfg.zones:
+                            for depth in cfg.depth:
+                                for r in range(cfg.repeats):
+                                    yield Sample(
+                                        dataset, str(folder), scene_id, group, model, "model",
+                                        variant, zone, depth, arms, r,
+                                    )  # fmt: skip
+
+
+def samples_of(cfg: RunConfig, models: list[str]) -> list[Sample]:
+    """The config's samples; unknown scene ids and a config that expands to nothing are errors
+    that say why."""
+    samples = list(expand(cfg, models))
+    if cfg.scenes is not None:
+        missing = sorted(set(cfg.scenes) - {s.scene for s in samples})
+        if missing and (cfg.planners or models):
+            where = f"the first {cfg.limit} scenes of each dataset" if cfg.limit else "the datasets"
+            raise DatasetError(f"scenes: {', '.join(missing)} not found in {where} ({', '.join(cfg.datasets)})")
+    if not samples:
+        if not cfg.planners and not models:
+            why = "no planners, and no models (models: keyed found no model that can be called)"
+        elif cfg.fruit_groups is not None:
+            why = f"no scene of {', '.join(cfg.datasets)} falls in fruit_groups {cfg.fruit_groups}"
+        else:
+            why = "no scene matches"
+        raise DatasetError(f"config {cfg.name!r} expands to 0 samples: {why}")
+    keys = [s.key for s in samples]
+    if len(set(keys)) != len(keys):  # two folders with one scene id in a dataset
+        twice = sorted({s.scene for s in samples if keys.count(s.key) > 1})
+        raise DatasetError(f"scene ids occur twice within a dataset: {', '.join(twice)}")
+    return samples

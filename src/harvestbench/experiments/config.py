@@ -1,0 +1,160 @@
+"""Run configs (YAML, strict) and the rule that binds a run folder to the config it started with."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from harvestbench.records import RECORDS, RobotParams
+from harvestbench.vlm.prompt import DepthMode, Variant, Zone
+
+DEFAULT_TIMEOUT_S = 120.0
+EXIT_ERRORS = 3  # `run`, `ask`, `demo`: some sample got no usable reply (its record says why); rerun to retry
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat")
+
+# A run directory is bound to the config it was started with: resuming it under a config that
+# differs in any field but these is refused. `limit` and `models` choose among the config's own
+# samples (a run may grow); the others only decide how calls are made, not what a record holds.
+FREE_FIELDS = ("description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts", "executor")
+
+
+class ConfigError(ValueError):
+    """A config that cannot be run; the message names the file and field."""
+
+
+class ExecutorConfig(BaseModel):
+    """Where samples run: `local` (this process)."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["local"] = "local"
+    address: str | None = None
+    cpus_per_task: int = Field(default=1, ge=1)
+
+
+class RunConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str  # the run folder's name under runs/: letters, digits, '.', '_', '-'
+    description: str = ""
+    datasets: list[str] = Field(min_length=1)  # built-in suite names, "ak-fuji", or scene-folder paths
+    limit: int | None = Field(default=None, ge=1)  # scenes per dataset
+    fruit_groups: list[Literal["<5", "5-10", ">10"]] | None = None
+    scenes: list[str] | None = None  # scene ids to keep
+    planners: list[str] = Field(default_factory=list)
+    models: list[str] | Literal["keyed"] = "keyed"
+    variants: list[Variant] = Field(default_factory=lambda: list[Variant](["V1"]))
+    zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
+    depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
+    arms: list[Annotated[int, Field(ge=1, le=64)]] = Field(default_factory=lambda: [3], min_length=1)
+    repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
+    lift_depth: bool = False
+    time_limit_s: float = Field(default=2.0, gt=0)
+    seed: int = 0
+    group_by: list[str] = Field(default_factory=lambda: ["method", "dataset"])
+    figures: list[str] = Field(default_factory=lambda: ["harvested_vs_delta", "errors"])
+    concurrency: int | None = Field(default=None, ge=1)  # per provider; default: the registry's
+    max_attempts: int = Field(default=5, ge=1)
+    retry_base_s: float = Field(default=1.0, gt=0)
+    timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
+    base_url: str | None = None  # for openai-compatible models that have none in the registry
+    robot: RobotParams = Field(default_factory=RobotParams)  # SPEC 3 numbers; recorded in every record
+    threads: int = Field(default=2, ge=1, le=64)  # CP-SAT threads of each planning sample
+    executor: ExecutorConfig = Field(default_factory=ExecutorConfig)
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        if not SAFE_NAME.fullmatch(v):
+            raise ValueError(
+                f"must be a plain folder name (letters, digits, '.', '_', '-', not starting with '.'), got {v!r}"
+            )
+        return v
+
+    @field_validator("datasets")
+    @classmethod
+    def _unique_datasets(cls, v: list[str]) -> list[str]:
+        twice = sorted({d for d in v if v.count(d) > 1})
+        if twice:
+            raise ValueError(f"listed more than once: {', '.join(twice)}")
+        return v
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "configs"  # the study configs, package data
+
+
+def shipped_config(path: Path) -> Path:
+    """`path` itself when it exists, else the shipped config of that name (`master`, `ablation.yaml`),
+    so `harvestbench run master` works from any folder."""
+    if path.exists() or path.parent != Path("."):
+        return path
+    shipped = SHIPPED / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    return shipped if shipped.is_file() and shipped.stem != "models" else path
+
+
+def load_config(path: Path) -> RunConfig:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    try:
+        cfg = RunConfig.model_validate(data)
+    except ValidationError as exc:
+        msgs = [f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
+        raise ConfigError("\n".join(msgs)) from None
+    from harvestbench.methods import PLANNERS
+    from harvestbench.report.figures import FIGURES
+
+    for name, values, allowed in (
+        ("planners", cfg.planners, tuple(PLANNERS)),
+        ("group_by", cfg.group_by, GROUP_FIELDS),
+        ("figures", cfg.figures, FIGURES),
+    ):
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            raise ConfigError(f"{path}: {name}: unknown {bad}; choose from {', '.join(allowed)}")
+    return cfg
+
+
+def config_diff(cfg: RunConfig, run_dir: Path) -> list[str]:
+    """The fields in which `cfg` differs from the config `run_dir` was started with ([] when the
+    folder holds no records yet, or the same config)."""
+    saved_path = run_dir / "config.yaml"
+    if not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0:
+        return []
+    if not saved_path.is_file():
+        return ["(no config.yaml beside the records)"]
+    try:  # through the schema, so fields an older version did not write compare as their defaults
+        saved = RunConfig.model_validate(yaml.safe_load(saved_path.read_text(encoding="utf-8"))).model_dump(mode="json")
+    except (yaml.YAMLError, ValidationError):
+        return [f"(its config.yaml does not load: {saved_path})"]
+    now = cfg.model_dump(mode="json")
+    return [f for f in now if f not in FREE_FIELDS and saved.get(f) != now[f]]
+
+
+def check_resumable(cfg: RunConfig, run_dir: Path) -> None:
+    """Refuse to resume a run directory under a config that differs from its own (FREE_FIELDS aside)."""
+    diff = config_diff(cfg, run_dir)
+    if diff:
+        raise ConfigError(
+            f"{run_dir} holds a run of another config (it differs in {', '.join(diff)}); resume it with the "
+            "same config, or give --new to start a fresh folder beside it, or choose another --out"
+        )
+
+
+def fresh_dir(run_dir: Path) -> Path:
+    """`run_dir` itself when it holds no run yet, else the first free `<name>-2`, `<name>-3`, ..."""
+    if not (run_dir / RECORDS).exists():
+        return run_dir
+    n = 2
+    while (run_dir.with_name(f"{run_dir.name}-{n}") / RECORDS).exists():
+        n += 1
+    return run_dir.with_name(f"{run_dir.name}-{n}")

@@ -1,0 +1,76 @@
+"""Which models a run calls: registry entries with keys and base URLs resolved."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvestbench.experiments.config import ConfigError, RunConfig
+from harvestbench.vlm.registry import ModelEntry
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """The models a run calls, and the ones `models: keyed` left out with the reason."""
+
+    names: list[str]
+    skipped: list[tuple[str, str]]
+
+
+def select_models(
+    cfg: RunConfig, override: list[str] | None, registry: Path | None, base_url: str | None = None
+) -> ModelChoice:
+    """The run's models: the config's list (or `override`), or with `keyed` every registry model
+    that can be called now (its key set; for an OpenAI-compatible model, a base URL given)."""
+    from harvestbench.vlm.registry import load_registry
+
+    reg = load_registry(registry)
+    names = override if override is not None else cfg.models
+    if names != "keyed":
+        return ModelChoice(list(names), [])
+    chosen, skipped = [], []
+    for entry in reg.values():
+        why = entry.with_base_url(_base_url_for(entry.provider, cfg, base_url)).unavailable()
+        if why is None:
+            chosen.append(entry.name)
+        else:
+            skipped.append((entry.name, why))
+    return ModelChoice(chosen, skipped)
+
+
+def skipped_line(skipped: list[tuple[str, str]]) -> str | None:
+    """One line naming the models `keyed` left out and why (None when none was)."""
+    if not skipped:
+        return None
+    return "models skipped: " + "; ".join(f"{name} ({why})" for name, why in skipped)
+
+
+def _base_url_for(provider: str, cfg: RunConfig, override: str | None) -> str | None:
+    """A run-wide base URL (`--base-url`, else the config's `base_url`) applies to OpenAI-compatible
+    models only, so a hosted provider's key never goes to another server."""
+    return (override or cfg.base_url) if provider == "openai-compatible" else None
+
+
+def resolve_entries(
+    cfg: RunConfig, names: list[str], registry: Path | None, base_url: str | None = None
+) -> list[ModelEntry]:
+    """The registry entries of `names`, base URLs resolved; unknown models, missing keys and
+    OpenAI-compatible models without a base URL are one ConfigError before anything runs."""
+    from harvestbench.vlm.registry import load_registry, resolve_model
+
+    reg = load_registry(registry)
+    out, problems = [], []
+    for name in names:
+        try:
+            entry = resolve_model(name, reg)
+        except KeyError as exc:
+            problems.append(str(exc).strip("'\""))
+            continue
+        entry = entry.with_base_url(_base_url_for(entry.provider, cfg, base_url))
+        why = entry.unavailable()
+        if why is not None:
+            problems.append(f"{name}: {why} (or leave the model out with --models)")
+        out.append(entry)
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return out

@@ -1,0 +1,96 @@
+"""What a run folder says about itself: the resolved config, provenance, and each invocation."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from harvestbench.experiments.config import RunConfig
+from harvestbench.records import RECORDS
+
+DEPENDENCIES = (
+    *("numpy", "scipy", "ortools", "pydantic", "openai", "anthropic", "google-genai", "opencv-python-headless"),
+    *("scikit-learn", "json-repair", "torch", "transformers", "matplotlib", "pyyaml", "rich", "typer"),
+)
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write a file whole or not at all (a temporary file beside it, then renamed over it)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def write_run_files(cfg: RunConfig, run_dir: Path, argv: list[str], models: list[str]) -> None:
+    """`config.yaml` and `provenance.json` when the folder starts a run (never overwritten once
+    records exist), and one line per invocation in `invocations.jsonl`."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    fresh = not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0
+    prov = provenance(cfg, argv)
+    if fresh or not (run_dir / "config.yaml").is_file():
+        write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+    if fresh or not (run_dir / "provenance.json").is_file():
+        write_text_atomic(run_dir / "provenance.json", json.dumps(prov, indent=1))
+    line = {"at": _now(), "command": argv, "models": models, "limit": cfg.limit,
+            "package_version": prov["package_version"], "git_revision": prov["git_revision"]}  # fmt: skip
+    with (run_dir / "invocations.jsonl").open("a", encoding="utf-8") as fh:
+        fh.write(json.dumps(line, sort_keys=True) + "\n")
+
+
+def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
+    import platform
+    import subprocess
+    from importlib import metadata
+
+    from harvestbench.vlm.cache import package_version
+    from harvestbench.vlm.prompt import TEMPLATE_VERSION
+
+    deps: dict[str, str | None] = {}
+    for dist in DEPENDENCIES:
+        try:
+            deps[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            deps[dist] = None
+    try:
+        rev = (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
+            ).stdout.strip()
+            or None
+        )
+    except (OSError, subprocess.SubprocessError):
+        rev = None
+    from harvestbench.data.suites import AK_FUJI, AK_FUJI_VERSION, SUITES
+    from harvestbench.data.synth import GENERATOR_VERSION
+
+    datasets: dict[str, Any] = {}
+    for name in cfg.datasets:
+        if name in SUITES:
+            spec = SUITES[name]
+            datasets[name] = {"generator": GENERATOR_VERSION, "seed": spec.seed, "crop": spec.crop, "size": spec.size}
+        elif name == AK_FUJI:
+            datasets[name] = {"importer": AK_FUJI_VERSION, "source": "ak-fuji-rgbd (GRAP-UdL-AT, MIT)"}
+        else:
+            datasets[name] = {"folder": str(Path(name).resolve())}
+    return {
+        "package_version": package_version(),
+        "datasets": datasets,
+        "git_revision": rev,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "dependencies": deps,
+        "template_version": TEMPLATE_VERSION,
+        "seed": cfg.seed,
+        "command": argv,
+        "config": cfg.model_dump(mode="json"),
+    }

@@ -1,0 +1,166 @@
+"""The driver of a run: resume rules, the executor, progress, and the only writer of records.
+
+A run directory holds `config.yaml` (resolved), `provenance.json`, `invocations.jsonl`,
+`records.jsonl` and the outputs `report` rebuilds from the records alone. A killed run resumes:
+samples whose latest record is `done` are never run (nor a model called) again; `error` ones
+are retried; a torn last line is dropped.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from harvestbench.data.samples import samples_of
+from harvestbench.experiments.config import RunConfig, check_resumable
+from harvestbench.experiments.executors import Executor, RunContext, make_executor
+from harvestbench.experiments.models import resolve_entries
+from harvestbench.experiments.provenance import write_run_files
+from harvestbench.records import RECORDS, Record, RecordWriter, finished_keys
+
+
+@dataclass
+class RunSummary:
+    total: int
+    skipped: int
+    done: int
+    errors: Counter[str]
+    cached: int
+
+    @property
+    def failed(self) -> int:
+        return sum(self.errors.values())
+
+
+def error_summary(records: list[Record]) -> list[str]:
+    """One line per (method, error kind) of the records that errored, with a sample reason."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for rec in records:
+        if rec.status == "error":
+            groups.setdefault((rec.method, rec.error_kind or "unknown"), []).append(rec.error or "")
+    return [f"{method}: {len(msgs)} x {kind} (e.g. {msgs[0][:160]})" for (method, kind), msgs in sorted(groups.items())]
+
+
+class _Tally:
+    """Running totals for the progress line."""
+
+    def __init__(self) -> None:
+        self.tokens = 0
+        self.tokens_unknown = False
+        self.cost = 0.0
+        self.cost_unknown = False
+
+    def add(self, rec: Record) -> None:
+        if rec.sample.kind != "model" or rec.status != "done":
+            return
+        total = (rec.usage or {}).get("total_tokens")
+        if total is None:
+            self.tokens_unknown = True
+        else:
+            self.tokens += int(total)
+        if rec.cost_usd is None:
+            self.cost_unknown = True
+        else:
+            self.cost += rec.cost_usd
+
+    def text(self) -> tuple[str, str]:
+        return (
+            f"{self.tokens}" + ("+unknown" if self.tokens_unknown else ""),
+            f"${self.cost:.2f}" + ("+unknown" if self.cost_unknown else ""),
+        )
+
+
+def run_experiment(
+    cfg: RunConfig,
+    run_dir: Path,
+    models: list[str],
+    registry: Path | None = None,
+    use_cache: bool = True,
+    argv: list[str] | None = None,
+    base_url: str | None = None,
+    executor: Executor | None = None,
+) -> RunSummary:
+    """Run every sample not yet done in `run_dir`; append a record as each finishes."""
+    check_resumable(cfg, run_dir)
+    entries = resolve_entries(cfg, models, registry, base_url)
+    samples = samples_of(cfg, models)
+    write_run_files(cfg, run_dir, argv or sys.argv, models)
+    done = finished_keys(run_dir)
+    todo = [s for s in samples if s.key not in done]
+    summary = RunSummary(len(samples), len(samples) - len(todo), 0, Counter(), 0)
+    executor = executor or make_executor(cfg.executor.kind, cfg.executor.address, cfg.executor.cpus_per_task)
+    ctx = RunContext(cfg, {e.name: e for e in entries}, use_cache)
+    tally = _Tally()
+    writer = RecordWriter(run_dir / RECORDS)
+    try:
+        with _progress(cfg.name, executor, len(todo)) as update:
+
+            def emit(rec: Record) -> None:
+                writer.write(_strict(rec))
+                if rec.status == "error":
+                    summary.errors[rec.error_kind or "unknown"] += 1
+                else:
+                    summary.done += 1
+                summary.cached += rec.cached
+                tally.add(rec)
+                tokens, cost = tally.text()
+                update(done=summary.done, errors=summary.failed, cached=summary.cached, tokens=tokens, cost=cost)
+
+            executor.run(todo, ctx, emit)
+    finally:
+        writer.close()
+    return summary
+
+
+def _strict(rec: Record) -> Record:
+    """The record itself, or, if it cannot be strict JSON (a non-finite number), an error record
+    that says so: a run never stops on one sample's record."""
+    try:
+        rec.to_line()
+        return rec
+    except ValueError as exc:
+        reason = f"record is not strict JSON: {exc}"
+        update = {"status": "error", "error_kind": "internal", "error": reason, "metrics": None}
+        return rec.model_copy(update={**update, "metrics_depth_lifted": None})
+
+
+class _progress:
+    """A rich progress bar on stderr: samples done, errors, cache hits, tokens, cost."""
+
+    def __init__(self, name: str, executor: Executor, total: int) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        cols = (
+            TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("done {task.fields[done]} errors {task.fields[errors]} cached {task.fields[cached]} "
+                       "tokens {task.fields[tokens]} cost {task.fields[cost]}"),
+            TimeElapsedColumn(), TimeRemainingColumn(),
+        )  # fmt: skip
+        self.progress = Progress(*cols, console=Console(stderr=True), transient=False)
+        self.description = f"{name} [{executor.describe()}]"
+        self.total = total
+
+    def __enter__(self) -> Any:
+        self.progress.__enter__()
+        task = self.progress.add_task(
+            self.description, total=self.total, done=0, errors=0, cached=0, tokens=0, cost="$0.00"
+        )
+
+        def update(**fields: Any) -> None:
+            self.progress.update(task, advance=1, **fields)
+
+        return update
+
+    def __exit__(self, *exc: object) -> None:
+        self.progress.__exit__(*exc)  # type: ignore[arg-type]

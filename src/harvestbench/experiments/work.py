@@ -1,0 +1,165 @@
+"""The work of one sample, the same for every executor: plan it, or turn a model's outcome into
+a record. Scoring happens here and only here (SPEC 5 on the plan that is kept in the record)."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from typing import TYPE_CHECKING, Any
+
+from harvestbench.data.samples import Sample
+from harvestbench.records import Record, RobotParams, SampleInfo
+
+if TYPE_CHECKING:
+    from harvestbench.methods import PlanOptions
+    from harvestbench.metrics import SceneScore
+    from harvestbench.plan import ParseResult
+    from harvestbench.robot import RobotConfig
+    from harvestbench.scene import Scene
+    from harvestbench.vlm.query import Outcome
+    from harvestbench.vlm.registry import ModelEntry
+    from harvestbench.vlm.types import ModelRequest
+
+
+def now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def info(sample: Sample) -> SampleInfo:
+    return SampleInfo.model_validate(sample.to_json())
+
+
+def metrics_record(score: SceneScore) -> dict[str, Any]:
+    """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
+    return {
+        **score.to_record(),
+        "lateral_errors_m": list(score.lateral_errors_m),
+        "depth_errors_m": list(score.depth_errors_m),
+    }
+
+
+def score_parsed(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any]:
+    from harvestbench.metrics import score_plan
+
+    return metrics_record(score_plan(scene, parsed, robot))
+
+
+def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
+    """The plan's metrics with every waypoint lifted onto the depth image (None without depth)."""
+    from harvestbench.vlm.lift import lift_plan
+
+    depth = scene.depth_m()
+    if depth is None:
+        return None
+    from harvestbench.plan import ParseResult as PR
+
+    radius = sum(f.diameter_m for f in scene.fruits) / (2 * len(scene.fruits))
+    lifted = PR(lift_plan(parsed.plan, depth, scene.camera, radius), parsed.status, parsed.dropped_waypoints,
+                parsed.dropped_arms)  # fmt: skip
+    return score_parsed(scene, lifted, robot)
+
+
+def planner_record(sample: Sample, scene: Scene, robot: RobotParams, opts: PlanOptions) -> Record:
+    """Plan one scene with a planner of the table and score the plan."""
+    from harvestbench.methods import PLANNERS
+    from harvestbench.plan import plan_from_object
+
+    started = now()
+    t0 = time.perf_counter()
+    rc = robot.config(sample.arms)
+    planned = PLANNERS[sample.method].plan(scene, rc, opts)
+    plan = planned.result.plan.to_json()
+    parsed = plan_from_object(plan, sample.arms)
+    metrics = score_parsed(scene, parsed, rc)
+    return Record(
+        key=sample.key,
+        sample=info(sample),
+        scene_dir=sample.scene_dir,
+        status="done",
+        robot=robot,
+        plan=plan,
+        solver=planned.result.report.to_json(),
+        parse_status=metrics["parse_status"],
+        metrics=metrics,
+        latency_s=time.perf_counter() - t0,
+        cost_usd=0.0,
+        started_at=started,
+        finished_at=now(),
+        **planned.extra,
+    )
+
+
+def outcome_record(
+    sample: Sample,
+    scene: Scene,
+    entry: ModelEntry,
+    outcome: Outcome,
+    request: ModelRequest,
+    robot: RobotParams,
+    lift_depth: bool = False,
+    started: str | None = None,
+) -> Record:
+    """The record of one model call (SPEC 8). A call that got a reply is `done`, whatever the
+    reply says (one that does not parse is a model failure, counted in the parse-failure rate);
+    one that got no usable reply is `error`, with no metrics, its kind and a one-line reason.
+    With `lift_depth`, `metrics_depth_lifted` scores the same plan with depth-lifted waypoints."""
+    from harvestbench.plan import parse_reply
+    from harvestbench.vlm.prompt import TEMPLATE_VERSION
+
+    u = outcome.usage
+    cost = None if not u.known else entry.price_per_mtok.cost(u.input_tokens or 0, u.output_tokens or 0)
+    common: dict[str, Any] = {
+        "key": sample.key,
+        "sample": info(sample),
+        "scene_dir": sample.scene_dir,
+        "robot": robot,
+        "usage": u.to_json(),
+        "latency_s": outcome.latency_s,
+        "cost_usd": cost,
+        "cached": outcome.cached,
+        "attempts": outcome.attempts,
+        "template_version": TEMPLATE_VERSION,
+        "prompt_sha256": hashlib.sha256(request.text.encode()).hexdigest(),
+        "image_sha256": [im.sha256 for im in request.images],
+        "started_at": started,
+        "finished_at": now(),
+    }
+    if outcome.reply is None:
+        kind, reason = outcome.error_kind or "internal", _one_line(outcome.error or "no reply")
+        return Record(**common, status="error", error_kind=kind, error=reason)
+    rc = robot.config(sample.arms)
+    parsed = parse_reply(outcome.reply.text, sample.arms)
+    metrics = score_parsed(scene, parsed, rc)
+    return Record(
+        **common,
+        status="done",
+        reply=outcome.reply.text,
+        plan=parsed.plan.to_json(),
+        parse_status=metrics["parse_status"],
+        metrics=metrics,
+        metrics_depth_lifted=lifted_metrics(scene, parsed, rc) if lift_depth else None,
+        finish_reason=outcome.reply.finish_reason,
+        request_id=outcome.reply.request_id,
+    )
+
+
+def error_record(sample: Sample, exc: BaseException, started: str | None = None, kind: str | None = None) -> Record:
+    """A sample that produced no output (an unreadable scene file, a fault of the harness): status
+    `error`, no metrics, the kind and a one-line reason; resuming the run retries it."""
+    from harvestbench.scene import SceneError
+
+    kind = kind or ("input" if isinstance(exc, SceneError | OSError) else "internal")
+    return Record(
+        key=sample.key,
+        sample=info(sample),
+        scene_dir=sample.scene_dir,
+        status="error",
+        error_kind=kind,
+        error=_one_line(f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__),
+        started_at=started or now(),
+        finished_at=now(),
+    )
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())[:500]

@@ -1,0 +1,69 @@
+"""The planner table: every method that needs no model, by name, with its label and how it plans
+a scene. Run configs, `harvestbench plan`, the tables and the report read it; adding a planner
+is one entry here (docs/extending.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from harvestbench.planners import PlannerResult
+    from harvestbench.robot import RobotConfig
+    from harvestbench.scene import Scene
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    time_limit_s: float = 10.0
+    threads: int = 2
+
+
+@dataclass
+class Planned:
+    """A planner's result and what else its record keeps (e.g. the perceived fruit)."""
+
+    result: PlannerResult
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+PlanFn = Callable[["Scene", "RobotConfig", PlanOptions], Planned]
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    label: str  # the row name in tables and the report
+    plan: PlanFn
+    ground_truth: bool = True  # plans the labelled fruit (else it perceives them from the image)
+
+
+def _instance_planner(name: str) -> PlanFn:
+    def plan(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
+        from harvestbench.planners import Instance, run_planner
+
+        return Planned(run_planner(name, Instance.from_scene(scene, robot), opts.time_limit_s, opts.threads))
+
+    return plan
+
+
+def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
+    from harvestbench.perception.traditional import plan_traditional
+
+    result, perceived = plan_traditional(scene, robot, opts.time_limit_s)
+    return Planned(result, {"perception": {"centers": perceived.centers, "lifting": perceived.stats.to_json()}})
+
+
+PLANNERS: dict[str, PlannerSpec] = {
+    "optimal": PlannerSpec("Optimal planner", _instance_planner("optimal")),
+    "traditional": PlannerSpec("Traditional pipeline", _traditional, ground_truth=False),
+    "zone": PlannerSpec("Zone baseline", _instance_planner("zone")),
+    "greedy": PlannerSpec("Greedy baseline", _instance_planner("greedy")),
+    "xzone-bottom-up": PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")),
+}
+
+
+def planner_label(name: str) -> str:
+    """The row label of a planner (a model's row is its name)."""
+    spec = PLANNERS.get(name)
+    return spec.label if spec is not None else name

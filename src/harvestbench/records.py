@@ -1,0 +1,215 @@
+"""Run records (SPEC 8): the typed `Record`, its writer (append, fsync, torn-line repair) and reader.
+
+One record per sample. `done`: the sample produced output (a planner's plan, or a model's reply
+whatever it says; its parsed plan and metrics are kept). `error`: no output was obtained; the
+record names the kind and a one-line reason and has no metrics. Records of older versions
+(schema 1: no `schema` field, status `failed`, no parsed plan for model replies, no robot
+parameters) are read and upgraded in memory; `harvestbench rescore` rewrites them as schema 2.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from harvestbench.robot import RobotConfig
+
+RECORD_SCHEMA = "harvestbench.record/2"
+RECORDS = "records.jsonl"
+Status = Literal["done", "error"]
+
+
+class RobotParams(BaseModel):
+    """The robot numbers of SPEC 3 that a run may set (the arm count is the sample's)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    speed: float = Field(default=1.0, gt=0, allow_inf_nan=False)  # per axis, m/s
+    accel: float = Field(default=2.0, gt=0, allow_inf_nan=False)  # per axis, m/s^2
+    detach_time_s: float = Field(default=1.0, ge=0, allow_inf_nan=False)
+    min_gap_m: float = Field(default=0.10, ge=0, allow_inf_nan=False)  # Delta
+    padding_m: float = Field(default=0.10, ge=0, allow_inf_nan=False)  # gamma
+
+    def config(self, arms: int) -> RobotConfig:
+        return RobotConfig.uniform(arms, self.speed, self.accel, self.detach_time_s, self.min_gap_m, self.padding_m)
+
+
+class SampleInfo(BaseModel):
+    """What identifies a sample (its key is a hash of these fields but the fruit group)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    dataset: str
+    scene: str
+    fruit_group: str
+    method: str  # planner or model name
+    kind: Literal["planner", "model"]
+    variant: str
+    zone: str
+    depth: str
+    arms: int
+    repeat: int
+
+
+class Record(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    schema_: Literal["harvestbench.record/2"] = Field(default="harvestbench.record/2", alias="schema")
+    key: str
+    sample: SampleInfo
+    scene_dir: str | None = None
+    status: Status
+    error_kind: str | None = None
+    error: str | None = None  # one line
+    robot: RobotParams = Field(default_factory=RobotParams)
+    reply: str | None = None  # a model's raw reply
+    plan: dict[str, Any] | None = None  # the plan that was scored (a planner's, or the parsed reply)
+    parse_status: str | None = None
+    metrics: dict[str, Any] | None = None
+    metrics_depth_lifted: dict[str, Any] | None = None
+    solver: dict[str, Any] | None = None
+    perception: dict[str, Any] | None = None
+    usage: dict[str, int | None] | None = None
+    latency_s: float = 0.0
+    cost_usd: float | None = None  # None: unknown
+    cached: bool = False
+    attempts: int = 0
+    finish_reason: str | None = None
+    request_id: str | None = None
+    template_version: str | None = None
+    prompt_sha256: str | None = None
+    image_sha256: list[str] | None = None
+    started_at: str | None = None
+    finished_at: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """A `done` record with metrics: it takes part in aggregates."""
+        return self.status == "done" and self.metrics is not None
+
+    @property
+    def method(self) -> str:
+        return self.sample.method
+
+    def robot_config(self) -> RobotConfig:
+        return self.robot.config(self.sample.arms)
+
+    def to_json(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", by_alias=True)
+
+    def to_line(self) -> str:
+        """One strict-JSON line (no NaN or Infinity: a non-finite number is a bug, raised here)."""
+        return json.dumps(self.to_json(), sort_keys=True, allow_nan=False)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Record:
+        """A record of any schema version, upgraded to this one."""
+        if data.get("schema") != RECORD_SCHEMA:
+            data = _upgrade_v1(data)
+        return cls.model_validate(data)
+
+
+_V1_DROP = ("model", "scene")  # fields of the `ask` record that schema 1 copied into run records
+
+
+def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in data.items() if k not in _V1_DROP}
+    out["schema"] = RECORD_SCHEMA
+    if out.get("status") != "done" or out.get("metrics") is None:
+        out["status"] = "error"
+        out["metrics"] = None
+        out.setdefault("error", "no output (schema-1 record)")
+        out["error_kind"] = out.get("error_kind") or "unknown"
+    sample = out.get("sample") or {}
+    if out.get("plan") is None and out["status"] == "done" and sample.get("kind") == "model":
+        from harvestbench.plan import parse_reply
+
+        out["plan"] = parse_reply(out.get("reply") or "", int(sample.get("arms", 1))).plan.to_json()
+    return out
+
+
+def finite(obj: Any) -> bool:
+    """Whether every number in a JSON-like value is finite."""
+    if isinstance(obj, float):
+        return math.isfinite(obj)
+    if isinstance(obj, dict):
+        return all(finite(v) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return all(finite(v) for v in obj)
+    return True
+
+
+# ---------------------------------------------------------------- reading and writing
+
+
+def read_records(run_dir: Path) -> list[Record]:
+    """Every intact record in file order; a torn last line (a killed run) is dropped, and so is a
+    line that is not a record (named on stderr), so one bad line never hides the others."""
+    import sys
+
+    path = run_dir / RECORDS
+    if not path.is_file():
+        return []
+    out = []
+    with path.open("rb") as fh:
+        for n, line in enumerate(fh, start=1):
+            try:
+                out.append(Record.from_json(json.loads(line)))
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                continue
+            except (ValidationError, TypeError, AttributeError, ValueError) as exc:
+                print(f"warning: {path}:{n}: not a record ({type(exc).__name__}); skipped", file=sys.stderr)
+    return out
+
+
+def latest_by_key(records: list[Record]) -> dict[str, Record]:
+    """The last record of each sample (an errored sample retried on resume has two)."""
+    return {rec.key: rec for rec in records}
+
+
+def finished_keys(run_dir: Path) -> set[str]:
+    """The samples of a run folder whose latest record is `done` (never run again)."""
+    return {k for k, r in latest_by_key(read_records(run_dir)).items() if r.status == "done"}
+
+
+class RecordWriter:
+    """Appends one JSON line per record and flushes it to disk at once (the driver is the only writer)."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._repair(path)
+        self.fh = path.open("a", encoding="utf-8")
+
+    @staticmethod
+    def _repair(path: Path) -> None:
+        """Cut a torn last line so the next record starts on its own line."""
+        if not path.is_file() or path.stat().st_size == 0:
+            return
+        data = path.read_bytes()
+        if data.endswith(b"\n"):
+            return
+        cut = data.rfind(b"\n") + 1
+        with path.open("r+b") as fh:
+            fh.truncate(cut)
+
+    def write(self, record: Record) -> None:
+        self.fh.write(record.to_line() + "\n")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def rewrite_records(run_dir: Path, records: list[Record]) -> None:
+    """Replace the records file whole (rescore), atomically."""
+    tmp = run_dir / (RECORDS + ".tmp")
+    with tmp.open("w", encoding="utf-8") as fh:
+        for rec in records:
+            fh.write(rec.to_line() + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, run_dir / RECORDS)
