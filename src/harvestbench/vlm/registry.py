@@ -4,23 +4,14 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from harvestbench.vlm.types import GenerationParams, MissingKeyError
 
-ProviderName = Literal["openai", "anthropic", "gemini", "openai-compatible", "replay"]
 DEFAULT_REGISTRY = Path(__file__).resolve().parents[1] / "configs" / "models.yaml"  # package data
-KEY_ENV: dict[str, tuple[str, ...]] = {
-    "openai": ("OPENAI_API_KEY",),
-    "anthropic": ("ANTHROPIC_API_KEY",),
-    "gemini": ("GEMINI_API_KEY", "GOOGLE_API_KEY"),
-    # Never OPENAI_API_KEY: a key is only sent to the endpoint it belongs to.
-    "openai-compatible": ("HARVESTBENCH_OPENAI_COMPATIBLE_KEY",),
-    "replay": (),
-}
 
 
 class Price(BaseModel):
@@ -40,7 +31,7 @@ class Price(BaseModel):
 class ModelEntry(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = ""
-    provider: ProviderName
+    provider: str  # a name of the provider table (vlm/providers/__init__.py)
     model_id: str
     base_url: str | None = None
     base_url_env: str | None = None  # an environment variable holding the base URL (a local server)
@@ -56,18 +47,31 @@ class ModelEntry(BaseModel):
         temperature = p.pop("temperature", 0.0)
         return GenerationParams(max_out, None if temperature is None else float(temperature), p)
 
+    @field_validator("provider")
+    @classmethod
+    def _known_provider(cls, v: str) -> str:
+        from harvestbench.vlm.providers import PROVIDERS
+
+        if v not in PROVIDERS:
+            raise ValueError(f"unknown provider {v!r}; providers: {', '.join(PROVIDERS)}")
+        return v
+
     def key_envs(self) -> tuple[str, ...]:
-        return (self.api_key_env,) if self.api_key_env else KEY_ENV[self.provider]
+        from harvestbench.vlm.providers import provider_spec
+
+        return (self.api_key_env,) if self.api_key_env else provider_spec(self.provider).key_envs
 
     @property
     def needs_key(self) -> bool:
-        if self.key_required is not None:
-            return self.key_required
-        return self.provider not in ("openai-compatible", "replay")
+        from harvestbench.vlm.providers import provider_spec
+
+        return self.key_required if self.key_required is not None else provider_spec(self.provider).needs_key
 
     @property
     def needs_base_url(self) -> bool:
-        return self.provider == "openai-compatible"
+        from harvestbench.vlm.providers import provider_spec
+
+        return provider_spec(self.provider).needs_base_url
 
     def api_key(self, required: bool | None = None) -> str | None:
         """The key from the environment; a missing required key names its variable."""
