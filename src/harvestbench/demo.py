@@ -12,7 +12,7 @@ from rich.console import Console
 from harvestbench.experiments.config import RunConfig, load_config
 from harvestbench.experiments.models import select_models, skipped_line
 from harvestbench.experiments.run import error_summary, run_experiment
-from harvestbench.report.tables import Row, rich_table
+from harvestbench.report.tables import rich_table
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data
 DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
@@ -58,7 +58,6 @@ def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path |
     from harvestbench.report.build import build_report, group_records, load_run
 
     console = Console()
-    console.width = max(console.width, 172)
     cfg = demo_config(n_scenes, arms)
     choice = select_models(cfg, None, registry)
     models = choice.names
@@ -70,10 +69,8 @@ def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path |
     report = build_report(out)
     latest = load_run(out)
     groups = group_records(latest, ["method", "dataset"])
-    rows = [Row(g.get("method"), g.get("dataset"), g.agg, len(g.errors)) for g in groups]
-    console.print(
-        rich_table(rows, title=f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset")
-    )
+    title = f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset"
+    console.print(rich_table(groups, title=title, width=console.width))
     console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")
     if summary.failed:
         console.print(f"{summary.failed} samples got no usable reply (in no metric); rerun to retry them:")

@@ -19,28 +19,25 @@ from typing import Any
 import numpy as np
 
 from harvestbench.methods import PLANNERS, planner_label
-from harvestbench.metrics import Aggregate, Estimate, SceneScore, aggregate
+from harvestbench.metric_table import DELTAS, METRICS, Estimate, MetricSpec, table_aggregate
 from harvestbench.records import Record, latest_by_key, read_records
 
-DELTAS = (1.0, 0.5, 0.25)
+
+@dataclass(frozen=True)
+class RowStats:
+    """The metrics of one row over its done samples (every metric of the table, with its CI)."""
+
+    n_scenes: int
+    n_fruit: int
+    values: dict[str, Estimate]
+
+    def __getitem__(self, name: str) -> Estimate:
+        return self.values[name]
 
 
-def score_from_record(rec: Record) -> SceneScore:
-    m = rec.metrics or {}
-    return SceneScore(
-        scene=m["scene"],
-        parse_status=m["parse_status"],
-        n_gt=int(m["n_gt"]),
-        n_pred=int(m["n_pred"]),
-        n_detected=int(m["n_detected"]),
-        n_harvested={float(k): int(v) for k, v in m["n_harvested"].items()},
-        order_violation=bool(m["order_violation"]),
-        kinematic_collision=bool(m["kinematic_collision"]),
-        trajectory_distance_m=float(m["trajectory_distance_m"]),
-        makespan_s=float(m["makespan_s"]),
-        lateral_errors_m=tuple(m.get("lateral_errors_m", ())),
-        depth_errors_m=tuple(m.get("depth_errors_m", ())),
-    )
+def row_stats(records: Sequence[Record]) -> RowStats:
+    ms = [r.metrics or {} for r in records]
+    return RowStats(len(ms), sum(int(m["n_gt"]) for m in ms), table_aggregate(ms))
 
 
 def label(rec: Record) -> str:
@@ -53,7 +50,7 @@ class Group:
 
     keys: tuple[tuple[str, str], ...]  # (field, value)
     records: tuple[Record, ...]
-    agg: Aggregate | None  # None when no sample of the row produced output: no metric is shown
+    agg: RowStats | None  # None when no sample of the row produced output: no metric is shown
     errors: tuple[Record, ...] = ()
 
     def get(self, name: str) -> str:
@@ -101,12 +98,12 @@ def group_records(records: Sequence[Record], by: Sequence[str]) -> list[Group]:
     for vals in sorted(buckets, key=_group_order):
         done = [r for r in buckets[vals] if r.ok]
         errors = tuple(r for r in buckets[vals] if not r.ok)
-        agg = aggregate([score_from_record(r) for r in done]) if done else None
+        agg = row_stats(done) if done else None
         out.append(Group(tuple(zip(by, vals, strict=True)), tuple(done), agg, errors))
     return out
 
 
-def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Group, Aggregate]]:
+def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Group, RowStats]]:
     """The rows that have metrics, each with its aggregate (what figures plot)."""
     return [(g, g.agg) for g in group_records(records, by) if g.agg is not None]
 
@@ -119,59 +116,34 @@ def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
 
 # ---------------------------------------------------------------- tables
 
-METRICS: tuple[tuple[str, str, bool], ...] = (  # (column, unit kind, higher is better)
-    ("Detection %", "pct", True),
-    ("Harvested % δ=1.0", "pct", True),
-    ("Harvested % δ=0.5", "pct", True),
-    ("Harvested % δ=0.25", "pct", True),
-    ("Collision % (order)", "pct", False),
-    ("Kinematic collision %", "pct", False),
-    ("Distance m", "num", False),
-    ("Makespan s", "num", False),
-    ("Parse fail %", "pct", False),
-)
 
-
-EFFORT_COLUMNS = ("Distance m", "Makespan s")
-
-
-def metric_estimates(a: Aggregate) -> list[Estimate]:
-    return [
-        a.detection,
-        *(a.harvested[d] for d in DELTAS),
-        a.order_violation,
-        a.kinematic_collision,
-        a.trajectory_distance_m,
-        a.makespan_s,
-        a.parse_failure,
-    ]
-
-
-def _fmt(e: Estimate, kind: str, latex: bool = False) -> str:
-    k = 100.0 if kind == "pct" else 1.0
-    d = 1 if kind == "pct" else 2
+def fmt(e: Estimate, spec: MetricSpec, latex: bool = False, ci: bool = True) -> str:
+    """A value in its table unit (ratios in percent) with its interval."""
+    k, d = (100.0, 1) if spec.unit == "%" else (1.0, 2)
+    if not ci:
+        return f"{k * e.value:.{d}f}"
     lo, hi = ("{[}", "{]}") if latex else ("[", "]")
     return f"{k * e.value:.{d}f} {lo}{k * e.lo:.{d}f}, {k * e.hi:.{d}f}{hi}"
 
 
-def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
+def best_cells(groups: Sequence[Group]) -> set[tuple[int, int]]:
     """(row, metric) cells that are best within their dataset (crop); rows without metrics
-    (every sample errored) take no part."""
+    (every sample errored) take no part. A plan that skips fruit is shorter, not better: effort
+    metrics (distance, makespan) compete only among the rows with the dataset's best harvested
+    ratio at the tightest delta."""
     marks: set[tuple[int, int]] = set()
-    datasets = sorted({g.get("dataset") for g in groups})
     aggs = {i: g.agg for i, g in enumerate(groups) if g.agg is not None}
-    for ds in datasets:
+    tightest = f"harvested@{min(DELTAS)}"
+    for ds in sorted({g.get("dataset") for g in groups}):
         rows = [i for i, g in enumerate(groups) if g.get("dataset") == ds and i in aggs]
         if len(rows) < 2:
             continue
-        # A plan that skips fruit is shorter, not better: distance and makespan compete only among
-        # the rows with the dataset's best harvested ratio at the tightest delta.
-        tight = [aggs[i].harvested[min(DELTAS)].value for i in rows]
+        tight = [aggs[i][tightest].value for i in rows]
         complete = [i for i, h in zip(rows, tight, strict=True) if math.isclose(h, max(tight), abs_tol=1e-12)]
-        for j, (name, _, higher) in enumerate(METRICS):
-            pool = complete if name in EFFORT_COLUMNS else rows
-            vals = [metric_estimates(aggs[i])[j].value for i in pool]
-            best = max(vals) if higher else min(vals)
+        for j, spec in enumerate(METRICS):
+            pool = complete if spec.effort else rows
+            vals = [aggs[i][spec.name].value for i in pool]
+            best = max(vals) if spec.higher_is_better else min(vals)
             marks |= {(i, j) for i, v in zip(pool, vals, strict=True) if math.isclose(v, best, abs_tol=1e-12)}
     return marks
 
@@ -179,17 +151,17 @@ def _best(groups: list[Group], by: Sequence[str]) -> set[tuple[int, int]]:
 def header(by: Sequence[str]) -> list[str]:
     names = {"method": "Method", "dataset": "Dataset", "variant": "Variant", "arms": "Arms", "fruit_group": "Fruit",
              "zone": "Zone", "depth": "Depth"}  # fmt: skip
-    return [names.get(b, b) for b in by] + ["Scenes", "Errors", *(m[0] for m in METRICS), "Avg tokens", "Cost USD"]
+    return [names.get(b, b) for b in by] + ["Scenes", "Errors", *(m.label for m in METRICS), "Avg tokens", "Cost USD"]
 
 
 NO_VALUE = "–"  # a row whose samples all errored: no metric exists, so none is shown
 
 
-def metric_cells(g: Group, latex: bool = False) -> list[str]:
+def metric_cells(g: Group, latex: bool = False, ci: bool = True) -> list[str]:
     """The metric cells of a row (value [CI]), or NO_VALUE for each when the row has no metrics."""
     if g.agg is None:
         return [NO_VALUE] * len(METRICS)
-    return [_fmt(e, METRICS[j][1], latex) for j, e in enumerate(metric_estimates(g.agg))]
+    return [fmt(g.agg[spec.name], spec, latex, ci) for spec in METRICS]
 
 
 def _tail(g: Group) -> list[str]:
@@ -219,7 +191,7 @@ def error_notes(groups: Sequence[Group]) -> list[str]:
 
 
 def markdown(groups: list[Group], by: Sequence[str]) -> str:
-    best = _best(groups, by)
+    best = best_cells(groups)
     cols = header(by)
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for i, g in enumerate(groups):
@@ -256,7 +228,7 @@ def solver_notes(groups: Sequence[Group]) -> list[str]:
 
 
 def latex(groups: list[Group], by: Sequence[str]) -> str:
-    best = _best(groups, by)
+    best = best_cells(groups)
     cols = header(by)
     esc = [c.replace("%", r"\%").replace("δ", r"$\delta$") for c in cols]
     spec = "l" * len(by) + "r" * (len(cols) - len(by))
@@ -273,12 +245,13 @@ def latex(groups: list[Group], by: Sequence[str]) -> str:
 def csv_text(groups: list[Group], by: Sequence[str]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    names = [m[0] for m in METRICS]
+    names = [m.label for m in METRICS]
     w.writerow([*by, "n_scenes", "n_fruit", "n_errors", *(f"{n} {s}" for n in names for s in ("value", "lo", "hi")),
                 "avg_tokens", "tokens_unknown", "cost_usd"])  # fmt: skip
     for g in groups:
         vals: list[Any] = []
-        for e in metric_estimates(g.agg) if g.agg is not None else []:
+        for spec in METRICS if g.agg is not None else []:
+            e = g.agg[spec.name]  # type: ignore[index]
             vals += [f"{e.value:.6g}", f"{e.lo:.6g}", f"{e.hi:.6g}"]
         vals = vals or [""] * (3 * len(METRICS))  # empty = no value (every sample errored), never 0
         tok = "" if g.avg_tokens is None else f"{g.avg_tokens:.6g}"
@@ -298,17 +271,17 @@ def variant_summary(records: Sequence[Record]) -> str:
     for g in groups:
         if g.agg is None:
             continue
-        vals = [e.value for e in metric_estimates(g.agg)]
+        vals = [g.agg[spec.name].value for spec in METRICS]
         cells.setdefault((g.get("variant"), g.get("dataset")), []).append(vals)
-    cols = ["Variant", "Dataset", "Models", *(m[0] for m in METRICS)]
+    cols = ["Variant", "Dataset", "Models", *(m.label for m in METRICS)]
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for (variant, ds), rows in sorted(cells.items()):
         arr = np.array(rows)
         mean = arr.mean(axis=0)
         std = arr.std(axis=0, ddof=1) if len(rows) > 1 else None
         out = []
-        for j, (_, kind, _) in enumerate(METRICS):
-            k = 100.0 if kind == "pct" else 1.0
+        for j, spec in enumerate(METRICS):
+            k = 100.0 if spec.unit == "%" else 1.0
             out.append(f"{k * mean[j]:.1f} ± " + ("–" if std is None else f"{k * std[j]:.1f}"))
         lines.append("| " + " | ".join([variant, ds, str(len(rows)), *out]) + " |")
     note = "Mean ± std across models (each model's pooled value); – where one model gives no spread."

@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from harvestbench.metric_table import DELTAS
+
 if TYPE_CHECKING:
     from harvestbench.records import Record
 
@@ -54,8 +56,8 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
         for g, agg in scored_groups([r for r in records if r.sample.dataset == ds], ["method"]):
-            ds_ = sorted(agg.harvested)
-            ax.plot(ds_, [100 * agg.harvested[d].value for d in ds_], "-o", label=g.get("method"))
+            ds_ = sorted(DELTAS)
+            ax.plot(ds_, [100 * agg[f"harvested@{d}"].value for d in ds_], "-o", label=g.get("method"))
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("harvested %")
         ax.set_title(ds)
@@ -73,9 +75,9 @@ def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel:
     for g_method in group_records(records, ["method"]):
         groups = scored_groups(list(g_method.records), [field])
         xs = [g.get(field) for g, _ in groups]
-        axes[0].plot(xs, [100 * a.harvested[0.25].value for _, a in groups], "-o", label=g_method.get("method"))
-        axes[1].plot(xs, [100 * a.order_violation.value for _, a in groups], "-o")
-        axes[2].plot(xs, [a.trajectory_distance_m.value for _, a in groups], "-o")
+        axes[0].plot(xs, [100 * a["harvested@0.25"].value for _, a in groups], "-o", label=g_method.get("method"))
+        axes[1].plot(xs, [100 * a["order_violation"].value for _, a in groups], "-o")
+        axes[2].plot(xs, [a["trajectory_distance_m"].value for _, a in groups], "-o")
     for ax, yl in zip(axes, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(yl)

@@ -1,105 +1,93 @@
-"""Result tables: pooled metrics with 95 % bootstrap intervals, as rich tables and Markdown."""
+"""The console results table: the metric table's columns, fitted to the terminal.
+
+Each cell shows the value and, when there is room, its 95 % interval on a second line. When the
+terminal is too narrow the intervals go first, then the least central columns (named in the
+caption), so no value is ever cut or wrapped.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from rich.table import Table
 
-from harvestbench.metrics import Aggregate, Estimate
+from harvestbench.metric_table import METRICS
+
+if TYPE_CHECKING:
+    from harvestbench.report.build import Group
+
+# Dropped in this order when the terminal is too narrow (the tightest harvest ratio stays).
+DROP_ORDER = ("harvested@1.0", "kinematic_collision", "harvested@0.5", "makespan_s", "cost", "tokens", "parse_failure")
+PAD = 3  # a rich column's padding and border
 
 
-@dataclass(frozen=True)
-class Row:
-    """One table row: a planner or model on one dataset."""
-
-    method: str
-    dataset: str
-    agg: Aggregate | None  # None: every sample of the row errored (no metric is shown)
-    errors: int = 0
+def _interval(cell: str) -> tuple[str, str]:
+    value, _, ci = cell.partition(" [")
+    return value, ("[" + ci.replace(", ", "–")) if ci else ""
 
 
-def _pct(e: Estimate, sep: str = " ") -> str:
-    return f"{100 * e.value:.1f}{sep}[{100 * e.lo:.1f}, {100 * e.hi:.1f}]"
+def _cells(g: Group, ci: bool) -> dict[str, str]:
+    from harvestbench.report.build import _tail, metric_cells
+
+    out = {"method": g.get("method"), "dataset": g.get("dataset")}
+    out["n"] = f"{g.agg.n_scenes}/{g.agg.n_fruit}" if g.agg is not None else "0"
+    for spec, cell in zip(METRICS, metric_cells(g), strict=True):
+        value, interval = _interval(cell)
+        out[spec.name] = f"{value}\n{interval}" if ci and interval else value
+    out["errors"] = str(len(g.errors))
+    out["tokens"], out["cost"] = (t.replace(" unknown)", "?)") for t in _tail(g))
+    return out
 
 
-def _num(e: Estimate, digits: int = 2, sep: str = " ") -> str:
-    return f"{e.value:.{digits}f}{sep}[{e.lo:.{digits}f}, {e.hi:.{digits}f}]"
+def _headers() -> dict[str, str]:
+    """Column headers, split onto two lines at their last space (so they are narrow)."""
+    heads = {"method": "Method", "dataset": "Dataset", "n": "n", **{m.name: m.short for m in METRICS},
+             "errors": "Err", "tokens": "Tok", "cost": "USD"}  # fmt: skip
+    return {k: "\n".join(v.rsplit(" ", 1)) for k, v in heads.items()}
 
 
-COLUMNS = (
-    "Method",
-    "Dataset",
-    "Scenes",
-    "Fruit",
-    "Detection %",
-    "Harvested % d=1.0",
-    "Harvested % d=0.5",
-    "Harvested % d=0.25",
-    "Order-violation %",
-    "Kinematic-collision %",
-    "Distance m",
-    "Makespan s",
-    "Parse-fail %",
-)
+def _width(cols: Sequence[str], rows: list[dict[str, str]], heads: dict[str, str]) -> int:
+    total = 1
+    for c in cols:
+        lines = [*heads[c].split("\n"), *(line for r in rows for line in r[c].split("\n"))]
+        total += max(len(x) for x in lines) + PAD
+    return total
 
 
-SHORT_COLUMNS = (
-    "Method",
-    "Dataset",
-    "n",
-    "Det %",
-    "H@1.0 %",
-    "H@0.5 %",
-    "H@0.25 %",
-    "OrdViol %",
-    "KinColl %",
-    "Dist m",
-    "Makespan s",
-    "ParseFail %",
-    "Err",
-)
-
-
-def row_cells(row: Row, sep: str = " ") -> list[str]:
-    a = row.agg
-    if a is None:
-        return [row.method, row.dataset, "0", "0", *(["–"] * (len(COLUMNS) - 4))]
-    harvested = [a.harvested[d] for d in sorted(a.harvested, reverse=True)]
-    return [
-        row.method,
-        row.dataset,
-        str(a.n_scenes),
-        str(a.n_fruit),
-        _pct(a.detection, sep),
-        *(_pct(h, sep) for h in harvested),
-        _pct(a.order_violation, sep),
-        _pct(a.kinematic_collision, sep),
-        _num(a.trajectory_distance_m, sep=sep),
-        _num(a.makespan_s, sep=sep),
-        _pct(a.parse_failure, sep),
-    ]
-
-
-def rich_table(rows: Sequence[Row], title: str = "HarvestBench") -> Table:
-    """A terminal table: each cell shows the value over its 95 % interval."""
-    table = Table(
-        title=title,
-        caption="value over [95 % bootstrap CI over scenes]; n = scenes/fruit; ratios pooled over fruit; "
-        "Err = samples with no usable reply (in no metric); – = no value",
-    )
-    for c in SHORT_COLUMNS:
-        left = c in ("Method", "Dataset")
-        table.add_column(c, justify="left" if left else "right", no_wrap=left)
+def rich_table(groups: Sequence[Group], title: str = "HarvestBench", width: int | None = None) -> Table:
+    """A terminal table no wider than `width` (the terminal's): the intervals go first, then the
+    dataset moves from a column to a heading row before its rows, then the columns of DROP_ORDER
+    are left out (named in the caption) until it fits."""
+    heads = _headers()
+    cols = list(heads)
+    ci, sections = True, False
+    rows = [_cells(g, ci) for g in groups]
+    dropped: list[str] = []
+    room = None if width is None else width - 2
+    if room is not None and _width(cols, rows, heads) > room:
+        ci = False
+        rows = [_cells(g, ci) for g in groups]
+    if room is not None and _width(cols, rows, heads) > room:
+        sections = True
+        cols.remove("dataset")
+        rows.sort(key=lambda r: r["dataset"])  # stable: the methods keep their order within a dataset
+    for name in DROP_ORDER:
+        if room is None or _width(cols, rows, heads) <= room:
+            break
+        cols.remove(name)
+        dropped.append(heads[name].replace("\n", " "))
+    caption = "n = scenes/fruit; ratios pooled over fruit; Err = samples with no usable reply (in no metric)"
+    caption += "; value over its [95 % bootstrap CI]" if ci else "; 95 % intervals: tables/main.md"
+    if dropped:
+        caption += f"; not shown here: {', '.join(dropped)}"
+    table = Table(title=title, caption=caption)
+    for c in cols:
+        table.add_column(heads[c], justify="left" if c in ("method", "dataset") else "right", no_wrap=True)
+    last = None
     for r in rows:
-        cells = row_cells(r, sep="\n")
-        cells = [c.replace(".0, ", ", ").replace(".0]", "]").replace(", ", "–") for c in cells]
-        table.add_row(cells[0], cells[1], f"{cells[2]}/{cells[3]}", *cells[4:], str(r.errors))
+        if sections and r["dataset"] != last:
+            table.add_row(f"[bold]{r['dataset']}[/bold]", *([""] * (len(cols) - 1)))
+            last = r["dataset"]
+        table.add_row(*(r[c] for c in cols))
     return table
-
-
-def markdown_table(rows: Sequence[Row]) -> str:
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
-    lines += ["| " + " | ".join(row_cells(r)) + " |" for r in rows]
-    return "\n".join(lines) + "\n"

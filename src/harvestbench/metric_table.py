@@ -1,0 +1,180 @@
+"""The metric table: every dataset-level metric, with its unit, better direction, how it is
+aggregated and its definition. Aggregation, the console table, the Markdown, LaTeX and CSV tables,
+the HTML report (results and definitions) and the variant summaries all read it; adding a metric
+is one entry here (docs/extending.md).
+
+A metric's per-scene parts come from a record's `metrics` object (what the scorer wrote); a
+metric the scorer does not write gives `compute`, which the scorer applies once to each scene
+score and stores under the metric's name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from harvestbench.metrics import SceneScore
+
+DELTAS = (1.0, 0.5, 0.25)
+Parts = Callable[[Mapping[str, Any]], tuple[float, float]]
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    name: str
+    label: str  # column of the Markdown, LaTeX, CSV and HTML tables
+    short: str  # column of the console table
+    unit: Literal["%", "m", "s", ""]  # "%": a ratio in [0, 1], shown in percent
+    higher_is_better: bool
+    kind: Literal["pooled", "mean"]  # pooled: sum of numerators over sum of denominators; mean: over scenes
+    parts: Parts  # (numerator, denominator) of one scene, from its record's metrics
+    definition: str
+    compute: Callable[[SceneScore], float] | None = None  # stored as metrics[name] when the scorer runs
+    effort: bool = False  # best only among the rows that harvest the most (a plan that skips fruit is shorter)
+
+    @property
+    def direction(self) -> str:
+        return "higher is better" if self.higher_is_better else "lower is better"
+
+
+def _harvested(delta: float) -> Parts:
+    return lambda m: (float(m["n_harvested"][repr(delta)]), float(m["n_gt"]))
+
+
+def _flag(key: str) -> Parts:
+    return lambda m: (float(bool(m[key])), 1.0)
+
+
+def _value(key: str) -> Parts:
+    return lambda m: (float(m[key]), 1.0)
+
+
+METRICS: list[MetricSpec] = [
+    MetricSpec(
+        "detection", "Detection %", "Det %", "%", True, "pooled", lambda m: (float(m["n_detected"]), float(m["n_gt"])),
+        "Share of ground-truth fruit matched one-to-one by a waypoint whose image projection falls inside the "
+        "fruit's (grown) box: the paper's 'identified the fruit', independent of metric depth (SPEC 5).",
+    ),
+    *(
+        MetricSpec(
+            f"harvested@{d}", f"Harvested % δ={d}", f"H@{d} %", "%", True, "pooled", _harvested(d),
+            f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {d} m away (SPEC 5). "
+            "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
+            "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
+        )
+        for d in DELTAS
+    ),
+    MetricSpec(
+        "order_violation", "Collision % (order)", "OrdViol %", "%", False, "mean", _flag("order_violation"),
+        "Share of scenes in which some arm i < j has a waypoint right of a waypoint of arm j: the paper's "
+        "collision (carriages on one rail cannot pass).",
+    ),
+    MetricSpec(
+        "kinematic_collision", "Kinematic collision %", "KinColl %", "%", False, "mean",
+        _flag("kinematic_collision"),
+        "Share of scenes whose plan, executed literally with the robot's motion model, brings two adjacent "
+        "carriages closer than the minimum gap (SPEC 5, beyond the paper).",
+    ),
+    MetricSpec(
+        "trajectory_distance_m", "Distance m", "Dist m", "m", False, "mean", _value("trajectory_distance_m"),
+        "Mean per scene of the summed travel of all arms from their homes: |dx| + |dz| per lateral move plus "
+        "twice the extension depth per pick.", effort=True,
+    ),
+    MetricSpec(
+        "makespan_s", "Makespan s", "Makespan s", "s", False, "mean", _value("makespan_s"),
+        "Mean per scene of the time at which the last arm finishes, under the timed execution (waits included).",
+        effort=True,
+    ),
+    MetricSpec(
+        "parse_failure", "Parse fail %", "ParseFail %", "%", False, "mean",
+        lambda m: (float(m["parse_status"] in ("failed", "truncated")), 1.0),
+        "Share of replies with no usable JSON plan (scored as an empty plan). Samples that got no reply at "
+        "all are errors and are not in this or any metric.",
+    ),
+]  # fmt: skip
+
+
+def metric(name: str) -> MetricSpec:
+    for m in METRICS:
+        if m.name == name:
+            return m
+    raise KeyError(f"unknown metric {name!r}; metrics: {', '.join(m.name for m in METRICS)}")
+
+
+def computed(score: SceneScore) -> dict[str, float]:
+    """The values of the table's computed metrics for one scene score (stored in its record)."""
+    return {m.name: float(m.compute(score)) for m in METRICS if m.compute is not None}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A dataset-level value with its 95 % bootstrap interval over scenes."""
+
+    value: float
+    lo: float
+    hi: float
+
+    def to_json(self) -> dict[str, float]:
+        return {"value": self.value, "lo": self.lo, "hi": self.hi}
+
+
+def _ci(samples: np.ndarray, value: float) -> Estimate:
+    if samples.size == 0 or not np.isfinite(samples).any():
+        return Estimate(value, value, value)
+    lo, hi = np.nanpercentile(samples, [2.5, 97.5])
+    return Estimate(value, float(lo), float(hi))
+
+
+def boot_index(n: int, n_boot: int = 1000, seed: int = 0) -> np.ndarray:
+    """Scene indices of the bootstrap resamples (fixed seed: tables never depend on run order)."""
+    rng = np.random.default_rng(seed)
+    return rng.integers(0, n, size=(n_boot, n)) if n_boot > 0 and n > 0 else np.empty((0, n), int)
+
+
+def estimate(spec: MetricSpec, metrics: Sequence[Mapping[str, Any]], idx: np.ndarray) -> Estimate:
+    """One metric over scenes, with its bootstrap interval on the resamples `idx`."""
+    parts = np.array([spec.parts(m) for m in metrics], float).reshape(-1, 2)
+    num, den = parts[:, 0], parts[:, 1]
+    if spec.kind == "pooled":
+        total = den.sum()
+        value = float(num.sum() / total) if total > 0 else 0.0
+        boot_den = den[idx].sum(axis=1)
+        boot = np.divide(num[idx].sum(axis=1), boot_den, out=np.full(len(idx), np.nan), where=boot_den > 0)
+        return _ci(boot, value)
+    per = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+    return _ci(per[idx].mean(axis=1) if len(idx) else np.empty(0), float(per.mean()))
+
+
+def table_aggregate(metrics: Sequence[Mapping[str, Any]], n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
+    """Every metric of the table over a set of scenes (their records' metrics objects)."""
+    if not metrics:
+        raise ValueError("cannot aggregate zero scenes")
+    idx = boot_index(len(metrics), n_boot, seed)
+    return {spec.name: estimate(spec, metrics, idx) for spec in METRICS}
+
+
+def paired_difference(
+    spec: MetricSpec, a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]], n_boot: int = 1000, seed: int = 0
+) -> Estimate:
+    """Metric(b) - metric(a) over the same scenes in the same order, with a paired bootstrap interval
+    (the same scene resamples for both)."""
+    if len(a) != len(b) or not a:
+        raise ValueError("a paired difference needs the same, non-empty list of scenes on both sides")
+    idx = boot_index(len(a), n_boot, seed)
+    ea, eb = estimate(spec, a, idx), estimate(spec, b, idx)
+    pa = np.array([spec.parts(m) for m in a], float).reshape(-1, 2)
+    pb = np.array([spec.parts(m) for m in b], float).reshape(-1, 2)
+    if spec.kind == "pooled":
+        da, db = pa[:, 1][idx].sum(axis=1), pb[:, 1][idx].sum(axis=1)
+        ra = np.divide(pa[:, 0][idx].sum(axis=1), da, out=np.full(len(idx), np.nan), where=da > 0)
+        rb = np.divide(pb[:, 0][idx].sum(axis=1), db, out=np.full(len(idx), np.nan), where=db > 0)
+        boot = rb - ra
+    else:
+        va = np.divide(pa[:, 0], pa[:, 1], out=np.zeros(len(pa)), where=pa[:, 1] > 0)
+        vb = np.divide(pb[:, 0], pb[:, 1], out=np.zeros(len(pb)), where=pb[:, 1] > 0)
+        boot = (vb - va)[idx].mean(axis=1)
+    return _ci(boot, eb.value - ea.value)
