@@ -219,7 +219,7 @@ def test_report_from_records_alone_and_rescore_changes_nothing(
     )
     assert res.exit_code == 0, res.output
     first = _tables(run_dir)
-    assert set(first) == {"main.md", "main.tex", "main.csv", "variants.md"}
+    assert set(first) == {"main.md", "main.tex", "main.csv", "variants.md", "paired.md", "failures.md"}
     md = first["main.md"].decode()
     columns = ["Harvested % δ=1.0", "Harvested % δ=0.25", "Detection %", "Collision % (order)", "Scenes"]
     columns += ["Kinematic collision %", "Distance m", "Makespan s", "Parse fail %", "Avg tokens", "Cost USD"]

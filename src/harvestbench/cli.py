@@ -458,7 +458,14 @@ def run_cmd(
                 typer.echo(line)
             return
         summary = run_experiment(
-            cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv, base_url=base_url
+            cfg,
+            run_dir,
+            choice.names,
+            registry,
+            use_cache=not no_cache,
+            argv=sys.argv,
+            base_url=base_url,
+            skipped=choice.skipped,
         )
     except KeyboardInterrupt:
         typer.echo(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume", err=True)

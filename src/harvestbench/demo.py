@@ -65,7 +65,7 @@ def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path |
         console.print(f"models with a key set: {', '.join(models)}")
     if skipped := skipped_line(choice.skipped):
         console.print(skipped, highlight=False)
-    summary = run_experiment(cfg, out, models, registry, argv=sys.argv)
+    summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
     report = build_report(out)
     latest = load_run(out)
     groups = group_records(latest, ["method", "dataset"])

@@ -35,6 +35,8 @@ class MetricSpec:
     definition: str
     compute: Callable[[SceneScore], float] | None = None  # stored as metrics[name] when the scorer runs
     effort: bool = False  # best only among the rows that harvest the most (a plan that skips fruit is shorter)
+    group: str = ""  # the HTML table's column group ("" = the label alone)
+    sub: str = ""  # the column's name under its group
 
     @property
     def direction(self) -> str:
@@ -58,6 +60,7 @@ METRICS: list[MetricSpec] = [
         "detection", "Detection %", "Det %", "%", True, "pooled", lambda m: (float(m["n_detected"]), float(m["n_gt"])),
         "Share of ground-truth fruit matched one-to-one by a waypoint whose image projection falls inside the "
         "fruit's (grown) box: the paper's 'identified the fruit', independent of metric depth (SPEC 5).",
+        group="Detection", sub="%",
     ),
     *(
         MetricSpec(
@@ -65,6 +68,7 @@ METRICS: list[MetricSpec] = [
             f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {d} m away (SPEC 5). "
             "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
             "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
+            group="Harvested %", sub=f"δ={d}",
         )
         for d in DELTAS
     ),
@@ -72,28 +76,31 @@ METRICS: list[MetricSpec] = [
         "order_violation", "Collision % (order)", "OrdViol %", "%", False, "mean", _flag("order_violation"),
         "Share of scenes in which some arm i < j has a waypoint right of a waypoint of arm j: the paper's "
         "collision (carriages on one rail cannot pass).",
+        group="Collision %", sub="order",
     ),
     MetricSpec(
         "kinematic_collision", "Kinematic collision %", "KinColl %", "%", False, "mean",
         _flag("kinematic_collision"),
         "Share of scenes whose plan, executed literally with the robot's motion model, brings two adjacent "
         "carriages closer than the minimum gap (SPEC 5, beyond the paper).",
+        group="Collision %", sub="kinematic",
     ),
     MetricSpec(
         "trajectory_distance_m", "Distance m", "Dist m", "m", False, "mean", _value("trajectory_distance_m"),
         "Mean per scene of the summed travel of all arms from their homes: |dx| + |dz| per lateral move plus "
-        "twice the extension depth per pick.", effort=True,
+        "twice the extension depth per pick.", effort=True, group="Effort", sub="distance m",
     ),
     MetricSpec(
         "makespan_s", "Makespan s", "Makespan s", "s", False, "mean", _value("makespan_s"),
         "Mean per scene of the time at which the last arm finishes, under the timed execution (waits included).",
-        effort=True,
+        effort=True, group="Effort", sub="makespan s",
     ),
     MetricSpec(
         "parse_failure", "Parse fail %", "ParseFail %", "%", False, "mean",
         lambda m: (float(m["parse_status"] in ("failed", "truncated")), 1.0),
         "Share of replies with no usable JSON plan (scored as an empty plan). Samples that got no reply at "
         "all are errors and are not in this or any metric.",
+        group="Parse", sub="fail %",
     ),
 ]  # fmt: skip
 

@@ -31,7 +31,9 @@ def write_text_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_run_files(cfg: RunConfig, run_dir: Path, argv: list[str], models: list[str]) -> None:
+def write_run_files(
+    cfg: RunConfig, run_dir: Path, argv: list[str], models: list[str], skipped: list[tuple[str, str]] | None = None
+) -> None:
     """`config.yaml` and `provenance.json` when the folder starts a run (never overwritten once
     records exist), and one line per invocation in `invocations.jsonl`."""
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -41,7 +43,7 @@ def write_run_files(cfg: RunConfig, run_dir: Path, argv: list[str], models: list
         write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
     if fresh or not (run_dir / "provenance.json").is_file():
         write_text_atomic(run_dir / "provenance.json", json.dumps(prov, indent=1))
-    line = {"at": _now(), "command": argv, "models": models, "limit": cfg.limit,
+    line = {"at": _now(), "command": argv, "models": models, "skipped": skipped or [], "limit": cfg.limit,
             "package_version": prov["package_version"], "git_revision": prov["git_revision"]}  # fmt: skip
     with (run_dir / "invocations.jsonl").open("a", encoding="utf-8") as fh:
         fh.write(json.dumps(line, sort_keys=True) + "\n")

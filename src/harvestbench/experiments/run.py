@@ -82,12 +82,14 @@ def run_experiment(
     argv: list[str] | None = None,
     base_url: str | None = None,
     executor: Executor | None = None,
+    skipped: list[tuple[str, str]] | None = None,
 ) -> RunSummary:
-    """Run every sample not yet done in `run_dir`; append a record as each finishes."""
+    """Run every sample not yet done in `run_dir`; append a record as each finishes. `skipped`
+    (models `keyed` left out, with the reason) is written to the run's invocation log."""
     check_resumable(cfg, run_dir)
     entries = resolve_entries(cfg, models, registry, base_url)
     samples = samples_of(cfg, models)
-    write_run_files(cfg, run_dir, argv or sys.argv, models)
+    write_run_files(cfg, run_dir, argv or sys.argv, models, skipped)
     done = finished_keys(run_dir)
     todo = [s for s in samples if s.key not in done]
     summary = RunSummary(len(samples), len(samples) - len(todo), 0, Counter(), 0)

@@ -30,11 +30,15 @@ def info(sample: Sample) -> SampleInfo:
 
 
 def metrics_record(score: SceneScore) -> dict[str, Any]:
-    """SPEC 6 keys, the extended metrics, and the per-fruit errors that aggregation needs."""
+    """SPEC 6 keys, the extended metrics, the per-fruit errors that aggregation needs, and the
+    values of the metric table's computed metrics."""
+    from harvestbench.metric_table import computed
+
     return {
         **score.to_record(),
         "lateral_errors_m": list(score.lateral_errors_m),
         "depth_errors_m": list(score.depth_errors_m),
+        **computed(score),
     }
 
 

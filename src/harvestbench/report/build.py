@@ -261,20 +261,16 @@ def csv_text(groups: list[Group], by: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def variant_summary(records: Sequence[Record]) -> str:
-    """Table 3 shape: per variant and dataset, mean and std across models of each model's metric."""
-    models = [r for r in records if r.sample.kind == "model" and not r.method.endswith(LIFTED)]
-    if not models:
-        return ""
-    groups = group_records(models, ["variant", "dataset", "method"])
-    cells: dict[tuple[str, str], list[list[float]]] = {}
-    for g in groups:
-        if g.agg is None:
-            continue
-        vals = [g.agg[spec.name].value for spec in METRICS]
-        cells.setdefault((g.get("variant"), g.get("dataset")), []).append(vals)
+def variant_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]]:
+    """Table 3 shape: per variant and dataset, mean and std across models of each model's metric
+    (no rows when the run has no model)."""
     cols = ["Variant", "Dataset", "Models", *(m.label for m in METRICS)]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    models = [r for r in records if r.sample.kind == "model" and not r.method.endswith(LIFTED)]
+    cells: dict[tuple[str, str], list[list[float]]] = {}
+    for g in group_records(models, ["variant", "dataset", "method"]):
+        if g.agg is not None:
+            cells.setdefault((g.get("variant"), g.get("dataset")), []).append([g.agg[m.name].value for m in METRICS])
+    body = []
     for (variant, ds), rows in sorted(cells.items()):
         arr = np.array(rows)
         mean = arr.mean(axis=0)
@@ -283,9 +279,20 @@ def variant_summary(records: Sequence[Record]) -> str:
         for j, spec in enumerate(METRICS):
             k = 100.0 if spec.unit == "%" else 1.0
             out.append(f"{k * mean[j]:.1f} ± " + ("–" if std is None else f"{k * std[j]:.1f}"))
-        lines.append("| " + " | ".join([variant, ds, str(len(rows)), *out]) + " |")
-    note = "Mean ± std across models (each model's pooled value); – where one model gives no spread."
-    return "\n".join(lines) + "\n\n" + note + "\n"
+        body.append([variant, ds, str(len(rows)), *out])
+    return cols, body
+
+
+VARIANT_NOTE = "Mean ± std across models (each model's pooled value); – where one model gives no spread."
+
+
+def variant_summary(records: Sequence[Record]) -> str:
+    cols, body = variant_table(records)
+    if not body:
+        return ""
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines) + "\n\n" + VARIANT_NOTE + "\n"
 
 
 # ---------------------------------------------------------------- build
@@ -331,9 +338,19 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
     summary = variant_summary(records)
     if summary:
         (tables / "variants.md").write_text(summary, encoding="utf-8")
+    from harvestbench.report.failure_table import failure_figure, failure_markdown, failure_rows
     from harvestbench.report.figures import make_figures
+    from harvestbench.report.html import ReportData, write_html
+    from harvestbench.report.paired import paired_markdown, paired_rows
 
+    paired = paired_rows([r for r in records if not r.method.endswith(LIFTED)])
+    if paired:
+        (tables / "paired.md").write_text(paired_markdown(paired), encoding="utf-8")
+    failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], label)
+    if failures:
+        (tables / "failures.md").write_text(failure_markdown(failures), encoding="utf-8")
     fig_paths = make_figures([r for r in records if r.ok], run_dir / "figures", figs)
-    from harvestbench.report.html import write_html
-
-    return write_html(run_dir, records, groups, by, summary, fig_paths, cfg)
+    fig_paths += failure_figure(failures, run_dir / "figures")
+    _, variant_rows = variant_table(records)
+    data = ReportData(run_dir, records, groups, by, fig_paths, cfg, variant_rows, paired, failures)
+    return write_html(data)

@@ -1,6 +1,8 @@
-"""`report.html`: one self-contained file (tables, figures, a per-scene browser); no network at
-view time. Scene data is embedded as JSON and rendered on demand, one scene at a time, so runs
-with thousands of samples stay responsive."""
+"""`report.html`: one self-contained file (no network at view time, enforced by its content
+security policy): results, paired comparisons, variants, failure analysis, errors and skipped
+models, definitions, dataset notes, provenance, figures (click to enlarge) and a per-scene
+browser. Every section is HTML built here; scene data is embedded as JSON and rendered on demand,
+one scene at a time, so runs with thousands of samples stay responsive."""
 
 from __future__ import annotations
 
@@ -8,31 +10,233 @@ import base64
 import html
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from harvestbench.metric_table import METRICS
 from harvestbench.records import Record
-from harvestbench.report.build import Group, _lead, _tail, error_notes, header, label, metric_cells, solver_notes
+from harvestbench.report.build import (
+    Group,
+    _lead,
+    _tail,
+    best_cells,
+    error_notes,
+    header,
+    label,
+    metric_cells,
+    solver_notes,
+)
+from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table, record_breakdown
 from harvestbench.report.figures import plan_points
+from harvestbench.report.paired import PairedRow, paired_table
+from harvestbench.scene import Scene
 
 THUMB_W = 480
 REPLY_CHARS = 20000
+SECTIONS = ("results", "comparisons", "failures", "errors", "definitions", "datasets", "provenance", "figures",
+            "scenes")  # fmt: skip
+
+DATASET_NOTES = {
+    "ak-fuji": (
+        "ak-fuji-rgbd (real Azure Kinect RGB-D, Fuji apples): only the apples of the centre tree are labelled "
+        "(26 over the four scenes); apples of the neighbouring trees are in the image but not in the ground "
+        "truth. A perception-based row (the Traditional pipeline) therefore plans more fruit than are labelled, "
+        "its distance and makespan are much larger, and any precision against these labels is a lower bound."
+    ),
+    "synthetic-apple": "Synthetic orchard (apple), rendered with exact ground truth; fruit at 2.5-3.5 m.",
+    "synthetic-citrus": "Synthetic orchard (citrus), rendered with exact ground truth; fruit at 2.5-3.5 m.",
+}
 
 
-def _table_html(groups: list[Group], by: Sequence[str]) -> str:
-    n_text = len(by)
-    head = "".join(f'<th class="{"t" if i < n_text else "n"}">{html.escape(c)}</th>' for i, c in enumerate(header(by)))
-    rows = []
-    for g in groups:
-        cells = [html.escape(c) for c in [*(v for _, v in g.keys), *_lead(g), *metric_cells(g), *_tail(g)]]
-        tds = "".join(f'<td class="{"t" if i < n_text else "n"}">{c}</td>' for i, c in enumerate(cells))
-        rows.append(f"<tr>{tds}</tr>")
-    notes = "".join(f"<li>{html.escape(n)}</li>" for n in solver_notes(groups) + error_notes(groups))
-    table = f'<table class="results"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
-    return table + (f'<ul class="notes">{notes}</ul>' if notes else "")
+@dataclass
+class ReportData:
+    run_dir: Path
+    records: Sequence[Record]
+    groups: list[Group]
+    by: Sequence[str]
+    figures: Sequence[Path]
+    cfg: dict[str, Any]
+    variants: list[list[str]] = field(default_factory=list)  # rows of the variant summary
+    paired: list[PairedRow] = field(default_factory=list)
+    failures: list[FailureRow] = field(default_factory=list)
 
 
-def _thumb(scene: Any) -> tuple[str, float]:
+def _e(x: object) -> str:
+    return html.escape(str(x))
+
+
+def _simple_table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "plain") -> str:
+    th = "".join(f"<th>{_e(h)}</th>" for h in head)
+    body = "".join("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<div class="scroll"><table class="{cls}"><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table></div>'
+
+
+# ---------------------------------------------------------------- results
+
+
+def _metric_cell(text: str, bold: bool) -> str:
+    value, _, ci = text.partition(" [")
+    inner = f'<span class="v">{_e(value)}</span>' + (f'<span class="ci">[{_e(ci)}</span>' if ci else "")
+    return f'<td class="n{" best" if bold else ""}">{inner}</td>'
+
+
+def results_html(groups: list[Group], by: Sequence[str]) -> str:
+    """The results table: a sticky method column, metric columns grouped, each interval on a
+    smaller second line, best cells marked."""
+    lead_cols = header(by)[: len(by) + 2]
+    spans: list[tuple[str, int]] = []
+    for spec in METRICS:
+        grp = spec.group or spec.label
+        spans[-1:] = [(grp, spans[-1][1] + 1)] if spans and spans[-1][0] == grp else [*spans[-1:], (grp, 1)]
+    top = f'<th colspan="{len(lead_cols)}"></th>'
+    top += "".join(f'<th colspan="{n}" class="grp">{_e(t)}</th>' for t, n in spans)
+    top += '<th colspan="2" class="grp">Cost</th>'
+    subs = [*lead_cols, *(m.sub if m.group else "" for m in METRICS), "tokens", "USD"]
+    names = "".join(f'<th class="{"t" if i < len(by) else "n"}">{_e(c)}</th>' for i, c in enumerate(subs))
+    best = best_cells(groups)
+    body = []
+    for i, g in enumerate(groups):
+        lead = "".join(f'<td class="t">{_e(v)}</td>' for _, v in g.keys) + "".join(
+            f'<td class="n">{_e(c)}</td>' for c in _lead(g)
+        )
+        cells = "".join(_metric_cell(c, (i, j) in best) for j, c in enumerate(metric_cells(g)))
+        tail = "".join(f'<td class="n">{_e(c)}</td>' for c in _tail(g))
+        body.append(f"<tr>{lead}{cells}{tail}</tr>")
+    notes = "".join(f"<li>{_e(n)}</li>" for n in solver_notes(groups) + error_notes(groups))
+    table = (
+        f'<div class="scroll"><table class="results"><thead><tr>{top}</tr><tr>{names}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table></div>"
+    )
+    legend = (
+        "<p class=note>Value, with its 95 % bootstrap interval over scenes below it; ratios pooled over fruit; "
+        "<b>bold</b> = best per dataset (distance and makespan: among the rows that harvest the most at "
+        "δ=0.25). Errors = samples with no usable reply, in no metric; – = no value (every sample errored).</p>"
+    )
+    return table + legend + (f'<ul class="notes">{notes}</ul>' if notes else "")
+
+
+# ---------------------------------------------------------------- other sections
+
+
+def comparisons_html(data: ReportData) -> str:
+    parts = []
+    if data.paired:
+        head, rows = paired_table(data.paired)
+        parts.append(
+            "<h3>Each condition against the full prompt (paired over scenes)</h3>"
+            + _simple_table(head, rows)
+            + "<p class=note>Condition minus V1 (no zones, no depth) for the same model on the same scenes; "
+            "[95 % paired bootstrap interval]; * = the interval excludes 0.</p>"
+        )
+    if data.variants:
+        head = ["Variant", "Dataset", "Models", *(m.label for m in METRICS)]
+        parts.append("<h3>Mean ± std across models</h3>" + _simple_table(head, data.variants))
+    return "".join(parts) or "<p>No prompt conditions to compare in this run (one condition per model).</p>"
+
+
+def failures_html(data: ReportData) -> str:
+    if not data.failures:
+        return "<p>No plans to analyse.</p>"
+    head, rows = failure_table(data.failures)
+    return _simple_table(head, rows) + f"<p class=note>{_e(FAILURE_NOTE)}</p>"
+
+
+def errors_html(data: ReportData) -> str:
+    from harvestbench.experiments.run import error_summary
+
+    lines = error_summary(list(data.records))
+    skipped = _skipped(data.run_dir)
+    out = "<h3>Errored samples</h3>"
+    out += (
+        "<ul>" + "".join(f"<li>{_e(x)}</li>" for x in lines) + "</ul>"
+        if lines
+        else "<p>None: every sample produced output.</p>"
+    )
+    out += "<h3>Models skipped</h3>"
+    out += (
+        "<ul>" + "".join(f"<li>{_e(n)}: {_e(w)}</li>" for n, w in skipped) + "</ul>"
+        if skipped
+        else "<p>None were skipped.</p>"
+    )
+    return out
+
+
+def _skipped(run_dir: Path) -> list[tuple[str, str]]:
+    path = run_dir / "invocations.jsonl"
+    if not path.is_file():
+        return []
+    last: list[tuple[str, str]] = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            last = [(str(x[0]), str(x[1])) for x in json.loads(line).get("skipped", [])]
+        except (ValueError, TypeError, IndexError):
+            continue
+    return last
+
+
+def definitions_html() -> str:
+    rows = [
+        f"<dt>{_e(m.label)}</dt><dd>{_e(m.definition)} <span class=meta>Unit: {_e(m.unit or 'count')}; "
+        f"{_e(m.direction)}; {'pooled over fruit' if m.kind == 'pooled' else 'mean over scenes'}.</span></dd>"
+        for m in METRICS
+    ]
+    why = (
+        "<p class=note>Why detection and harvested differ: detection is judged in the image plane (does the "
+        "waypoint project onto the fruit's box?) and ignores depth, so a waypoint at the right pixel but the "
+        "wrong depth detects without harvesting; harvested@δ is a 3D distance, so a waypoint within δ of the "
+        "fruit but projecting outside its (visible-part) box harvests without detecting. Either can be the "
+        "larger.</p>"
+    )
+    return "<dl>" + "".join(rows) + "</dl>" + why
+
+
+def datasets_html(data: ReportData) -> str:
+    names = sorted({r.sample.dataset for r in data.records})
+    items = [f"<li><b>{_e(n)}</b>: {_e(DATASET_NOTES.get(Path(n).name, 'a scene folder of the user'))}</li>"
+             for n in names]  # fmt: skip
+    return "<ul>" + "".join(items) + "</ul>"
+
+
+def provenance_html(data: ReportData) -> str:
+    path = data.run_dir / "provenance.json"
+    prov: dict[str, Any] = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    facts = [
+        ("package version", prov.get("package_version")),
+        ("prompt template version", prov.get("template_version")),
+        ("seed", prov.get("seed")),
+        ("git revision", prov.get("git_revision") or "unknown"),
+        ("python", prov.get("python")),
+        ("platform", prov.get("platform")),
+        ("command", " ".join(prov.get("command") or [])),
+    ]
+    deps = sorted((prov.get("dependencies") or {}).items())
+    import yaml
+
+    config = yaml.safe_dump(data.cfg, sort_keys=False) if data.cfg else "(no config.yaml)"
+    return (
+        _simple_table(["", ""], [(k, str(v)) for k, v in facts], "facts")
+        + "<h3>Dependencies</h3>"
+        + _simple_table(["package", "version"], [(k, str(v or "not installed")) for k, v in deps], "facts")
+        + f"<h3>Resolved config</h3><pre class=config>{_e(config)}</pre>"
+    )
+
+
+def figures_html(figures: Sequence[Path]) -> str:
+    out = []
+    for p in figures:
+        if p.suffix != ".png":
+            continue
+        src = "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode()
+        out.append(f'<figure><img alt="{_e(p.stem)}" src="{src}" tabindex="0"><figcaption>{_e(p.stem)}'
+                   "</figcaption></figure>")  # fmt: skip
+    return "".join(out) or "<p>No figures in this run's config.</p>"
+
+
+# ---------------------------------------------------------------- scene browser
+
+
+def _thumb(scene: Scene) -> tuple[str, float]:
     import cv2
 
     rgb = scene.rgb()
@@ -42,12 +246,24 @@ def _thumb(scene: Any) -> tuple[str, float]:
     return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode(), scale
 
 
-def _scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
+def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
+    uv = cam.project(tuple(p)) if cam is not None else None
+    return {
+        "x": round(float(p[0]), 4),
+        "y": round(float(p[1]), 4),
+        "z": round(float(p[2]), 4),
+        "u": None if uv is None else round(uv[0] * scale, 1),
+        "v": None if uv is None else round(uv[1] * scale, 1),
+    }
+
+
+def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
     from harvestbench.scene import SceneError, load_scene
 
     by_scene: dict[tuple[str, str], list[Record]] = {}
     for r in records:
         by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
+    scenes: dict[str, Scene | None] = {}
     out = []
     for (ds, sid), recs in sorted(by_scene.items()):
         folder = recs[0].scene_dir
@@ -60,112 +276,111 @@ def _scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
             thumb = _thumb(scene) if scene is not None else None
         except SceneError:
             thumb = None  # an unreadable image: the browser shows the top view only
-        if scene is not None and thumb is not None:
-            img, scale = thumb
-            cam: Any = scene.camera
-            item.update(
-                image=img,
-                w=round(cam.width * scale),
-                h=round(cam.height * scale),
-                fruit=[_proj(cam, f.center, scale) for f in scene.fruits],
-            )
-        else:
-            scale, cam = 1.0, None
-            if scene is not None:
-                item["fruit"] = [{"x": f.center[0], "y": f.center[1], "z": f.center[2]} for f in scene.fruits]
+        cam, scale = (scene.camera, thumb[1]) if scene is not None and thumb is not None else (None, 1.0)
+        if scene is not None:
+            item["fruit"] = [_proj(cam, f.center, scale) for f in scene.fruits]
+        if thumb is not None and scene is not None:
+            item.update(image=thumb[0], w=round(scene.camera.width * scale), h=round(scene.camera.height * scale))
         for r in recs:
-            arms = plan_points(r)
             m = r.metrics or {}
+            b = record_breakdown(r, scenes)
             item["samples"].append(
                 {
-                    "method": label(r),
-                    "variant": r.sample.variant,
-                    "zone": r.sample.zone,
-                    "depth": r.sample.depth,
-                    "arms": r.sample.arms,
-                    "status": r.status,
-                    "parse_status": r.parse_status,
-                    "reply": (r.reply or "")[:REPLY_CHARS],
-                    "error": r.error,
+                    "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
+                    "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
+                    "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
                     "metrics": {k: m.get(k) for k in ("detection_ratio", "harvested_ratio", "order_violation",
                                                        "kinematic_collision", "trajectory_distance_m", "makespan_s")},
-                    "paths": [[_proj(cam, p, scale) if cam else {"x": p[0], "y": p[1], "z": p[2]} for p in arm
-                               if len(p) == 3] for arm in arms],
+                    "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in plan_points(r)],
+                    "fruit_cat": list(b.fruit) if b else None,
+                    "wp_cat": [c for _, c in b.waypoints] if b else None,
                 }
             )  # fmt: skip
         out.append(item)
     return out
 
 
-def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
-    uv = cam.project(tuple(p))
-    return {
-        "x": round(float(p[0]), 4),
-        "y": round(float(p[1]), 4),
-        "z": round(float(p[2]), 4),
-        "u": None if uv is None else round(uv[0] * scale, 1),
-        "v": None if uv is None else round(uv[1] * scale, 1),
+# ---------------------------------------------------------------- page
+
+
+def write_html(data: ReportData) -> Path:
+    title = _e(data.cfg.get("name", data.run_dir.name))
+    n_err = sum(not r.ok for r in data.records)
+    sections = {
+        "results": ("Results", results_html(data.groups, data.by)),
+        "comparisons": ("Comparisons", comparisons_html(data)),
+        "failures": ("Failure analysis", failures_html(data)),
+        "errors": ("Errors and skipped models", errors_html(data)),
+        "definitions": ("Definitions", definitions_html()),
+        "datasets": ("Dataset notes", datasets_html(data)),
+        "provenance": ("Provenance", provenance_html(data)),
+        "figures": ("Figures", figures_html(data.figures)),
+        "scenes": ("Scenes", _BROWSER),
     }
-
-
-def write_html(
-    run_dir: Path,
-    records: Sequence[Record],
-    groups: list[Group],
-    by: Sequence[str],
-    summary: str,
-    figures: Sequence[Path],
-    cfg: dict[str, Any],
-) -> Path:
-    figs = []
-    for p in figures:
-        if p.suffix == ".png":
-            b64 = base64.b64encode(p.read_bytes()).decode()
-            figs.append(f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{b64}"><figcaption>'
-                        f"{html.escape(p.stem)}</figcaption></figure>")  # fmt: skip
-    data = json.dumps(_scene_payload(records), separators=(",", ":")).replace("</", "<\\/")
-    title = html.escape(str(cfg.get("name", run_dir.name)))
-    page = (
-        _TEMPLATE.replace("%TITLE%", title)
-        .replace("%NREC%", str(len(records)))
-        .replace("%TABLE%", _table_html(groups, by))
-        .replace("%VARIANTS%", "" if not summary else f"<h2>Variants</h2><pre>{html.escape(summary)}</pre>")
-        .replace("%FIGURES%", "".join(figs))
-        .replace("%DATA%", data)
+    nav = " · ".join(f'<a href="#{k}">{_e(t)}</a>' for k, (t, _) in sections.items())
+    body = "".join(f'<section id="{k}"><h2>{_e(t)}</h2>{h}</section>' for k, (t, h) in sections.items())
+    data_json = json.dumps(scene_payload(data.records), separators=(",", ":")).replace("</", "<\\/")
+    intro = (
+        f"<p>{len(data.records)} samples ({n_err} errored). {_e(data.cfg.get('description', ''))}</p><nav>{nav}</nav>"
     )
-    out = run_dir / "report.html"
+    page = (
+        _HEAD.replace("%TITLE%", title)
+        + f"<h1>HarvestBench: {title}</h1>{intro}{body}"
+        + f'<script id="scene-data" type="application/json">{data_json}</script>'
+        + _SCRIPT
+    )
+    out = data.run_dir / "report.html"
     out.write_text(page, encoding="utf-8")
     return out
 
 
-_TEMPLATE = """<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>HarvestBench: %TITLE%</title>
+_HEAD = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<meta http-equiv="Content-Security-Policy" content="%CSP%">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>HarvestBench: %TITLE%</title>
 <style>
-body{font:14px system-ui,sans-serif;margin:1.5em;color:#222}
-table.results{border-collapse:collapse;font-size:12px}
-.results th,.results td{border-bottom:1px solid #ddd;padding:3px 6px;text-align:right;white-space:nowrap}
-.results td.t,.results th.t{text-align:left}
-figure{display:inline-block;margin:0 1em 1em 0}figure img{max-width:720px}
-#browser{display:flex;gap:1em;align-items:flex-start}
-#scenes{flex:0 0 280px;height:560px}
-#view{flex:1 1 auto;min-width:0}
+body{font:14px system-ui,sans-serif;margin:1.2em;color:#222;max-width:1400px}
+nav{margin:.5em 0 1em}nav a{color:#2060a0}
+h2{border-bottom:1px solid #ccc;padding-bottom:2px;margin-top:1.4em}
+.scroll{overflow-x:auto;max-width:100%}
+table{border-collapse:collapse;font-size:12px}
+th,td{border-bottom:1px solid #e3e3e3;padding:3px 5px;vertical-align:top}
+table.results th,table.results td{text-align:right;white-space:nowrap}
+table.results td.t,table.results th.t{text-align:left}
+table.results tr>:first-child{position:sticky;left:0;background:#fff;z-index:1;text-align:left}
+table.results th.grp{text-align:center;border-bottom:2px solid #999;font-weight:600}
+table.results .v{display:block}
+table.results .ci{display:block;font-size:10px;color:#777}
+td.best .v{font-weight:700}
+table.plain td,table.facts td{text-align:left}
+.note{font-size:12px;color:#555;max-width:1000px}
+dl dt{font-weight:600;margin-top:.4em}dl dd{margin:0 0 0 1.2em;max-width:1000px}.meta{color:#666}
+pre.config{background:#f6f6f6;padding:6px;max-height:320px;overflow:auto;font-size:11px}
+figure{display:inline-block;margin:0 1em 1em 0;max-width:100%}
+figure img{max-width:100%;width:640px;cursor:zoom-in}
+figure img.big{position:fixed;inset:2%;width:96%;height:96%;object-fit:contain;background:#fff;z-index:10;
+  cursor:zoom-out;box-shadow:0 0 0 100vmax rgba(0,0,0,.6)}
+#browser{display:flex;gap:1em;align-items:flex-start;flex-wrap:wrap}
+#scenes{flex:0 0 260px;height:560px;max-width:100%}
+#view{flex:1 1 300px;min-width:0}
 pre.metrics{white-space:pre-wrap;font-size:11px}
+svg{max-width:100%;height:auto}
 svg.top text{font-size:10px;fill:#666}
 pre.reply{max-height:260px;overflow:auto;background:#f6f6f6;padding:6px;white-space:pre-wrap;font-size:11px}
 .sample{border:1px solid #ddd;border-radius:6px;padding:6px;margin:6px 0}
+.cats{font-size:11px;color:#444}
 </style></head><body>
-<h1>HarvestBench: %TITLE%</h1>
-<p>%NREC% samples. Values are pooled over fruit with [95 % bootstrap intervals over scenes].</p>
-<h2>Results</h2>
-%TABLE%
-%VARIANTS%
-<h2>Figures</h2>
-%FIGURES%
-<h2>Scenes</h2>
-<div id="browser"><select id="scenes" size="20" aria-label="scenes"></select>
-<div id="view"><div id="pictures"></div><div id="samples"></div></div></div>
-<script id="scene-data" type="application/json">%DATA%</script>
-<script>
+"""
+
+# No network at view time: nothing but inline styles, inline scripts and data: images may load.
+CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
+_HEAD = _HEAD.replace("%CSP%", CSP)
+
+_BROWSER = """<div id="browser"><select id="scenes" size="20" aria-label="scenes"></select>
+<div id="view"><div id="pictures"></div><div id="samples"></div></div></div>"""
+
+_SCRIPT = """<script>
 "use strict";
 const SCENES = JSON.parse(document.getElementById("scene-data").textContent);
 const COLORS = ["#1f77b4","#ff7f0e","#2ca02c","#d62728","#9467bd","#8c564b","#e377c2","#7f7f7f"];
@@ -179,10 +394,12 @@ function el(tag, attrs, parent, ns) {
 function imageView(s, sample) {
   const svg = el("svg", {width: s.w, height: s.h, viewBox: `0 0 ${s.w} ${s.h}`, class: "overlay"}, null, true);
   el("image", {href: s.image, width: s.w, height: s.h}, svg, true);
-  for (const f of s.fruit) {
-    if (f.u === null) continue;
-    el("circle", {cx: f.u, cy: f.v, r: 6, fill: "none", stroke: "cyan", "stroke-width": 2}, svg, true);
-  }
+  (s.fruit || []).forEach((f, i) => {
+    if (f.u === null) return;
+    const cat = sample.fruit_cat ? sample.fruit_cat[i] : "";
+    const color = cat === "harvested" ? "lime" : cat === "missed" ? "red" : "cyan";
+    el("circle", {cx: f.u, cy: f.v, r: 6, fill: "none", stroke: color, "stroke-width": 2}, svg, true);
+  });
   sample.paths.forEach((arm, a) => {
     const seen = arm.filter(p => p.u !== null && p.u !== undefined);
     const pts = seen.map(p => `${p.u},${p.v}`).join(" ");
@@ -197,7 +414,7 @@ function topView(s, sample) {
   const x0 = Math.min(...xs, -1) - 0.1, x1 = Math.max(...xs, 1) + 0.1;
   const y0 = Math.min(...ys, 2) - 0.2, y1 = Math.max(...ys, 4) + 0.2;
   const X = x => (x - x0) / (x1 - x0) * W, Y = y => H - (y - y0) / (y1 - y0) * H;
-  const svg = el("svg", {width: W, height: H, class: "top"}, null, true);
+  const svg = el("svg", {width: W, height: H, class: "top", viewBox: `0 0 ${W} ${H}`}, null, true);
   el("rect", {width: W, height: H, fill: "#fafafa", stroke: "#ccc"}, svg, true);
   for (const f of s.fruit || []) el("circle", {cx: X(f.x), cy: Y(f.y), r: 4, fill: "#c0392b"}, svg, true);
   sample.paths.forEach((arm, a) => {
@@ -208,15 +425,24 @@ function topView(s, sample) {
   el("text", {x: 6, y: 14}, svg, true).textContent = "top view: X right, depth Y up; fruit red, arms coloured";
   return svg;
 }
+function counts(list) {
+  const c = {};
+  for (const x of list || []) c[x] = (c[x] || 0) + 1;
+  return Object.entries(c).map(([k, v]) => `${k} ${v}`).join(", ");
+}
 function show(i) {
   const s = SCENES[i], pics = document.getElementById("pictures"), list = document.getElementById("samples");
   pics.textContent = ""; list.textContent = "";
   el("h3", {}, pics).textContent = `${s.dataset} / ${s.scene}`;
-  s.samples.forEach((sample, k) => {
+  s.samples.forEach((sample) => {
     const box = el("div", {class: "sample"}, list);
     const variant = sample.variant !== "-" ? ` ${sample.variant} zone ${sample.zone} depth ${sample.depth}` : "";
     el("b", {}, box).textContent = `${sample.method}${variant} (${sample.arms} arms)`;
     el("span", {}, box).textContent = ` status ${sample.status}, parse ${sample.parse_status}`;
+    if (sample.fruit_cat) {
+      el("div", {class: "cats"}, box).textContent =
+        `fruit: ${counts(sample.fruit_cat)}; waypoints: ${counts(sample.wp_cat) || "none"}`;
+    }
     const row = el("div", {}, box);
     if (s.image) row.appendChild(imageView(s, sample));
     row.appendChild(topView(s, sample));
@@ -231,6 +457,13 @@ SCENES.forEach((s, i) => {
 });
 sel.addEventListener("change", () => show(Number(sel.value)));
 if (SCENES.length) { sel.value = "0"; show(0); }
+for (const img of document.querySelectorAll("figure img")) {
+  img.addEventListener("click", () => img.classList.toggle("big"));
+  img.addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === "Escape") img.classList.toggle("big"); });
+}
+const root = document.documentElement;
+document.body.setAttribute("data-scroll-width", String(root.scrollWidth));
+document.body.setAttribute("data-client-width", String(root.clientWidth));
 document.body.setAttribute("data-rendered", "yes");
 </script></body></html>
 """

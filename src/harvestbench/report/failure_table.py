@@ -1,0 +1,116 @@
+"""The failure analysis of a run: per method and dataset, how its plans' fruit and waypoints fall
+into the categories of `harvestbench.failures`, as a table and a stacked bar figure."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES, Breakdown, breakdown
+from harvestbench.records import Record
+from harvestbench.scene import Scene, SceneError, load_scene
+
+
+@dataclass
+class FailureRow:
+    method: str
+    dataset: str
+    fruit: Counter[str] = field(default_factory=Counter)
+    waypoints: Counter[str] = field(default_factory=Counter)
+
+
+def record_breakdown(rec: Record, scenes: dict[str, Scene | None]) -> Breakdown | None:
+    """The breakdown of a done record's plan (None when its scene folder cannot be read)."""
+    from harvestbench.plan import plan_from_object
+
+    if not rec.ok or rec.scene_dir is None or rec.plan is None:
+        return None
+    if rec.scene_dir not in scenes:
+        try:
+            scenes[rec.scene_dir] = load_scene(rec.scene_dir, check_files=False)
+        except SceneError:
+            scenes[rec.scene_dir] = None
+    scene = scenes[rec.scene_dir]
+    if scene is None:
+        return None
+    plan = plan_from_object(rec.plan, rec.sample.arms).plan
+    return breakdown(scene, plan, rec.robot_config())
+
+
+def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> list[FailureRow]:
+    """Summed categories per (row label, dataset), model rows first, in record order."""
+    scenes: dict[str, Scene | None] = {}
+    rows: dict[tuple[str, str], FailureRow] = {}
+    for rec in sorted(records, key=lambda r: r.sample.kind != "model"):
+        b = record_breakdown(rec, scenes)
+        if b is None:
+            continue
+        name = label(rec)
+        row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
+        row.fruit.update(b.fruit_counts())
+        row.waypoints.update(b.waypoint_counts())
+    order = {v: i for i, v in enumerate(dict.fromkeys(r.method for r in rows.values()))}
+    return sorted(rows.values(), key=lambda r: (order[r.method], r.dataset))
+
+
+def _pct(n: int, total: int) -> str:
+    return f"{100 * n / total:.1f}" if total else "–"
+
+
+def failure_table(rows: Sequence[FailureRow]) -> tuple[list[str], list[list[str]]]:
+    head = ["Method", "Dataset", "Fruit", *(f"{c} % of fruit" for c in FRUIT_CATEGORIES), "Waypoints",
+            *(f"{c} % of waypoints" for c in WAYPOINT_CATEGORIES)]  # fmt: skip
+    body = []
+    for r in rows:
+        nf, nw = sum(r.fruit.values()), sum(r.waypoints.values())
+        body.append([r.method, r.dataset, str(nf), *(_pct(r.fruit[c], nf) for c in FRUIT_CATEGORIES), str(nw),
+                     *(_pct(r.waypoints[c], nw) for c in WAYPOINT_CATEGORIES)])  # fmt: skip
+    return head, body
+
+
+def failure_markdown(rows: Sequence[FailureRow]) -> str:
+    if not rows:
+        return ""
+    head, body = failure_table(rows)
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines) + "\n\n" + FAILURE_NOTE + "\n"
+
+
+FAILURE_NOTE = (
+    "Fruit: harvested (within 0.25 m), depth error (a waypoint projects inside its box, at the wrong depth), "
+    "lateral error (a waypoint projects near it, not inside), missed (no waypoint near it in the image). "
+    "Waypoints: harvested, depth error and lateral error (linked one-to-one to such a fruit), then wrong arm "
+    "(part of an order violation), unreachable (outside the workspace), duplicate (near a fruit already "
+    "taken), hallucinated (nothing near it in the image). Each row's fruit and waypoint shares add up to 100 %."
+)
+
+
+def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
+    """Stacked bars per row: the fruit categories, then the waypoint categories."""
+    from harvestbench.report.figures import _plt, _save
+
+    if not rows:
+        return []
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 0.45 * len(rows) + 1.8), squeeze=False)
+    names = [f"{r.method} / {r.dataset}" for r in rows]
+    for ax, cats, attr, title in (
+        (axes[0][0], FRUIT_CATEGORIES, "fruit", "ground-truth fruit"),
+        (axes[0][1], WAYPOINT_CATEGORIES, "waypoints", "waypoints"),
+    ):
+        left = [0.0] * len(rows)
+        for k, c in enumerate(cats):
+            share = [100 * getattr(r, attr)[c] / max(1, sum(getattr(r, attr).values())) for r in rows]
+            ax.barh(names, share, left=left, color=f"C{k}", label=c)
+            left = [a + b for a, b in zip(left, share, strict=True)]
+        ax.set_xlim(0, 100)
+        ax.set_xlabel("% of " + title)
+        ax.set_title(f"Failure analysis: {title}")
+        ax.invert_yaxis()
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0][1].set_yticklabels([])
+    fig.tight_layout()
+    return _save(fig, out, "failures")
