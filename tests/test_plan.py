@@ -4,7 +4,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from harvestbench.plan import Plan, arm_index, parse_reply
+from harvestbench.plan import (
+    MAX_PLAN_WAYPOINTS,
+    MAX_REPLY_CHARS,
+    PARSE_STATUSES,
+    Plan,
+    arm_index,
+    parse_reply,
+    repair_window,
+)
 
 GOOD = {
     "workspace_metadata": {"detected_width_m": 1.2, "num_arms": 3},
@@ -138,7 +146,7 @@ def test_plan_json_round_trip() -> None:
 @given(st.text(max_size=400))
 def test_parsing_never_raises_on_text(text: str) -> None:
     r = parse_reply(text, 3)
-    assert r.status in ("ok", "repaired", "failed")
+    assert r.status in PARSE_STATUSES
     assert len(r.plan.waypoints) == 3
 
 
@@ -158,7 +166,7 @@ def test_parsing_never_raises_on_json(value: object, arms: int) -> None:
         {"trajectory_steps_meters": {"Arm_1": value}},
     ):
         r = parse_reply(json.dumps(obj), arms)
-        assert r.status in ("ok", "repaired", "failed")
+        assert r.status in PARSE_STATUSES
 
 
 @settings(max_examples=200, deadline=None)
@@ -166,5 +174,83 @@ def test_parsing_never_raises_on_json(value: object, arms: int) -> None:
 def test_parsing_never_raises_on_truncated_replies(cut: int) -> None:
     text = "```json\n" + json.dumps(GOOD, indent=1)
     r = parse_reply(text[:cut], 3)
-    assert r.status in ("ok", "repaired", "failed")
+    assert r.status in PARSE_STATUSES
     assert r.n_valid <= 3
+
+
+@pytest.mark.parametrize("key", ["Arm_-2", "Arm_1.5", "arm 1 2", "Arm__2", "arm", "Arm_x", "Arm_٢", "arm2b", "Arm_+2"])
+def test_keys_that_are_not_a_plain_positive_integer_are_not_arms(key: str) -> None:
+    assert arm_index(key) is None
+    r = parse_reply(json.dumps({"trajectory_steps_meters": {key: [[1, 3, 0]], "Arm_1": [[0, 3, 0]]}}), 20)
+    assert r.status == "ok"
+    assert r.plan.waypoints[0] == ((0.0, 3.0, 0.0),)
+    assert r.n_valid == 1 and r.dropped_arms == 1 and r.dropped_waypoints == 1
+
+
+def test_a_huge_integer_drops_only_its_waypoint() -> None:
+    for digits in (310, 5000):
+        big = "9" * digits
+        for tail in ("]}}", "],}}"):  # strict and repaired
+            text = '{"trajectory_steps_meters": {"Arm_1": [[0.1, 2.9, -0.3], [' + big + ", 2, 3], [0.2, 3, 0]" + tail
+            r = parse_reply(text, 1)
+            assert r.status in ("ok", "repaired")
+            assert r.plan.waypoints[0] == ((0.1, 2.9, -0.3), (0.2, 3.0, 0.0))
+            assert r.dropped_waypoints == 1
+
+
+@pytest.mark.parametrize("bad", ["1e308", "-1e308", "1000.001", "-2000", "NaN", "Infinity", "1e400", '"1"', "true"])
+def test_coordinates_beyond_1000_m_or_not_finite_are_dropped(bad: str) -> None:
+    text = '{"trajectory_steps_meters": {"Arm_1": [[0, 3, 0], [' + bad + ", 3, 0], [1000, -1000, 0]]}}"
+    r = parse_reply(text, 1)
+    assert r.plan.waypoints[0] == ((0.0, 3.0, 0.0), (1000.0, -1000.0, 0.0))
+    assert r.dropped_waypoints == 1
+
+
+def test_reply_over_the_cap_is_truncated_not_repaired() -> None:
+    plan = json.dumps({"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}})
+    r = parse_reply(plan + " " * MAX_REPLY_CHARS, 1)
+    assert r.status == "truncated" and r.n_valid == 1
+    cut = '{"trajectory_steps_meters": {"Arm_1": [[0, 3, 0], [1, 3, 0]' + ", [1, 3, 0]" * (MAX_REPLY_CHARS // 11)
+    r = parse_reply(cut, 1)
+    assert r.status == "truncated" and r.n_valid >= 2
+    assert parse_reply("no json" * MAX_REPLY_CHARS, 1).status == "failed"
+
+
+def test_plan_entries_are_read_up_to_the_per_arm_share() -> None:
+    n = MAX_PLAN_WAYPOINTS  # two arms: each gets half
+    r = parse_reply(json.dumps({"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]] * n, "Arm_2": [[1, 3, 0]]}}), 2)
+    assert len(r.plan.waypoints[0]) == n // 2 and len(r.plan.waypoints[1]) == 1
+    assert r.dropped_waypoints == n - n // 2
+
+
+def test_repair_window_is_bounded_in_length_and_depth() -> None:
+    assert repair_window("x" * 10) == ""
+    assert len(repair_window("{" * 2_000_000)) == 32
+    deep = '{"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]' + "[" * 100_000
+    w = repair_window(deep)
+    assert w.startswith('{"trajectory_steps_meters"') and w.count("[") <= 32
+    assert parse_reply(deep, 1).plan.waypoints[0][0] == (0.0, 3.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["{" * 2_000_000, "{" * 100_000, "[" * 2_000_000, ('{"a": [' + "1.5," * 7800) * 64, '{"a":' + '[{"a":' * 300_000],
+)
+def test_pathological_nesting_fails_cleanly(text: str) -> None:
+    r = parse_reply(text, 3)
+    assert r.status in ("failed", "repaired") and r.n_valid == 0
+
+
+def test_metadata_is_strict_json() -> None:
+    text = '{"workspace_metadata": {"w": NaN, "n": ' + "9" * 400 + '}, "picking_order": {"Arm_1": [Infinity]},'
+    text += '"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}}'
+    r = parse_reply(text, 1)
+    assert r.status == "ok"
+    json.dumps(r.plan.to_json(), allow_nan=False)
+    assert r.plan.workspace_metadata == {"w": None, "n": None}
+
+
+def test_schedule_starts_beyond_the_bound_are_unusable() -> None:
+    obj = {"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}, "schedule": {"Arm_1": [1e300]}}
+    r = parse_reply(json.dumps(obj), 1)
+    assert r.plan.schedule == ((0.0,),) and r.dropped_schedule == 1

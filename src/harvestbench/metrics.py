@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.plan import ParseResult, ParseStatus, Plan, parse_reply
+from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
 from harvestbench.robot import Point, RobotConfig, home_positions
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
 from harvestbench.verify import Conflict, Execution, OrderViolation, execute, order_violation
@@ -108,23 +108,38 @@ def _lsa() -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
 
 
 def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Largest one-to-one matching over allowed pairs, ties broken by least total cost."""
+    """Largest one-to-one matching over allowed pairs, ties broken by least total cost.
+
+    Rows (waypoints) may far outnumber columns (fruit). Some optimal matching uses, for each
+    column, only one of its m cheapest allowed rows (m = number of columns: the other columns
+    take at most m - 1 of them, so a free one is always at hand to swap in at no higher cost),
+    so only the union of those rows goes to the assignment."""
     if allowed.size == 0 or not allowed.any():
         return np.empty(0, int), np.empty(0, int)
-    k = min(allowed.shape)
-    big = k * (float(cost[allowed].max()) + 1.0) + 1.0
-    c = np.where(allowed, cost, big)
+    m = allowed.shape[1]
+    rows_kept = np.flatnonzero(allowed.any(axis=1))
+    if len(rows_kept) > m * m:
+        c_all = np.where(allowed, cost, np.inf)
+        nearest = np.argpartition(c_all, m - 1, axis=0)[:m]
+        rows_kept = np.unique(nearest.ravel())
+        rows_kept = rows_kept[allowed[rows_kept].any(axis=1)]
+    sub_allowed = allowed[rows_kept]
+    sub_cost = cost[rows_kept]
+    k = min(sub_allowed.shape)
+    big = k * (float(sub_cost[sub_allowed].max()) + 1.0) + 1.0
+    c = np.where(sub_allowed, sub_cost, big)
     rows, cols = _lsa()(c)
-    keep = allowed[rows, cols]
-    return rows[keep], cols[keep]
+    keep = sub_allowed[rows, cols]
+    return rows_kept[rows[keep]], cols[keep]
 
 
-def harvest_matching(waypoints: np.ndarray, centers: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (waypoint, fruit) of the harvested-ratio matching at `delta` (SPEC 5)."""
-    if len(waypoints) == 0:
-        return np.empty(0, int), np.empty(0, int)
-    dist = np.linalg.norm(waypoints[:, None, :] - centers[None, :, :], axis=2)
-    return _max_matching(dist <= delta, dist)
+def _distances(waypoints: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Euclidean distances, waypoints x fruit (no n x m x 3 temporary)."""
+    d2 = np.zeros((len(waypoints), len(centers)))
+    for k in range(3):
+        d2 += (waypoints[:, k, None] - centers[None, :, k]) ** 2
+    out: np.ndarray = np.sqrt(d2)
+    return out
 
 
 def grown_bbox(fruit: Fruit, scene: Scene) -> tuple[float, float, float, float] | None:
@@ -194,7 +209,7 @@ def detach_times_for(plan: Plan, scene: Scene, robot: RobotConfig) -> list[list[
         if not arm:
             out.append([])
             continue
-        d = np.linalg.norm(np.asarray(arm)[:, None, :] - centers[None, :, :], axis=2)
+        d = _distances(np.asarray(arm, float), centers)
         out.append([times[int(j)] for j in d.argmin(axis=1)])
     return out
 
@@ -228,7 +243,7 @@ def score_plan(
     lateral: tuple[float, ...] = ()
     depth: tuple[float, ...] = ()
     if len(wp):
-        dist = np.linalg.norm(wp[:, None, :] - centers[None, :, :], axis=2)
+        dist = _distances(wp, centers)
         loosest: tuple[np.ndarray, np.ndarray] | None = None
         for d in sorted(deltas, reverse=True):
             pairs = _max_matching(dist <= d, dist)
@@ -302,6 +317,7 @@ class Aggregate:
     parse_failure: Estimate
     lateral_error_m: float | None
     depth_error_m: float | None
+    parse_status_counts: Mapping[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -318,6 +334,7 @@ class Aggregate:
             "parse_failure_ratio": self.parse_failure.to_json(),
             "lateral_error_m": self.lateral_error_m,
             "depth_error_m": self.depth_error_m,
+            "parse_status_counts": dict(self.parse_status_counts),
         }
 
 
@@ -364,6 +381,8 @@ def aggregate(scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0) -
         parse_failure=mean(np.array([sc.parse_status == "failed" for sc in scores], float)),
         lateral_error_m=float(np.mean(lat)) if lat else None,
         depth_error_m=float(np.mean(dep)) if dep else None,
+        # Every status its own count ("truncated" is neither a repair nor a failure).
+        parse_status_counts={st: sum(sc.parse_status == st for sc in scores) for st in PARSE_STATUSES},
     )
 
 

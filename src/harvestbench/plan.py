@@ -10,17 +10,38 @@ import json
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
+
+import numpy as np
 
 from harvestbench.robot import Point
 
-ParseStatus = Literal["ok", "repaired", "failed"]
+ParseStatus = Literal["ok", "repaired", "truncated", "failed"]
+PARSE_STATUSES: tuple[ParseStatus, ...] = ("ok", "repaired", "truncated", "failed")
 
-_ARM_KEY = re.compile(r"^arm(\d+)$")
+# "arm", at most one separator (space, underscore or hyphen), one plain ASCII integer.
+_ARM_KEY = re.compile(r"arm[ _-]?([0-9]{1,6})", re.IGNORECASE | re.ASCII)
 _FENCE = re.compile(r"```[A-Za-z0-9_-]*")
 MAX_REPLY_CHARS = 2_000_000
+"""Replies longer than this are cut here and get the parse status `truncated`."""
 MAX_CANDIDATES = 64
+"""At most this many '{' positions are tried as the start of a strict JSON object."""
+STRICT_SCAN_BUDGET = 2 * MAX_REPLY_CHARS
+"""Characters the strict decoder may scan over all candidates together (bounds the time)."""
+MAX_REPAIR_CHARS = 100_000
+"""The repair step sees at most this many characters from the first '{'."""
+MAX_REPAIR_DEPTH = 32
+"""... and is cut where bracket nesting would exceed this depth (a plan needs 4)."""
+MAX_COORD_M = 1000.0
+"""A waypoint coordinate must be a finite number of magnitude at most this (SPEC 4)."""
+MAX_SCHEDULE_S = 1e6
+"""A schedule start beyond this many seconds is unusable (the arm runs as soon as it can)."""
+MAX_PLAN_WAYPOINTS = 10_000
+"""Entries read per plan (ext): each arm's list is read up to MAX_PLAN_WAYPOINTS // M entries;
+the rest are dropped and counted. No scene needs more; it bounds the time of scoring."""
+_MAX_INT_DIGITS = 30
+_SAFE_DEPTH = 64
 
 
 @dataclass(frozen=True)
@@ -89,19 +110,60 @@ class ParseResult:
 
 
 def arm_index(key: str) -> int | None:
-    """1-based arm index of a key such as `Arm_2`, `arm 2`, `ARM-2`, `arm2`; None if not an arm key."""
-    norm = re.sub(r"[^a-z0-9]", "", key.lower())
-    m = _ARM_KEY.match(norm)
+    """1-based arm index of a key such as `Arm_2`, `arm 2`, `ARM-2`, `arm2`; None if not an arm key.
+
+    What follows the word must be one plain positive integer (ASCII digits) after at most one
+    separator: `Arm_-2`, `Arm_1.5`, `arm 1 2` are not arm keys (SPEC 4)."""
+    if not isinstance(key, str):
+        return None
+    m = _ARM_KEY.fullmatch(key.strip())
     return int(m.group(1)) if m else None
 
 
-def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+def max_entries_per_arm(num_arms: int) -> int:
+    """How many entries of one arm's waypoint list are read (MAX_PLAN_WAYPOINTS shared out)."""
+    return max(1, MAX_PLAN_WAYPOINTS // num_arms)
+
+
+def _is_number(v: Any, bound: float = MAX_COORD_M) -> bool:
+    """A JSON number (not a boolean) that is finite and of magnitude at most `bound`.
+
+    Integers are compared as integers: a 310-digit integer does not fit a float, and
+    converting it would raise."""
+    if isinstance(v, bool):
+        return False
+    if isinstance(v, int):
+        return -bound <= v <= bound
+    return isinstance(v, float) and math.isfinite(v) and abs(v) <= bound
 
 
 def _as_waypoint(item: Any) -> Point | None:
     if isinstance(item, list | tuple) and len(item) == 3 and all(_is_number(c) for c in item):
         return (float(item[0]), float(item[1]), float(item[2]))
+    return None
+
+
+def _json_safe(v: Any, depth: int = 0) -> Any:
+    """A copy of a decoded JSON value that strict JSON can write: non-finite floats, integers
+    too long for a float and values nested deeper than 64 levels become null."""
+    if v is None or isinstance(v, bool | str):
+        return v
+    if isinstance(v, int):
+        if -(10**15) <= v <= 10**15:
+            return v
+        try:
+            f = float(v)
+        except OverflowError:
+            return None
+        return f if math.isfinite(f) else None
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if depth >= _SAFE_DEPTH:
+        return None
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x, depth + 1) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_json_safe(x, depth + 1) for x in v]
     return None
 
 
@@ -148,6 +210,10 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
         aligned = isinstance(sched, list) and len(sched) == len(entry)
         if sched is not None and not aligned:
             schedule_ok[idx - 1] = False
+        cap = max_entries_per_arm(num_arms)
+        if len(entry) > cap:
+            dropped_wp += len(entry) - cap
+            entry = entry[:cap]
         for j, item in enumerate(entry):
             wp = _as_waypoint(item)
             if wp is None:
@@ -157,7 +223,7 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
             if aligned:
                 assert isinstance(sched, list)
                 start = sched[j]
-                if _is_number(start) and start >= 0:
+                if _is_number(start, MAX_SCHEDULE_S) and start >= 0:
                     per_sched[idx - 1].append(float(start))
                 else:
                     schedule_ok[idx - 1] = False
@@ -179,37 +245,50 @@ def plan_from_object(obj: Any, num_arms: int) -> ParseResult:
         num_arms,
         tuple(tuple(w) for w in per_arm),
         schedule,
-        picking_order=order if isinstance(order, dict) else {},
-        workspace_metadata=meta if isinstance(meta, dict) else {},
+        picking_order=_json_safe(order) if isinstance(order, dict) else {},
+        workspace_metadata=_json_safe(meta) if isinstance(meta, dict) else {},
         reasoning=reasoning if isinstance(reasoning, str) else "",
     )
     return ParseResult(plan, "ok", dropped_wp, dropped_arms, dropped_sched)
 
 
-def _candidates(text: str) -> list[int]:
-    out: list[int] = []
-    start = 0
-    while len(out) < MAX_CANDIDATES:
-        i = text.find("{", start)
-        if i < 0:
-            break
-        out.append(i)
-        start = i + 1
-    return out
+def _parse_int(digits: str) -> int | float:
+    """Integers of JSON text; a very long one becomes a float (inf beyond 309 digits), since
+    Python refuses to convert integers of more than 4300 digits and floats cannot hold them."""
+    return int(digits) if len(digits) <= _MAX_INT_DIGITS else float(digits)
+
+
+_DECODER = json.JSONDecoder(parse_int=_parse_int)
 
 
 def _strict_objects(text: str) -> list[Any]:
-    """Strictly valid JSON objects found in the text, outermost first."""
-    decoder = json.JSONDecoder()
+    """Strictly valid JSON objects found in the text, outermost first.
+
+    At most MAX_CANDIDATES '{' positions are tried, and the decoder scans at most
+    STRICT_SCAN_BUDGET characters over all of them (a failed try counts up to where it
+    failed), so nested unclosed values cannot make this quadratic."""
     found = []
     pos_end = -1
-    for i in _candidates(text):
+    budget = STRICT_SCAN_BUDGET
+    start = 0
+    tries = 0
+    while tries < MAX_CANDIDATES and budget > 0:
+        i = text.find("{", start)
+        if i < 0:
+            break
+        start = i + 1
         if i < pos_end:
             continue  # inside an object already found
+        tries += 1
         try:
-            obj, end = decoder.raw_decode(text, i)
-        except (ValueError, RecursionError):
+            obj, end = _DECODER.raw_decode(text, i)
+        except json.JSONDecodeError as exc:
+            budget -= max(exc.pos - i, 1)
             continue
+        except (ValueError, RecursionError):
+            budget -= len(text) - i
+            continue
+        budget -= end - i
         if isinstance(obj, dict):
             found.append(obj)
             pos_end = end
@@ -235,7 +314,14 @@ def _parse(text: Any, num_arms: int) -> ParseResult:
         text = text.decode("utf-8", errors="replace")
     if not isinstance(text, str):
         return ParseResult(Plan.empty(num_arms), "failed", error="reply is not text")
-    text = text[:MAX_REPLY_CHARS].replace("\x00", "")
+    res = _parse_text(text[:MAX_REPLY_CHARS].replace("\x00", ""), num_arms)
+    if len(text) > MAX_REPLY_CHARS and res.status != "failed":
+        # Whatever was read, the reply did not fit: its own kind of parse, not a repair.
+        return replace(res, status="truncated", error=f"reply longer than {MAX_REPLY_CHARS} characters, cut there")
+    return res
+
+
+def _parse_text(text: str, num_arms: int) -> ParseResult:
     if "{" not in text:
         return ParseResult(Plan.empty(num_arms), "failed", error="no JSON object in the reply")
 
@@ -248,23 +334,44 @@ def _parse(text: Any, num_arms: int) -> ParseResult:
     if isinstance(repaired, list):
         repaired = next((o for o in repaired if _has_steps(o)), None)
     if repaired is not None and _has_steps(repaired):
-        res = plan_from_object(repaired, num_arms)
-        return ParseResult(res.plan, "repaired", res.dropped_waypoints, res.dropped_arms, res.dropped_schedule)
+        return replace(plan_from_object(repaired, num_arms), status="repaired")
     if strict:
         return plan_from_object(strict[0], num_arms)
     return ParseResult(Plan.empty(num_arms), "failed", error="no parsable JSON object in the reply")
 
 
-def _repair(text: str) -> Any:
-    """Repair the text from its first '{' (fences removed) with json-repair."""
-    import json_repair
+def repair_window(text: str) -> str:
+    """What the repair step sees: from the first '{' (fences removed), at most MAX_REPAIR_CHARS
+    characters, cut before the first bracket that would nest deeper than MAX_REPAIR_DEPTH.
 
+    Nesting is counted over '{' '[' '}' ']' without regard to strings (a pre-scan in numpy;
+    brackets inside strings of a real plan are few and balanced). The repair library's time
+    grows with the nesting depth and the length it sees; both are bounded here, and a cut
+    text is simply a truncated tail to it."""
     body = _FENCE.sub("", text)
     start = body.find("{")
     if start < 0:
+        return ""
+    window = body[start : start + MAX_REPAIR_CHARS]
+    codes = np.frombuffer(window.encode("utf-32-le", errors="replace"), dtype=np.uint32)
+    step = np.zeros(codes.shape, dtype=np.int32)
+    step[(codes == 0x7B) | (codes == 0x5B)] = 1
+    step[(codes == 0x7D) | (codes == 0x5D)] = -1
+    too_deep = np.flatnonzero(np.cumsum(step) > MAX_REPAIR_DEPTH)
+    if too_deep.size:
+        window = window[: int(too_deep[0])]
+    return window
+
+
+def _repair(text: str) -> Any:
+    """Repair the bounded window of the text with json-repair."""
+    import json_repair
+
+    window = repair_window(text)
+    if not window:
         return None
     try:
-        return json_repair.loads(body[start:])
+        return json_repair.loads(window)
     except Exception:
         return None
 
