@@ -46,7 +46,7 @@ def test_missing_scene_json(tmp_path: Path) -> None:
 def test_missing_image_names_field(synth_dir: Path, tmp_path: Path) -> None:
     folder = _copy(synth_dir / "apple-0", tmp_path)
     (folder / "rgb.png").unlink()
-    with pytest.raises(SceneError, match=r"scene\.json: image: file 'rgb\.png' not found"):
+    with pytest.raises(SceneError, match=r"rgb\.png \(scene\.json field 'image'\): file not found"):
         load_scene(folder)
 
 
@@ -55,7 +55,7 @@ def test_wrong_image_size(synth_dir: Path, tmp_path: Path) -> None:
     import cv2
 
     cv2.imwrite(str(folder / "depth.png"), np.zeros((100, 120), np.uint16))
-    with pytest.raises(SceneError, match=r"depth\.png: size 120x100 does not match"):
+    with pytest.raises(SceneError, match=r"depth\.png \(scene\.json field 'depth'\): size 120x100 does not match"):
         load_scene(folder)
 
 
@@ -65,7 +65,7 @@ def test_intrinsics_that_do_not_match(synth_dir: Path, tmp_path: Path) -> None:
     meta["camera"]["width"] = 1280
     meta["camera"]["cx"] = 640.0
     (folder / "scene.json").write_text(json.dumps(meta))
-    with pytest.raises(SceneError, match=r"rgb\.png: size 640x480 does not match camera"):
+    with pytest.raises(SceneError, match=r"rgb\.png \(scene\.json field 'image'\): size 640x480 does not match camera"):
         load_scene(folder)
     meta["camera"]["width"] = 640
     meta["camera"]["cx"] = 900.0
@@ -109,7 +109,7 @@ def test_broken_json_and_bad_fields(synth_dir: Path, tmp_path: Path) -> None:
 def test_corrupt_image(synth_dir: Path, tmp_path: Path) -> None:
     folder = _copy(synth_dir / "apple-0", tmp_path)
     (folder / "rgb.png").write_bytes(b"\x89PNG\r\n\x1a\n garbage")
-    with pytest.raises(SceneError, match=r"rgb\.png: not a readable image"):
+    with pytest.raises(SceneError, match=r"rgb\.png \(scene\.json field 'image'\): corrupt PNG"):
         load_scene(folder)
 
 

@@ -57,7 +57,8 @@ def score(
     from harvestbench.metrics import score_reply
 
     try:
-        scene = load_scene(scene_dir, check_files=False)
+        scene = load_scene(scene_dir)
+        scene.check_images()  # every file of the scene, decoded: a broken one is exit 2, never a traceback
     except SceneError as exc:
         raise _fail(str(exc)) from None
     if str(reply_file) == "-":
@@ -107,7 +108,8 @@ def plan(
     if planner not in PLANNER_NAMES:
         raise typer.BadParameter(f"expected one of {', '.join(PLANNER_NAMES)}", param_hint="--planner")
     try:
-        scene = load_scene(scene_dir, check_files=False)
+        scene = load_scene(scene_dir)
+        scene.check_images()
     except SceneError as exc:
         raise _fail(str(exc)) from None
     robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
@@ -179,10 +181,18 @@ def prompt(
     from harvestbench.vlm.route import scene_images
 
     scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
+    # Every file is checked and the images are built before anything is printed.
+    try:
+        scene.check_images()
+        if spec.depth == "image" and scene.depth is None:
+            raise SceneError(f"{scene.path('scene.json')}: depth: the scene has no depth file for --depth image")
+        images = scene_images(scene, spec, ImageLimits()) if save_images is not None else ()
+    except SceneError as exc:
+        raise _fail(str(exc)) from None
     typer.echo(render_text(spec))
     if save_images is not None:
         save_images.mkdir(parents=True, exist_ok=True)
-        for img in scene_images(scene, spec, ImageLimits()):
+        for img in images:
             ext = "png" if img.mime == "image/png" else "jpg"
             path = save_images / f"{img.role}.{ext}"
             path.write_bytes(img.data)
@@ -365,6 +375,7 @@ def perceive(
 
     try:
         scene = load_scene(scene_dir)
+        scene.check_images()
         det = make_detector(detector, scene, weights)
         seg = make_segmenter(segmenter, sam2_weights)
         d_min, d_max = _parse_float_range(depth_range)
