@@ -257,3 +257,36 @@ def test_bootstrap_interval_covers_and_shrinks() -> None:
 def test_default_deltas_are_the_papers() -> None:
     assert DEFAULT_DELTAS == (1.0, 0.5, 0.25)
     assert parse_reply("", 1).status == "failed"
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 4), st.integers(0, 2**31 - 1), st.floats(0.05, 1.5))
+def test_matching_on_candidate_rows_equals_the_full_assignment(m: int, seed: int, delta: float) -> None:
+    from scipy.optimize import linear_sum_assignment
+
+    from harvestbench.metrics import _max_matching
+
+    rng = np.random.default_rng(seed)
+    n = m * m + int(rng.integers(1, 40))  # more rows than m^2: the reduction applies
+    cost = np.round(rng.uniform(0, 1.5, size=(n, m)), 2)  # rounded: ties happen
+    allowed = cost <= delta
+    rows, cols = _max_matching(allowed, cost)
+    big = min(n, m) * (cost.max() + 1.0) + 1.0
+    fr, fc = linear_sum_assignment(np.where(allowed, cost, big))
+    keep = allowed[fr, fc]
+    assert len(rows) == int(keep.sum())
+    assert cost[rows, cols].sum() == pytest.approx(cost[fr[keep], fc[keep]].sum())
+    assert allowed[rows, cols].all() and len(set(rows)) == len(rows) and len(set(cols)) == len(cols)
+
+
+def test_aggregate_counts_every_parse_status() -> None:
+    scene = make_scene([[0.0, 3.0, 0.0]])
+    robot = RobotConfig.uniform(1)
+    ok = score_reply(scene, '{"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}}', robot)
+    cut = score_reply(scene, '{"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}}' + " " * 2_000_001, robot)
+    bad = score_reply(scene, "no plan", robot)
+    assert cut.parse_status == "truncated" and cut.n_harvested[1.0] == 1
+    agg = aggregate([ok, cut, bad], n_boot=50)
+    assert agg.parse_status_counts == {"ok": 1, "repaired": 0, "truncated": 1, "failed": 1}
+    assert agg.parse_failure.value == pytest.approx(1 / 3)  # truncated is not a failure
+    json.dumps(agg.to_json(), allow_nan=False)

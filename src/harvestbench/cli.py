@@ -72,7 +72,7 @@ def score(
     result = score_reply(scene, text, robot)
     out = result.to_score_json()
     if as_json:
-        typer.echo(json.dumps(out))
+        typer.echo(json.dumps(out, allow_nan=False))  # strict JSON (SPEC 6): every metric is finite
         return
     from rich.console import Console
     from rich.table import Table
