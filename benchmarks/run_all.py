@@ -10,6 +10,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+import bench_parse
 import bench_perception
 import bench_planner
 import bench_query
@@ -21,6 +22,8 @@ if __name__ == "__main__":
     bench_synth.main()
     print()
     bench_scoring.main()
+    print()
+    bench_parse.main()
     print()
     bench_planner.proof_times([5, 10, 20, 30, 40], [2, 3, 4, 6], 5)
     bench_planner.coordination(30, [2, 3, 4])

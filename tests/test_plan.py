@@ -254,3 +254,19 @@ def test_schedule_starts_beyond_the_bound_are_unusable() -> None:
     obj = {"trajectory_steps_meters": {"Arm_1": [[0, 3, 0]]}, "schedule": {"Arm_1": [1e300]}}
     r = parse_reply(json.dumps(obj), 1)
     assert r.plan.schedule == ((0.0,),) and r.dropped_schedule == 1
+
+
+def test_long_truncated_or_trailing_comma_plans_keep_their_waypoints() -> None:
+    wps = [[round(0.001 * i, 3), 3.0, 0.0] for i in range(4000)]  # about 70k characters
+    text = json.dumps({"trajectory_steps_meters": {"Arm_1": wps, "Arm_2": wps}, "reasoning": "long"})
+    assert len(text) > 100_000
+    cut = parse_reply(text[: len(text) - 30_000], 2)
+    assert cut.status == "repaired"
+    assert cut.plan.waypoints[0] == tuple(tuple(p) for p in wps)
+    assert 0 < len(cut.plan.waypoints[1]) < 4000
+    commas = parse_reply("```json\n" + text.replace("]]", "],]") + "\n```", 2)
+    assert commas.status == "repaired" and commas.n_valid == 8000
+    huge = text.replace("[0.0, 3.0, 0.0]", "[" + "9" * 5000 + ", 3.0, 0.0]", 1)
+    r = parse_reply(huge[:-20], 2)  # one 5000-digit integer and a cut tail
+    assert r.status == "repaired" and r.dropped_waypoints == 1
+    assert r.plan.waypoints[0] == tuple(tuple(p) for p in wps[1:]) and len(r.plan.waypoints[1]) >= 3990

@@ -27,9 +27,9 @@ MAX_REPLY_CHARS = 2_000_000
 """Replies longer than this are cut here and get the parse status `truncated`."""
 MAX_CANDIDATES = 64
 """At most this many '{' positions are tried as the start of a strict JSON object."""
-STRICT_SCAN_BUDGET = 2 * MAX_REPLY_CHARS
+STRICT_SCAN_BUDGET = MAX_REPLY_CHARS
 """Characters the strict decoder may scan over all candidates together (bounds the time)."""
-MAX_REPAIR_CHARS = 100_000
+MAX_REPAIR_CHARS = 50_000
 """The repair step sees at most this many characters from the first '{'."""
 MAX_REPAIR_DEPTH = 32
 """... and is cut where bracket nesting would exceed this depth (a plan needs 4)."""
@@ -258,7 +258,19 @@ def _parse_int(digits: str) -> int | float:
     return int(digits) if len(digits) <= _MAX_INT_DIGITS else float(digits)
 
 
-_DECODER = json.JSONDecoder(parse_int=_parse_int)
+_DECODER_FAST = json.JSONDecoder()
+_DECODER_SAFE = json.JSONDecoder(parse_int=_parse_int)  # a Python call per integer: only when needed
+
+
+def _raw_decode(text: str, i: int) -> tuple[Any, int]:
+    """json's raw_decode at C speed; again with the integer hook when an integer was too long
+    for Python to convert (that is a ValueError but not a JSONDecodeError)."""
+    try:
+        return _DECODER_FAST.raw_decode(text, i)
+    except json.JSONDecodeError:
+        raise
+    except ValueError:
+        return _DECODER_SAFE.raw_decode(text, i)
 
 
 def _strict_objects(text: str) -> list[Any]:
@@ -281,7 +293,7 @@ def _strict_objects(text: str) -> list[Any]:
             continue  # inside an object already found
         tries += 1
         try:
-            obj, end = _DECODER.raw_decode(text, i)
+            obj, end = _raw_decode(text, i)
         except json.JSONDecodeError as exc:
             budget -= max(exc.pos - i, 1)
             continue
@@ -363,13 +375,90 @@ def repair_window(text: str) -> str:
     return window
 
 
+_TRAILING_COMMA = re.compile(r",(\s*[\]}])")
+
+
+def _closers(prefix: str) -> str | None:
+    """The brackets that close every bracket still open at the end of `prefix` (strings not
+    regarded, as in `repair_window`); None when none is open or too many are."""
+    codes = np.frombuffer(prefix.encode("utf-32-le", errors="replace"), dtype=np.uint32)
+    is_open = (codes == 0x7B) | (codes == 0x5B)
+    step = is_open.astype(np.int32) - ((codes == 0x7D) | (codes == 0x5D)).astype(np.int32)
+    depth = np.cumsum(step)
+    final = int(depth[-1]) if depth.size else 0
+    if final <= 0 or final > MAX_REPAIR_DEPTH or int(depth.min()) < 0:
+        return None
+    opens = np.flatnonzero(is_open)
+    levels = depth[opens]
+    out = []
+    for level in range(final, 0, -1):
+        # The last bracket that opened this level is the one still open at the end.
+        at = opens[levels == level]
+        out.append("}" if codes[at[-1]] == 0x7B else "]")
+    return "".join(out)
+
+
+def _fast_repair(text: str) -> Any:
+    """The common breakage of a long reply, at the JSON decoder's speed: trailing commas
+    removed, and a truncated tail cut after its last complete array and closed. For replies
+    longer than the repair window; None when that gives no object with a plan.
+
+    Like `_strict_objects`, '{' positions are tried in turn within the same scan budget; a try
+    that runs into the end of the text is the truncated plan and gets its tail closed."""
+    body = _TRAILING_COMMA.sub(r"\1", _FENCE.sub("", text))
+    budget = STRICT_SCAN_BUDGET
+    start = 0
+    for _ in range(MAX_CANDIDATES):
+        i = body.find("{", start)
+        if i < 0 or budget <= 0:
+            return None
+        start = i + 1
+        try:
+            obj, end = _raw_decode(body, i)
+        except json.JSONDecodeError as exc:
+            budget -= max(exc.pos - i, 1)
+            if exc.pos < len(body) - 1:
+                continue  # broken here, not truncated: the next '{' may start the plan
+            closed = _close_tail(body[i:])
+            return closed if _has_steps(closed) else None
+        except (ValueError, RecursionError):
+            return None
+        budget -= end - i
+        if _has_steps(obj):
+            return obj
+        start = end
+    return None
+
+
+def _close_tail(body: str) -> Any:
+    """A truncated JSON text cut after one of its last complete arrays and closed; or None."""
+    cut = len(body)
+    for _ in range(4):
+        cut = body.rfind("]", 0, cut)
+        if cut < 0:
+            return None
+        closers = _closers(body[: cut + 1])
+        if closers is None:
+            continue
+        try:
+            return _raw_decode(body[: cut + 1] + closers, 0)[0]
+        except (ValueError, RecursionError):
+            continue
+    return None
+
+
 def _repair(text: str) -> Any:
-    """Repair the bounded window of the text with json-repair."""
+    """Repair the text: json-repair on the bounded window; for a text longer than the window,
+    first the fast repair of trailing commas and a truncated tail (see `_fast_repair`)."""
     import json_repair
 
     window = repair_window(text)
     if not window:
         return None
+    if len(window) >= MAX_REPAIR_CHARS:
+        fast = _fast_repair(text)
+        if _has_steps(fast):
+            return fast
     try:
         return json_repair.loads(window)
     except Exception:
