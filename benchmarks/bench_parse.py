@@ -127,6 +127,7 @@ def pathological_cases() -> dict[str, str]:
         "64 unclosed plans of number arrays": "".join(
             '{"trajectory_steps_meters": {"Arm_1": [' + ",".join(["1"] * 15_000) for _ in range(64)
         )[:MAX_REPLY_CHARS],
+        "64 unclosed number arrays and a trailing comma": ('{"a": [' + "1.5," * 7800) * 64 + "[1,]",
         "310-digit integer in a waypoint": '{"trajectory_steps_meters": {"Arm_1": [[0.1, 2.9, -0.3], ['
         + "9" * 310
         + ", 2, 3]]}}",

@@ -273,17 +273,19 @@ def _raw_decode(text: str, i: int) -> tuple[Any, int]:
         return _DECODER_SAFE.raw_decode(text, i)
 
 
-def _strict_objects(text: str) -> list[Any]:
+def _strict_objects(text: str) -> tuple[list[Any], int | None]:
     """Strictly valid JSON objects found in the text, outermost first.
 
     At most MAX_CANDIDATES '{' positions are tried, and the decoder scans at most
     STRICT_SCAN_BUDGET characters over all of them (a failed try counts up to where it
-    failed), so nested unclosed values cannot make this quadratic."""
+    failed), so nested unclosed values cannot make this quadratic. Also returns where the first
+    try that ran into the end of the text started (a truncated object), if any."""
     found = []
     pos_end = -1
     budget = STRICT_SCAN_BUDGET
     start = 0
     tries = 0
+    truncated: int | None = None
     while tries < MAX_CANDIDATES and budget > 0:
         i = text.find("{", start)
         if i < 0:
@@ -296,6 +298,8 @@ def _strict_objects(text: str) -> list[Any]:
             obj, end = _raw_decode(text, i)
         except json.JSONDecodeError as exc:
             budget -= max(exc.pos - i, 1)
+            if truncated is None and exc.pos >= len(text) - 1:
+                truncated = i
             continue
         except (ValueError, RecursionError):
             budget -= len(text) - i
@@ -304,7 +308,7 @@ def _strict_objects(text: str) -> list[Any]:
         if isinstance(obj, dict):
             found.append(obj)
             pos_end = end
-    return found
+    return found, truncated
 
 
 def _has_steps(obj: Any) -> bool:
@@ -337,12 +341,12 @@ def _parse_text(text: str, num_arms: int) -> ParseResult:
     if "{" not in text:
         return ParseResult(Plan.empty(num_arms), "failed", error="no JSON object in the reply")
 
-    strict = _strict_objects(text)
+    strict, truncated = _strict_objects(text)
     for obj in strict:
         if _has_steps(obj):
             return plan_from_object(obj, num_arms)
 
-    repaired = _repair(text)
+    repaired = _repair(text, truncated)
     if isinstance(repaired, list):
         repaired = next((o for o in repaired if _has_steps(o)), None)
     if repaired is not None and _has_steps(repaired):
@@ -398,13 +402,18 @@ def _closers(prefix: str) -> str | None:
     return "".join(out)
 
 
-def _fast_repair(text: str) -> Any:
+def _fast_repair(text: str, truncated: int | None = None) -> Any:
     """The common breakage of a long reply, at the JSON decoder's speed: trailing commas
     removed, and a truncated tail cut after its last complete array and closed. For replies
     longer than the repair window; None when that gives no object with a plan.
 
     Like `_strict_objects`, '{' positions are tried in turn within the same scan budget; a try
-    that runs into the end of the text is the truncated plan and gets its tail closed."""
+    that runs into the end of the text is the truncated plan and gets its tail closed. Without
+    trailing commas the strict scan has tried the same text already: only the tail of the
+    truncated object it found (`truncated`, its start) is closed, with no second scan."""
+    if not _TRAILING_COMMA.search(text):
+        closed = None if truncated is None else _close_tail(text[truncated:])
+        return closed if _has_steps(closed) else None
     body = _TRAILING_COMMA.sub(r"\1", _FENCE.sub("", text))
     budget = STRICT_SCAN_BUDGET
     start = 0
@@ -447,7 +456,7 @@ def _close_tail(body: str) -> Any:
     return None
 
 
-def _repair(text: str) -> Any:
+def _repair(text: str, truncated: int | None = None) -> Any:
     """Repair the text: json-repair on the bounded window; for a text longer than the window,
     first the fast repair of trailing commas and a truncated tail (see `_fast_repair`)."""
     import json_repair
@@ -456,7 +465,7 @@ def _repair(text: str) -> Any:
     if not window:
         return None
     if len(window) >= MAX_REPAIR_CHARS:
-        fast = _fast_repair(text)
+        fast = _fast_repair(text, truncated)
         if _has_steps(fast):
             return fast
     try:
