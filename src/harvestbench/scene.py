@@ -172,11 +172,12 @@ _RULE_TEXT = {
 }
 
 
-def _file_error(path: Path, field: str, problem: str) -> SceneError:
-    return SceneError(f"{path} (scene.json field {field!r}): {problem}")
+def _file_error(path: Path, field: str | None, problem: str) -> SceneError:
+    """The error of a scene's file (`field` of scene.json), or of any other file (None)."""
+    return SceneError(f"{path} (scene.json field {field!r}): {problem}" if field else f"{path}: {problem}")
 
 
-def _read_bytes(path: Path, field: str = "file") -> bytes:
+def _read_bytes(path: Path, field: str | None) -> bytes:
     try:
         return path.read_bytes()
     except FileNotFoundError:
@@ -187,14 +188,14 @@ def _read_bytes(path: Path, field: str = "file") -> bytes:
         raise _file_error(path, field, f"cannot read ({exc.strerror})") from None
 
 
-def _png_header(data: bytes, path: Path, field: str) -> tuple[int, int, int, int]:
+def _png_header(data: bytes, path: Path, field: str | None) -> tuple[int, int, int, int]:
     """(width, height, bit depth, colour type) from the IHDR chunk alone."""
     if len(data) < 33 or data[12:16] != b"IHDR":
         raise _file_error(path, field, "corrupt PNG: no IHDR chunk after the signature")
     return (int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big"), data[24], data[25])
 
 
-def _png_structure(data: bytes, path: Path, field: str) -> tuple[int, int, int, int]:
+def _png_structure(data: bytes, path: Path, field: str | None) -> tuple[int, int, int, int]:
     """(width, height, bit depth, colour type) of a PNG whose every chunk is present and
     passes its CRC, up to IEND (a truncated or bit-rotted file fails here, before decoding)."""
     view = memoryview(data)
@@ -230,7 +231,7 @@ def _png_structure(data: bytes, path: Path, field: str) -> tuple[int, int, int, 
     return header
 
 
-def _jpeg_structure(data: bytes, path: Path, field: str, full: bool) -> tuple[int, int, str]:
+def _jpeg_structure(data: bytes, path: Path, field: str | None, full: bool) -> tuple[int, int, str]:
     """(width, height, PIL mode) of a JPEG (with `full`: one that ends with its end marker)."""
     if full and b"\xff\xd9" not in data[-64:]:
         raise _file_error(path, field, "truncated JPEG: no end-of-image marker at the end of the file")
@@ -245,7 +246,7 @@ def _jpeg_structure(data: bytes, path: Path, field: str, full: bool) -> tuple[in
         raise _file_error(path, field, f"not a readable JPEG ({type(exc).__name__})") from None
 
 
-def _npy_structure(data: bytes, path: Path, field: str, full: bool) -> tuple[tuple[int, ...], np.dtype[Any]]:
+def _npy_structure(data: bytes, path: Path, field: str | None, full: bool) -> tuple[tuple[int, ...], np.dtype[Any]]:
     """(shape, dtype) of a .npy file (with `full`: whose data is all present); no pickles."""
     import io
 
@@ -268,7 +269,7 @@ def _npy_structure(data: bytes, path: Path, field: str, full: bool) -> tuple[tup
     return tuple(int(n) for n in shape), dtype
 
 
-def _check_npy_depth(shape: tuple[int, ...], dtype: np.dtype[Any], path: Path, field: str) -> None:
+def _check_npy_depth(shape: tuple[int, ...], dtype: np.dtype[Any], path: Path, field: str | None) -> None:
     if dtype.kind != "f":
         raise _file_error(
             path,
@@ -280,7 +281,7 @@ def _check_npy_depth(shape: tuple[int, ...], dtype: np.dtype[Any], path: Path, f
         raise _file_error(path, field, f"depth must be a 2-D array (H x W), got shape {shape}")
 
 
-def _check_size(w: int, h: int, camera: Camera | None, path: Path, field: str) -> None:
+def _check_size(w: int, h: int, camera: Camera | None, path: Path, field: str | None) -> None:
     if camera is not None and (w, h) != (camera.width, camera.height):
         raise _file_error(
             path,
@@ -289,11 +290,15 @@ def _check_size(w: int, h: int, camera: Camera | None, path: Path, field: str) -
         )
 
 
-def check_file(path: Path, field: str, camera: Camera | None = None, full: bool = True) -> None:
+def check_file(
+    path: Path, field: str | None, camera: Camera | None = None, full: bool = True, kind: str | None = None
+) -> None:
     """One scene file without decoding pixels: its header gives the type each field needs
     (image 8-bit RGB, depth 16-bit single-channel PNG or float .npy, masks single-channel) and
     its size; with `full`, also its structure: PNG chunks and CRCs up to IEND, a JPEG's end
-    marker, a .npy's data length (so truncation fails here, before decoding)."""
+    marker, a .npy's data length (so truncation fails here, before decoding). `kind` (image,
+    depth, masks) gives the rules when `field` is None (a file that is not a scene's)."""
+    kind = kind or field or "image"
     if full:
         data = _read_bytes(path, field)
     else:
@@ -306,29 +311,29 @@ def check_file(path: Path, field: str, camera: Camera | None = None, full: bool 
             raise _file_error(path, field, "is a folder, not a file") from None
         except OSError as exc:
             raise _file_error(path, field, f"cannot read ({exc.strerror})") from None
-    if field == "depth" and path.suffix.lower() == ".npy":
+    if kind == "depth" and path.suffix.lower() == ".npy":
         shape, dtype = _npy_structure(data, path, field, full)
         _check_npy_depth(shape, dtype, path, field)
         _check_size(shape[1], shape[0], camera, path, field)
         return
     if data.startswith(_PNG_SIGNATURE):
         w, h, bits, colour = (_png_structure if full else _png_header)(data, path, field)
-        depths, want = _PNG_RULE.get(field, ((8, 16), colour))
+        depths, want = _PNG_RULE.get(kind, ((8, 16), colour))
         if bits not in depths or colour != want:
             got = f"{bits}-bit {_PNG_COLOUR.get(colour, f'colour type {colour}')}"
-            raise _file_error(path, field, f"must be {_RULE_TEXT.get(field, 'an image')}, got a PNG of {got}")
+            raise _file_error(path, field, f"must be {_RULE_TEXT[kind]}, got a PNG of {got}")
     elif data.startswith(b"\xff\xd8\xff"):
-        if field != "image":
-            raise _file_error(path, field, f"must be {_RULE_TEXT.get(field, 'an image')}, got a JPEG")
+        if kind != "image":
+            raise _file_error(path, field, f"must be {_RULE_TEXT[kind]}, got a JPEG")
         w, h, mode = _jpeg_structure(data if full else path.read_bytes(), path, field, full)
         if mode != "RGB":
-            raise _file_error(path, field, f"must be {_RULE_TEXT.get(field, 'an image')}, got a JPEG of mode {mode}")
+            raise _file_error(path, field, f"must be {_RULE_TEXT[kind]}, got a JPEG of mode {mode}")
     else:
-        raise _file_error(path, field, f"not a PNG or JPEG file (must be {_RULE_TEXT.get(field, 'an image')})")
+        raise _file_error(path, field, f"not a PNG or JPEG file (must be {_RULE_TEXT[kind]})")
     _check_size(w, h, camera, path, field)
 
 
-def _decode(data: bytes, path: Path, field: str) -> np.ndarray:
+def _decode(data: bytes, path: Path, field: str | None) -> np.ndarray:
     import cv2
 
     try:
@@ -341,8 +346,21 @@ def _decode(data: bytes, path: Path, field: str) -> np.ndarray:
     return out
 
 
-def read_rgb(path: Path, field: str = "image", camera: Camera | None = None) -> np.ndarray:
-    """An 8-bit RGB image, H x W x 3 uint8 in RGB order; SceneError naming the file otherwise."""
+def read_rgb(path: Path, field: str | None = None, camera: Camera | None = None) -> np.ndarray:
+    """A scene's image (`field` given): 8-bit RGB, H x W x 3 uint8 in RGB order, SceneError
+    naming the file and field otherwise. Without `field` (an importer's source image) any image
+    OpenCV reads is converted to RGB."""
+    if field is None:
+        import cv2
+
+        try:
+            img = cv2.imdecode(np.frombuffer(_read_bytes(path, None), np.uint8), cv2.IMREAD_COLOR)
+        except Exception:  # cv2.error on some broken streams
+            img = None
+        if img is None:
+            raise _file_error(path, None, "not a readable image")
+        converted: np.ndarray = np.ascontiguousarray(img[:, :, ::-1])
+        return converted
     check_file(path, field, camera)
     img = _decode(_read_bytes(path, field), path, field)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
@@ -351,9 +369,9 @@ def read_rgb(path: Path, field: str = "image", camera: Camera | None = None) -> 
     return out
 
 
-def read_depth(path: Path, field: str = "depth", camera: Camera | None = None) -> np.ndarray:
+def read_depth(path: Path, field: str | None = None, camera: Camera | None = None) -> np.ndarray:
     """Depth file (uint16 mm PNG or floating-point metres .npy) as float32 metres with NaN holes."""
-    check_file(path, field, camera)
+    check_file(path, field, camera, kind="depth")
     data = _read_bytes(path, field)
     if path.suffix.lower() == ".npy":
         import io
@@ -383,8 +401,8 @@ def read_depth(path: Path, field: str = "depth", camera: Camera | None = None) -
     return d
 
 
-def read_masks(path: Path, field: str = "masks", camera: Camera | None = None) -> np.ndarray:
-    check_file(path, field, camera)
+def read_masks(path: Path, field: str | None = None, camera: Camera | None = None) -> np.ndarray:
+    check_file(path, field, camera, kind="masks")
     raw = _decode(_read_bytes(path, field), path, field)
     if raw.ndim != 2 or raw.dtype not in (np.uint8, np.uint16):
         raise _file_error(path, field, f"must be {_RULE_TEXT['masks']}, decoded as {raw.dtype} {raw.shape}")
