@@ -153,3 +153,50 @@ def test_points_near_or_behind_camera_do_not_project() -> None:
     assert CAM.project((0.0, -1.0, 0.0)) is None
     assert CAM.project((0.1, 0.06, 0.0)) == pytest.approx((600 * 0.1 / 0.06 + 320, 240.0))
     assert not math.isnan(CAM.project((0.0, 1.0, 1.0))[1])  # type: ignore[index]
+
+
+def test_header_problems_fail_at_load_and_pixel_problems_on_use(synth_dir: Path, tmp_path: Path) -> None:
+    folder = _copy(synth_dir / "apple-0", tmp_path)
+    depth = load_scene(folder).depth_m()
+    assert depth is not None
+    np.save(folder / "depth.npy", np.rint(np.nan_to_num(depth) * 1000).astype(np.int64))
+    _edit(folder, depth="depth.npy")
+    with pytest.raises(SceneError, match=r"depth\.npy \(scene\.json field 'depth'\): a \.npy depth must hold floating"):
+        load_scene(folder)  # the header says int64: refused before any pixel is read
+    np.save(folder / "depth.npy", np.nan_to_num(depth).astype(np.float64))
+    assert load_scene(folder).depth_m() is not None  # float64 metres are fine
+    png = folder / "rgb.png"
+    png.write_bytes(png.read_bytes()[:5000])  # header intact
+    scene = load_scene(folder)
+    with pytest.raises(SceneError, match=r"rgb\.png \(scene\.json field 'image'\): truncated PNG"):
+        scene.check_images()
+    with pytest.raises(SceneError, match="truncated PNG"):
+        scene.rgb()
+
+
+def test_every_problem_gets_its_own_line(synth_dir: Path, tmp_path: Path) -> None:
+    folder = _copy(synth_dir / "apple-0", tmp_path)
+    meta = json.loads((folder / "scene.json").read_text())
+    meta["image"] = "../x.png"
+    meta["fruits"][0]["center"] = ["0.1", 3.0, 0.0]
+    meta["fruits"][1]["center"] = [0.1, -3.0, 0.0]
+    (folder / "scene.json").write_text(json.dumps(meta))
+    with pytest.raises(SceneError) as info:
+        load_scene(folder)
+    assert len(info.value.problems) == 3
+    assert all(p.startswith(str(folder / "scene.json")) for p in info.value.problems)
+    assert [p.split(": ")[1] for p in info.value.problems] == ["image", "fruits[0].center[0]", "fruits[1].center"]
+
+
+def test_importer_source_images_are_converted(tmp_path: Path) -> None:
+    import cv2
+
+    from harvestbench.scene import read_rgb
+
+    cv2.imwrite(str(tmp_path / "grey.png"), np.full((4, 5), 7, np.uint8))
+    assert read_rgb(tmp_path / "grey.png").shape == (4, 5, 3)
+    with pytest.raises(SceneError, match=r"grey\.png \(scene\.json field 'image'\): must be an 8-bit RGB"):
+        read_rgb(tmp_path / "grey.png", "image")
+    (tmp_path / "bad.png").write_bytes(b"junk")
+    with pytest.raises(SceneError, match=r"bad\.png: not a readable image"):
+        read_rgb(tmp_path / "bad.png")
