@@ -149,7 +149,7 @@ class Scene(_Strict):
         """Check and decode every file of the scene (SceneError naming the file and field).
 
         `load_scene` reads only the headers (cheap enough for runs of thousands of scenes);
-        the commands call this before they print or send anything (about 15 ms for a 640x480
+        the commands call this before they print or send anything (15-70 ms for a 640x480
         scene); a run decodes lazily, inside each sample's own error handling."""
         self.rgb()
         self.depth_m()
