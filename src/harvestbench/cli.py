@@ -154,8 +154,11 @@ def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: 
     from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES
     from harvestbench.vlm.route import prompt_spec
 
-    try:
+    try:  # every file the command will use is checked before anything is printed or sent
         scene = load_scene(scene_dir)
+        scene.check_images()
+        if depth == "image" and scene.depth is None:
+            raise SceneError(f"{scene.path('scene.json')}: depth: the scene has no depth file for --depth image")
     except SceneError as exc:
         raise _fail(str(exc)) from None
     if variant not in VARIANTS:
@@ -185,11 +188,7 @@ def prompt(
     from harvestbench.vlm.route import scene_images
 
     scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
-    # Every file is checked and the images are built before anything is printed.
-    try:
-        scene.check_images()
-        if spec.depth == "image" and scene.depth is None:
-            raise SceneError(f"{scene.path('scene.json')}: depth: the scene has no depth file for --depth image")
+    try:  # the images are built before anything is printed
         images = scene_images(scene, spec, ImageLimits()) if save_images is not None else ()
     except SceneError as exc:
         raise _fail(str(exc)) from None

@@ -97,8 +97,9 @@ METRICS: list[MetricSpec] = [
     ),
     MetricSpec(
         "parse_failure", "Parse fail %", "ParseFail %", "%", False, "mean",
-        lambda m: (float(m["parse_status"] in ("failed", "truncated")), 1.0),
-        "Share of replies with no usable JSON plan (scored as an empty plan). Samples that got no reply at "
+        lambda m: (float(m["parse_status"] == "failed"), 1.0),
+        "Share of replies with no usable JSON plan (scored as an empty plan). A reply over the length cap "
+        "is parsed from its first part (status truncated), not counted here. Samples that got no reply at "
         "all are errors and are not in this or any metric.",
         group="Parse", sub="fail %",
     ),

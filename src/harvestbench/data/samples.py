@@ -54,6 +54,11 @@ def dataset_scenes(name: str, limit: int | None) -> list[Path]:
     if not folder.is_dir():
         raise DatasetError(f"dataset {name!r} is neither a built-in suite, ak-fuji, nor a folder")
     found = sorted(p.parent for p in folder.glob("*/scene.json"))
+    strays = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".") and p not in found)
+    if strays and found:
+        import sys
+
+        print(f"warning: dataset {name!r}: not scene folders (no scene.json): {', '.join(strays)}", file=sys.stderr)
     if not found and (folder / "scene.json").is_file():
         found = [folder]
     if not found:
