@@ -362,7 +362,8 @@ def test_html_report_renders_in_headless_chromium(
 
 def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_dir: Path) -> None:
     from harvestbench.records import Record
-    from harvestbench.report.build import group_records, markdown
+    from harvestbench.report.build import markdown
+    from harvestbench.report.rows import group_records
 
     run_dir = tmp_path / "run"
     cfg = _config(tmp_path, synth_dir, models=[], planners=["optimal"], limit=2)

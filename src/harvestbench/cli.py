@@ -440,8 +440,8 @@ def run_cmd(
     no usable reply (their records say why; rerun to retry them); 130 interrupted."""
     from harvestbench.experiments import config as xcfg
     from harvestbench.experiments import models as xmodels
-    from harvestbench.experiments.run import error_summary, run_experiment
-    from harvestbench.records import RECORDS, latest_by_key, read_records
+    from harvestbench.experiments.run import run_experiment
+    from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
 
     run_dir = out or Path("runs") / config.stem
     try:

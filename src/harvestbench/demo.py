@@ -11,7 +11,8 @@ from rich.console import Console
 
 from harvestbench.experiments.config import RunConfig, load_config
 from harvestbench.experiments.models import select_models, skipped_line
-from harvestbench.experiments.run import error_summary, run_experiment
+from harvestbench.experiments.run import run_experiment
+from harvestbench.records import error_summary
 from harvestbench.report.tables import rich_table
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data
@@ -55,7 +56,8 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
 def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None) -> tuple[Path, int]:
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
     or renamed; a folder holding another config's run is refused)."""
-    from harvestbench.report.build import build_report, group_records, load_run
+    from harvestbench.report.build import build_report, load_run
+    from harvestbench.report.rows import group_records
 
     console = Console()
     cfg = demo_config(n_scenes, arms)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -13,7 +12,7 @@ import numpy as np
 from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
 from harvestbench.robot import Point, RobotConfig, home_positions
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
-from harvestbench.verify import Conflict, Execution, OrderViolation, execute, order_violation
+from harvestbench.verify import Conflict, OrderViolation, execute, order_violation
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
 
@@ -214,13 +213,6 @@ def detach_times_for(plan: Plan, scene: Scene, robot: RobotConfig) -> list[list[
     return out
 
 
-def run_timed_check(plan: Plan, scene: Scene, robot: RobotConfig) -> Execution:
-    """The timed kinematic execution of a plan on a scene's workspace."""
-    ws = scene.workspace(robot.padding_m)
-    homes = home_positions(ws, robot)
-    return execute(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
-
-
 def score_plan(
     scene: Scene,
     parsed: ParseResult | Plan,
@@ -384,7 +376,3 @@ def aggregate(scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0) -
         # Every status its own count ("truncated" is neither a repair nor a failure).
         parse_status_counts={st: sum(sc.parse_status == st for sc in scores) for st in PARSE_STATUSES},
     )
-
-
-def is_finite(x: float | None) -> bool:
-    return x is not None and math.isfinite(x)

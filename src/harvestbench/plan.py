@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -472,8 +472,3 @@ def _repair(text: str, truncated: int | None = None) -> Any:
         return json_repair.loads(window)
     except Exception:
         return None
-
-
-def load_plan_json(obj: Mapping[str, Any] | Sequence[Any], num_arms: int) -> ParseResult:
-    """A plan from an already decoded JSON value (e.g. a planner's output file)."""
-    return parse_reply(json.dumps(obj), num_arms)

@@ -10,7 +10,6 @@ parameters) are read and upgraded in memory; `harvestbench rescore` rewrites the
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -131,15 +130,13 @@ def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def finite(obj: Any) -> bool:
-    """Whether every number in a JSON-like value is finite."""
-    if isinstance(obj, float):
-        return math.isfinite(obj)
-    if isinstance(obj, dict):
-        return all(finite(v) for v in obj.values())
-    if isinstance(obj, list | tuple):
-        return all(finite(v) for v in obj)
-    return True
+def error_summary(records: list[Record]) -> list[str]:
+    """One line per (method, error kind) of the records that errored, with a sample reason."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for rec in records:
+        if rec.status == "error":
+            groups.setdefault((rec.method, rec.error_kind or "unknown"), []).append(rec.error or "")
+    return [f"{method}: {len(msgs)} x {kind} (e.g. {msgs[0][:160]})" for (method, kind), msgs in sorted(groups.items())]
 
 
 # ---------------------------------------------------------------- reading and writing

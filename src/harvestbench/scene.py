@@ -583,11 +583,3 @@ def save_scene(
     out = scene.model_copy(update={**updates, "root": root})
     (root / SCENE_FILE).write_text(json.dumps(out.to_json(), indent=1) + "\n", encoding="utf-8")
     return root
-
-
-def is_finite_point(p: Any) -> bool:
-    return (
-        isinstance(p, list | tuple)
-        and len(p) == 3
-        and all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in p)
-    )

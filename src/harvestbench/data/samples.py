@@ -8,12 +8,25 @@ import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 from harvestbench.scene import SceneError, load_scene
 
-if TYPE_CHECKING:
-    from harvestbench.experiments.config import RunConfig
+
+class SampleSpec(Protocol):
+    """What expansion reads of a run config (`experiments.config.RunConfig` is one)."""
+
+    name: str
+    datasets: list[str]
+    limit: int | None
+    fruit_groups: Any
+    scenes: list[str] | None
+    planners: list[str]
+    variants: Any
+    zones: Any
+    depth: Any
+    arms: list[int]
+    repeats: int
 
 
 class DatasetError(ValueError):
@@ -69,7 +82,7 @@ def dataset_scenes(name: str, limit: int | None) -> list[Path]:
 UNREADABLE = "unreadable"  # the fruit group of a scene whose scene.json does not load
 
 
-def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
+def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
     """Every sample of the config, in a fixed order. A scene folder whose scene.json does not
     load still yields its samples (under the folder's name): each becomes an `error` record
     naming the file and field, and the other samples run."""
@@ -100,7 +113,7 @@ def expand(cfg: RunConfig, models: list[str]) -> Iterator[Sample]:
                                     )  # fmt: skip
 
 
-def samples_of(cfg: RunConfig, models: list[str]) -> list[Sample]:
+def samples_of(cfg: SampleSpec, models: list[str]) -> list[Sample]:
     """The config's samples; unknown scene ids and a config that expands to nothing are errors
     that say why."""
     samples = list(expand(cfg, models))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,10 +111,6 @@ def load_suite(name: str, limit: int | None = None) -> list[Scene]:
             write_synthetic_scene(spec.config(i), spec.seed, i, spec.scene_id(i), path)
             scenes.append(load_scene(path))
     return scenes
-
-
-def load_scenes(paths: Sequence[Path]) -> list[Scene]:
-    return [load_scene(p) for p in paths]
 
 
 # ---------------------------------------------------------------- real data

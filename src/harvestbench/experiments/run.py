@@ -35,15 +35,6 @@ class RunSummary:
         return sum(self.errors.values())
 
 
-def error_summary(records: list[Record]) -> list[str]:
-    """One line per (method, error kind) of the records that errored, with a sample reason."""
-    groups: dict[tuple[str, str], list[str]] = {}
-    for rec in records:
-        if rec.status == "error":
-            groups.setdefault((rec.method, rec.error_kind or "unknown"), []).append(rec.error or "")
-    return [f"{method}: {len(msgs)} x {kind} (e.g. {msgs[0][:160]})" for (method, kind), msgs in sorted(groups.items())]
-
-
 class _Tally:
     """Running totals for the progress line."""
 

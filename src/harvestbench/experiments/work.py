@@ -50,7 +50,7 @@ def score_parsed(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[
 
 def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
     """The plan's metrics with every waypoint lifted onto the depth image (None without depth)."""
-    from harvestbench.vlm.lift import lift_plan
+    from harvestbench.vlm.waypoint_lift import lift_plan
 
     depth = scene.depth_m()
     if depth is None:

@@ -49,7 +49,7 @@ def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> 
 
 
 def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
-    from harvestbench.report.build import scored_groups
+    from harvestbench.report.rows import scored_groups
 
     plt = _plt()
     datasets = sorted({r.sample.dataset for r in records})
@@ -68,7 +68,7 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
 
 
 def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
-    from harvestbench.report.build import group_records, scored_groups
+    from harvestbench.report.rows import group_records, scored_groups
 
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -95,7 +95,7 @@ def fig_arm_count(records: Sequence[Record], out: Path) -> list[Path]:
 
 
 def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
-    from harvestbench.report.build import group_records
+    from harvestbench.report.rows import group_records
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
@@ -119,7 +119,7 @@ def plan_points(rec: Record) -> list[list[list[float]]]:
 
 def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
-    from harvestbench.report.build import label
+    from harvestbench.report.rows import label
     from harvestbench.robot import home_positions
     from harvestbench.scene import SceneError, load_scene
 

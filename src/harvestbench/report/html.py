@@ -16,7 +16,10 @@ from typing import Any
 
 from harvestbench.metric_table import METRICS
 from harvestbench.records import Record
-from harvestbench.report.build import (
+from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table, record_breakdown
+from harvestbench.report.figures import plan_points
+from harvestbench.report.paired import PairedRow, paired_table
+from harvestbench.report.rows import (
     Group,
     _lead,
     _tail,
@@ -27,9 +30,6 @@ from harvestbench.report.build import (
     metric_cells,
     solver_notes,
 )
-from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table, record_breakdown
-from harvestbench.report.figures import plan_points
-from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.scene import Scene
 
 THUMB_W = 480
@@ -143,7 +143,7 @@ def failures_html(data: ReportData) -> str:
 
 
 def errors_html(data: ReportData) -> str:
-    from harvestbench.experiments.run import error_summary
+    from harvestbench.records import error_summary
 
     lines = error_summary(list(data.records))
     skipped = _skipped(data.run_dir)

@@ -15,7 +15,7 @@ from rich.table import Table
 from harvestbench.metric_table import METRICS
 
 if TYPE_CHECKING:
-    from harvestbench.report.build import Group
+    from harvestbench.report.rows import Group
 
 # Dropped in this order when the terminal is too narrow (the tightest harvest ratio stays).
 DROP_ORDER = ("harvested@1.0", "kinematic_collision", "harvested@0.5", "makespan_s", "cost", "tokens", "parse_failure")
@@ -28,7 +28,7 @@ def _interval(cell: str) -> tuple[str, str]:
 
 
 def _cells(g: Group, ci: bool) -> dict[str, str]:
-    from harvestbench.report.build import _tail, metric_cells
+    from harvestbench.report.rows import _tail, metric_cells
 
     out = {"method": g.get("method"), "dataset": g.get("dataset")}
     out["n"] = f"{g.agg.n_scenes}/{g.agg.n_fruit}" if g.agg is not None else "0"

@@ -41,7 +41,7 @@ def no_image_tokens(width: int, height: int) -> int:
 
 
 def prompt_tokens(provider: str, text: str, images: list[tuple[int, int]]) -> int:
-    from harvestbench.vlm.providers import provider_spec
+    from harvestbench.vlm.providers.table import provider_spec
 
     rule = provider_spec(provider).image_tokens
     return math.ceil(len(text) / 4) + sum(rule(w, h) for w, h in images)

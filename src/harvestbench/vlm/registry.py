@@ -50,26 +50,26 @@ class ModelEntry(BaseModel):
     @field_validator("provider")
     @classmethod
     def _known_provider(cls, v: str) -> str:
-        from harvestbench.vlm.providers import PROVIDERS
+        from harvestbench.vlm.providers.table import PROVIDERS
 
         if v not in PROVIDERS:
             raise ValueError(f"unknown provider {v!r}; providers: {', '.join(PROVIDERS)}")
         return v
 
     def key_envs(self) -> tuple[str, ...]:
-        from harvestbench.vlm.providers import provider_spec
+        from harvestbench.vlm.providers.table import provider_spec
 
         return (self.api_key_env,) if self.api_key_env else provider_spec(self.provider).key_envs
 
     @property
     def needs_key(self) -> bool:
-        from harvestbench.vlm.providers import provider_spec
+        from harvestbench.vlm.providers.table import provider_spec
 
         return self.key_required if self.key_required is not None else provider_spec(self.provider).needs_key
 
     @property
     def needs_base_url(self) -> bool:
-        from harvestbench.vlm.providers import provider_spec
+        from harvestbench.vlm.providers.table import provider_spec
 
         return provider_spec(self.provider).needs_base_url
 

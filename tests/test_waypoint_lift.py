@@ -3,7 +3,7 @@ import numpy as np
 from conftest import CAMERA
 from harvestbench.plan import Plan
 from harvestbench.scene import Camera
-from harvestbench.vlm.lift import lift_plan, lift_point
+from harvestbench.vlm.waypoint_lift import lift_plan, lift_point
 
 CAM = Camera(**CAMERA)  # type: ignore[arg-type]
 
