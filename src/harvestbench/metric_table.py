@@ -55,6 +55,24 @@ def _value(key: str) -> Parts:
     return lambda m: (float(m[key]), 1.0)
 
 
+def harvested_spec(delta: float) -> MetricSpec:
+    """The harvested-ratio metric at any delta (the table holds DELTAS)."""
+    return MetricSpec(
+        f"harvested@{delta}",
+        f"Harvested % δ={delta}",
+        f"H@{delta} %",
+        "%",
+        True,
+        "pooled",
+        _harvested(delta),
+        f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {delta} m away (SPEC 5). "
+        "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
+        "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
+        group="Harvested %",
+        sub=f"δ={delta}",
+    )
+
+
 METRICS: list[MetricSpec] = [
     MetricSpec(
         "detection", "Detection %", "Det %", "%", True, "pooled", lambda m: (float(m["n_detected"]), float(m["n_gt"])),
@@ -62,16 +80,7 @@ METRICS: list[MetricSpec] = [
         "fruit's (grown) box: the paper's 'identified the fruit', independent of metric depth (SPEC 5).",
         group="Detection", sub="%",
     ),
-    *(
-        MetricSpec(
-            f"harvested@{d}", f"Harvested % δ={d}", f"H@{d} %", "%", True, "pooled", _harvested(d),
-            f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {d} m away (SPEC 5). "
-            "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
-            "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
-            group="Harvested %", sub=f"δ={d}",
-        )
-        for d in DELTAS
-    ),
+    *(harvested_spec(d) for d in DELTAS),
     MetricSpec(
         "order_violation", "Collision % (order)", "OrdViol %", "%", False, "mean", _flag("order_violation"),
         "Share of scenes in which some arm i < j has a waypoint right of a waypoint of arm j: the paper's "

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from harvestbench.metric_table import Estimate
 from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
 from harvestbench.robot import Point, RobotConfig, home_positions
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
@@ -281,18 +282,6 @@ def score_reply(scene: Scene, reply: str, robot: RobotConfig, deltas: Sequence[f
 
 
 @dataclass(frozen=True)
-class Estimate:
-    """A dataset-level value with its 95 % bootstrap interval over scenes."""
-
-    value: float
-    lo: float
-    hi: float
-
-    def to_json(self) -> dict[str, float]:
-        return {"value": self.value, "lo": self.lo, "hi": self.hi}
-
-
-@dataclass(frozen=True)
 class Aggregate:
     """Dataset-level metrics of one set of scene scores."""
 
@@ -330,47 +319,37 @@ class Aggregate:
         }
 
 
-def _ci(samples: np.ndarray, value: float) -> Estimate:
-    if samples.size == 0 or not np.isfinite(samples).any():
-        return Estimate(value, value, value)
-    lo, hi = np.nanpercentile(samples, [2.5, 97.5])
-    return Estimate(value, float(lo), float(hi))
-
-
 def aggregate(scores: Sequence[SceneScore], n_boot: int = 1000, seed: int = 0) -> Aggregate:
-    """Pooled ratios over fruit (macro means beside them), shares and means over scenes, 95 % CIs."""
+    """Pooled ratios over fruit (macro means beside them), shares and means over scenes, 95 % CIs:
+    the metric table's aggregation (`metric_table`) over these scene scores, as the report does it
+    over records."""
+    from harvestbench.metric_table import boot_index, estimate, harvested_spec, metric
+
     if not scores:
         raise ValueError("cannot aggregate zero scene scores")
     deltas = list(scores[0].n_harvested)
-    s = len(scores)
+    ms = [sc.to_record() for sc in scores]
+    idx = boot_index(len(ms), n_boot, seed)
     n_gt = np.array([sc.n_gt for sc in scores], float)
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, s, size=(n_boot, s)) if n_boot > 0 else np.empty((0, s), int)
-    gt_boot = n_gt[idx].sum(axis=1)
 
-    def pooled(numer: np.ndarray) -> Estimate:
-        value = float(numer.sum() / n_gt.sum())
-        return _ci(numer[idx].sum(axis=1) / gt_boot, value)
-
-    def mean(values: np.ndarray) -> Estimate:
-        return _ci(values[idx].mean(axis=1), float(values.mean()))
+    def est(name: str) -> Estimate:
+        return estimate(metric(name), ms, idx)
 
     detected = np.array([sc.n_detected for sc in scores], float)
-    harvested = {d: np.array([sc.n_harvested[d] for sc in scores], float) for d in deltas}
     lat = [e for sc in scores for e in sc.lateral_errors_m]
     dep = [e for sc in scores for e in sc.depth_errors_m]
     return Aggregate(
-        n_scenes=s,
+        n_scenes=len(scores),
         n_fruit=int(n_gt.sum()),
-        detection=pooled(detected),
+        detection=est("detection"),
         detection_macro=float(np.mean(detected / n_gt)),
-        harvested={d: pooled(h) for d, h in harvested.items()},
-        harvested_macro={d: float(np.mean(h / n_gt)) for d, h in harvested.items()},
-        order_violation=mean(np.array([sc.order_violation for sc in scores], float)),
-        kinematic_collision=mean(np.array([sc.kinematic_collision for sc in scores], float)),
-        trajectory_distance_m=mean(np.array([sc.trajectory_distance_m for sc in scores], float)),
-        makespan_s=mean(np.array([sc.makespan_s for sc in scores], float)),
-        parse_failure=mean(np.array([sc.parse_status == "failed" for sc in scores], float)),
+        harvested={d: estimate(harvested_spec(d), ms, idx) for d in deltas},
+        harvested_macro={d: float(np.mean(np.array([sc.n_harvested[d] for sc in scores]) / n_gt)) for d in deltas},
+        order_violation=est("order_violation"),
+        kinematic_collision=est("kinematic_collision"),
+        trajectory_distance_m=est("trajectory_distance_m"),
+        makespan_s=est("makespan_s"),
+        parse_failure=est("parse_failure"),
         lateral_error_m=float(np.mean(lat)) if lat else None,
         depth_error_m=float(np.mean(dep)) if dep else None,
         # Every status its own count ("truncated" is neither a repair nor a failure).
