@@ -487,15 +487,15 @@ def run_cmd(
         f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
     )
     if report:
-        from harvestbench.report.build import build_report
+        from harvestbench.report.build import build_report_shown as build_report
 
         try:
             path = build_report(run_dir)
         except (ValueError, SceneError, OSError) as exc:
             typer.echo(f"error: the report could not be built: {exc}", err=True)
         else:
-            typer.echo((run_dir / "tables" / "main.md").read_text(encoding="utf-8"))
-            typer.echo(f"report: {path}")
+            _print_table(run_dir, cfg.name)
+            typer.echo(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}")
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
@@ -505,10 +505,23 @@ def run_cmd(
         raise typer.Exit(xcfg.EXIT_ERRORS)
 
 
+def _print_table(run_dir: Path, title: str) -> None:
+    """The run's main table on the terminal, fitted to its width."""
+    from rich.console import Console
+
+    from harvestbench.report.build import load_run
+    from harvestbench.report.rows import group_records
+    from harvestbench.report.tables import rich_table
+
+    console = Console()
+    groups = group_records(load_run(run_dir), ["method", "dataset"])
+    console.print(rich_table(groups, title=title, width=console.width))
+
+
 @app.command("report")
 def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Rebuild every table, figure and report.html from the run's records alone."""
-    from harvestbench.report.build import build_report
+    from harvestbench.report.build import build_report_shown as build_report
 
     if not (run_dir / "records.jsonl").is_file():
         raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")

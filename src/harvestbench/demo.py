@@ -56,7 +56,8 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
 def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None) -> tuple[Path, int]:
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
     or renamed; a folder holding another config's run is refused)."""
-    from harvestbench.report.build import build_report, load_run
+    from harvestbench.report.build import build_report_shown as build_report
+    from harvestbench.report.build import load_run
     from harvestbench.report.rows import group_records
 
     console = Console()

@@ -57,10 +57,10 @@ class Sample:
 
 
 def dataset_scenes(name: str, limit: int | None) -> list[Path]:
-    from harvestbench.data.suites import AK_FUJI, SUITES, ensure_ak_fuji, ensure_suite
+    from harvestbench.data.suites import AK_FUJI, SUITES, console_progress, ensure_ak_fuji, ensure_suite
 
     if name in SUITES:
-        return ensure_suite(name, limit)
+        return ensure_suite(name, limit, console_progress(f"generating {name} (once, into the cache)"))
     if name == AK_FUJI:
         return ensure_ak_fuji()[:limit]
     folder = Path(name)

@@ -8,6 +8,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from harvestbench.data.synth import GENERATOR_VERSION, Crop, SynthConfig, generate_scene
 from harvestbench.scene import Scene, SceneError, load_scene, save_scene
@@ -86,15 +87,32 @@ def ensure_suite(
     spec = SUITES[name]
     n = spec.size if limit is None else max(0, min(limit, spec.size))
     root = suite_dir(name)
-    out = []
-    for i in range(n):
-        dest = root / spec.scene_id(i)
-        if not (dest / "scene.json").is_file():
-            write_synthetic_scene(spec.config(i), spec.seed, i, spec.scene_id(i), dest)
-        out.append(dest)
+    out = [root / spec.scene_id(i) for i in range(n)]
+    missing = [i for i in range(n) if not (out[i] / "scene.json").is_file()]
+    for k, i in enumerate(missing, start=1):
+        write_synthetic_scene(spec.config(i), spec.seed, i, spec.scene_id(i), out[i])
         if progress is not None:
-            progress(i + 1, n)
+            progress(k, len(missing))
     return out
+
+
+def console_progress(what: str) -> Callable[[int, int], None]:
+    """A progress callback that shows a rich bar on stderr once work starts (nothing when no work)."""
+    state: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in state:
+            from rich.console import Console
+            from rich.progress import Progress
+
+            state["bar"] = Progress(console=Console(stderr=True), transient=True)
+            state["bar"].start()
+            state["task"] = state["bar"].add_task(what, total=total)
+        state["bar"].update(state["task"], completed=done)
+        if done >= total:
+            state.pop("bar").stop()
+
+    return update
 
 
 def load_suite(name: str, limit: int | None = None) -> list[Scene]:

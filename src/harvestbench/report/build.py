@@ -141,6 +141,14 @@ def load_run(run_dir: Path) -> list[Record]:
     return out
 
 
+def build_report_shown(run_dir: Path) -> Path:
+    """`build_report` with a spinner on stderr (it takes seconds on large runs)."""
+    from rich.console import Console
+
+    with Console(stderr=True).status(f"building the report of {run_dir} (tables, figures, report.html)"):
+        return build_report(run_dir)
+
+
 def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Path:
     """Write tables/, figures/ and report.html from the records; returns report.html."""
     import yaml

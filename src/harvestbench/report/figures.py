@@ -48,11 +48,16 @@ def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> 
     return paths
 
 
+def _datasets(records: Sequence[Record]) -> list[str]:
+    return sorted({r.sample.dataset for r in records})
+
+
 def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
+    """Harvested ratio against delta, one panel per dataset (crop)."""
     from harvestbench.report.rows import scored_groups
 
     plt = _plt()
-    datasets = sorted({r.sample.dataset for r in records})
+    datasets = _datasets(records)
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
         for g, agg in scored_groups([r for r in records if r.sample.dataset == ds], ["method"]):
@@ -60,7 +65,7 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
             ax.plot(ds_, [100 * agg[f"harvested@{d}"].value for d in ds_], "-o", label=g.get("method"))
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("harvested %")
-        ax.set_title(ds)
+        ax.set_title(f"Harvested vs δ: {ds}")
         ax.set_ylim(0, 105)
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -68,20 +73,24 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
 
 
 def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
+    """Three metrics against `field`, one row of panels per dataset (crop), never pooled."""
     from harvestbench.report.rows import group_records, scored_groups
 
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for g_method in group_records(records, ["method"]):
-        groups = scored_groups(list(g_method.records), [field])
-        xs = [g.get(field) for g, _ in groups]
-        axes[0].plot(xs, [100 * a["harvested@0.25"].value for _, a in groups], "-o", label=g_method.get("method"))
-        axes[1].plot(xs, [100 * a["order_violation"].value for _, a in groups], "-o")
-        axes[2].plot(xs, [a["trajectory_distance_m"].value for _, a in groups], "-o")
-    for ax, yl in zip(axes, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(yl)
-    axes[0].legend(fontsize=7)
+    datasets = _datasets(records)
+    fig, axes = plt.subplots(len(datasets), 3, figsize=(15, 3.6 * len(datasets)), squeeze=False)
+    for row, ds in zip(axes, datasets, strict=True):
+        for g_method in group_records([r for r in records if r.sample.dataset == ds], ["method"]):
+            groups = scored_groups(list(g_method.records), [field])
+            xs = [g.get(field) for g, _ in groups]
+            row[0].plot(xs, [100 * a["harvested@0.25"].value for _, a in groups], "-o", label=g_method.get("method"))
+            row[1].plot(xs, [100 * a["order_violation"].value for _, a in groups], "-o")
+            row[2].plot(xs, [a["trajectory_distance_m"].value for _, a in groups], "-o")
+        for ax, yl in zip(row, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(yl)
+            ax.set_title(f"{yl} vs {xlabel}: {ds}", fontsize=9)
+        row[0].legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, out, name)
 
@@ -95,18 +104,29 @@ def fig_arm_count(records: Sequence[Record], out: Path) -> list[Path]:
 
 
 def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
+    """Median lateral against median depth error of the matched pairs, one panel per dataset;
+    each point is labelled, and points that coincide are spread a little so that none hides."""
     from harvestbench.report.rows import group_records
 
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    for g in group_records(records, ["method"]):
-        lat = [e for r in g.records for e in (r.metrics or {}).get("lateral_errors_m", [])]
-        dep = [e for r in g.records for e in (r.metrics or {}).get("depth_errors_m", [])]
-        if lat:
-            ax.scatter(np.median(lat), np.median(dep), s=60, label=g.get("method"))
-    ax.set_xlabel("median lateral error (m)")
-    ax.set_ylabel("median depth error (m)")
-    ax.legend(fontsize=7)
+    datasets = _datasets(records)
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5.5 * len(datasets), 4.5), squeeze=False)
+    for ax, ds in zip(axes[0], datasets, strict=True):
+        seen: dict[tuple[float, float], int] = {}
+        for k, g in enumerate(group_records([r for r in records if r.sample.dataset == ds], ["method"])):
+            lat = [e for r in g.records for e in (r.metrics or {}).get("lateral_errors_m", [])]
+            dep = [e for r in g.records for e in (r.metrics or {}).get("depth_errors_m", [])]
+            if not lat:
+                continue
+            x, y = float(np.median(lat)), float(np.median(dep))
+            n = seen.get((round(x, 3), round(y, 3)), 0)
+            seen[(round(x, 3), round(y, 3))] = n + 1
+            ax.scatter(x, y, s=60, color=f"C{k}", label=g.get("method"), marker="osD^v<>"[n % 7], zorder=3 - 0.1 * n)
+            ax.annotate(g.get("method"), (x, y), xytext=(6, 6 + 11 * n), textcoords="offset points", fontsize=7)
+        ax.set_xlabel("median lateral error (m)")
+        ax.set_ylabel("median depth error (m)")
+        ax.set_title(f"Localisation error: {ds}")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, out, "errors")
 

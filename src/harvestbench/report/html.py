@@ -37,6 +37,15 @@ REPLY_CHARS = 20000
 SECTIONS = ("results", "comparisons", "failures", "errors", "definitions", "datasets", "provenance", "figures",
             "scenes")  # fmt: skip
 
+FIGURE_CAPTIONS = {
+    "harvested": "Harvested ratio against the distance threshold δ, per dataset",
+    "errors": "Median lateral against median depth error of matched pairs, per dataset",
+    "fruit": "Metrics against fruit per scene, per dataset",
+    "arm": "Metrics against the number of arms, per dataset",
+    "qualitative": "One scene: input, 3D localisation, the optimal plan and each model's plan",
+    "failures": "Failure analysis: the categories of every fruit and waypoint, per method and dataset",
+}
+
 DATASET_NOTES = {
     "ak-fuji": (
         "ak-fuji-rgbd (real Azure Kinect RGB-D, Fuji apples): only the apples of the centre tree are labelled "
@@ -228,8 +237,9 @@ def figures_html(figures: Sequence[Path]) -> str:
         if p.suffix != ".png":
             continue
         src = "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode()
-        out.append(f'<figure><img alt="{_e(p.stem)}" src="{src}" tabindex="0"><figcaption>{_e(p.stem)}'
-                   "</figcaption></figure>")  # fmt: skip
+        caption = FIGURE_CAPTIONS.get(p.stem.split("_")[0], p.stem)
+        out.append(f'<figure><img alt="{_e(p.stem)}" src="{src}" tabindex="0"><figcaption>{_e(caption)} '
+                   f"({_e(p.name)}; click to enlarge)</figcaption></figure>")  # fmt: skip
     return "".join(out) or "<p>No figures in this run's config.</p>"
 
 
@@ -357,8 +367,9 @@ table.plain td,table.facts td{text-align:left}
 .note{font-size:12px;color:#555;max-width:1000px}
 dl dt{font-weight:600;margin-top:.4em}dl dd{margin:0 0 0 1.2em;max-width:1000px}.meta{color:#666}
 pre.config{background:#f6f6f6;padding:6px;max-height:320px;overflow:auto;font-size:11px}
-figure{display:inline-block;margin:0 1em 1em 0;max-width:100%}
-figure img{max-width:100%;width:640px;cursor:zoom-in}
+figure{display:block;margin:0 0 1.2em 0;max-width:100%}
+figure img{max-width:100%;width:1100px;cursor:zoom-in;border:1px solid #eee}
+figcaption{font-size:12px;color:#555}
 figure img.big{position:fixed;inset:2%;width:96%;height:96%;object-fit:contain;background:#fff;z-index:10;
   cursor:zoom-out;box-shadow:0 0 0 100vmax rgba(0,0,0,.6)}
 #browser{display:flex;gap:1em;align-items:flex-start;flex-wrap:wrap}
