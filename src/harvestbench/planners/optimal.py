@@ -28,7 +28,7 @@ import numpy as np
 from harvestbench.plan import Plan
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import equal_count_plan, partition_dp, x_order
-from harvestbench.planners.relaxation import block_tables, relaxation
+from harvestbench.planners.relaxation import BlockOracle, relaxation, staged_sequence
 from harvestbench.planners.timing import TimingResult, solve_timing
 
 PlanStatus = Literal["optimal", "feasible", "infeasible"]
@@ -51,6 +51,12 @@ class PlannerReport:
     iterations: int = 0
     note: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    # what is proven: the makespan (optimal / feasible / infeasible), the distance tie-break
+    # (optimal / feasible / not_requested), and when the final makespan proof was obtained
+    makespan_status: str = "feasible"
+    distance_status: str = "feasible"
+    proof_time_s: float | None = None
+    bound_valid: bool = False  # True: bound_makespan_s is a proven lower bound, gap is meaningful
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -65,6 +71,10 @@ class PlannerReport:
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
             "note": self.note,
+            "makespan_status": self.makespan_status,
+            "distance_status": self.distance_status,
+            "proof_time_s": self.proof_time_s,
+            "bound_valid": self.bound_valid,
             **self.extra,
         }
 
@@ -244,88 +254,84 @@ def plan_optimal(
     time_limit_s: float = 10.0,
     threads: int = 2,
     max_upper_fruit: int = 40,
-    distance_share: float = 0.25,
+    tie_break: bool = False,
+    distance_time_s: float = 2.0,
 ) -> PlannerResult:
-    """Collision-free plan minimising makespan, then distance; proven optimal when it says so.
+    """Collision-free plan of least makespan; proven optimal when `makespan_status` says so.
 
-    Stages: (1) the exact interaction-free relaxation (a proven makespan bound) and the
-    partition programme give first plans, timed collision-free; if one meets the bound, its
-    makespan is optimal. (2) Otherwise, and to settle the distance among plans of optimal
-    makespan, the CP-SAT upper level with Benders cuts runs until proof or the time limit.
+    Stages: (1) the interaction-free relaxation (a proven makespan bound at every size) and
+    first plans built on its partition, timed collision-free; a plan that meets the bound is
+    optimal and the call returns at once. (2) While the gap is open, for the whole budget: a
+    local search over border-staged sequences and partition moves (every candidate timed by
+    the lower level), then, up to `max_upper_fruit` fruit, the CP-SAT upper level with Benders
+    cuts, which also raises the bound. (3) Only with `tie_break`, and for at most
+    `distance_time_s` seconds after the makespan proof, the distance among plans of optimal
+    makespan is settled (`distance_status`).
     """
     t0 = time.perf_counter()
+    end = t0 + time_limit_s
 
     def left() -> float:
-        return time_limit_s - (time.perf_counter() - t0)
+        return end - time.perf_counter()
 
     if inst.n == 0:
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
-        report = PlannerReport("optimal", "optimal", 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, extra={"distance_proven": True})
+        report = PlannerReport(
+            "optimal",
+            "optimal",
+            0.0,
+            0.0,
+            0,
+            0,
+            0.0,
+            0.0,
+            0.0,
+            makespan_status="optimal",
+            distance_status="optimal",
+            proof_time_s=0.0,
+            bound_valid=True,
+            extra={"distance_proven": True},
+        )
         return PlannerResult(plan, report)
 
-    # Stage 1: a quick bound, exact block tables, the relaxation and the partition plans.
+    state = _Search(inst, threads, t0)
+    # Stage 1: a quick plan (the limit of the block tables), the relaxation and its plans.
     quick = equal_count_plan(inst)
     limit = max(inst.arm_ticks(k, s) for k, s in enumerate(quick))
-    tables, ends, exact = block_tables(inst, limit)
-    relax = relaxation(inst, ends, exact, limit)
-    bound_ticks = relax.bound_ticks if relax.exact else 0
-    best: _Candidate | None = None
-    firsts: list[Sequences | None] = [relax.seqs] if relax.seqs else []
-    firsts += [partition_dp(inst, separated=True, tables=tables), quick]
+    oracle = BlockOracle(inst, limit)
+    relax = relaxation(inst, oracle, deadline=t0 + 0.5 * time_limit_s)
+    state.raise_bound(relax.bound_ticks)
+    firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
+    firsts += _staged_plans(inst, oracle, relax.blocks) if relax.blocks else []
+    sep = partition_dp(inst, separated=True)
+    firsts += [s for s in (sep, quick) if s is not None]
     for seqs in firsts:
-        if seqs is None:
-            continue
-        if best is not None and best.timing.makespan_ticks <= bound_ticks:
+        if state.proven() or left() <= 0.02:
             break
-        cand = _evaluate(inst, seqs, min(left(), time_limit_s / 4), threads)
-        if cand is not None and (best is None or cand.key(inst) < best.key(inst)):
-            best = cand
+        state.evaluate(seqs, min(left(), max(0.5, time_limit_s / 4)))
+    # Stage 2: close the gap while it is open, with the whole budget.
     iterations = 0
     note = ""
-    makespan_proven = best is not None and best.key(inst)[0] == 0 and best.timing.makespan_ticks <= bound_ticks
-    distance_proven = False
-    stage1_s = time.perf_counter() - t0
-    if makespan_proven:
-        # Settle the distance among plans of optimal makespan, with part of the remaining time.
-        deadline = time.perf_counter() + distance_share * max(0.0, left())
-
-        def left() -> float:
-            return min(time_limit_s - (time.perf_counter() - t0), deadline - time.perf_counter())
-
-    if inst.n <= max_upper_fruit and left() > 0.05:
-        upper = _UpperModel(inst, allow_unpicked=True)
-        if makespan_proven and best is not None:
-            # only plans of the optimal makespan remain of interest: settle the distance
-            upper.model.add(upper.makespan <= best.timing.makespan_ticks)
-        while left() > 0.05:
-            if best is not None:
-                upper.hint(best.seqs)
-            st, found, bound = upper.solve(left(), threads)
-            iterations += 1
-            if st == "infeasible":
-                distance_proven = makespan_proven or best is not None
-                makespan_proven = best is not None
-                break
-            if found is None:
-                break
-            seqs = found
-            if not makespan_proven:
-                bound_ticks = max(bound_ticks, _decode_ticks(upper, bound, best, inst))
-            if best is not None and bound >= upper.objective_of(best.key(inst)):
-                makespan_proven = distance_proven = True
-                break
-            cand = _evaluate(inst, seqs, left(), threads)
-            if cand is not None and (best is None or cand.key(inst) < best.key(inst)):
-                best = cand
-            if cand is not None and st == "optimal" and upper.objective_of(cand.key(inst)) <= bound:
-                makespan_proven = distance_proven = True
-                break
-            upper.cut(seqs)
-    elif inst.n > max_upper_fruit:
-        note = f"more than {max_upper_fruit} fruit: relaxation bound and partition plans only"
+    if not state.proven() and relax.blocks and left() > 0.05:
+        share = left() if inst.n > max_upper_fruit else 0.5 * left()
+        _local_search(inst, oracle, relax.blocks, state, time.perf_counter() + share)
+    if not state.proven() and inst.n <= max_upper_fruit and left() > 0.05:
+        iterations = _benders(inst, state, end, threads, tie_break=False)
+    elif not state.proven() and inst.n > max_upper_fruit:
+        note = f"more than {max_upper_fruit} fruit: relaxation bound and local search (no upper level)"
+    makespan_proven = state.proven()
+    distance_status = "not_requested"
+    if makespan_proven and tie_break:
+        distance_status = "feasible"
+        if inst.n <= max_upper_fruit:
+            d_end = min(end, time.perf_counter() + max(0.0, distance_time_s))
+            if _benders(inst, state, d_end, threads, tie_break=True) < 0:
+                distance_status = "optimal"
     elapsed = time.perf_counter() - t0
+    best = state.best
     if best is None:
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
+        simple = _simple_bound(inst) * inst.tick
         report = PlannerReport(
             "optimal",
             "infeasible",
@@ -333,12 +339,16 @@ def plan_optimal(
             0.0,
             inst.n,
             0,
-            0.0,
+            simple,
             1.0,
             elapsed,
             iterations,
             "no collision-free plan found",
-            {"distance_proven": False},
+            makespan_status="infeasible",
+            distance_status="infeasible",
+            proof_time_s=None,
+            bound_valid=True,
+            extra={"distance_proven": False},
         )
         return PlannerResult(plan, report)
     key = best.key(inst)
@@ -347,14 +357,11 @@ def plan_optimal(
         parked = _parking_plan(inst, max(0.5, left()), threads)
         if parked is not None:
             return _parked_result(inst, parked, t0, iterations)
-    mk_ticks = key[1]
-    if picked < inst.n:
         note = (note + "; " if note else "") + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
-        if not makespan_proven:
-            bound_ticks = 0  # the relaxation bounds plans that pick every fruit
+    mk_ticks = key[1]
+    bound_ticks = min(state.bound_ticks, mk_ticks) if picked == inst.n else min(_simple_bound(inst), mk_ticks)
     if makespan_proven:
         bound_ticks = mk_ticks
-    bound_ticks = min(bound_ticks, mk_ticks)
     mk = mk_ticks * inst.tick
     bound_s = bound_ticks * inst.tick
     gap = (mk - bound_s) / mk if mk > 0 else 0.0
@@ -371,10 +378,213 @@ def plan_optimal(
         elapsed,
         iterations,
         note,
-        {"distance_proven": distance_proven, "tick_s": inst.tick, "time_to_bound_proof_s": stage1_s},
+        makespan_status=status,
+        distance_status=distance_status,
+        proof_time_s=state.proof_time if makespan_proven else None,
+        bound_valid=True,
+        extra={
+            "distance_proven": distance_status == "optimal",
+            "tick_s": inst.tick,
+            "bound_exact_relaxation": relax.exact,
+            "time_to_first_plan_s": state.first_plan_time,
+        },
     )
     plan = inst.to_plan(best.seqs, best.timing.starts, {"reasoning": "optimal planner", "solver": report.to_json()})
     return PlannerResult(plan, report)
+
+
+class _Search:
+    """The incumbent, the proven bound, and when the makespan proof was obtained."""
+
+    def __init__(self, inst: Instance, threads: int, t0: float) -> None:
+        self.inst = inst
+        self.threads = threads
+        self.t0 = t0
+        self.best: _Candidate | None = None
+        self.bound_ticks = 0
+        self.proof_time: float | None = None
+        self.first_plan_time: float | None = None
+        self.evaluated: set[tuple[tuple[int, ...], ...]] = set()
+
+    def _check(self) -> None:
+        if self.proof_time is None and self.proven():
+            self.proof_time = time.perf_counter() - self.t0
+
+    def proven(self) -> bool:
+        b = self.best
+        return b is not None and b.key(self.inst)[0] == 0 and b.timing.makespan_ticks <= self.bound_ticks
+
+    def raise_bound(self, ticks: int) -> None:
+        if ticks > self.bound_ticks:
+            self.bound_ticks = ticks
+            self._check()
+
+    def evaluate(self, seqs: Sequences, time_left: float) -> _Candidate | None:
+        sig = tuple(tuple(s) for s in seqs)
+        if sig in self.evaluated:
+            return None
+        self.evaluated.add(sig)
+        cand = _evaluate(self.inst, seqs, time_left, self.threads)
+        if cand is not None and (self.best is None or cand.key(self.inst) < self.best.key(self.inst)):
+            self.best = cand
+            if self.first_plan_time is None:
+                self.first_plan_time = time.perf_counter() - self.t0
+            self._check()
+        return cand
+
+
+BORDER_M = (0.15, 0.1, 0.2, 0.3, 0.05)
+
+
+def _staged_arm(inst: Instance, k: int, block: list[int], border: float | None) -> list[int]:
+    """Arm k's order over its block: fruit within `border` of the left end first and within
+    `border` of the right end last (so neighbours meet at a border at different times), each
+    stage fastest; None: the fastest order without stages."""
+    if border is None or not block:
+        return staged_sequence(inst, k, [block])
+    x0 = float(inst.points[block[0], 0])
+    x1 = float(inst.points[block[-1], 0])
+    first = [f for f in block if k > 0 and float(inst.points[f, 0]) < x0 + border]
+    last = [f for f in block if k < inst.m - 1 and f not in first and float(inst.points[f, 0]) > x1 - border]
+    middle = [f for f in block if f not in first and f not in last]
+    return staged_sequence(inst, k, [first, middle, last])
+
+
+def _staged_plans(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> list[Sequences]:
+    return [[_staged_arm(inst, k, oracle.order[i:j], b) for k, (i, j) in enumerate(blocks)] for b in BORDER_M]
+
+
+def _local_search(
+    inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: _Search, deadline: float
+) -> None:
+    """Per-arm border choices and one-fruit boundary moves, from the relaxation's partition,
+    each candidate timed; first improvement, until proven, stalled or the deadline."""
+    if state.best is None:
+        return
+    choices: list[float | None] = [None, *BORDER_M]
+    cur_blocks = list(blocks)
+    cur_border: list[float | None] = [BORDER_M[0]] * inst.m
+    cache: dict[tuple[int, int, int, float | None], list[int]] = {}
+
+    def arm_seq(k: int, i: int, j: int, b: float | None) -> list[int]:
+        key = (k, i, j, b)
+        if key not in cache:
+            cache[key] = _staged_arm(inst, k, oracle.order[i:j], b)
+        return cache[key]
+
+    def seqs_of(bl: list[tuple[int, int]], bd: list[float | None]) -> Sequences:
+        return [arm_seq(k, i, j, bd[k]) for k, (i, j) in enumerate(bl)]
+
+    # start from the best staged plan when it is one
+    for b0 in BORDER_M:
+        if [list(s) for s in seqs_of(cur_blocks, [b0] * inst.m)] == state.best.seqs:
+            cur_border = [b0] * inst.m
+            break
+    cur_key = state.best.key(inst)
+    improved = True
+    while improved and not state.proven() and time.perf_counter() < deadline:
+        improved = False
+        for k in _critical_arms(inst, state):
+            moves: list[tuple[list[tuple[int, int]], list[float | None]]] = []
+            for b in choices:
+                if b != cur_border[k]:
+                    bd = list(cur_border)
+                    bd[k] = b
+                    moves.append((cur_blocks, bd))
+            for nb in (k - 1, k + 1):
+                if 0 <= nb < inst.m:
+                    for b in choices:
+                        if b != cur_border[nb]:
+                            bd = list(cur_border)
+                            bd[nb] = b
+                            moves.append((cur_blocks, bd))
+            # move one fruit across a border of arm k
+            for a, c in ((k - 1, k), (k, k + 1)):
+                if a >= 0 and c < inst.m:
+                    (ia, ja), (ic, jc) = cur_blocks[a], cur_blocks[c]
+                    if ja == ic:
+                        for shift in (-1, 1):
+                            cut = ja + shift
+                            if ia <= cut <= jc:
+                                bl = list(cur_blocks)
+                                bl[a], bl[c] = (ia, cut), (cut, jc)
+                                moves.append((bl, cur_border))
+            for bl, bd in moves:
+                if state.proven() or time.perf_counter() >= deadline:
+                    return
+                seqs = seqs_of(bl, bd)
+                if max(inst.arm_ticks(q, s) for q, s in enumerate(seqs)) >= cur_key[1]:
+                    continue  # cannot beat the incumbent even without waits
+                cand = state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+                if cand is not None and cand.key(inst) < cur_key:
+                    cur_blocks, cur_border, cur_key = bl, bd, cand.key(inst)
+                    improved = True
+                    break
+            if improved:
+                break
+
+
+def _critical_arms(inst: Instance, state: _Search) -> list[int]:
+    """Arms of the incumbent by finishing time, latest first."""
+    b = state.best
+    assert b is not None
+    finish = []
+    for k, seq in enumerate(b.seqs):
+        if seq:
+            last = b.timing.starts[k][-1] + inst.step_ticks(seq[-2] if len(seq) > 1 else -1, seq[-1], k)
+            finish.append((last, k))
+    return [k for _, k in sorted(finish, reverse=True)]
+
+
+def _benders(inst: Instance, state: _Search, end: float, threads: int, tie_break: bool) -> int:
+    """The CP-SAT upper level with Benders cuts until the makespan proof (or, with `tie_break`,
+    the distance proof among plans of the proven makespan) or `end`. Returns the number of
+    upper-level solves, negated when the distance was proven."""
+
+    def left() -> float:
+        return end - time.perf_counter()
+
+    upper = _UpperModel(inst, allow_unpicked=True)
+    best = state.best
+    if tie_break:
+        assert best is not None
+        upper.model.add(upper.makespan <= best.timing.makespan_ticks)
+    elif state.bound_ticks > 0:
+        # the relaxation bound holds for every plan that picks every fruit
+        upper.model.add(upper.makespan >= state.bound_ticks).only_enforce_if([u.negated() for u in upper.unpicked])
+    iterations = 0
+    while left() > 0.05:
+        if state.best is not None:
+            upper.hint(state.best.seqs)
+        st, found, bound = upper.solve(left(), threads)
+        iterations += 1
+        if st == "infeasible":
+            # every remaining plan is cut: the incumbent is optimal (for the objective in force)
+            if not tie_break and state.best is not None:
+                state.raise_bound(state.best.timing.makespan_ticks)
+            return -iterations if tie_break else iterations
+        if found is None:
+            break
+        if not tie_break:
+            state.raise_bound(_decode_ticks(upper, bound, state.best, inst))
+            if state.proven():
+                return iterations
+        b = state.best
+        if b is not None and bound >= upper.objective_of(b.key(inst)):
+            if not tie_break:
+                state.raise_bound(b.timing.makespan_ticks)
+            return -iterations if tie_break else iterations
+        cand = state.evaluate(found, left())
+        if cand is None:
+            cand = _evaluate(inst, found, left(), threads)
+        if cand is not None and st == "optimal" and upper.objective_of(cand.key(inst)) <= bound:
+            if not tie_break:
+                state.raise_bound(cand.timing.makespan_ticks)
+            return -iterations if tie_break else iterations
+        if not tie_break and state.proven():
+            return iterations
+        upper.cut(found)
+    return iterations
 
 
 def _parking_plan(inst: Instance, time_limit_s: float, threads: int) -> tuple[Instance, Sequences, TimingResult] | None:
@@ -418,19 +628,24 @@ def _parked_result(
         "idle arms at home leave no collision-free plan: one arm picks every fruit while the others "
         "move to parking waypoints (not fruit) first; optimality not proven"
     )
+    mk_ticks = timing.makespan_ticks
+    bound = min(_simple_bound(inst), mk_ticks)
     report = PlannerReport(
         "optimal",
         "feasible",
-        timing.makespan_ticks * ext.tick,
+        mk_ticks * ext.tick,
         dist,
         inst.n,
         inst.n,
-        0.0,
-        1.0,
+        bound * inst.tick,
+        (mk_ticks - bound) / mk_ticks if mk_ticks > 0 else 0.0,
         time.perf_counter() - t0,
         iterations,
-        note,
+        note + "; bound: slowest single fruit and work per arm",
         {"distance_proven": False, "parking_waypoints": inst.m - 1},
+        makespan_status="feasible",
+        distance_status="feasible",
+        bound_valid=True,
     )
     plan = ext.to_plan(seqs, timing.starts, {"reasoning": "optimal planner (parking)", "solver": report.to_json()})
     return PlannerResult(plan, report)

@@ -1,33 +1,52 @@
-"""The exact interaction-free relaxation: a proven lower bound on the optimal makespan.
+"""The interaction-free relaxation: a proven lower bound on the optimal makespan at every size.
 
 Any plan without an order violation gives each arm a contiguous block of the fruit sorted by
 X. Ignoring the arms' interactions, a block's best time is an open-path travelling-salesman
-problem from the arm's home, solved exactly here by Held-Karp, grown one fruit at a time
-(the table for a block is a sub-table of the next). Block times never fall as a block grows
-(the tick-rounded step times obey the triangle inequality), so growing stops as soon as a
-block exceeds the incumbent makespan. A dynamic programme over partitions then gives the
-least interaction-free makespan: no collision-free plan can beat it.
+problem from the arm's home. The least, over contiguous partitions, of the slowest block's
+time (with the resting conditions below) is a lower bound on every collision-free plan.
+
+Block times come from a `BlockOracle`:
+
+- exact values by Held-Karp over the first L fruit of a block start (one run gives every
+  prefix block and every last fruit), L up to `HK_MAX` at first and up to `HK_LAZY_MAX` on
+  demand;
+- for a longer block, a valid lower bound: the largest exact value of any block it contains
+  (a sub-block's best path is never slower: tick-rounded step times obey the triangle
+  inequality, so skipping fruit never costs time) and the in-arc bound (every fruit is
+  entered once, from the home or from another fruit of the block, at the cheapest such step).
+
+`relaxation` runs the partition programme on these values and refines lazily: while its
+optimal partition uses a block known only by its bound, that block is made exact (Held-Karp
+grown to its length) and the programme runs again. When every block of the optimum is exact
+the value is the exact interaction-free optimum (`exact`); otherwise (a block beyond
+`HK_LAZY_MAX`, or the deadline) it is still a valid lower bound, never zero.
 """
 
 from __future__ import annotations
 
+import itertools
+import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.partition import x_order
+from harvestbench.planners.partition import best_sequence, x_order
 
-HK_MAX = 12
+HK_MAX = 12  # Held-Karp length computed up front for every block start
+HK_LAZY_MAX = 17  # longest block made exact on demand
 _W = 10**9  # combined cost: ticks * _W + distance in micrometres (both additive along a path)
+
+PerLast = dict[int, tuple[int, list[int]]]  # last fruit -> (ticks, sequence)
 
 
 @dataclass(frozen=True)
 class Relaxation:
     bound_ticks: int  # proven lower bound on any plan's makespan that picks every fruit
-    seqs: Sequences  # a partition attaining it, each block sequenced optimally
-    exact: bool  # False when a block beyond HK_MAX fruit could not be ruled out
+    seqs: Sequences  # a partition attaining it (blocks known only by a bound: heuristic order)
+    exact: bool  # True: bound_ticks is the exact interaction-free optimum
+    blocks: list[tuple[int, int]]  # the partition, per arm (i, j) positions in the X order
+    refinements: int = 0
 
 
 def _costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -38,37 +57,23 @@ def _costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.n
     return start, pair
 
 
-def _blocks_for(
-    inst: Instance,
-    arm: int,
-    start: int,
-    order: list[int],
-    limit: int,
-    ends_out: dict[int, dict[int, tuple[int, list[int]]]] | None = None,
-) -> tuple[dict[int, tuple[int, list[int]]], bool]:
-    """Exact best (ticks, sequence) of every block order[start:j] for this arm, up to `limit`."""
-    out: dict[int, tuple[int, list[int]]] = {start: (0, [])}
-    ends = ends_out if ends_out is not None else {}
-    # a cheap bound on a block's time: its pick times alone; stop growing past the limit
-    t_max, picks = 0, 0
-    for f in order[start:]:
-        if t_max >= HK_MAX or picks > limit:
-            break
-        picks += min(int(inst.fruit_ticks[:, f].min()) if inst.n > 1 else 10**9, int(inst.home_ticks[arm, f]))
-        t_max += 1
-    nodes = order[start : start + t_max]
+def held_karp(inst: Instance, arm: int, nodes: list[int], limit: int | None = None) -> list[PerLast]:
+    """Exact fastest (then shortest) open paths from the arm's home: out[j - 1] is the table
+    of the prefix nodes[:j], per last fruit. Stops after the first prefix slower than `limit`."""
     t = len(nodes)
     if t == 0:
-        return out, True
+        return []
     c_start, c_pair = _costs(inst, arm, nodes)
     big = np.iinfo(np.int64).max // 4
     size = 1 << t
     dp = np.full((size, t), big, np.int64)
-    parent = np.full((size, t), -1, np.int64)
+    parent = np.full((size, t), -1, np.int8 if t < 127 else np.int64)
     for s in range(t):
         dp[1 << s, s] = c_start[s]
     masks = np.arange(size)
-    popcount = np.array([bin(x).count("1") for x in range(size)])
+    popcount = np.zeros(size, np.int64)
+    for b in range(t):
+        popcount += (masks >> b) & 1
     for p in range(2, t + 1):
         level = masks[popcount == p]
         for s in range(t):
@@ -80,10 +85,10 @@ def _blocks_for(
             q = np.argmin(cand, axis=1)
             dp[sel, s] = cand[np.arange(sel.size), q]
             parent[sel, s] = q
-    exact = True
+    out: list[PerLast] = []
     for j in range(1, t + 1):
         full = (1 << j) - 1
-        per_last = {}
+        per_last: PerLast = {}
         for last in range(j):
             cost = int(dp[full, last])
             seq, mask, cur = [], full, last
@@ -93,80 +98,365 @@ def _blocks_for(
                 mask ^= 1 << cur
                 cur = nxt
             per_last[nodes[last]] = (cost // _W, seq[::-1])
-        ticks, best_seq = min(per_last.values(), key=lambda v: (v[0], inst.arm_distance(arm, v[1])))
-        out[start + j] = (ticks, best_seq)
-        ends[start + j] = per_last
-        if ticks > limit:
-            return out, True
-    if start + t < len(order):
-        exact = False  # a longer block might still fit under the limit
-    return out, exact
+        out.append(per_last)
+        if limit is not None and min(v[0] for v in per_last.values()) > limit:
+            break
+    return out
 
 
-BlockTables = list[list[dict[int, tuple[int, list[int]]]]]
-EndTables = list[list[dict[int, dict[int, tuple[int, list[int]]]]]]
+def _blocks_for(
+    inst: Instance,
+    arm: int,
+    start: int,
+    order: list[int],
+    limit: int,
+    ends_out: dict[int, PerLast] | None = None,
+) -> tuple[dict[int, tuple[int, list[int]]], bool]:
+    """Exact best (ticks, sequence) of every block order[start:j] for this arm, up to HK_MAX
+    fruit or the first block slower than `limit`; False when a longer block might still fit."""
+    nodes = order[start : start + HK_MAX]
+    tables = held_karp(inst, arm, nodes, limit)
+    out: dict[int, tuple[int, list[int]]] = {start: (0, [])}
+    for j, per_last in enumerate(tables, start=1):
+        out[start + j] = min(per_last.values(), key=lambda v: (v[0], inst.arm_distance(arm, v[1])))
+        if ends_out is not None:
+            ends_out[start + j] = per_last
+    closed = len(tables) < len(nodes) or start + len(nodes) >= len(order)
+    if tables and min(v[0] for v in tables[-1].values()) > limit:
+        closed = True
+    return out, closed
 
 
-def block_tables(inst: Instance, limit: int) -> tuple[BlockTables, EndTables, bool]:
-    """tables[k][i][j]: exact best (ticks, sequence) of block order[i:j] on arm k, up to `limit`;
-    ends[k][i][j][f]: the same, ending at fruit f."""
-    order = x_order(inst)
-    tables: BlockTables = []
-    ends: EndTables = []
-    exact = True
-    for k in range(inst.m):
-        row, erow = [], []
-        for i in range(inst.n + 1):
-            e: dict[int, dict[int, tuple[int, list[int]]]] = {}
-            blocks, ok = _blocks_for(inst, k, i, order, limit, e)
-            exact &= ok
-            row.append(blocks)
-            erow.append(e)
-        tables.append(row)
-        ends.append(erow)
-    return tables, ends, exact
+class BlockOracle:
+    """Exact block tables where computed, valid lower bounds elsewhere, per arm and block."""
+
+    def __init__(self, inst: Instance, limit: int) -> None:
+        self.inst = inst
+        self.limit = limit
+        self.order = x_order(inst)
+        self.xs = [float(inst.points[f, 0]) for f in self.order]
+        n, m = inst.n, inst.m
+        # ends[k][i][j]: exact per-last table of block order[i:j] on arm k
+        self.ends: list[list[dict[int, PerLast]]] = [[{} for _ in range(n + 1)] for _ in range(m)]
+        self.length = [[0] * (n + 1) for _ in range(m)]  # fruit covered by Held-Karp at start i
+        self.closed = [[False] * (n + 1) for _ in range(m)]  # no block beyond `length` fits the limit
+        self.exact_min = [[0] * (n + 2) for _ in range(m)]  # best exact value of the longest block at i
+        self._inarc_cache: dict[tuple[int, int, int], int] = {}
+        self._lower_cache: dict[tuple[int, int, int], int] = {}
+        self._done = [[False] * (n + 1) for _ in range(m)]
+        f_ticks = inst.fruit_ticks.astype(np.int64).copy()
+        if n > 1:
+            np.fill_diagonal(f_ticks, np.iinfo(np.int64).max // 4)
+            self._entry = f_ticks.min(axis=0)  # cheapest step into each fruit from another fruit
+        else:
+            self._entry = np.zeros(n, np.int64)
+
+    def _row(self, k: int, i: int) -> None:
+        if not self._done[k][i]:
+            self._done[k][i] = True
+            self._grow(k, i, HK_MAX)
+
+    def _trim(self, k: int, nodes: list[int]) -> list[int]:
+        """Drop the tail of `nodes` beyond the first prefix whose cheap bound passes the limit."""
+        if not nodes:
+            return nodes
+        idx = np.asarray(nodes)
+        entry = self._entry[idx]
+        first = np.minimum.accumulate(self.inst.home_ticks[k, idx] - entry)
+        lb = np.cumsum(entry) + first
+        over = np.nonzero(lb > self.limit)[0]
+        return nodes if over.size == 0 else nodes[: int(over[0]) + 1]
+
+    def _grow(self, k: int, i: int, length: int) -> None:
+        n = self.inst.n
+        nodes = self._trim(k, self.order[i : min(n, i + length)])
+        tables = held_karp(self.inst, k, nodes, self.limit)
+        e = self.ends[k][i]
+        for j, per_last in enumerate(tables, start=1):
+            e[i + j] = per_last
+        self.length[k][i] = len(tables)
+        over = bool(tables) and min(v[0] for v in tables[-1].values()) > self.limit
+        self.closed[k][i] = over or i + len(tables) >= n or len(tables) == 0
+        self.exact_min[k][i] = min(v[0] for v in tables[-1].values()) if tables else 0
+
+    def max_end(self, k: int, i: int) -> int:
+        """Largest j worth considering for a block starting at i on arm k."""
+        self._row(k, i)
+        if self.closed[k][i]:
+            return i + self.length[k][i]
+        return self.inst.n
+
+    def is_exact(self, k: int, i: int, j: int) -> bool:
+        self._row(k, i)
+        return j <= i + self.length[k][i]
+
+    def best_exact(self, k: int, i: int, j: int) -> int:
+        return min(v[0] for v in self.ends[k][i][j].values())
+
+    def _inarc(self, k: int, i: int, j: int) -> int:
+        key = (k, i, j)
+        if key not in self._inarc_cache:
+            idx = np.asarray(self.order[i:j])
+            sub = self.inst.fruit_ticks[np.ix_(idx, idx)].astype(np.int64)
+            np.fill_diagonal(sub, np.iinfo(np.int64).max // 4)
+            entry = (
+                np.minimum(sub.min(axis=0), self.inst.home_ticks[k, idx])
+                if len(idx) > 1
+                else self.inst.home_ticks[k, idx]
+            )
+            self._inarc_cache[key] = int(entry.sum())
+        return self._inarc_cache[key]
+
+    def lower(self, k: int, i: int, j: int) -> int:
+        """A valid lower bound on block order[i:j] on arm k (exact when computed)."""
+        if self.is_exact(k, i, j):
+            return self.best_exact(k, i, j)
+        key = (k, i, j)
+        if key not in self._lower_cache:
+            lb = self._inarc(k, i, j)
+            for s in range(i, j):
+                self._row(k, s)
+                end = min(j, s + self.length[k][s])
+                if end > s:
+                    lb = max(lb, self.exact_min[k][s] if end == s + self.length[k][s] else self.best_exact(k, s, end))
+            self._lower_cache[key] = lb
+        return self._lower_cache[key]
+
+    def refine(self, k: int, i: int, j: int) -> bool:
+        """Make block order[i:j] exact when it is short enough; False when it cannot be."""
+        if self.is_exact(k, i, j):
+            return True
+        if j - i > HK_LAZY_MAX:
+            return False
+        self._done[k][i] = True
+        self._grow(k, i, j - i)
+        self._lower_cache.clear()
+        return True
 
 
-def relaxation(inst: Instance, ends: EndTables, exact: bool, limit: int) -> Relaxation:
+def relaxation(inst: Instance, oracle: BlockOracle, deadline: float | None = None) -> Relaxation:
     """The least interaction-free makespan over order-respecting plans picking every fruit.
 
     Besides the rail order it keeps two conditions every collision-free plan meets: carriages
     at rest for ever (a finished arm at its last fruit, an idle arm at home) stay Delta apart,
-    and an idle arm's neighbours keep Delta clear of its home.
+    and an idle arm's neighbours keep Delta clear of its home. A block known only by a bound
+    takes the most permissive resting position (its leftmost fruit towards the right
+    neighbour, its rightmost towards the left one), so the value stays a lower bound.
     """
+    refinements = 0
+    unrefinable: set[tuple[int, int, int]] = set()
+    while True:
+        value, path = _partition_programme(inst, oracle)
+        if path is None:
+            # every plan exceeds the limit (the quick plan's makespan): the limit itself is
+            # attained by the quick plan, so limit + 1 is never returned for a feasible instance
+            return Relaxation(oracle.limit + 1, [], True, [], refinements)
+        pending = [(k, i, j) for k, (i, j, _) in enumerate(path) if j > i and not oracle.is_exact(k, i, j)]
+        todo = [b for b in pending if b not in unrefinable]
+        timed_out = deadline is not None and time.perf_counter() > deadline
+        if not pending or not todo or timed_out:
+            seqs: Sequences = []
+            for k, (i, j, last) in enumerate(path):
+                if j == i:
+                    seqs.append([])
+                elif oracle.is_exact(k, i, j):
+                    seqs.append(oracle.ends[k][i][j][last][1])
+                else:
+                    seqs.append(best_sequence(inst, k, oracle.order[i:j]))
+            blocks = [(i, j) for i, j, _ in path]
+            return Relaxation(min(int(value), oracle.limit + 1), seqs, not pending, blocks, refinements)
+        for b in todo:
+            if not oracle.refine(*b):
+                unrefinable.add(b)
+            else:
+                refinements += 1
+
+
+def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list[tuple[int, int, int]] | None]:
+    """Min over partitions of the slowest block (exact values or bounds), with the resting
+    conditions; per arm (i, j, last fruit or -1)."""
     n, m = inst.n, inst.m
-    order = x_order(inst)
-    xs = [float(inst.points[f, 0]) for f in order]
+    xs = oracle.xs
     homes = [h[0] for h in inst.homes]
     gap = inst.robot.min_gap_m - 1e-9
-    # state: (fruit placed j, final X of the previous arm, was it idle) -> (value, path)
+    limit = oracle.limit
+    # state: (fruit placed j, final X of the previous arm, was it idle) -> (value, back)
     State = tuple[int, float, bool]
-    layer: dict[State, tuple[int, list[tuple[int, int, int]]]] = {(0, -float("inf"), False): (0, [])}
+    Back = tuple[State, tuple[int, int, int]] | None
+    layer: dict[State, tuple[int, Back]] = {(0, -float("inf"), False): (0, None)}
+    history: list[dict[State, tuple[int, Back]]] = []
     for k in range(m):
-        nxt: dict[State, tuple[int, list[tuple[int, int, int]]]] = {}
+        nxt: dict[State, tuple[int, Back]] = {}
 
-        def offer(state: State, val: int, path: list[tuple[int, int, int]], nxt: dict[Any, Any] = nxt) -> None:
-            if state not in nxt or val < nxt[state][0]:
-                nxt[state] = (val, path)
+        def offer(state: State, val: int, back: Back, nxt: dict[State, tuple[int, Back]] = nxt) -> None:
+            if val <= limit and (state not in nxt or val < nxt[state][0]):
+                nxt[state] = (val, back)
 
-        for (j0, f_prev, idle_prev), (val, path) in layer.items():
+        for state, (val, _) in layer.items():
+            j0, f_prev, idle_prev = state
             # arm k idle at home for ever
             if homes[k] - f_prev >= gap and (idle_prev or j0 == 0 or xs[j0 - 1] <= homes[k] - gap):
-                offer((j0, homes[k], True), val, [*path, (j0, j0, -1)])
-            if idle_prev and j0 < n and xs[j0] < f_prev + gap:
-                continue  # the next fruit lies within Delta of the idle neighbour's home
-            for j, per_last in ends[k][j0].items():
-                for last, (ticks, _) in per_last.items():
-                    x_last = float(inst.points[last, 0])
-                    if x_last - f_prev < gap:
+                offer((j0, homes[k], True), val, (state, (j0, j0, -1)))
+            if j0 >= n or (idle_prev and xs[j0] < f_prev + gap):
+                continue  # no fruit left, or the next fruit lies within Delta of an idle home
+            for j in range(j0 + 1, oracle.max_end(k, j0) + 1):
+                if oracle.is_exact(k, j0, j):
+                    for last, (ticks, _) in oracle.ends[k][j0][j].items():
+                        x_last = float(inst.points[last, 0])
+                        if x_last - f_prev < gap:
+                            continue
+                        offer((j, x_last, False), max(val, ticks), (state, (j0, j, last)))
+                else:
+                    lb = oracle.lower(k, j0, j)
+                    if lb > limit:
+                        break  # longer blocks are slower still
+                    if xs[j - 1] - f_prev < gap:
                         continue
-                    offer((j, x_last, False), max(val, ticks), [*path, (j0, j, last)])
-        layer = nxt
-    finals = [(v, p) for (j, _, _), (v, p) in layer.items() if j == n]
-    # The tables hold every block up to `limit`: a solution at or under it is exact; none means
-    # every plan exceeds the limit.
+                    offer((j, xs[j0], False), max(val, lb), (state, (j0, j, -1)))
+        # Pareto pruning: for the same (j, idle), a state with a smaller resting X and no larger
+        # value is at least as good for every later arm.
+        pruned: dict[State, tuple[int, Back]] = {}
+        groups: dict[tuple[int, bool], list[tuple[State, tuple[int, Back]]]] = {}
+        for st, v in nxt.items():
+            groups.setdefault((st[0], st[2]), []).append((st, v))
+        for items in groups.values():
+            items.sort(key=lambda it: (it[0][1], it[1][0]))
+            best_val = None
+            for st, v in items:
+                if best_val is None or v[0] < best_val:
+                    pruned[st] = v
+                    best_val = v[0]
+        history.append(pruned)
+        layer = pruned
+    finals = [(v, st) for st, (v, _) in layer.items() if st[0] == n]
     if not finals:
-        return Relaxation(limit + 1, [], exact)
-    value, path = min(finals, key=lambda t: t[0])
-    seqs: Sequences = [ends[k][j0][j][last][1] if j > j0 else [] for k, (j0, j, last) in enumerate(path)]
-    return Relaxation(min(int(value), limit + 1), seqs, exact)
+        return limit + 1, None
+    value, state = min(finals, key=lambda t: (t[0], t[1][1]))
+    path: list[tuple[int, int, int]] = [(0, 0, -1)] * m
+    for k in range(m - 1, -1, -1):
+        _, back = history[k][state]
+        assert back is not None
+        state, step = back
+        path[k] = step
+    return value, path
+
+
+def _hk_chain_stage(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+    """Held-Karp over all nodes with per-node start costs: (cost per last node, path per last)."""
+    t = len(c_start)
+    big = np.iinfo(np.int64).max // 4
+    size = 1 << t
+    dp = np.full((size, t), big, np.int64)
+    parent = np.full((size, t), -1, np.int64)
+    for s in range(t):
+        dp[1 << s, s] = c_start[s]
+    masks = np.arange(size)
+    popcount = np.zeros(size, np.int64)
+    for b in range(t):
+        popcount += (masks >> b) & 1
+    for p in range(2, t + 1):
+        level = masks[popcount == p]
+        for s in range(t):
+            sel = level[(level >> s) & 1 == 1]
+            before = sel ^ (1 << s)
+            cand = dp[before] + c_pair[:, s][None, :]
+            q = np.argmin(cand, axis=1)
+            dp[sel, s] = cand[np.arange(sel.size), q]
+            parent[sel, s] = q
+    full = size - 1
+    paths = []
+    for last in range(t):
+        seq, mask, cur = [], full, last
+        while mask:
+            seq.append(cur)
+            nxt = int(parent[mask, cur])
+            mask ^= 1 << cur
+            cur = nxt
+        paths.append(seq[::-1])
+    return dp[full].copy(), paths
+
+
+def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max: int = 13) -> list[int]:
+    """The fastest (then shortest) order that visits the stages one after another (every fruit of
+    a stage before any of the next), each stage exact by Held-Karp up to `exact_max` fruit."""
+    stages = [s for s in stages if s]
+    if not stages:
+        return []
+    first = stages[0]
+    c_start, _ = _costs(inst, arm, first)
+    prev_nodes: list[int] = []
+    prev_cost = np.zeros(0, np.int64)
+    prev_paths: list[list[int]] = []
+    for si, nodes in enumerate(stages):
+        idx = np.asarray(nodes)
+        if si == 0:
+            start_cost = c_start
+        else:
+            pidx = np.asarray(prev_nodes)
+            link = inst.fruit_ticks[np.ix_(pidx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(pidx, idx)] * 1e6).astype(
+                np.int64
+            )
+            tot = prev_cost[:, None] + link
+            arg = np.argmin(tot, axis=0)
+            start_cost = tot[arg, np.arange(len(nodes))]
+        if len(nodes) > exact_max:
+            # too many for Held-Karp: the cheapest entry, nearest neighbour, then 2-opt
+            entry = int(np.argmin(start_cost))
+            seq = [nodes[entry]]
+            left = [f for f in nodes if f != nodes[entry]]
+            while left:
+                nxt = min(left, key=lambda f: (int(inst.fruit_ticks[seq[-1], f]), f))
+                seq.append(nxt)
+                left.remove(nxt)
+            seq = _two_opt_stage(inst, seq)
+            if si == 0:
+                path = seq
+            else:
+                pidx = np.asarray(prev_nodes)
+                link = inst.fruit_ticks[pidx, seq[0]] * _W
+                path = prev_paths[int(np.argmin(prev_cost + link))] + seq
+            prev_nodes, prev_cost, prev_paths = [seq[-1]], np.array([_path_cost(inst, arm, path)], np.int64), [path]
+            continue
+        c_pair = inst.fruit_ticks[np.ix_(idx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(
+            np.int64
+        )
+        cost, paths = _hk_chain_stage(start_cost, c_pair)
+        new_paths = []
+        for _last, p in enumerate(paths):
+            stage_seq = [nodes[q] for q in p]
+            if si == 0:
+                new_paths.append(stage_seq)
+            else:
+                pidx = np.asarray(prev_nodes)
+                first_node = p[0]
+                link = inst.fruit_ticks[pidx, nodes[first_node]] * _W + np.round(
+                    inst.fruit_dist[pidx, nodes[first_node]] * 1e6
+                ).astype(np.int64)
+                new_paths.append(prev_paths[int(np.argmin(prev_cost + link))] + stage_seq)
+        prev_nodes, prev_cost, prev_paths = list(nodes), cost, new_paths
+    return prev_paths[int(np.argmin(prev_cost))]
+
+
+def _path_cost(inst: Instance, arm: int, seq: list[int]) -> int:
+    return inst.arm_ticks(arm, seq) * _W + round(inst.arm_distance(arm, seq) * 1e6)
+
+
+def _two_opt_stage(inst: Instance, seq: list[int]) -> list[int]:
+    """2-opt on a fixed first fruit (ticks, then distance)."""
+
+    def cost(s: list[int]) -> tuple[int, float]:
+        t = sum(int(inst.fruit_ticks[a, b]) for a, b in itertools.pairwise(s))
+        d = sum(float(inst.fruit_dist[a, b]) for a, b in itertools.pairwise(s))
+        return t, d
+
+    best, best_c = seq, cost(seq)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, len(best) - 1):
+            for j in range(i + 1, len(best)):
+                cand = best[:i] + best[i : j + 1][::-1] + best[j + 1 :]
+                c = cost(cand)
+                if c < best_c:
+                    best, best_c, improved = cand, c, True
+    return best
