@@ -457,34 +457,82 @@ def _staged_plans(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, i
 def _local_search(
     inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: _Search, deadline: float
 ) -> None:
-    """Per-arm border choices and one-fruit boundary moves, from the relaxation's partition,
-    each candidate timed; first improvement, until proven, stalled or the deadline."""
+    """Per-arm border choices and one-fruit boundary moves, each candidate timed (first
+    improvement), from the relaxation's partition; when it stalls, again from a random
+    perturbation of the incumbent (seeded), until proven or the deadline."""
+    import random
+
     if state.best is None:
         return
+    rng = random.Random(inst.n * 7919 + inst.m)
+    cache: dict[tuple[int, int, int, float | None], list[int]] = {}
+    start_blocks = list(blocks)
+    start_border: list[float | None] = [BORDER_M[0]] * inst.m
+    for b0 in BORDER_M:
+        seqs0 = [_staged_arm(inst, k, oracle.order[i:j], b0) for k, (i, j) in enumerate(start_blocks)]
+        if [list(s) for s in seqs0] == state.best.seqs:
+            start_border = [b0] * inst.m
+            break
+    best_blocks, best_border = start_blocks, start_border
+    while not state.proven() and time.perf_counter() < deadline:
+        before = state.best.key(inst)
+        best_blocks, best_border = _descend(inst, oracle, best_blocks, best_border, state, deadline, cache)
+        if state.best.key(inst) < before:
+            continue
+        # stalled: perturb the incumbent's partition and border choices, then descend again
+        bl = list(best_blocks)
+        for _ in range(rng.randint(1, 3)):
+            a = rng.randrange(max(1, inst.m - 1))
+            if a + 1 < inst.m and bl[a][1] == bl[a + 1][0]:
+                cut = bl[a][1] + rng.choice((-2, -1, 1, 2))
+                if bl[a][0] <= cut <= bl[a + 1][1]:
+                    bl[a], bl[a + 1] = (bl[a][0], cut), (cut, bl[a + 1][1])
+        bd = [rng.choice([None, *BORDER_M]) if rng.random() < 0.3 else b for b in best_border]
+        seqs = [_arm_cached(inst, oracle, cache, k, i, j, bd[k]) for k, (i, j) in enumerate(bl)]
+        cand = state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+        if cand is not None:
+            _descend(inst, oracle, bl, bd, state, deadline, cache, cand.key(inst))
+
+
+def _arm_cached(
+    inst: Instance,
+    oracle: BlockOracle,
+    cache: dict[tuple[int, int, int, float | None], list[int]],
+    k: int,
+    i: int,
+    j: int,
+    b: float | None,
+) -> list[int]:
+    key = (k, i, j, b)
+    if key not in cache:
+        cache[key] = _staged_arm(inst, k, oracle.order[i:j], b)
+    return cache[key]
+
+
+def _descend(
+    inst: Instance,
+    oracle: BlockOracle,
+    blocks: list[tuple[int, int]],
+    border: list[float | None],
+    state: _Search,
+    deadline: float,
+    cache: dict[tuple[int, int, int, float | None], list[int]],
+    start_key: tuple[int, int, float] | None = None,
+) -> tuple[list[tuple[int, int]], list[float | None]]:
+    """First-improvement descent from (blocks, border); returns where it ended."""
+    assert state.best is not None
     choices: list[float | None] = [None, *BORDER_M]
     cur_blocks = list(blocks)
-    cur_border: list[float | None] = [BORDER_M[0]] * inst.m
-    cache: dict[tuple[int, int, int, float | None], list[int]] = {}
-
-    def arm_seq(k: int, i: int, j: int, b: float | None) -> list[int]:
-        key = (k, i, j, b)
-        if key not in cache:
-            cache[key] = _staged_arm(inst, k, oracle.order[i:j], b)
-        return cache[key]
+    cur_border = list(border)
 
     def seqs_of(bl: list[tuple[int, int]], bd: list[float | None]) -> Sequences:
-        return [arm_seq(k, i, j, bd[k]) for k, (i, j) in enumerate(bl)]
+        return [_arm_cached(inst, oracle, cache, k, i, j, bd[k]) for k, (i, j) in enumerate(bl)]
 
-    # start from the best staged plan when it is one
-    for b0 in BORDER_M:
-        if [list(s) for s in seqs_of(cur_blocks, [b0] * inst.m)] == state.best.seqs:
-            cur_border = [b0] * inst.m
-            break
-    cur_key = state.best.key(inst)
+    cur_key = start_key if start_key is not None else state.best.key(inst)
     improved = True
     while improved and not state.proven() and time.perf_counter() < deadline:
         improved = False
-        for k in _critical_arms(inst, state):
+        for k in _critical_arms(inst, state, cur_blocks, cur_border, seqs_of):
             moves: list[tuple[list[tuple[int, int]], list[float | None]]] = []
             for b in choices:
                 if b != cur_border[k]:
@@ -511,7 +559,7 @@ def _local_search(
                                 moves.append((bl, cur_border))
             for bl, bd in moves:
                 if state.proven() or time.perf_counter() >= deadline:
-                    return
+                    return cur_blocks, cur_border
                 seqs = seqs_of(bl, bd)
                 if max(inst.arm_ticks(q, s) for q, s in enumerate(seqs)) >= cur_key[1]:
                     continue  # cannot beat the incumbent even without waits
@@ -522,17 +570,29 @@ def _local_search(
                     break
             if improved:
                 break
+    return cur_blocks, cur_border
 
 
-def _critical_arms(inst: Instance, state: _Search) -> list[int]:
-    """Arms of the incumbent by finishing time, latest first."""
+def _critical_arms(
+    inst: Instance,
+    state: _Search,
+    blocks: list[tuple[int, int]],
+    border: list[float | None],
+    seqs_of: Any,
+) -> list[int]:
+    """Arms by finishing time, latest first: the incumbent's timing when (blocks, border) is
+    the incumbent, else the interaction-free times."""
     b = state.best
     assert b is not None
+    seqs = seqs_of(blocks, border)
     finish = []
-    for k, seq in enumerate(b.seqs):
-        if seq:
-            last = b.timing.starts[k][-1] + inst.step_ticks(seq[-2] if len(seq) > 1 else -1, seq[-1], k)
-            finish.append((last, k))
+    if [list(s) for s in seqs] == b.seqs:
+        for k, seq in enumerate(b.seqs):
+            if seq:
+                last = b.timing.starts[k][-1] + inst.step_ticks(seq[-2] if len(seq) > 1 else -1, seq[-1], k)
+                finish.append((last, k))
+    else:
+        finish = [(inst.arm_ticks(k, s), k) for k, s in enumerate(seqs) if s]
     return [k for _, k in sorted(finish, reverse=True)]
 
 
