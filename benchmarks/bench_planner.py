@@ -1,58 +1,166 @@
-"""The optimal planner: time to a proven optimum, and what coordination buys.
+"""The optimal planner against its peers, on the same seeded instances in one run.
 
-Part 1: time to a proven optimal makespan (stage 1 or the Benders loop) versus fruit count and
-arm count, median and worst over seeds, on 2 solver threads, 10 s limit per instance.
-Part 2: makespan of optimal / zone / greedy on the synthetic suites, by fruit-count group and
-arm count, as ratios in the same run (zone and greedy over optimal, on scenes where all three
-pick every fruit; zone plans that collide at zone borders are kept and counted).
+Part 1 (`--part proofs`): per instance family and size, 10 seeded instances each:
+- ours: the optimal planner (2 CP-SAT threads), time of the final makespan proof
+  (`proof_time_s`; an unproven instance counts as the limit), its gap to its own proven bound,
+  the wall time of the call over the proof time, and the exact timed check of every plan;
+- peers on the interaction-free relaxation (same tick-rounded step times, no inter-arm
+  timing, so their optimum is a lower bound on ours): a textbook MILP (arc variables, MTZ,
+  HiGHS via scipy.optimize.milp) and a direct CP-SAT circuit model, with their time to proof
+  and best makespan;
+- the zone and greedy baselines' makespans (zone plans run unscheduled; their collisions
+  are counted).
+Families: `standard` (X spread 0.6 m per arm + 0.8 m, as before), `dense` (X spread 0.25 m
+per arm: neighbours interact on every border) and `orchard` (X spread 6 m).
 
-Run: .venv/bin/python benchmarks/bench_planner.py [--quick]
+Part 2 (`--part coordination`): makespan of optimal / zone / greedy on the synthetic suites.
+
+Run: .venv/bin/python benchmarks/bench_planner.py [--quick] [--part proofs|coordination|all]
 """
 
 from __future__ import annotations
 
+import argparse
 import random
 import statistics
-import sys
 import time
+from dataclasses import dataclass
 
-from harvestbench.data.suites import fruit_group, load_suite
-from harvestbench.metrics import score_plan
 from harvestbench.planners import Instance, run_planner
 from harvestbench.planners.optimal import plan_optimal
+from harvestbench.planners.peers import cpsat_relaxation, milp_relaxation
 from harvestbench.robot import RobotConfig
+from harvestbench.verify import execute
 
-LIMIT_S = 10.0
+THREADS = 2
 
 
-def proof_times(fruits: list[int], arms: list[int], seeds: int) -> None:
-    print(f"time to a proven optimal makespan, {seeds} seeds, limit {LIMIT_S:.0f} s, 2 threads")
-    print("  fruit x arms : median s / worst s / proven")
-    for n in fruits:
-        for m in arms:
-            times, proven = [], 0
-            for seed in range(seeds):
-                rng = random.Random(1000 * seed + 10 * n + m)
-                width = 0.3 * m + 0.4
-                pts = [(rng.uniform(-width, width), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
-                inst = Instance.build(pts, RobotConfig.uniform(m))
-                t = time.perf_counter()
-                rep = plan_optimal(inst, time_limit_s=LIMIT_S, threads=2).report
-                elapsed = time.perf_counter() - t
-                if rep.status == "optimal":
-                    proven += 1
-                    times.append(rep.extra.get("time_to_bound_proof_s", elapsed))
-                else:
-                    times.append(LIMIT_S)
+def instance(family: str, n: int, m: int, seed: int) -> Instance:
+    rng = random.Random(1000 * seed + 10 * n + m)
+    half = {"standard": 0.3 * m + 0.4, "dense": 0.125 * m, "orchard": 3.0}[family]
+    pts = [(rng.uniform(-half, half), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
+    return Instance.build(pts, RobotConfig.uniform(m))
+
+
+@dataclass
+class Row:
+    proof: float  # ours: time of the final makespan proof, or the limit
+    proven: bool
+    gap: float
+    wall: float
+    bound: float
+    makespan: float
+    ok: bool  # collision-free and every fruit picked (exact timed check)
+    milp: tuple[bool, float, float | None]  # proven, time, makespan (s)
+    cpsat: tuple[bool, float, float | None]
+    zone: float
+    zone_collision: bool
+    greedy: float
+    greedy_all: bool
+
+
+def _check(inst: Instance, plan: object) -> tuple[bool, float]:
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)  # type: ignore[arg-type]
+    return not ex.collision, ex.makespan_s
+
+
+def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: float) -> Row:
+    inst = instance(family, n, m, seed)
+    t = time.perf_counter()
+    res = plan_optimal(inst, time_limit_s=limit, threads=THREADS)
+    wall = time.perf_counter() - t
+    rep = res.report
+    free, _ = _check(inst, res.plan)
+    proven = rep.makespan_status == "optimal"
+    proof = rep.proof_time_s if proven and rep.proof_time_s is not None else limit
+    tick = inst.tick
+    mi = milp_relaxation(inst, peer_limit)
+    cp = cpsat_relaxation(inst, peer_limit, THREADS)
+    zone = run_planner("zone", inst)
+    z_free, z_mk = _check(inst, zone.plan)
+    greedy = run_planner("greedy", inst, time_limit_s=limit, threads=THREADS)
+    return Row(
+        proof,
+        proven,
+        rep.gap,
+        wall,
+        rep.bound_makespan_s,
+        rep.makespan_s,
+        free and rep.n_picked == n,
+        (mi.proven, mi.time_s, None if mi.makespan_ticks is None else mi.makespan_ticks * tick),
+        (cp.proven, cp.time_s, None if cp.makespan_ticks is None else cp.makespan_ticks * tick),
+        z_mk,
+        not z_free,
+        greedy.report.makespan_s,
+        greedy.report.n_picked == n,
+    )
+
+
+def _peer(rows: list[Row], which: str, limit: float) -> str:
+    vals = [getattr(r, which) for r in rows]
+    times = [v[1] if v[0] else limit for v in vals]
+    mks = [v[2] / r.makespan for v, r in zip(vals, rows, strict=True) if v[2] is not None]
+    mk = f"{statistics.median(mks):.3f}" if mks else "none"
+    return (
+        f"{sum(v[0] for v in vals)}/{len(vals)} | {statistics.median(times):.2f} / {max(times):.2f} | "
+        f"{mk} ({len(mks)} found)"
+    )
+
+
+def proofs(quick: bool) -> None:
+    seeds = 3 if quick else 10
+    peer_limit = 5.0
+    sizes = [("standard", 20, 4, 10.0), ("standard", 40, 4, 10.0), ("standard", 60, 4, 10.0)]
+    sizes += [("dense", 60, 4, 10.0), ("orchard", 100, 12, 30.0)]
+    if quick:
+        sizes = [("standard", 20, 4, 10.0), ("standard", 40, 4, 10.0), ("dense", 40, 4, 10.0)]
+    print(f"## Part 1: time to proof, ours and peers ({seeds} seeds per row, {THREADS} threads)\n")
+    print(f"peer time limit {peer_limit:.0f} s; unproven instances count as the limit\n")
+    head = (
+        "| family | fruit x arms | limit s | ours proven | ours proof s median / worst | ours gap median / worst |"
+        " wall / proof median / worst | ours ok | MILP proven | MILP proof s median / worst |"
+        " MILP makespan / ours | CP-SAT proven | CP-SAT proof s median / worst | CP-SAT makespan / ours |"
+        " zone / ours | zone collisions | greedy / ours |"
+    )
+    print(head)
+    print("|" + "---|" * (head.count("|") - 1))
+    ratios_all: list[float] = []
+    for family, n, m, limit in sizes:
+        rows = [run_one(family, n, m, s, limit, peer_limit) for s in range(seeds)]
+        proof = [r.proof for r in rows]
+        gaps = [r.gap for r in rows]
+        ratios = [r.wall / r.proof for r in rows if r.proven and r.proof > 0]
+        ratios_all += ratios
+        wr = f"{statistics.median(ratios):.2f} / {max(ratios):.2f}" if ratios else "-"
+        zr = statistics.median(r.zone / r.makespan for r in rows)
+        gr = [r.greedy / r.makespan for r in rows if r.greedy_all]
+        gtxt = f"{statistics.median(gr):.3f}" if gr else "-"
+        print(
+            f"| {family} | {n} x {m} | {limit:.0f} | {sum(r.proven for r in rows)}/{seeds} | "
+            f"{statistics.median(proof):.2f} / {max(proof):.2f} | "
+            f"{statistics.median(gaps):.2%} / {max(gaps):.2%} | {wr} | {sum(r.ok for r in rows)}/{seeds} | "
+            f"{_peer(rows, 'milp', peer_limit)} | {_peer(rows, 'cpsat', peer_limit)} | "
+            f"{zr:.3f} | {sum(r.zone_collision for r in rows)}/{seeds} | {gtxt} ({len(gr)} all picked) |",
+            flush=True,
+        )
+        for s, r in enumerate(rows):
             print(
-                f"  {n:>5d} x {m:<4d}: {statistics.median(times):6.2f} / {max(times):6.2f} / {proven}/{seeds}",
+                f"<!-- {family} {n}x{m} seed {s}: proven {r.proven} proof {r.proof:.2f} wall {r.wall:.2f} "
+                f"makespan {r.makespan:.2f} bound {r.bound:.2f} gap {r.gap:.3%} "
+                f"milp {r.milp} cpsat {r.cpsat} -->",
                 flush=True,
             )
+    if ratios_all:
+        print(f"\nwall / proof over all proven instances: worst {max(ratios_all):.3f}")
 
 
 def coordination(n_scenes: int, arms: list[int]) -> None:
-    print(f"\nmakespan by planner on the synthetic suites ({n_scenes} scenes each), ratio to optimal")
-    print("  arms group   n   optimal s   zone/opt  greedy/opt  zone collisions")
+    from harvestbench.data.suites import fruit_group, load_suite
+    from harvestbench.metrics import score_plan
+
+    print(f"\n## Part 2: makespan by planner on the synthetic suites ({n_scenes} scenes each), ratio to optimal\n")
+    print("| arms | group | scenes | optimal s | zone / optimal | greedy / optimal | zone collisions |")
+    print("|---|---|---|---|---|---|---|")
     for m in arms:
         robot = RobotConfig.uniform(m)
         rows: dict[str, list[tuple[float, float, float, bool]]] = {}
@@ -82,13 +190,15 @@ def coordination(n_scenes: int, arms: list[int]) -> None:
             zr = statistics.mean(b / a for a, b, _, _ in r)
             gr = statistics.mean(c / a for a, _, c, _ in r)
             coll = sum(d for *_, d in r)
-            print(
-                f"  {m:>4d} {group:>5s} {len(r):>3d}  {opt:9.2f}  {zr:9.3f}  {gr:10.3f}  {coll:>4d}/{len(r)}",
-                flush=True,
-            )
+            print(f"| {m} | {group} | {len(r)} | {opt:.2f} | {zr:.3f} | {gr:.3f} | {coll}/{len(r)} |", flush=True)
 
 
 if __name__ == "__main__":
-    quick = "--quick" in sys.argv
-    proof_times([5, 10, 20] if quick else [5, 10, 20, 30, 40], [2, 4] if quick else [2, 3, 4, 6], 3 if quick else 5)
-    coordination(6 if quick else 30, [2, 3] if quick else [2, 3, 4])
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--part", choices=("proofs", "coordination", "all"), default="all")
+    args = ap.parse_args()
+    if args.part in ("proofs", "all"):
+        proofs(args.quick)
+    if args.part in ("coordination", "all"):
+        coordination(6 if args.quick else 30, [2, 3] if args.quick else [2, 3, 4])

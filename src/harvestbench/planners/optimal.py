@@ -317,6 +317,8 @@ def plan_optimal(
         _local_search(inst, oracle, relax.blocks, state, time.perf_counter() + share)
     if not state.proven() and inst.n <= max_upper_fruit and left() > 0.05:
         iterations = _benders(inst, state, end, threads, tie_break=False)
+        if not state.proven() and relax.blocks and left() > 0.1:
+            _local_search(inst, oracle, relax.blocks, state, end)  # the upper level gave up early
     elif not state.proven() and inst.n > max_upper_fruit:
         note = f"more than {max_upper_fruit} fruit: relaxation bound and local search (no upper level)"
     makespan_proven = state.proven()
