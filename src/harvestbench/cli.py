@@ -119,9 +119,13 @@ def plan(
     out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     s = score_plan(scene, result.plan, robot)
     r = result.report
+    # a gap is printed only where a proven bound exists (not for heuristics that prove nothing)
+    proof = f", gap {r.gap:.1%} to a proven bound" if r.bound_valid else ""
+    if r.proof_time_s is not None:
+        proof += f", makespan proven in {r.proof_time_s:.2f} s"
     typer.echo(
         f"{planner}: {r.status}, makespan {s.makespan_s:.2f} s, distance {s.trajectory_distance_m:.2f} m, "
-        f"picked {r.n_picked}/{r.n_fruit}, collision {s.kinematic_collision}, gap {r.gap:.1%}, "
+        f"picked {r.n_picked}/{r.n_fruit}, collision {s.kinematic_collision}{proof}, "
         f"{r.solve_time_s:.2f} s -> {out}"
     )
     if r.note:
