@@ -8,12 +8,21 @@ from harvestbench.planners.optimal import PlannerReport, PlannerResult
 PLANNER_NAMES = ("optimal", "zone", "greedy", "xzone-bottom-up")
 
 
-def run_planner(name: str, inst: Instance, time_limit_s: float = 10.0, threads: int = 2) -> PlannerResult:
-    """Run a planner by name on an instance."""
+def run_planner(
+    name: str,
+    inst: Instance,
+    time_limit_s: float = 10.0,
+    threads: int = 2,
+    tie_break: bool = False,
+    distance_time_s: float = 2.0,
+) -> PlannerResult:
+    """Run a planner by name on an instance (`tie_break`, `distance_time_s`: optimal planner only)."""
     if name == "optimal":
         from harvestbench.planners.optimal import plan_optimal
 
-        return plan_optimal(inst, time_limit_s=time_limit_s, threads=threads)
+        return plan_optimal(
+            inst, time_limit_s=time_limit_s, threads=threads, tie_break=tie_break, distance_time_s=distance_time_s
+        )
     if name == "zone":
         from harvestbench.planners.baselines import plan_zone
 

@@ -1,19 +1,19 @@
-"""The optimal planner: exact bi-level assignment, sequencing and collision-free timing.
+"""The optimal planner: least-makespan collision-free plans with a proven bound at every size.
 
-Upper level (CP-SAT): which arm picks which fruit (respecting the rail order: every fruit of
-arm k lies left of, or level with, every fruit of arm k+1), and each arm's visiting order
-(one circuit per arm with optional nodes; the arm's home is the depot, the return arc is
-free), minimising, lexicographically, fruit left unpicked, the interaction-free makespan and
-the trajectory distance. That value is a lower bound on every collision-free plan.
+Bound (`relaxation`): the interaction-free optimum over contiguous X-partitions (exact
+Held-Karp blocks where computed, valid block bounds elsewhere, refined on demand), with the
+resting conditions every collision-free plan meets. It holds for every plan that picks every
+fruit, so the reported gap is always to a proven bound.
 
-Lower level (`timing.solve_timing`): the least-makespan collision-free timing of the chosen
-sequences, with waits.
-
-The two are coupled by logic-based Benders cuts: each evaluated set of sequences is excluded
-from the upper level; the loop stops when the upper level's bound reaches the best
-collision-free plan found (proven optimal), or at the time limit (best plan, marked
-feasible, with its gap). A dynamic programme over contiguous X-partitions gives the first
-plan.
+Plans: the relaxation's partition with its fastest orders and with border-staged orders
+(fruit near a block's left end first, near its right end last, so neighbours reach a shared
+border at different times), each timed collision-free by the lower level
+(`timing.solve_timing`); then, while the gap is open and for the whole budget, a local search
+over per-arm border choices and one-fruit boundary moves, and (up to `max_upper_fruit` fruit)
+the CP-SAT upper level (assignment with the rail order + one circuit per arm) coupled to the
+lower level by logic-based Benders cuts, which also raises the bound. The call returns as
+soon as the makespan is proven; the distance tie-break among plans of the proven makespan
+runs only when asked (`tie_break`) and for at most `distance_time_s`.
 """
 
 from __future__ import annotations
@@ -322,13 +322,11 @@ def plan_optimal(
     elif not state.proven() and inst.n > max_upper_fruit:
         note = f"more than {max_upper_fruit} fruit: relaxation bound and local search (no upper level)"
     makespan_proven = state.proven()
-    distance_status = "not_requested"
-    if makespan_proven and tie_break:
-        distance_status = "feasible"
-        if inst.n <= max_upper_fruit:
-            d_end = min(end, time.perf_counter() + max(0.0, distance_time_s))
-            if _benders(inst, state, d_end, threads, tie_break=True) < 0:
-                distance_status = "optimal"
+    distance_status = "feasible" if tie_break else "not_requested"
+    if makespan_proven and tie_break and inst.n <= max_upper_fruit:
+        d_end = min(end, time.perf_counter() + max(0.0, distance_time_s))
+        if _benders(inst, state, d_end, threads, tie_break=True) < 0:
+            distance_status = "optimal"
     elapsed = time.perf_counter() - t0
     best = state.best
     if best is None:
