@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -144,7 +145,7 @@ def cpsat_relaxation(inst: Instance, time_limit_s: float = 10.0, threads: int = 
     for k in range(m):
         empty = model.new_bool_var("")
         model.add(sum(assign[f][k] for f in range(n)) == 0).only_enforce_if(empty)
-        circuit = [(0, 0, empty)]
+        circuit: list[tuple[int, int, Any]] = [(0, 0, empty)]
         terms = []
         for f in range(n):
             circuit.append((f + 1, f + 1, assign[f][k].negated()))
