@@ -109,13 +109,12 @@ def _peer(rows: list[Row], which: str, limit: float) -> str:
 
 def proofs(quick: bool) -> None:
     seeds = 3 if quick else 10
-    peer_limit = 5.0
-    sizes = [("standard", 20, 4, 10.0), ("standard", 40, 4, 10.0), ("standard", 60, 4, 10.0)]
-    sizes += [("dense", 60, 4, 10.0), ("orchard", 100, 12, 30.0)]
+    sizes = [("standard", 20, 4, 10.0), ("standard", 30, 4, 10.0), ("standard", 40, 4, 10.0), ("standard", 60, 4, 10.0)]
+    sizes += [("dense", 40, 4, 10.0), ("dense", 60, 4, 10.0), ("orchard", 100, 12, 30.0)]
     if quick:
         sizes = [("standard", 20, 4, 10.0), ("standard", 40, 4, 10.0), ("dense", 40, 4, 10.0)]
     print(f"## Part 1: time to proof, ours and peers ({seeds} seeds per row, {THREADS} threads)\n")
-    print(f"peer time limit {peer_limit:.0f} s; unproven instances count as the limit\n")
+    print("peers get the same time limit as ours; an unproven instance counts as the limit\n")
     head = (
         "| family | fruit x arms | limit s | ours proven | ours proof s median / worst | ours gap median / worst |"
         " wall / proof median / worst | ours ok | MILP proven | MILP proof s median / worst |"
@@ -126,6 +125,7 @@ def proofs(quick: bool) -> None:
     print("|" + "---|" * (head.count("|") - 1))
     ratios_all: list[float] = []
     for family, n, m, limit in sizes:
+        peer_limit = limit
         rows = [run_one(family, n, m, s, limit, peer_limit) for s in range(seeds)]
         proof = [r.proof for r in rows]
         gaps = [r.gap for r in rows]
