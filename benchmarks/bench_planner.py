@@ -21,6 +21,8 @@ Run: .venv/bin/python benchmarks/bench_planner.py [--quick] [--part proofs|coord
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import random
 import statistics
 import time
@@ -107,7 +109,20 @@ def _peer(rows: list[Row], which: str, limit: float) -> str:
     )
 
 
+def _all_cores() -> None:
+    """The planner's numbers are stated on every core (2 here): undo an earlier one-core pin
+    (benchmarks/run_all.py runs the one-core benchmarks first, in the same process)."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+
+
+def proof_times(*_ignored: object) -> None:
+    """Part 1 as `benchmarks/run_all.py` calls it (its old size arguments are not used)."""
+    proofs(quick=False)
+
+
 def proofs(quick: bool) -> None:
+    _all_cores()
     seeds = 3 if quick else 10
     sizes = [("standard", 20, 4, 10.0), ("standard", 30, 4, 10.0), ("standard", 40, 4, 10.0), ("standard", 60, 4, 10.0)]
     sizes += [("dense", 40, 4, 10.0), ("dense", 60, 4, 10.0), ("orchard", 100, 12, 30.0)]
@@ -158,6 +173,7 @@ def coordination(n_scenes: int, arms: list[int]) -> None:
     from harvestbench.data.suites import fruit_group, load_suite
     from harvestbench.metrics import score_plan
 
+    _all_cores()
     print(f"\n## Part 2: makespan by planner on the synthetic suites ({n_scenes} scenes each), ratio to optimal\n")
     print("| arms | group | scenes | optimal s | zone / optimal | greedy / optimal | zone collisions |")
     print("|---|---|---|---|---|---|---|")
