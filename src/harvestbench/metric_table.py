@@ -12,12 +12,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from harvestbench.metrics import SceneScore
 
 DELTAS = (1.0, 0.5, 0.25)
 Parts = Callable[[Mapping[str, Any]], tuple[float, float]]
@@ -33,7 +30,7 @@ class MetricSpec:
     kind: Literal["pooled", "mean"]  # pooled: sum of numerators over sum of denominators; mean: over scenes
     parts: Parts  # (numerator, denominator) of one scene, from its record's metrics
     definition: str
-    compute: Callable[[SceneScore], float] | None = None  # stored as metrics[name] when the scorer runs
+    compute: Callable[[Any], float] | None = None  # of a SceneScore; stored as metrics[name] when scored
     effort: bool = False  # best only among the rows that harvest the most (a plan that skips fruit is shorter)
     group: str = ""  # the HTML table's column group ("" = the label alone)
     sub: str = ""  # the column's name under its group
@@ -122,7 +119,7 @@ def metric(name: str) -> MetricSpec:
     raise KeyError(f"unknown metric {name!r}; metrics: {', '.join(m.name for m in METRICS)}")
 
 
-def computed(score: SceneScore) -> dict[str, float]:
+def computed(score: Any) -> dict[str, float]:
     """The values of the table's computed metrics for one scene score (stored in its record)."""
     return {m.name: float(m.compute(score)) for m in METRICS if m.compute is not None}
 

@@ -1,0 +1,179 @@
+"""The experiment commands: `run`, `report`, `rescore`, `demo` (registered by `cli.py`)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from harvestbench.cli_common import _fail
+from harvestbench.scene import SceneError
+
+
+def run_cmd(
+    config: Annotated[Path, typer.Argument(help="Experiment config (configs/*.yaml).")],
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<config name>).")] = None,
+    models: Annotated[
+        str | None, typer.Option(help="Comma-separated models, overriding the config ('' for none).")
+    ] = None,
+    limit: Annotated[int | None, typer.Option(min=1, help="Scenes per dataset, overriding the config.")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Check and list the samples; call nothing.")] = False,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the models.")] = False,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    base_url: Annotated[
+        str | None, typer.Option("--base-url", help="Base URL for OpenAI-compatible models (overrides the config).")
+    ] = None,
+    timeout: Annotated[
+        float | None, typer.Option("--timeout", min=0.1, help="Wall-clock deadline per model call, s (config).")
+    ] = None,
+    report: Annotated[bool, typer.Option(help="Build the report when the run ends.")] = True,
+    new: Annotated[
+        bool, typer.Option("--new", help="Start a fresh folder beside an existing run (<dir>-2, ...).")
+    ] = False,
+) -> None:
+    """Run an experiment; resumes a run directory where it stopped (error samples are retried).
+
+    Exit status: 0 every sample done; 2 a usage or config error (nothing run); 3 some samples got
+    no usable reply (their records say why; rerun to retry them); 130 interrupted."""
+    from harvestbench.experiments import config as xcfg
+    from harvestbench.experiments import models as xmodels
+    from harvestbench.experiments.run import run_experiment
+    from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
+
+    run_dir = out or Path("runs") / config.stem
+    try:
+        cfg = xcfg.load_config(xcfg.shipped_config(config))
+        update: dict[str, object] = {}
+        if limit is not None:
+            update["limit"] = limit
+        if timeout is not None:
+            update["timeout_s"] = timeout
+        cfg = cfg.model_copy(update=update)
+        override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
+        choice = xmodels.select_models(cfg, override, registry, base_url)
+        if skipped := xmodels.skipped_line(choice.skipped):
+            typer.echo(skipped, err=True)
+        run_dir = out or Path("runs") / cfg.name
+        if new:
+            run_dir = xcfg.fresh_dir(run_dir)
+            typer.echo(f"run folder: {run_dir}", err=True)
+        if dry_run:
+            from harvestbench.experiments.dryrun import dry_run as plan_dry
+            from harvestbench.experiments.dryrun import dry_run_lines
+
+            for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
+                typer.echo(line)
+            return
+        summary = run_experiment(
+            cfg,
+            run_dir,
+            choice.names,
+            registry,
+            use_cache=not no_cache,
+            argv=sys.argv,
+            base_url=base_url,
+            skipped=choice.skipped,
+        )
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume", err=True)
+        raise typer.Exit(130) from None
+    except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
+        raise _fail(str(exc).strip("'\"")) from None
+    typer.echo(
+        f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
+        f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
+    )
+    if report:
+        from harvestbench.report.build import build_report_shown as build_report
+
+        try:
+            path = build_report(run_dir)
+        except (ValueError, SceneError, OSError) as exc:
+            typer.echo(f"error: the report could not be built: {exc}", err=True)
+        else:
+            _print_table(run_dir, cfg.name)
+            typer.echo(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}")
+    if summary.failed:
+        latest = list(latest_by_key(read_records(run_dir)).values())
+        typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
+        for line in error_summary(latest):
+            typer.echo(f"  {line}", err=True)
+        typer.echo("rerun the same command to retry exactly these samples", err=True)
+        raise typer.Exit(xcfg.EXIT_ERRORS)
+
+
+def _print_table(run_dir: Path, title: str) -> None:
+    """The run's main table on the terminal, fitted to its width."""
+    from rich.console import Console
+
+    from harvestbench.report.build import load_run
+    from harvestbench.report.rows import group_records
+    from harvestbench.report.tables import rich_table
+
+    console = Console()
+    groups = group_records(load_run(run_dir), ["method", "dataset"])
+    console.print(rich_table(groups, title=title, width=console.width))
+
+
+def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+    """Rebuild every table, figure and report.html from the run's records alone."""
+    from harvestbench.report.build import build_report_shown as build_report
+
+    if not (run_dir / "records.jsonl").is_file():
+        raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")
+    try:
+        path = build_report(run_dir)
+    except (ValueError, SceneError, OSError) as exc:
+        raise _fail(str(exc)) from None
+    typer.echo(f"report: {path}")
+
+
+def rescore_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
+    """Re-score saved replies and plans with the current scorer, offline (no model call)."""
+    from harvestbench.experiments.rescore import rescore_run
+    from harvestbench.records import RECORDS
+
+    if not (run_dir / RECORDS).is_file():
+        raise _fail(f"{run_dir}: not a run folder (no {RECORDS})")
+    try:
+        n, changed = rescore_run(run_dir)
+    except (SceneError, OSError, ValueError) as exc:
+        raise _fail(str(exc)) from None
+    if n == 0:
+        raise _fail(f"{run_dir / RECORDS}: no records to rescore")
+    typer.echo(f"rescored {n} records; {changed} changed")
+
+
+def demo(
+    scenes: Annotated[int | None, typer.Option(min=1, max=60, help="Scenes per dataset (default: demo.yaml).")] = None,
+    arms: Annotated[int | None, typer.Option("--arms", min=1, max=64, help="Number of arms (default 3).")] = None,
+    out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/demo"),
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    new: Annotated[
+        bool, typer.Option("--new", help="Start a fresh folder beside an existing demo run (<out>-2, ...).")
+    ] = False,
+) -> None:
+    """configs/demo.yaml: the rows that need no key, plus every registry model whose key is set.
+
+    Running it again continues the same folder (nothing finished is run again); a demo with other
+    options (--arms) into a folder that holds another run is refused unless --new or --out."""
+    from harvestbench.demo import dry_run as list_requests
+    from harvestbench.demo import run_demo
+
+    if dry_run:
+        try:
+            list_requests(scenes, arms, out, registry)
+        except (ValueError, SceneError) as exc:
+            raise _fail(str(exc)) from None
+        return
+    from harvestbench.experiments.config import EXIT_ERRORS, fresh_dir
+
+    try:
+        _, errors = run_demo(scenes, arms, fresh_dir(out) if new else out, registry=registry)
+    except (ValueError, SceneError) as exc:
+        raise _fail(str(exc)) from None
+    if errors:
+        raise typer.Exit(EXIT_ERRORS)
