@@ -23,7 +23,9 @@ from harvestbench.scene import Camera, Fruit, Scene
 
 GENERATOR_VERSION = "synth/1"
 Crop = Literal["apple", "citrus"]
-Lighting = Literal["sun", "overcast", "dusk"]
+Lighting = Literal["sun", "overcast", "dusk", "night-flash"]
+# night-flash (opt-in, not in the built-in suites): night, a flash at the camera, pale bi-colour fruit.
+FLASH_REF_M = 2.8  # the flash's brightness is 1 at this distance and falls off with 1 / d^2
 
 # Materials in the material buffer (drive texture and depth dropout).
 _SKY, _GROUND, _BACKGROUND, _WOOD, _LEAF, _FRUIT = range(6)
@@ -128,6 +130,19 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
             0.08,
             0.12,
         )
+    elif mode == "night-flash":  # light from the camera; the sky is black
+        sun = np.array([az * 0.08, -1.0, 0.05])
+        light = _Light(
+            mode,
+            sun,
+            0.05,
+            1.0,
+            np.array([1.0, 1.0, 0.97]),
+            np.array([0.01, 0.01, 0.02]),
+            np.array([0.02, 0.02, 0.03]),
+            0.0,
+            0.8,
+        )
     else:
         sun = np.array([az * 2.0, -0.4, rng.uniform(0.05, 0.3)])
         light = _Light(
@@ -156,7 +171,7 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
     rows_q = (np.arange(hq, dtype=np.float32) * q + 0.5)[:, None]
     t = np.clip(rows_q / cy, 0.0, 1.0)[..., None]
     rgb = np.broadcast_to(light.sky_top * (1 - t) + light.sky_bottom * t, (hq, wq, 3)).copy()
-    if light.mode != "overcast":
+    if light.mode not in ("overcast", "night-flash"):
         clouds = _noise(rng, hq, wq, 24)[..., None]
         rgb += np.float32(0.25) * np.clip(clouds - 0.55, 0, 1) * (1.0 - t)
     # Ground plane at Z = -cam_h: visible below the horizon row cy.
@@ -232,7 +247,13 @@ class _FruitSpec:
     gloss: float
 
 
-def _fruit_colors(rng: np.random.Generator, crop: Crop) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+def _fruit_colors(
+    rng: np.random.Generator, crop: Crop, pale: bool = False
+) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    if pale:  # pale, unsaturated bi-colour fruit: cream ground colour, a faint pink (apple) or lemon (citrus) side
+        base = np.array([0.86, 0.84, 0.66]) * rng.uniform(0.9, 1.05)
+        blush = np.array([0.88, 0.66, 0.62]) if crop == "apple" else np.array([0.92, 0.86, 0.52])
+        return base, blush * rng.uniform(0.9, 1.05), float(rng.uniform(0.2, 0.7)), float(rng.uniform(0.0, 0.4)), 0.9
     if crop == "apple":
         base = np.array([0.72, 0.74, 0.28]) * rng.uniform(0.85, 1.05)  # yellow-green ground colour
         blush = np.array([0.62, 0.07, 0.07]) * rng.uniform(0.75, 1.1)
@@ -243,7 +264,9 @@ def _fruit_colors(rng: np.random.Generator, crop: Crop) -> tuple[np.ndarray, np.
     return base * rng.uniform(0.9, 1.05), blush, float(ripeness * 0.3), 0.0, 0.45
 
 
-def _place_fruit(rng: np.random.Generator, cfg: SynthConfig, n: int, cam_h: float) -> list[_FruitSpec]:
+def _place_fruit(
+    rng: np.random.Generator, cfg: SynthConfig, n: int, cam_h: float, pale: bool = False
+) -> list[_FruitSpec]:
     f, w, h = cfg.focal_px, cfg.width, cfg.height
     y0, y1 = cfg.depth_range_m
     spread_x = rng.uniform(0.5, 1.0)
@@ -274,7 +297,7 @@ def _place_fruit(rng: np.random.Generator, cfg: SynthConfig, n: int, cam_h: floa
                 break
         if not ok:
             continue
-        base, blush, amount, stripes, gloss = _fruit_colors(rng, cfg.crop)
+        base, blush, amount, stripes, gloss = _fruit_colors(rng, cfg.crop, pale)
         bdir = rng.normal(size=3)
         bdir[1] = -abs(bdir[1])
         out.append(_FruitSpec(c, r, base, blush, amount, bdir / np.linalg.norm(bdir), stripes, gloss))
@@ -355,7 +378,7 @@ def _render(
     cam_h = rng.uniform(1.2, 1.6)
     light = _lighting(rng, cfg.lighting[int(rng.integers(len(cfg.lighting)))])
     canvas = _background(rng, cfg, cam_h, light)
-    fruits = _place_fruit(rng, cfg, n_fruit, cam_h)
+    fruits = _place_fruit(rng, cfg, n_fruit, cam_h, pale=light.mode == "night-flash")
     y0, y1 = cfg.depth_range_m
     centers = np.array([fr.center for fr in fruits]) if fruits else np.array([[0.0, 3.0, 0.0]])
     x_lo, x_hi = centers[:, 0].min() - 0.45, centers[:, 0].max() + 0.45
@@ -561,6 +584,8 @@ def _finish_rgb(rng: np.random.Generator, canvas: _Canvas, light: _Light, cfg: S
         dapple = _noise(rng, h, w, 18)
         shadowed = (canvas.material >= _WOOD) & (dapple < 0.45)
         gain = np.where(shadowed, gain * np.float32(1.0 - light.shadow * 0.6), gain)
+    if light.mode == "night-flash":  # the flash falls off with distance; nothing lights the sky
+        gain = gain * np.clip((np.float32(FLASH_REF_M) / canvas.depth) ** 2, 0.0, 1.6)
     rgb = rgb * (gain * _vignette(h, w))[..., None]
     rgb = cv2.GaussianBlur(rgb, (0, 0), 0.6)
     rgb += (_white_noise(rng, h, w) * np.float32(0.012))[..., None]

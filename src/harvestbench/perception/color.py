@@ -88,7 +88,8 @@ class ColorDetector:
         self.fx = fx
         self.params = params or ColorParams()
 
-    def detect(self, rgb: np.ndarray, crop: str) -> list[Detection]:
+    def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
+        """Colour blobs; `depth` is not used (the size prior is the dataset's depth range)."""
         import cv2
 
         p = self.params

@@ -12,8 +12,12 @@ from harvestbench.perception.types import Detection, Detector, Segmenter, box_sl
 from harvestbench.robot import Point
 from harvestbench.scene import Scene, SceneError
 
-DETECTORS = ("color", "grounding-dino")
+# Detector names: the no-weights detectors, then the open-vocabulary ones (transformers checkpoints).
+WEIGHTLESS_DETECTORS = ("shape", "color")
+OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
+DETECTORS = WEIGHTLESS_DETECTORS + OPEN_VOCAB_DETECTORS
 SEGMENTERS = ("box", "sam2")
+DEFAULT_DETECTOR = "shape"
 
 
 @dataclass
@@ -45,14 +49,20 @@ def depth_prior(scene: Scene) -> tuple[float, float]:
 
 
 def make_detector(name: str, scene: Scene, weights: str | None = None, **options: Any) -> Detector:
+    """A detector by name; `weights` and `options` (box_threshold, text_threshold, nms_iou) apply to the
+    open-vocabulary detectors."""
     if name == "color":
         from harvestbench.perception.color import ColorDetector, ColorParams
 
         return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=depth_prior(scene)))
-    if name == "grounding-dino":
-        from harvestbench.perception.grounding_dino import GroundingDinoDetector
+    if name == "shape":
+        from harvestbench.perception.shape import ShapeDetector, ShapeParams
 
-        return GroundingDinoDetector.load(weights, **options)
+        return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=depth_prior(scene)))
+    if name in OPEN_VOCAB_DETECTORS:
+        from harvestbench.perception.open_vocab import OpenVocabDetector
+
+        return OpenVocabDetector.load(weights, name=name, **options)
     raise ValueError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
 
 
@@ -101,7 +111,7 @@ def perceive(
         raise SceneError(f"{scene.id}: the perception route needs a depth image; the scene has none")
     rgb = scene.rgb()
     t0 = time.perf_counter()
-    dets = detector.detect(rgb, scene.crop)
+    dets = detector.detect(rgb, scene.crop, depth)
     t1 = time.perf_counter()
     dets = segmenter.segment(rgb, scene.crop, dets)
     t2 = time.perf_counter()
@@ -149,21 +159,74 @@ class Accuracy:
         )
 
 
-def accuracy(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> Accuracy:
-    """Match detections to ground-truth boxes one-to-one (max total IoU, each pair >= threshold)."""
+def match(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> list[tuple[int, int]]:
+    """One-to-one (detection, ground-truth fruit) pairs: max total IoU, each pair >= threshold.
+
+    Ground-truth indices count only fruit with a bbox, in scene order.
+    """
     from scipy.optimize import linear_sum_assignment
 
     gts = [f for f in scene.fruits if f.bbox is not None]
     dets = result.detections
+    if not gts or not dets:
+        return []
+    m = np.array([[iou(d.bbox, g.bbox) for g in gts] for d in dets])  # type: ignore[arg-type]
+    rows, cols = linear_sum_assignment(-m)
+    return [(int(i), int(j)) for i, j in zip(rows, cols, strict=True) if m[i, j] >= iou_threshold]
+
+
+def accuracy(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> Accuracy:
+    """Match detections to ground-truth boxes one-to-one (max total IoU, each pair >= threshold)."""
+    gts = [f for f in scene.fruits if f.bbox is not None]
     errors: list[float] = []
-    matched = 0
-    if gts and dets:
-        m = np.array([[iou(d.bbox, g.bbox) for g in gts] for d in dets])  # type: ignore[arg-type]
-        rows, cols = linear_sum_assignment(-m)
-        for i, j in zip(rows, cols, strict=True):
-            if m[i, j] >= iou_threshold:
-                matched += 1
-                c = dets[i].center
-                if c is not None:
-                    errors.append(float(np.linalg.norm(np.subtract(c, gts[j].center))))
-    return Accuracy(len(gts), len(dets), matched, tuple(errors))
+    pairs = match(result, scene, iou_threshold)
+    for i, j in pairs:
+        c = result.detections[i].center
+        if c is not None:
+            errors.append(float(np.linalg.norm(np.subtract(c, gts[j].center))))
+    return Accuracy(len(gts), len(result.detections), len(pairs), tuple(errors))
+
+
+# The labelled tree's region: the labelled fruit's X range padded by this much, and their depth (Y)
+# range padded by this much (metres).
+REGION_X_PAD_M = 0.05
+REGION_Y_PAD_M = 0.10
+
+
+@dataclass(frozen=True)
+class RegionPrecision:
+    """Precision counted only over the labelled region (where ground truth is complete).
+
+    Detections in the region: those whose lifted centre lies within the labelled fruit's X range
+    (padded by REGION_X_PAD_M) and depth band (their Y range padded by REGION_Y_PAD_M), plus every
+    detection matched to a labelled fruit (wherever its lifted centre, if any, lies).
+    """
+
+    matched: int
+    in_region: int
+
+    @property
+    def precision(self) -> float:
+        return self.matched / self.in_region if self.in_region else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"matched": self.matched, "in_region": self.in_region, "precision": round(self.precision, 4)}
+
+    @staticmethod
+    def pooled(items: list[RegionPrecision]) -> RegionPrecision:
+        return RegionPrecision(sum(a.matched for a in items), sum(a.in_region for a in items))
+
+
+def region_precision(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> RegionPrecision:
+    """Precision over the labelled fruit's region (see RegionPrecision)."""
+    if not scene.fruits:
+        return RegionPrecision(0, 0)
+    c = np.array([f.center for f in scene.fruits], float)
+    x_lo, x_hi = c[:, 0].min() - REGION_X_PAD_M, c[:, 0].max() + REGION_X_PAD_M
+    y_lo, y_hi = c[:, 1].min() - REGION_Y_PAD_M, c[:, 1].max() + REGION_Y_PAD_M
+    matched = {i for i, _ in match(result, scene, iou_threshold)}
+    inside = set(matched)
+    for i, d in enumerate(result.detections):
+        if d.center is not None and x_lo <= d.center[0] <= x_hi and y_lo <= d.center[1] <= y_hi:
+            inside.add(i)
+    return RegionPrecision(len(matched), len(inside))

@@ -41,7 +41,7 @@ class Sam2Segmenter:
         require_torch()
         from transformers import Sam2Model
 
-        model = load_pretrained(Sam2Model, weights, model_id, "SAM2")
+        model = load_pretrained(Sam2Model, weights, model_id, "SAM2", flag="--sam2-weights")
         return cls(model, _preprocessor_config(weights or model_id))
 
     def segment(self, rgb: np.ndarray, crop: str, detections: list[Detection]) -> list[Detection]:

@@ -52,8 +52,9 @@ def box_slices(bbox: BBox, shape: tuple[int, ...]) -> tuple[slice, slice]:
 class Detector(Protocol):
     name: str
 
-    def detect(self, rgb: np.ndarray, crop: str) -> list[Detection]:
-        """Boxes (and, for detectors that have them, masks) of the fruit in an RGB image."""
+    def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
+        """Boxes (and, for detectors that have them, masks) of the fruit in an RGB image; `depth`
+        (metres, NaN = no reading, aligned with the image) is used by detectors that can."""
         ...
 
 

@@ -20,17 +20,60 @@ def require_torch() -> None:
         ) from None
 
 
-def load_pretrained(cls: Any, weights: str | None, default_id: str, what: str) -> Any:
-    """`cls.from_pretrained` from a folder or a cached model id, offline; one-line error when absent."""
+def looks_like_path(weights: str) -> bool:
+    """A folder path rather than a Hugging Face id (`owner/name`: one slash, no leading dot, tilde or slash)."""
+    return (
+        weights.startswith(("/", ".", "~"))
+        or "\\" in weights
+        or weights.count("/") != 1
+        or weights.endswith("/")
+        or Path(weights).exists()
+    )
+
+
+def cached_model(model_id: str) -> bool:
+    """Whether a model id has a config.json in the local Hugging Face cache."""
+    try:
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:
+        return False
+    return isinstance(try_to_load_from_cache(model_id, "config.json"), str)
+
+
+def missing_weights(weights: str, flag: str, what: str) -> str | None:
+    """A one-line reason when `weights` is neither an existing folder nor a cached model id, else None."""
+    if looks_like_path(weights):
+        path = Path(weights).expanduser()
+        if not path.is_dir():
+            return f"{what} weights folder {weights} not found (check {flag})"
+        if not (path / "config.json").is_file():
+            return f"{what} weights folder {weights} has no config.json (a folder saved by save_pretrained; {flag})"
+        return None
+    if not cached_model(weights):
+        return (
+            f"{what} weights: model {weights!r} is not in the Hugging Face cache; "
+            f"pass {flag} DIR or download it first (huggingface-cli download {weights})"
+        )
+    return None
+
+
+def load_pretrained(cls: Any, weights: str | None, default_id: str, what: str, flag: str = "--weights") -> Any:
+    """`cls.from_pretrained` from a folder or a cached model id, offline; one-line error when absent.
+
+    `flag` names the option the user passes these weights with (in error messages).
+    """
     source = weights or default_id
-    if weights is not None and not Path(weights).exists() and "/" not in weights:
-        raise WeightsError(f"{what} weights: {weights} is neither a folder nor a model id")
+    if weights is not None and looks_like_path(weights):
+        reason = missing_weights(weights, flag, what)
+        if reason is not None:
+            raise WeightsError(reason)
+        source = str(Path(weights).expanduser())
     try:
         return cls.from_pretrained(source, local_files_only=True)
     except (OSError, ValueError) as exc:
         where = f"folder {source}" if Path(source).exists() else f"model {source!r} in the Hugging Face cache"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise WeightsError(
-            f"{what} weights not found ({where}): pass --weights DIR or download them first "
+            f"{what} weights not found ({where}): pass {flag} DIR or download them first "
             f"(huggingface-cli download {default_id}); {first}"
         ) from None

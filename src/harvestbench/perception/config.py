@@ -1,0 +1,84 @@
+"""The Traditional pipeline's parts, as a run config chooses them (`perception:` in a study YAML)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from harvestbench.perception.pipeline import DEFAULT_DETECTOR, DETECTORS, OPEN_VOCAB_DETECTORS
+
+DETECTOR_LABELS = {
+    "shape": "shape + depth",
+    "color": "colour",
+    "grounding-dino": "GroundingDINO",
+    "owlv2": "OWLv2",
+    "owlvit": "OWL-ViT",
+    "open-vocab": "open-vocabulary",
+}
+SEGMENTER_LABELS = {"box": "box", "sam2": "SAM2"}
+
+
+class PerceptionConfig(BaseModel):
+    """Detector, segmenter, their weight folders and the open-vocabulary thresholds.
+
+    `weights` is the detector's folder (saved by `save_pretrained`) or a model id in the local
+    Hugging Face cache; `sam2_weights` the segmenter's. The thresholds are the paper's defaults
+    and apply to the open-vocabulary detectors only.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    detector: str = DEFAULT_DETECTOR
+    segmenter: Literal["box", "sam2"] = "box"
+    weights: str | None = None
+    sam2_weights: str | None = None
+    box_threshold: float = Field(default=0.3, ge=0, le=1)
+    text_threshold: float = Field(default=0.25, ge=0, le=1)
+    nms_iou: float = Field(default=0.789, gt=0, le=1)
+
+    @model_validator(mode="after")
+    def _known(self) -> PerceptionConfig:
+        if self.detector not in DETECTORS:
+            raise ValueError(f"unknown detector {self.detector!r}; choose one of {', '.join(DETECTORS)}")
+        if self.weights is not None and self.detector not in OPEN_VOCAB_DETECTORS:
+            raise ValueError(f"detector {self.detector!r} takes no weights (weights: {self.weights})")
+        if self.sam2_weights is not None and self.segmenter != "sam2":
+            raise ValueError(f"sam2_weights is set but the segmenter is {self.segmenter!r}")
+        return self
+
+    @property
+    def label(self) -> str:
+        """The table row name, e.g. "Traditional (GroundingDINO + SAM2)", "Traditional (colour + box)"."""
+        det = DETECTOR_LABELS.get(self.detector, self.detector)
+        return f"Traditional ({det} + {SEGMENTER_LABELS[self.segmenter]})"
+
+    @property
+    def key(self) -> str:
+        """A short stable name for sample keys and file names, e.g. "grounding-dino+sam2"."""
+        return f"{self.detector}+{self.segmenter}"
+
+    def detector_options(self) -> dict[str, Any]:
+        if self.detector not in OPEN_VOCAB_DETECTORS:
+            return {}
+        return {"box_threshold": self.box_threshold, "text_threshold": self.text_threshold, "nms_iou": self.nms_iou}
+
+    def check(self) -> None:
+        """Raise ValueError (one line) when a needed weight folder or model is missing; loads nothing."""
+        from harvestbench.perception.open_vocab import DEFAULT_MODELS
+        from harvestbench.perception.sam2 import DEFAULT_MODEL as SAM2_DEFAULT
+        from harvestbench.perception.weights import missing_weights
+
+        needs = []
+        if self.detector in OPEN_VOCAB_DETECTORS:
+            needs.append((self.weights or DEFAULT_MODELS[self.detector], "weights", DETECTOR_LABELS[self.detector]))
+        if self.segmenter == "sam2":
+            needs.append((self.sam2_weights or SAM2_DEFAULT, "sam2_weights", "SAM2"))
+        for source, field, what in needs:
+            reason = missing_weights(source, f"perception.{field} in the run config", what)
+            if reason is not None:
+                raise ValueError(f"{self.label}: {reason}")
+
+    def record(self) -> dict[str, Any]:
+        """What every record of this pipeline stores (JSON)."""
+        return {"label": self.label, **self.model_dump()}

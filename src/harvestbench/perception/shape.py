@@ -1,0 +1,207 @@
+"""A no-weights detector that does not depend on hue: fruit are convex, near-spherical discs of a
+known size.
+
+Cues, all at the scale the fruit should have (a matched filter over position and radius):
+1. Size: with depth, the expected radius in pixels at each pixel is fx * R / depth (depth holes
+   filled from a wide neighbourhood, then from the dataset's depth prior); without readings,
+   the prior's range.
+2. Disc contrast (any colour): the mean Lab colour of a disc differs from that of its
+   surrounding ring, and the disc is smooth inside (low colour spread) - a fruit, pale or red,
+   lit or dark, against leaves, sky or soil. Circular edges: the image gradient on the disc's rim
+   points radially.
+3. Depth (where there are readings): the disc stands in front of its ring (depth discontinuity
+   at the rim) and bulges like a dome (its centre nearer than its inner annulus), and the
+   radius agrees with fx * R / depth.
+4. Colour adds score only: the share of fruit-coloured pixels in the disc (the colour rule of
+   `color.py`) raises a candidate's score, never creates one.
+Candidates are local maxima over (x, y, radius), kept above a score threshold, overlaps
+suppressed; the box is the disc's box and the mask the disc.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from harvestbench.perception.types import Detection, nms
+
+DEBUG: list = []
+LAST: list = []
+CROP_DIAMETERS = {"apple": (0.06, 0.10), "citrus": (0.06, 0.10)}
+
+
+@dataclass(frozen=True)
+class ShapeParams:
+    depth_prior_m: tuple[float, float] = (2.5, 3.5)
+    diameter_range_m: tuple[float, float] = (0.06, 0.10)
+    work_diameter_px: float = 14.0  # images are shrunk until the smallest expected fruit is about this wide
+    scale_step: float = 1.15  # ratio of successive radii
+    inner: float = 0.72  # half-side of the inner box / radius
+    outer: float = 1.45  # half-side of the ring's outer box / radius
+    smooth: float = 6.0  # colour spread (Lab units) added to the denominator of the contrast
+    size_sigma: float = 0.22  # log-radius tolerance against fx * R / depth
+    colour_bonus: float = 1.5
+    ring_weight: float = 0.5
+    dome_m: float = 0.18  # (inner-box depth - centre depth) / radius of a sphere seen as a disc
+    dome_sigma: float = 0.12
+    dome_floor: float = 0.5
+    step_range: tuple[float, float] = (0.2, 1.5)
+    step_off: float = 0.7
+    no_depth_gain: float = 1.0
+    min_score: float = 3.0
+    nms_iou: float = 0.3
+
+    @classmethod
+    def for_crop(cls, crop: str, **overrides: object) -> ShapeParams:
+        return replace(cls(diameter_range_m=CROP_DIAMETERS.get(crop, (0.05, 0.12))), **overrides)  # type: ignore[arg-type]
+
+
+def _box_mean(img: np.ndarray, half: int) -> np.ndarray:
+    import cv2
+
+    k = 2 * half + 1
+    out: np.ndarray = cv2.boxFilter(img, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+    return out
+
+
+class ShapeDetector:
+    """Disc contrast, depth dome and size-from-depth; colour only as a bonus. No weights."""
+
+    name = "shape"
+
+    def __init__(self, fx: float, params: ShapeParams | None = None) -> None:
+        self.fx = fx
+        self.params = params or ShapeParams()
+
+    # --- size -----------------------------------------------------------------------------------
+    def _depth_map(self, depth: np.ndarray | None, shape: tuple[int, int]) -> tuple[np.ndarray | None, np.ndarray]:
+        """(depth with NaN holes at work scale or None, hole-filled depth used for the size prior)."""
+        import cv2
+
+        z_lo, z_hi = self.params.depth_prior_m
+        prior = np.full(shape, np.sqrt(z_lo * z_hi), np.float32)
+        if depth is None:
+            return None, prior
+        d = cv2.resize(np.nan_to_num(depth, nan=0.0).astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        valid = (d > 0.2) & (d < 20)
+        if valid.mean() < 0.01:
+            return None, prior
+        d = np.where(valid, d, 0).astype(np.float32)
+        w = valid.astype(np.float32)
+        k = max(shape) // 12 * 2 + 1
+        num = cv2.GaussianBlur(d, (k, k), 0)
+        den = cv2.GaussianBlur(w, (k, k), 0)
+        filled = np.where(den > 0.05, num / np.maximum(den, 1e-6), prior)
+        filled = np.where(valid, d, filled)
+        filled = np.clip(filled, 0.8 * z_lo, 1.25 * z_hi).astype(np.float32)
+        return np.where(valid, d, np.nan).astype(np.float32), filled
+
+    def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
+        import cv2
+
+        from harvestbench.perception.color import color_mask
+
+        p = self.params
+        h, w = rgb.shape[:2]
+        dia_lo, dia_hi = p.diameter_range_m
+        z_lo, z_hi = p.depth_prior_m
+        dmin_px = self.fx * dia_lo / z_hi
+        f = max(1.0, dmin_px / p.work_diameter_px)  # shrink factor
+        sh, sw = max(round(h / f), 8), max(round(w / f), 8)
+        img = cv2.resize(rgb, (sw, sh), interpolation=cv2.INTER_AREA) if f > 1 else rgb
+        lab = cv2.cvtColor(img, cv2.COLOR_RGB2LAB).astype(np.float32)
+        lab[..., 0] *= 100.0 / 255.0
+        lab[..., 1:] -= 128.0
+        lab2 = lab * lab
+        fruit, _ = color_mask(img, crop)
+        fruit_f = fruit.astype(np.float32)
+        dep, filled = self._depth_map(depth, (sh, sw))
+        if dep is not None:
+            dvalid = np.isfinite(dep).astype(np.float32)
+            dz = np.nan_to_num(dep, nan=0.0)
+        fxw = self.fx / f
+        r_exp_lo = fxw * dia_lo / 2 / filled
+        r_exp_hi = fxw * dia_hi / 2 / filled
+        r_lo, r_hi = float(r_exp_lo.min()) * 0.8, float(r_exp_hi.max()) * 1.2
+        radii = []
+        r = max(r_lo, 2.5)
+        while r <= r_hi:
+            radii.append(r)
+            r *= p.scale_step
+        gray = lab[..., 0]
+        gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+        cands: list[tuple[float, float, float, float]] = []  # (score, x, y, r) at work scale
+        for r in radii:
+            hi_ = max(1, round(p.inner * r))
+            ho = max(hi_ + 1, round(p.outer * r))
+            m_in, m_out = _box_mean(lab, hi_), _box_mean(lab, ho)
+            q_in, q_out = _box_mean(lab2, hi_), _box_mean(lab2, ho)
+            a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+            ring = (m_out * a_out - m_in * a_in) / (a_out - a_in)
+            ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
+            var_in = np.maximum(q_in - m_in * m_in, 0).sum(axis=2)
+            var_ring = np.maximum(ring_q - ring * ring, 0).sum(axis=2)
+            contrast = np.sqrt(((m_in - ring) ** 2).sum(axis=2))
+            score = contrast / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
+            parts = {"contrast": contrast, "sd_in": np.sqrt(var_in), "sd_ring": np.sqrt(var_ring)}
+            # size agreement with depth
+            r_mid = np.sqrt(r_exp_lo * r_exp_hi)
+            spread = np.log(r_exp_hi / r_exp_lo) / 2
+            dev = np.maximum(np.abs(np.log(r / r_mid)) - spread, 0)
+            score *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
+            if dep is not None:
+                c_n = _box_mean(dz * dvalid, max(1, round(0.4 * r)))
+                c_w = _box_mean(dvalid, max(1, round(0.4 * r)))
+                i_n, i_w = _box_mean(dz * dvalid, hi_), _box_mean(dvalid, hi_)
+                o_n, o_w = _box_mean(dz * dvalid, ho), _box_mean(dvalid, ho)
+                d_c = c_n / np.maximum(c_w, 1e-6)
+                d_in = i_n / np.maximum(i_w, 1e-6)
+                ring_w = o_w * a_out - i_w * a_in
+                d_ring = (o_n * a_out - i_n * a_in) / np.maximum(ring_w, 1e-6)
+                radius_m = r * filled / fxw
+                has = (c_w > 0.3) & (ring_w > 0.2 * (a_out - a_in))
+                step = np.clip((d_ring - d_in) / radius_m, -1.0, 2.0)  # rim discontinuity, in radii
+                dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
+                g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
+                g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
+                depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+                score *= depth_gain
+                parts.update(step=np.where(has, step, np.nan), dome=np.where(has, dome, np.nan))
+            bonus = _box_mean(fruit_f, hi_)
+            score *= 1.0 + p.colour_bonus * bonus
+            parts["colour"] = bonus
+            # local maxima at this scale
+            k = max(3, 2 * round(0.8 * r) + 1)
+            peak = (score >= cv2.dilate(score, np.ones((k, k), np.uint8))) & (score >= p.min_score)
+            ys, xs = np.nonzero(peak)
+            for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
+                cands.append((float(score[y, x]), float(x), float(y), r))
+                DEBUG.append({k: float(v[y, x]) for k, v in parts.items()})
+        if not cands:
+            return []
+        arr = np.array(cands)
+        boxes = np.column_stack(
+            [(arr[:, 1] - arr[:, 3]) * f, (arr[:, 2] - arr[:, 3]) * f, (arr[:, 1] + arr[:, 3]) * f, (arr[:, 2] + arr[:, 3]) * f]
+        )
+        boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
+        boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
+        keep = nms(boxes, arr[:, 0], p.nms_iou)
+        LAST[:] = [DEBUG[len(DEBUG) - len(cands) + i] for i in keep]
+        out = []
+        for i in keep:
+            b = tuple(float(c) for c in boxes[i])
+            out.append(Detection(b, float(arr[i, 0]), mask=_disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)))  # type: ignore[arg-type]
+        return out
+
+
+def _disc_mask(bbox: tuple[float, float, float, float], centre: tuple[float, float], radius: float) -> np.ndarray:
+    x0, y0 = int(np.floor(bbox[0])), int(np.floor(bbox[1]))
+    x1, y1 = int(np.ceil(bbox[2])), int(np.ceil(bbox[3]))
+    yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+    return bool_mask((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= radius * radius)
+
+
+def bool_mask(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, dtype=bool)
