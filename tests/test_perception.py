@@ -15,14 +15,17 @@ from harvestbench.cli import app
 from harvestbench.data.akfuji import import_ak_fuji
 from harvestbench.data.importers import import_coco, import_voc
 from harvestbench.data.suites import ensure_suite, shared_ak_fuji
-from harvestbench.perception.lift import LiftParams, lift_mask, lift_masks
+from harvestbench.perception.lift import LiftParams, LiftStats, lift_mask, lift_masks
 from harvestbench.perception.pipeline import (
     Accuracy,
+    PerceptionResult,
+    RegionPrecision,
     accuracy,
     lift_detections,
     make_detector,
     make_segmenter,
     perceive,
+    region_precision,
 )
 from harvestbench.perception.types import Detection, iou, nms
 from harvestbench.scene import Scene, load_scene
@@ -263,4 +266,93 @@ def test_perceive_cli_missing_weights_is_one_line(synth_dir: Path, tmp_path: Pat
     )
     assert result.exit_code == 2
     lines = [ln for ln in result.output.splitlines() if ln.strip()]
-    assert len(lines) == 1 and "GroundingDINO weights not found" in lines[0]
+    assert len(lines) == 1 and "GroundingDINO weights folder" in lines[0] and "not found" in lines[0]
+    assert "--weights" in lines[0] and "Traceback" not in result.output
+
+
+def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_path: Path) -> None:
+    folder = sorted(synth_dir.iterdir())[0]
+    missing = str(tmp_path / "no" / "such" / "sam2")
+    result = runner.invoke(app, ["perceive", str(folder), "--segmenter", "sam2", "--sam2-weights", missing])
+    assert result.exit_code == 2
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "SAM2 weights folder" in lines[0] and "--sam2-weights" in lines[0], lines
+    # an absolute path that does not exist is a missing folder, not an unknown hub id
+    result = runner.invoke(app, ["perceive", str(folder), "--detector", "owlv2", "--weights", "/nonexistent/owl"])
+    assert result.exit_code == 2 and "folder /nonexistent/owl not found" in result.output
+    assert "Hugging Face cache" not in result.output and "Traceback" not in result.output
+
+
+# The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.687; synthetic-apple P 0.311 R 0.601;
+# synthetic-citrus P 0.386 R 0.677).
+SHAPE_FLOORS = {"synthetic-apple": (0.27, 0.56), "synthetic-citrus": (0.34, 0.63)}
+
+
+@pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
+def test_shape_detector_precision_recall_synthetic(suite: str) -> None:
+    accs = []
+    for folder in ensure_suite(suite, 20):
+        scene = load_scene(folder)
+        accs.append(accuracy(perceive(scene, make_detector("shape", scene), make_segmenter("box")), scene))
+    pooled = Accuracy.pooled(accs)
+    p_floor, r_floor = SHAPE_FLOORS[suite]
+    assert pooled.precision >= p_floor and pooled.recall >= r_floor, pooled.to_json()
+    assert float(np.median(pooled.errors_m)) < 0.02
+
+
+def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> None:
+    accs, regions, colour = [], [], []
+    for folder in ak_scenes:
+        scene = load_scene(folder)
+        result = perceive(scene, make_detector("shape", scene), make_segmenter("box"))
+        accs.append(accuracy(result, scene))
+        regions.append(region_precision(result, scene))
+        colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
+    pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
+    assert pooled.recall >= 0.72 and region.precision >= 0.62, (pooled.to_json(), region.to_json())
+    assert float(np.median(pooled.errors_m)) <= 0.02
+    assert region.precision > RegionPrecision.pooled(colour).precision
+
+
+def test_region_precision_counts_only_the_labelled_region(synth_dir: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[4])
+    f = scene.fruits[0]
+    assert f.bbox is not None
+    far = (f.center[0], f.center[1] + 5.0, f.center[2])  # a real but unlabelled fruit, rows behind
+    dets = [
+        Detection(f.bbox, 0.9, center=f.center),
+        Detection((0, 0, 5, 5), 0.5, center=far),
+        Detection((10, 0, 15, 5), 0.5, center=f.center),  # inside the region, not matched
+        Detection((20, 0, 25, 5), 0.5),  # not lifted, not matched: outside
+    ]
+    rp = region_precision(PerceptionResult(scene.id, dets, LiftStats()), scene)
+    assert (rp.matched, rp.in_region) == (1, 2) and rp.precision == 0.5
+
+
+@pytest.fixture(scope="module")
+def night_scenes(tmp_path_factory: pytest.TempPathFactory) -> list[Scene]:
+    from harvestbench.data.suites import write_synthetic_scene
+    from harvestbench.data.synth import SynthConfig
+
+    root = tmp_path_factory.mktemp("night")
+    out = []
+    for i, crop in enumerate(("apple", "citrus", "apple", "citrus")):
+        cfg = SynthConfig(crop=crop, lighting=("night-flash",))  # type: ignore[arg-type]
+        out.append(load_scene(write_synthetic_scene(cfg, 5, i, f"night-{i}", root / f"n{i}")))
+    return out
+
+
+def test_shape_detector_finds_pale_fruit_at_night_without_depth(night_scenes: list[Scene]) -> None:
+    for depth_kind in ("none", "empty"):
+        accs, colour = [], 0
+        for scene in night_scenes:
+            rgb = scene.rgb()
+            depth = None if depth_kind == "none" else np.full(rgb.shape[:2], np.nan, np.float32)
+            dets = make_detector("shape", scene).detect(rgb, scene.crop, depth)
+            accs.append(accuracy(PerceptionResult(scene.id, dets, LiftStats()), scene))
+            colour += len(make_detector("color", scene).detect(rgb, scene.crop))
+        pooled = Accuracy.pooled(accs)
+        # measured 10 of 31 pale fruit at IoU 0.5 from shape cues alone; the colour rule finds none
+        assert pooled.matched >= 8 and pooled.n_gt == 31, pooled.to_json()
+        assert colour == 0

@@ -118,3 +118,89 @@ def test_grounding_dino_and_sam2_on_a_real_scene(gdino_dir: Path, sam2_dir: Path
             assert iou(d.bbox, other.bbox) <= 0.789  # the paper's NMS threshold held
     assert result.stats.lifted + sum(result.stats.dropped.values()) == len(dets)
     assert [d.score for d in dets] == sorted((d.score for d in dets), reverse=True)
+
+
+CLIP_WORDS = ["!", "<|startoftext|>", "<|endoftext|>", "ripe</w>", "apple</w>", "citrus</w>", "fruit</w>"]
+CLIP_WORDS += [c for c in "abcdefghijklmnopqrstuvwxyz"] + [c + "</w>" for c in "abcdefghijklmnopqrstuvwxyz"]
+
+
+def _owl_dir(root: Path, kind: str) -> Path:
+    """A tiny OWLv2 or OWL-ViT checkpoint with a CLIP tokenizer, saved like a real one."""
+    from transformers import (
+        CLIPTokenizer,
+        Owlv2Config,
+        Owlv2ForObjectDetection,
+        Owlv2ImageProcessorPil,
+        Owlv2Processor,
+        OwlViTConfig,
+        OwlViTForObjectDetection,
+        OwlViTImageProcessorPil,
+        OwlViTProcessor,
+    )
+
+    (root / "vocab.json").write_text(json.dumps({w: i for i, w in enumerate(CLIP_WORDS)}))
+    (root / "merges.txt").write_text("#version: 0.2\n")
+    tokenizer = CLIPTokenizer(str(root / "vocab.json"), str(root / "merges.txt"))
+    text = dict(
+        vocab_size=len(CLIP_WORDS), hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
+        max_position_embeddings=16, bos_token_id=1, eos_token_id=2, pad_token_id=2,
+    )  # fmt: skip
+    vision = dict(
+        hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64, image_size=64, patch_size=16
+    )
+    torch.manual_seed(0)
+    out = root / kind
+    size = {"height": 64, "width": 64}
+    if kind == "owlv2":
+        Owlv2ForObjectDetection(Owlv2Config(text_config=text, vision_config=vision, projection_dim=32)).save_pretrained(
+            out
+        )
+        Owlv2Processor(image_processor=Owlv2ImageProcessorPil(size=size), tokenizer=tokenizer).save_pretrained(out)
+    else:
+        OwlViTForObjectDetection(
+            OwlViTConfig(text_config=text, vision_config=vision, projection_dim=32)
+        ).save_pretrained(out)
+        ip = OwlViTImageProcessorPil(size=size, crop_size=size)
+        OwlViTProcessor(image_processor=ip, tokenizer=tokenizer).save_pretrained(out)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["owlv2", "owlvit"])
+def test_owl_checkpoints_load_and_detect_on_a_real_scene(kind: str, tmp_path: Path) -> None:
+    weights = _owl_dir(tmp_path, kind)
+    ak = shared_ak_fuji()
+    assert ak is not None
+    (folder, *_rest) = import_ak_fuji(ak, tmp_path / "ak")
+    scene = load_scene(folder)
+    detector = make_detector(kind, scene, str(weights), box_threshold=0.05, nms_iou=0.5)
+    assert type(detector.model).__name__.lower().startswith(kind)  # type: ignore[attr-defined]
+    result = perceive(scene, detector, make_segmenter("box"))
+    assert result.detections, "16 random queries, some above 0.05"
+    for i, d in enumerate(result.detections):
+        x0, y0, x1, y1 = d.bbox
+        assert 0 <= x0 <= x1 <= 1919 and 0 <= y0 <= y1 <= 1079 and d.score >= 0.05
+        for other in result.detections[i + 1 :]:
+            assert iou(d.bbox, other.bbox) <= 0.5
+    # a generic name loads the same checkpoint: the checkpoint's config picks the class
+    generic = make_detector("open-vocab", scene, str(weights), box_threshold=0.05)
+    assert type(generic.model) is type(detector.model)  # type: ignore[attr-defined]
+
+
+def test_traditional_row_with_grounding_dino_and_sam2(gdino_dir: Path, sam2_dir: Path, tmp_path: Path) -> None:
+    from harvestbench.perception.config import PerceptionConfig
+    from harvestbench.perception.traditional import plan_traditional
+    from harvestbench.robot import RobotConfig
+
+    ak = shared_ak_fuji()
+    assert ak is not None
+    (folder, *_rest) = import_ak_fuji(ak, tmp_path)
+    scene = load_scene(folder)
+    cfg = PerceptionConfig.model_validate(
+        {"detector": "grounding-dino", "segmenter": "sam2", "weights": str(gdino_dir),
+         "sam2_weights": str(sam2_dir), "box_threshold": 0.05}
+    )  # fmt: skip
+    cfg.check()
+    assert cfg.label == "Traditional (GroundingDINO + SAM2)"
+    planned, perceived = plan_traditional(scene, RobotConfig(num_arms=3), 1.0, cfg)
+    assert perceived.detections and all(d.mask is not None for d in perceived.detections)
+    assert planned is not None

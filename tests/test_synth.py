@@ -150,3 +150,36 @@ def test_suite_generated_once_and_reused() -> None:
     # a damaged cached scene is regenerated
     (paths[1] / "scene.json").write_text("{")
     assert load_suite("synthetic-apple", limit=3)[1].id == "synthetic-apple-0001"
+
+
+# sha256 (first 16 hex) of rgb + depth + masks for seed 7, scenes 0-2, as rendered before night-flash
+# lighting was added: adding a lighting mode must not change the existing ones.
+FROZEN = {
+    ("apple", 0): "b30c41fdbe68f873",  # overcast
+    ("apple", 1): "30718393154d5909",  # dusk
+    ("apple", 2): "8a6700c54c392e7f",  # sun
+    ("citrus", 2): "ffe4cd7c5dbbcbd0",  # sun
+}
+
+
+@pytest.mark.parametrize(("crop", "index"), sorted(FROZEN))
+def test_existing_lighting_is_byte_identical(crop: str, index: int) -> None:
+    import hashlib
+
+    _, rgb, depth, masks = generate_scene(SynthConfig(crop=crop), 7, index, "x")  # type: ignore[arg-type]
+    digest = hashlib.sha256(rgb.tobytes() + depth.tobytes() + masks.tobytes()).hexdigest()[:16]
+    assert digest == FROZEN[(crop, index)]
+
+
+@pytest.mark.parametrize("crop", ["apple", "citrus"])
+def test_night_flash_is_dark_with_pale_lit_fruit(crop: str) -> None:
+    import cv2
+
+    scene, rgb, depth, masks = generate_scene(SynthConfig(crop=crop, lighting=("night-flash",)), 5, 0, "n")  # type: ignore[arg-type]
+    assert scene.source["lighting"] == "night-flash" and scene.fruits
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    fruit = masks > 0
+    assert float(hsv[..., 2][~fruit].mean()) < 60  # low ambient light: a dark frame
+    assert float(np.median(hsv[..., 2][fruit])) > 120  # fruit near the flash are lit
+    assert float(np.median(hsv[..., 1][fruit])) < 100  # pale, unsaturated skin
+    assert np.isfinite(depth[fruit]).mean() > 0.5

@@ -345,12 +345,21 @@ def data_import(
 @app.command()
 def perceive(
     scene_dir: Annotated[Path, typer.Argument(help="Scene folder (needs a depth image).")],
-    detector: Annotated[str, typer.Option(help="color or grounding-dino.")] = "color",
+    detector: Annotated[
+        str,
+        typer.Option(
+            help="shape (no weights, shape + depth), color, or an open-vocabulary detector: "
+            "grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
+        ),
+    ] = "color",
     segmenter: Annotated[str, typer.Option(help="box or sam2.")] = "box",
     weights: Annotated[
-        str | None, typer.Option(help="Weights folder or model id (grounding-dino; with sam2 use --sam2-weights).")
+        str | None, typer.Option(help="Detector weights folder or cached model id (open-vocabulary detectors).")
     ] = None,
-    sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or model id.")] = None,
+    sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or cached model id.")] = None,
+    box_threshold: Annotated[float, typer.Option(min=0, max=1, help="Open-vocabulary box confidence.")] = 0.3,
+    text_threshold: Annotated[float, typer.Option(min=0, max=1, help="GroundingDINO text threshold.")] = 0.25,
+    nms_iou: Annotated[float, typer.Option(min=0, max=1, help="Open-vocabulary NMS IoU.")] = 0.789,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[Path | None, typer.Option(help="Draw detections and ground truth to this PNG.")] = None,
     eps: Annotated[float, typer.Option(min=1e-4, help="DBSCAN neighbourhood radius, m.")] = 0.04,
@@ -359,13 +368,24 @@ def perceive(
 ) -> None:
     """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
     from harvestbench.perception.lift import LiftParams
-    from harvestbench.perception.pipeline import accuracy, make_detector, make_segmenter
+    from harvestbench.perception.pipeline import (
+        OPEN_VOCAB_DETECTORS,
+        accuracy,
+        make_detector,
+        make_segmenter,
+        region_precision,
+    )
     from harvestbench.perception.pipeline import perceive as run_perception
     from harvestbench.perception.weights import WeightsError
 
     try:
         scene = load_scene(scene_dir)
-        det = make_detector(detector, scene, weights)
+        options = (
+            {"box_threshold": box_threshold, "text_threshold": text_threshold, "nms_iou": nms_iou}
+            if detector in OPEN_VOCAB_DETECTORS
+            else {}
+        )
+        det = make_detector(detector, scene, weights, **options)
         seg = make_segmenter(segmenter, sam2_weights)
         d_min, d_max = _parse_float_range(depth_range)
         params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
@@ -373,7 +393,14 @@ def perceive(
     except (SceneError, WeightsError, ValueError) as exc:
         raise _fail(str(exc)) from None
     acc = accuracy(result, scene)
-    out = {**result.to_json(), "detector": detector, "segmenter": segmenter, "accuracy": acc.to_json()}
+    region = region_precision(result, scene)
+    out = {
+        **result.to_json(),
+        "detector": detector,
+        "segmenter": segmenter,
+        "accuracy": acc.to_json(),
+        "labelled_region": region.to_json(),
+    }
     if plot is not None:
         from harvestbench.report.perception_plot import plot_perception
 
@@ -385,7 +412,8 @@ def perceive(
     typer.echo(
         f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
         f"(dropped: {result.stats.dropped}); precision {a['precision']:.3f}, recall {a['recall']:.3f} "
-        f"at IoU 0.5; 3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
+        f"at IoU 0.5 (precision over the labelled region {region.precision:.3f}); "
+        f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
     )
 
 

@@ -105,7 +105,12 @@ class OpenVocabDetector:
             return []
         boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
-        ok = np.isfinite(boxes).all(axis=1) & np.isfinite(scores) & (boxes[:, 2] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 1])
+        ok = (
+            np.isfinite(boxes).all(axis=1)
+            & np.isfinite(scores)
+            & (boxes[:, 2] >= boxes[:, 0])
+            & (boxes[:, 3] >= boxes[:, 1])
+        )
         boxes, scores = boxes[ok], scores[ok]
         keep = [i for i in nms(boxes, scores, self.nms_iou) if scores[i] >= self.box_threshold]
         return [Detection(tuple(float(c) for c in boxes[i]), float(scores[i])) for i in keep]  # type: ignore[arg-type]

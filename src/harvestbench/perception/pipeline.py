@@ -17,7 +17,7 @@ WEIGHTLESS_DETECTORS = ("shape", "color")
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
 DETECTORS = WEIGHTLESS_DETECTORS + OPEN_VOCAB_DETECTORS
 SEGMENTERS = ("box", "sam2")
-DEFAULT_DETECTOR = "shape"
+DEFAULT_DETECTOR = "color"  # the shape detector beats it on ak-fuji but not on the synthetic suites
 
 
 @dataclass

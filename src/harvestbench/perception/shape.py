@@ -1,21 +1,21 @@
 """A no-weights detector that does not depend on hue: fruit are convex, near-spherical discs of a
-known size.
+known size. A matched filter over position and radius, on an image shrunk until the smallest
+expected fruit is about `work_diameter_px` wide:
 
-Cues, all at the scale the fruit should have (a matched filter over position and radius):
-1. Size: with depth, the expected radius in pixels at each pixel is fx * R / depth (depth holes
-   filled from a wide neighbourhood, then from the dataset's depth prior); without readings,
-   the prior's range.
-2. Disc contrast (any colour): the mean Lab colour of a disc differs from that of its
-   surrounding ring, and the disc is smooth inside (low colour spread) - a fruit, pale or red,
-   lit or dark, against leaves, sky or soil. Circular edges: the image gradient on the disc's rim
-   points radially.
-3. Depth (where there are readings): the disc stands in front of its ring (depth discontinuity
-   at the rim) and bulges like a dome (its centre nearer than its inner annulus), and the
-   radius agrees with fx * R / depth.
-4. Colour adds score only: the share of fruit-coloured pixels in the disc (the colour rule of
-   `color.py`) raises a candidate's score, never creates one.
-Candidates are local maxima over (x, y, radius), kept above a score threshold, overlaps
-suppressed; the box is the disc's box and the mask the disc.
+1. Size: with depth, the expected radius at each pixel is fx * R / depth over the crop's radius
+   range (depth holes filled from a wide neighbourhood, then from the dataset's depth prior);
+   without readings, the prior's range. A radius outside it is penalised (log-normal tolerance).
+2. Disc contrast, any colour: the distance in Lab between the mean colour of a disc (a box of
+   half-side `inner` x r) and that of its ring (out to `outer` x r), divided by the ring's colour
+   spread plus `smooth` - a fruit, pale or red, against leaves, sky or soil. The disc's own
+   spread is not penalised: a lit sphere is shaded and carries a highlight.
+3. Depth, where the disc and ring have readings: a sphere seen as a disc bulges like a dome (the
+   mean depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
+   front of its ring by a fraction of its radius (`step_range`); both multiply the score.
+4. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
+   (the rule of `color.py`); a candidate is never created by colour.
+Local maxima over (x, y) at each radius above `min_score`, overlaps suppressed across radii
+(NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r).
 """
 
 from __future__ import annotations
@@ -26,8 +26,6 @@ import numpy as np
 
 from harvestbench.perception.types import Detection, nms
 
-DEBUG: list = []
-LAST: list = []
 CROP_DIAMETERS = {"apple": (0.06, 0.10), "citrus": (0.06, 0.10)}
 
 
@@ -83,7 +81,9 @@ class ShapeDetector:
         prior = np.full(shape, np.sqrt(z_lo * z_hi), np.float32)
         if depth is None:
             return None, prior
-        d = cv2.resize(np.nan_to_num(depth, nan=0.0).astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+        d = cv2.resize(
+            np.nan_to_num(depth, nan=0.0).astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST
+        )
         valid = (d > 0.2) & (d < 20)
         if valid.mean() < 0.01:
             return None, prior
@@ -105,7 +105,7 @@ class ShapeDetector:
         p = self.params
         h, w = rgb.shape[:2]
         dia_lo, dia_hi = p.diameter_range_m
-        z_lo, z_hi = p.depth_prior_m
+        z_hi = p.depth_prior_m[1]
         dmin_px = self.fx * dia_lo / z_hi
         f = max(1.0, dmin_px / p.work_diameter_px)  # shrink factor
         sh, sw = max(round(h / f), 8), max(round(w / f), 8)
@@ -129,23 +129,18 @@ class ShapeDetector:
         while r <= r_hi:
             radii.append(r)
             r *= p.scale_step
-        gray = lab[..., 0]
-        gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
-        gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
         cands: list[tuple[float, float, float, float]] = []  # (score, x, y, r) at work scale
         for r in radii:
             hi_ = max(1, round(p.inner * r))
             ho = max(hi_ + 1, round(p.outer * r))
             m_in, m_out = _box_mean(lab, hi_), _box_mean(lab, ho)
-            q_in, q_out = _box_mean(lab2, hi_), _box_mean(lab2, ho)
+            q_in, q_out = _box_mean(lab2, hi_), _box_mean(lab2, ho)  # ring colour spread
             a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
             ring = (m_out * a_out - m_in * a_in) / (a_out - a_in)
             ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
-            var_in = np.maximum(q_in - m_in * m_in, 0).sum(axis=2)
             var_ring = np.maximum(ring_q - ring * ring, 0).sum(axis=2)
             contrast = np.sqrt(((m_in - ring) ** 2).sum(axis=2))
             score = contrast / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
-            parts = {"contrast": contrast, "sd_in": np.sqrt(var_in), "sd_ring": np.sqrt(var_ring)}
             # size agreement with depth
             r_mid = np.sqrt(r_exp_lo * r_exp_hi)
             spread = np.log(r_exp_hi / r_exp_lo) / 2
@@ -168,31 +163,33 @@ class ShapeDetector:
                 g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
                 depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
                 score *= depth_gain
-                parts.update(step=np.where(has, step, np.nan), dome=np.where(has, dome, np.nan))
             bonus = _box_mean(fruit_f, hi_)
             score *= 1.0 + p.colour_bonus * bonus
-            parts["colour"] = bonus
             # local maxima at this scale
             k = max(3, 2 * round(0.8 * r) + 1)
             peak = (score >= cv2.dilate(score, np.ones((k, k), np.uint8))) & (score >= p.min_score)
             ys, xs = np.nonzero(peak)
             for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
                 cands.append((float(score[y, x]), float(x), float(y), r))
-                DEBUG.append({k: float(v[y, x]) for k, v in parts.items()})
         if not cands:
             return []
         arr = np.array(cands)
         boxes = np.column_stack(
-            [(arr[:, 1] - arr[:, 3]) * f, (arr[:, 2] - arr[:, 3]) * f, (arr[:, 1] + arr[:, 3]) * f, (arr[:, 2] + arr[:, 3]) * f]
+            [
+                (arr[:, 1] - arr[:, 3]) * f,
+                (arr[:, 2] - arr[:, 3]) * f,
+                (arr[:, 1] + arr[:, 3]) * f,
+                (arr[:, 2] + arr[:, 3]) * f,
+            ]
         )
         boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
         keep = nms(boxes, arr[:, 0], p.nms_iou)
-        LAST[:] = [DEBUG[len(DEBUG) - len(cands) + i] for i in keep]
         out = []
         for i in keep:
-            b = tuple(float(c) for c in boxes[i])
-            out.append(Detection(b, float(arr[i, 0]), mask=_disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)))  # type: ignore[arg-type]
+            b = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
+            mask = _disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)
+            out.append(Detection(b, float(arr[i, 0]), mask=mask))
         return out
 
 
@@ -200,8 +197,5 @@ def _disc_mask(bbox: tuple[float, float, float, float], centre: tuple[float, flo
     x0, y0 = int(np.floor(bbox[0])), int(np.floor(bbox[1]))
     x1, y1 = int(np.ceil(bbox[2])), int(np.ceil(bbox[3]))
     yy, xx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-    return bool_mask((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= radius * radius)
-
-
-def bool_mask(a: np.ndarray) -> np.ndarray:
-    return np.asarray(a, dtype=bool)
+    inside: np.ndarray = (xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= radius * radius
+    return inside

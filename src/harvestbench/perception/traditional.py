@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.perception.pipeline import PerceptionResult, make_detector, make_segmenter, perceive
+from harvestbench.perception.types import Detector, Segmenter
 from harvestbench.planners import Instance, PlannerResult, run_planner
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
@@ -29,25 +30,42 @@ def plan_traditional(
     return run_planner(planner, inst, time_limit_s), result
 
 
-_MODELS: dict[tuple[str, ...], object] = {}
+_DETECTORS: dict[tuple[str, ...], Detector] = {}
+_SEGMENTERS: dict[tuple[str, ...], Segmenter] = {}
 
 
-def load_pipeline(cfg: PerceptionConfig, scene: Scene) -> tuple[object, object]:
+def load_pipeline(cfg: PerceptionConfig, scene: Scene) -> tuple[Detector, Segmenter]:
     """(detector, segmenter) for one scene; weight-loaded models are loaded once per process."""
     from harvestbench.perception.pipeline import OPEN_VOCAB_DETECTORS
 
     if cfg.detector in OPEN_VOCAB_DETECTORS:
         key = ("det", cfg.detector, str(cfg.weights), str(cfg.detector_options()))
-        if key not in _MODELS:
-            _MODELS[key] = make_detector(cfg.detector, scene, cfg.weights, **cfg.detector_options())
-        detector = _MODELS[key]
+        if key not in _DETECTORS:
+            _DETECTORS[key] = make_detector(cfg.detector, scene, cfg.weights, **cfg.detector_options())
+        detector = _DETECTORS[key]
     else:  # the no-weights detectors take the scene's camera and depth prior
         detector = make_detector(cfg.detector, scene)
     if cfg.segmenter == "sam2":
-        key = ("seg", "sam2", str(cfg.sam2_weights))
-        if key not in _MODELS:
-            _MODELS[key] = make_segmenter("sam2", cfg.sam2_weights)
-        segmenter = _MODELS[key]
+        seg_key = ("seg", "sam2", str(cfg.sam2_weights))
+        if seg_key not in _SEGMENTERS:
+            _SEGMENTERS[seg_key] = make_segmenter("sam2", cfg.sam2_weights)
+        segmenter = _SEGMENTERS[seg_key]
     else:
         segmenter = make_segmenter(cfg.segmenter)
     return detector, segmenter
+
+
+def perception_record(cfg: PerceptionConfig | None, result: PerceptionResult, scene: Scene) -> dict[str, object]:
+    """The `perception` field of a Traditional record: the pipeline (label and parts), the perceived
+    centres, lifting counts, and detection accuracy against the scene's ground truth (precision,
+    recall at IoU 0.5, 3D error; precision over the labelled region) so reports can pool it per dataset."""
+    from harvestbench.perception.pipeline import accuracy, region_precision
+
+    cfg = cfg or PerceptionConfig()
+    return {
+        "pipeline": cfg.record(),
+        "centers": [list(c) for c in result.centers],
+        "lifting": result.stats.to_json(),
+        "accuracy": accuracy(result, scene).to_json(),
+        "labelled_region": region_precision(result, scene).to_json(),
+    }

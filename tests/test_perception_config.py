@@ -1,0 +1,75 @@
+"""The Traditional pipeline's run-config part: PerceptionConfig, its row label, the weights check,
+and plan_traditional with a chosen pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from harvestbench.perception.config import PerceptionConfig
+from harvestbench.perception.traditional import plan_traditional
+from harvestbench.robot import RobotConfig
+from harvestbench.scene import load_scene
+
+
+def test_labels_name_the_pipeline() -> None:
+    assert PerceptionConfig().label == "Traditional (colour + box)"
+    assert PerceptionConfig(detector="shape").label == "Traditional (shape + depth + box)"
+    gd = PerceptionConfig(detector="grounding-dino", segmenter="sam2", weights="/w/gd", sam2_weights="/w/sam2")
+    assert gd.label == "Traditional (GroundingDINO + SAM2)" and gd.key == "grounding-dino+sam2"
+    assert gd.record()["label"] == gd.label and gd.record()["weights"] == "/w/gd"
+    assert PerceptionConfig(detector="owlv2").label == "Traditional (OWLv2 + box)"
+
+
+def test_config_is_strict() -> None:
+    with pytest.raises(ValidationError, match="extra"):
+        PerceptionConfig.model_validate({"detector": "color", "weight": "/x"})
+    with pytest.raises(ValidationError, match="unknown detector"):
+        PerceptionConfig(detector="yolo")
+    with pytest.raises(ValidationError, match="takes no weights"):
+        PerceptionConfig(detector="color", weights="/x")
+    with pytest.raises(ValidationError, match="sam2_weights"):
+        PerceptionConfig(segmenter="box", sam2_weights="/x")
+    with pytest.raises(ValidationError):
+        PerceptionConfig(box_threshold=1.5)
+
+
+def test_check_names_the_missing_folder(tmp_path: Path) -> None:
+    PerceptionConfig().check()  # no weights needed
+    missing = str(tmp_path / "gd")
+    cfg = PerceptionConfig(detector="grounding-dino", weights=missing)
+    with pytest.raises(ValueError, match=r"GroundingDINO weights folder .*gd not found") as err:
+        cfg.check()
+    assert "\n" not in str(err.value) and "perception.weights" in str(err.value)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match=r"no config\.json"):
+        PerceptionConfig(detector="owlv2", weights=str(tmp_path / "empty")).check()
+    with pytest.raises(ValueError, match=r"perception\.sam2_weights"):
+        PerceptionConfig(segmenter="sam2", sam2_weights=str(tmp_path / "sam2")).check()
+    with pytest.raises(ValueError, match="not in the Hugging Face cache"):
+        PerceptionConfig(segmenter="sam2", sam2_weights="nobody/no-such-model").check()
+
+
+def test_plan_traditional_uses_the_chosen_pipeline(synth_dir: Path) -> None:
+    scene = load_scene(sorted(synth_dir.iterdir())[4])
+    robot = RobotConfig(num_arms=3)
+    _, colour = plan_traditional(scene, robot, 2.0)
+    _, shape = plan_traditional(scene, robot, 2.0, PerceptionConfig(detector="shape"))
+    assert colour.detections and shape.detections
+    assert [d.bbox for d in colour.detections] != [d.bbox for d in shape.detections]
+
+
+def test_perception_record_is_json_with_pipeline_and_accuracy(synth_dir: Path) -> None:
+    import json
+
+    from harvestbench.perception.traditional import perception_record
+
+    scene = load_scene(sorted(synth_dir.iterdir())[4])
+    cfg = PerceptionConfig(detector="shape")
+    _, perceived = plan_traditional(scene, RobotConfig(num_arms=3), 2.0, cfg)
+    rec = json.loads(json.dumps(perception_record(cfg, perceived, scene), allow_nan=False))
+    assert rec["pipeline"]["label"] == "Traditional (shape + depth + box)"
+    assert rec["accuracy"]["n_gt"] == len(scene.fruits) and len(rec["centers"]) == rec["lifting"]["lifted"]
+    assert 0 <= rec["labelled_region"]["precision"] <= 1
