@@ -1,5 +1,5 @@
 """Perception speed: lifting per scene (targets: <= 50 ms at 640x480, <= 300 ms at 1920x1080, one
-core) and colour detection per scene, on the built-in synthetic suites (ground-truth masks and the
+core) and colour and shape + depth detection per scene, on the built-in synthetic suites (ground-truth masks and the
 colour detector's masks) and the real ak-fuji scenes.
 
 Run: .venv/bin/python benchmarks/bench_perception.py
@@ -59,6 +59,14 @@ def main() -> None:
         limit = 0.050 if name.startswith("640") else 0.300
         rows.append((f"lift, colour detections, {name}", np.median(lift_t), max(lift_t), limit))
         rows.append((f"colour detection, {name}", np.median(det_t), max(det_t), None))
+        shape_t = []
+        for f in folders:
+            scene = load_scene(f)
+            rgb, depth = scene.rgb(), scene.depth_m()
+            t0 = time.perf_counter()
+            make_detector("shape", scene).detect(rgb, scene.crop, depth)
+            shape_t.append(time.perf_counter() - t0)
+        rows.append((f"shape + depth detection, {name}", np.median(shape_t), max(shape_t), None))
     print("| stage | median ms | worst ms | target ms | median / target |")
     print("|---|---|---|---|---|")
     for label, med, worst, limit in rows:
