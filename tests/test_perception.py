@@ -356,3 +356,16 @@ def test_shape_detector_finds_pale_fruit_at_night_without_depth(night_scenes: li
         # measured 10 of 31 pale fruit at IoU 0.5 from shape cues alone; the colour rule finds none
         assert pooled.matched >= 8 and pooled.n_gt == 31, pooled.to_json()
         assert colour == 0
+
+
+def test_perceive_cli_pools_a_dataset_folder(synth_dir: Path) -> None:
+    result = runner.invoke(app, ["perceive", str(synth_dir), "--detector", "shape", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["pipeline"] == "Traditional (shape + depth + box)" and len(out["scenes"]) == 6
+    assert out["accuracy"]["n_gt"] == sum(s["accuracy"]["n_gt"] for s in out["scenes"])
+    assert out["labelled_region"]["matched"] == out["accuracy"]["matched_iou50"]
+    text = runner.invoke(app, ["perceive", str(synth_dir)])
+    assert text.exit_code == 0 and "(6 scenes, pooled): precision" in text.output
+    bad = runner.invoke(app, ["perceive", str(synth_dir), "--detector", "yolo"])
+    assert bad.exit_code == 2 and "unknown detector 'yolo'" in bad.output and "Traceback" not in bad.output

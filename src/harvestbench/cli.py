@@ -344,7 +344,9 @@ def data_import(
 
 @app.command()
 def perceive(
-    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (needs a depth image).")],
+    scene_dir: Annotated[
+        Path, typer.Argument(help="Scene folder (needs a depth image), or a folder of scene folders (pooled).")
+    ],
     detector: Annotated[
         str,
         typer.Option(
@@ -367,54 +369,81 @@ def perceive(
     depth_range: Annotated[str, typer.Option(help="Valid depth d_min-d_max, m.")] = "0.25-6.0",
 ) -> None:
     """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
+    from typing import Any
+
+    from pydantic import ValidationError
+
+    from harvestbench.perception.config import PerceptionConfig
     from harvestbench.perception.lift import LiftParams
-    from harvestbench.perception.pipeline import (
-        OPEN_VOCAB_DETECTORS,
-        accuracy,
-        make_detector,
-        make_segmenter,
-        region_precision,
-    )
+    from harvestbench.perception.pipeline import Accuracy, RegionPrecision, accuracy, region_precision
     from harvestbench.perception.pipeline import perceive as run_perception
+    from harvestbench.perception.traditional import load_pipeline
     from harvestbench.perception.weights import WeightsError
 
-    try:
-        scene = load_scene(scene_dir)
-        options = (
-            {"box_threshold": box_threshold, "text_threshold": text_threshold, "nms_iou": nms_iou}
-            if detector in OPEN_VOCAB_DETECTORS
-            else {}
+    def _accuracy_line(a: dict[str, Any], region_precision: float) -> str:
+        return (
+            f"precision {a['precision']:.3f}, recall {a['recall']:.3f} at IoU 0.5 "
+            f"(precision over the labelled region {region_precision:.3f}); "
+            f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
         )
-        det = make_detector(detector, scene, weights, **options)
-        seg = make_segmenter(segmenter, sam2_weights)
+
+    single = (scene_dir / "scene.json").is_file() or not scene_dir.is_dir()
+    folders = [scene_dir] if single else sorted(p.parent for p in scene_dir.glob("*/scene.json"))
+    if not folders:
+        raise _fail(f"{scene_dir}: neither a scene folder nor a folder of scene folders")
+    outs, accs, regions = [], [], []
+    try:
+        cfg = PerceptionConfig(
+            detector=detector, segmenter=segmenter, weights=weights, sam2_weights=sam2_weights,
+            box_threshold=box_threshold, text_threshold=text_threshold, nms_iou=nms_iou,
+        )  # fmt: skip
         d_min, d_max = _parse_float_range(depth_range)
-        params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
-        result = run_perception(scene, det, seg, params)
+        for folder in folders:
+            scene = load_scene(folder)
+            det, seg = load_pipeline(cfg, scene)
+            params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
+            result = run_perception(scene, det, seg, params)
+            acc, region = accuracy(result, scene), region_precision(result, scene)
+            accs.append(acc)
+            regions.append(region)
+            outs.append((scene, result, acc, region))
+    except ValidationError as exc:
+        raise _fail("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
     except (SceneError, WeightsError, ValueError) as exc:
         raise _fail(str(exc)) from None
-    acc = accuracy(result, scene)
-    region = region_precision(result, scene)
-    out = {
-        **result.to_json(),
-        "detector": detector,
-        "segmenter": segmenter,
-        "accuracy": acc.to_json(),
-        "labelled_region": region.to_json(),
-    }
-    if plot is not None:
+    if plot is not None and single:
         from harvestbench.report.perception_plot import plot_perception
 
-        plot_perception(scene, result, plot)
+        plot_perception(outs[0][0], outs[0][1], plot)
+    per_scene = [
+        {
+            **result.to_json(),
+            "detector": detector,
+            "segmenter": segmenter,
+            "pipeline": cfg.label,
+            "accuracy": acc.to_json(),
+            "labelled_region": region.to_json(),
+        }
+        for _, result, acc, region in outs
+    ]
+    pooled, pooled_region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
     if as_json:
-        typer.echo(json.dumps(out))
+        if single:
+            typer.echo(json.dumps(per_scene[0]))
+        else:
+            pooled_json = {"accuracy": pooled.to_json(), "labelled_region": pooled_region.to_json()}
+            typer.echo(
+                json.dumps({"dataset": str(scene_dir), "pipeline": cfg.label, "scenes": per_scene, **pooled_json})
+            )
         return
-    a = out["accuracy"]
-    typer.echo(
-        f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
-        f"(dropped: {result.stats.dropped}); precision {a['precision']:.3f}, recall {a['recall']:.3f} "
-        f"at IoU 0.5 (precision over the labelled region {region.precision:.3f}); "
-        f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
-    )
+    for (scene, result, _, region), rec in zip(outs, per_scene, strict=True):
+        line = _accuracy_line(rec["accuracy"], region.precision)
+        typer.echo(f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
+                   f"(dropped: {result.stats.dropped}); {line}")  # fmt: skip
+    if not single:
+        typer.echo(
+            f"{scene_dir} ({len(outs)} scenes, pooled): {_accuracy_line(pooled.to_json(), pooled_region.precision)}"
+        )
 
 
 @app.command("run")

@@ -124,6 +124,8 @@ class ShapeDetector:
         r_exp_lo = fxw * dia_lo / 2 / filled
         r_exp_hi = fxw * dia_hi / 2 / filled
         r_lo, r_hi = float(r_exp_lo.min()) * 0.8, float(r_exp_hi.max()) * 1.2
+        log_mid = (0.5 * np.log(r_exp_lo * r_exp_hi)).astype(np.float32)
+        spread = (0.5 * np.log(r_exp_hi / r_exp_lo)).astype(np.float32)
         radii = []
         r = max(r_lo, 2.5)
         while r <= r_hi:
@@ -138,13 +140,11 @@ class ShapeDetector:
             a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
             ring = (m_out * a_out - m_in * a_in) / (a_out - a_in)
             ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
-            var_ring = np.maximum(ring_q - ring * ring, 0).sum(axis=2)
-            contrast = np.sqrt(((m_in - ring) ** 2).sum(axis=2))
+            var_ring = _channel_sum(np.maximum(ring_q - ring * ring, 0))
+            contrast = np.sqrt(_channel_sum((m_in - ring) ** 2))
             score = contrast / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
             # size agreement with depth
-            r_mid = np.sqrt(r_exp_lo * r_exp_hi)
-            spread = np.log(r_exp_hi / r_exp_lo) / 2
-            dev = np.maximum(np.abs(np.log(r / r_mid)) - spread, 0)
+            dev = np.maximum(np.abs(np.float32(np.log(r)) - log_mid) - spread, 0)
             score *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
             if dep is not None:
                 c_n = _box_mean(dz * dvalid, max(1, round(0.4 * r)))
@@ -191,6 +191,12 @@ class ShapeDetector:
             mask = _disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)
             out.append(Detection(b, float(arr[i, 0]), mask=mask))
         return out
+
+
+def _channel_sum(a: np.ndarray) -> np.ndarray:
+    """Sum over the last axis of an (h, w, 3) array (faster than .sum(axis=2) on strided data)."""
+    out: np.ndarray = a[..., 0] + a[..., 1] + a[..., 2]
+    return out
 
 
 def _disc_mask(bbox: tuple[float, float, float, float], centre: tuple[float, float], radius: float) -> np.ndarray:
