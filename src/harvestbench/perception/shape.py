@@ -9,12 +9,13 @@ expected fruit is about `work_diameter_px` wide:
    half-side `inner` x r) and that of its ring (out to `outer` x r), divided by the ring's colour
    spread plus `smooth` - a fruit, pale or red, against leaves, sky or soil. The disc's own
    spread is not penalised: a lit sphere is shaded and carries a highlight.
-3. Depth, where the disc and ring have readings: a sphere seen as a disc bulges like a dome (the
-   mean depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
-   front of its ring by a fraction of its radius (`step_range`); both multiply the score.
+3. Depth, where the disc has readings: a sphere seen as a disc bulges like a dome (the mean
+   depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
+   front of its ring by a fraction of its radius (`step_range`; a ring without readings, such
+   as sky behind an isolated leaf, counts as outside it); both multiply the score.
 4. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
    (the rule of `color.py`); a candidate is never created by colour.
-Local maxima over (x, y) at each radius above `min_score`, overlaps suppressed across radii
+Local maxima over (x, y) at each radius above `min_score` (2.9), overlaps suppressed across radii
 (NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r).
 """
 
@@ -47,7 +48,8 @@ class ShapeParams:
     step_range: tuple[float, float] = (0.2, 1.5)
     step_off: float = 0.7
     no_depth_gain: float = 1.0
-    min_score: float = 3.0
+    split_depth_cues: bool = True
+    min_score: float = 2.9
     nms_iou: float = 0.3
 
     @classmethod
@@ -161,7 +163,13 @@ class ShapeDetector:
                 dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
                 g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
                 g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
-                depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+                if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
+                    has_c = (c_w > 0.3) & (i_w > 0.3)
+                    has_r = ring_w > 0.2 * (a_out - a_in)
+                    g_step = np.where(has_r, g_step, p.step_off)
+                    depth_gain = np.where(has_c, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+                else:
+                    depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
                 score *= depth_gain
             bonus = _box_mean(fruit_f, hi_)
             score *= 1.0 + p.colour_bonus * bonus
