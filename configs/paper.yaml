@@ -13,13 +13,13 @@
 #   start (leave them out with --models).
 name: paper
 description: "Paper setting: seven VLMs vs Optimal and Traditional (GroundingDINO + SAM2) on the real Fuji and citrus sets"
-datasets: [data/fuji-rgbd, data/citrus-rgbd]
+datasets: [./data/fuji-rgbd, ./data/citrus-rgbd]
 planners: [optimal, traditional]
 perception:
   - detector: grounding-dino
     segmenter: sam2
-    weights: weights/grounding-dino-tiny
-    sam2_weights: weights/sam2.1-hiera-tiny
+    weights: ./weights/grounding-dino-tiny
+    sam2_weights: ./weights/sam2.1-hiera-tiny
     box_threshold: 0.3
     text_threshold: 0.25
     nms_iou: 0.789

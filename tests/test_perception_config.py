@@ -48,7 +48,7 @@ def test_check_names_the_missing_folder(tmp_path: Path) -> None:
         PerceptionConfig(detector="owlv2", weights=str(tmp_path / "empty")).check()
     with pytest.raises(ValueError, match=r"perception\.sam2_weights"):
         PerceptionConfig(segmenter="sam2", sam2_weights=str(tmp_path / "sam2")).check()
-    with pytest.raises(ValueError, match="not in the Hugging Face cache"):
+    with pytest.raises(ValueError, match="no such model id in the Hugging Face cache"):
         PerceptionConfig(segmenter="sam2", sam2_weights="nobody/no-such-model").check()
 
 
@@ -73,3 +73,22 @@ def test_perception_record_is_json_with_pipeline_and_accuracy(synth_dir: Path) -
     assert rec["pipeline"]["label"] == "Traditional (shape + depth + box)"
     assert rec["accuracy"]["n_gt"] == len(scene.fruits) and len(rec["centers"]) == rec["lifting"]["lifted"]
     assert 0 <= rec["labelled_region"]["precision"] <= 1
+
+
+def test_paper_config_is_the_paper_setting() -> None:
+    import yaml
+
+    from harvestbench.vlm.registry import load_registry
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = yaml.safe_load((root / "configs" / "paper.yaml").read_text(encoding="utf-8"))
+    pipelines = [PerceptionConfig.model_validate(p) for p in cfg["perception"]]
+    oracle = pipelines[0]
+    assert oracle.label == "Traditional (GroundingDINO + SAM2)"
+    assert (oracle.box_threshold, oracle.nms_iou) == (0.3, 0.789)  # the paper's tau_conf and tau_IoU
+    assert cfg["variants"] == ["V1"] and cfg["arms"] == [3] and "traditional" in cfg["planners"]
+    registry = load_registry(None)
+    assert len(cfg["models"]) == 7 and all(m in registry for m in cfg["models"])
+    assert all(str(d).startswith("./") for d in cfg["datasets"])  # folders the user imports
+    with pytest.raises(ValueError, match=r"GroundingDINO weights folder \./weights/grounding-dino-tiny not found"):
+        oracle.check()  # no weights in the repository: a clear error before any sample

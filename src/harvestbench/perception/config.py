@@ -75,7 +75,7 @@ class PerceptionConfig(BaseModel):
         if self.segmenter == "sam2":
             needs.append((self.sam2_weights or SAM2_DEFAULT, "sam2_weights", "SAM2"))
         for source, field, what in needs:
-            reason = missing_weights(source, f"perception.{field} in the run config", what)
+            reason = missing_weights(source, f"perception.{field}", what)
             if reason is not None:
                 raise ValueError(f"{self.label}: {reason}")
 

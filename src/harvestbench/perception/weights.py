@@ -51,8 +51,9 @@ def missing_weights(weights: str, flag: str, what: str) -> str | None:
         return None
     if not cached_model(weights):
         return (
-            f"{what} weights: model {weights!r} is not in the Hugging Face cache; "
-            f"pass {flag} DIR or download it first (huggingface-cli download {weights})"
+            f"{what} weights {weights!r}: no such folder, and no such model id in the Hugging Face cache; "
+            f"pass {flag} DIR (a folder saved by save_pretrained; write ./{weights} for a relative folder) "
+            f"or download the model first (huggingface-cli download {weights})"
         )
     return None
 
