@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.769, labelled-region P 0.667; synthetic-apple P 0.426 R 0.601;
-# synthetic-citrus P 0.507 R 0.683).
-SHAPE_FLOORS = {"synthetic-apple": (0.39, 0.56), "synthetic-citrus": (0.47, 0.64)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.705; synthetic-apple P 0.460 R 0.601;
+# synthetic-citrus P 0.535 R 0.683).
+SHAPE_FLOORS = {"synthetic-apple": (0.42, 0.56), "synthetic-citrus": (0.50, 0.64)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
@@ -310,7 +310,7 @@ def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> No
         regions.append(region_precision(result, scene))
         colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
-    assert pooled.recall >= 0.74 and region.precision >= 0.63, (pooled.to_json(), region.to_json())
+    assert pooled.recall >= 0.74 and region.precision >= 0.66, (pooled.to_json(), region.to_json())
     assert float(np.median(pooled.errors_m)) <= 0.02
     assert region.precision > RegionPrecision.pooled(colour).precision
 

@@ -12,7 +12,9 @@ expected fruit is about `work_diameter_px` wide:
 3. Depth, where the disc has readings: a sphere seen as a disc bulges like a dome (the mean
    depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
    front of its ring by a fraction of its radius (`step_range`; a ring without readings, such
-   as sky behind an isolated leaf, counts as outside it); both multiply the score.
+   as sky behind an isolated leaf, counts as outside it); both multiply the score. A disc with
+   no readings inside a ring that has them (a gap to the sky through the canopy) is scaled by
+   `hole_gain`.
 4. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
    (the rule of `color.py`); a candidate is never created by colour.
 Local maxima over (x, y) at each radius above `min_score` (2.9), overlaps suppressed across radii
@@ -49,6 +51,7 @@ class ShapeParams:
     step_off: float = 0.7
     no_depth_gain: float = 1.0
     split_depth_cues: bool = True
+    hole_gain: float = 0.5
     min_score: float = 2.9
     nms_iou: float = 0.3
 
@@ -167,7 +170,8 @@ class ShapeDetector:
                     has_c = (c_w > 0.3) & (i_w > 0.3)
                     has_r = ring_w > 0.2 * (a_out - a_in)
                     g_step = np.where(has_r, g_step, p.step_off)
-                    depth_gain = np.where(has_c, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+                    hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
+                    depth_gain = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
                 else:
                     depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
                 score *= depth_gain
