@@ -73,6 +73,7 @@ def test_perception_record_is_json_with_pipeline_and_accuracy(synth_dir: Path) -
     assert rec["pipeline"]["label"] == "Traditional (shape + depth + box)"
     assert rec["accuracy"]["n_gt"] == len(scene.fruits) and len(rec["centers"]) == rec["lifting"]["lifted"]
     assert 0 <= rec["labelled_region"]["precision"] <= 1
+    assert len(rec["center_errors_m"]) <= rec["accuracy"]["matched_iou50"]
 
 
 def test_paper_config_is_the_paper_setting() -> None:

@@ -22,6 +22,18 @@ WORDS = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", "ripe", "apple", "ci
 
 @pytest.fixture(scope="module")
 def gdino_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_grounding_dino(tmp_path_factory.mktemp("gdino"))
+
+
+@pytest.fixture(scope="module")
+def sam2_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return build_sam2(tmp_path_factory.mktemp("sam2"))
+
+
+def build_grounding_dino(root: Path) -> Path:
+    """A tiny random-weight GroundingDINO checkpoint and processor saved under `root`; its folder.
+
+    Other tests may import this (`from test_perception_models import build_grounding_dino`)."""
     from transformers import (
         BertConfig,
         BertTokenizerFast,
@@ -32,7 +44,6 @@ def gdino_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         SwinConfig,
     )
 
-    root = tmp_path_factory.mktemp("gdino")
     (root / "vocab.txt").write_text("\n".join(WORDS) + "\n")
     torch.manual_seed(0)
     cfg = GroundingDinoConfig(
@@ -57,8 +68,8 @@ def gdino_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "w"
 
 
-@pytest.fixture(scope="module")
-def sam2_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def build_sam2(root: Path) -> Path:
+    """A tiny random-weight SAM2 checkpoint with its preprocessor_config.json under `root`; its folder."""
     from transformers import (
         Sam2Config,
         Sam2HieraDetConfig,
@@ -68,7 +79,7 @@ def sam2_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         Sam2VisionConfig,
     )
 
-    root = tmp_path_factory.mktemp("sam2") / "w"
+    root = root / "w"
     torch.manual_seed(0)
     backbone = Sam2HieraDetConfig(
         hidden_size=16, num_attention_heads=1, blocks_per_stage=[1, 1, 1, 1], embed_dim_per_stage=[16, 32, 64, 128],

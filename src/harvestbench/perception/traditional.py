@@ -62,10 +62,12 @@ def perception_record(cfg: PerceptionConfig | None, result: PerceptionResult, sc
     from harvestbench.perception.pipeline import accuracy, region_precision
 
     cfg = cfg or PerceptionConfig()
+    acc = accuracy(result, scene)
     return {
         "pipeline": cfg.record(),
         "centers": [list(c) for c in result.centers],
         "lifting": result.stats.to_json(),
-        "accuracy": accuracy(result, scene).to_json(),
+        "accuracy": acc.to_json(),
+        "center_errors_m": [round(e, 5) for e in acc.errors_m],  # per matched, lifted fruit: pool medians
         "labelled_region": region_precision(result, scene).to_json(),
     }
