@@ -140,7 +140,9 @@ def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     opt = [r for r in recs if r["sample"]["method"] == "optimal"]
     assert all(r["metrics"]["harvested_ratio"]["0.25"] == 1.0 and not r["metrics"]["kinematic_collision"] for r in opt)
     table = (tmp_path / "demo" / "tables" / "main.md").read_text()
-    assert "| Optimal planner | synthetic-apple | 2 |" in table and "| Traditional pipeline | ak-fuji | 2 |" in table
+    assert (
+        "| Optimal planner | synthetic-apple | 2 |" in table and "| Traditional (colour + box) | ak-fuji | 2 |" in table
+    )
     assert (tmp_path / "demo" / "report.html").stat().st_size > 50_000
     before = (tmp_path / "demo" / "records.jsonl").read_bytes()
     again = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])

@@ -100,7 +100,7 @@ def _config(tmp: Path, data: Path, models: list[str], file: str = "faults.yaml",
         "planners": [],
         "models": models,
         "arms": [2],
-        "timeout_s": 2.0,
+        "timeout_s": 5.0,  # generous for a loaded machine; the hang and the trickle take 30 s and 60 s
         "max_attempts": 2,
         "retry_base_s": 0.05,
         "concurrency": 4,

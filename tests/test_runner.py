@@ -100,15 +100,19 @@ def test_resuming_under_a_changed_config_is_refused(tmp_path: Path, synth_dir: P
 
 def test_every_shipped_config_loads_and_expands(monkeypatch: pytest.MonkeyPatch) -> None:
     names = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem != "models")
-    assert names == ["ablation", "arm_count", "demo", "fruit_count", "master", "qualitative", "zones_depth"]
+    assert names == ["ablation", "arm_count", "demo", "fruit_count", "master", "paper", "qualitative", "zones_depth"]
     for name in names:
         cfg = load_config(ROOT / "configs" / f"{name}.yaml")
-        cfg = cfg.model_copy(update={"limit": 3, "datasets": [d for d in cfg.datasets if d != "ak-fuji"]})
+        builtin = [d for d in cfg.datasets if d.startswith("synthetic-")] or ["synthetic-apple"]  # paper: user folders
+        cfg = cfg.model_copy(update={"limit": 3, "datasets": builtin})
         samples = list(expand(cfg, ["gpt-4o"]))
         n_model = sum(s.kind == "model" for s in samples)
         per_scene = len(cfg.variants) * len(cfg.zones) * len(cfg.depth) * cfg.repeats * len(cfg.arms)
         assert n_model == per_scene * len({(s.dataset, s.scene) for s in samples}), name
         assert len({s.key for s in samples}) == len(samples), name
+        if len(cfg.perception) > 1:  # one Traditional row per pipeline
+            methods = {s.method for s in samples if s.method.startswith("traditional")}
+            assert methods == {f"traditional:{p.key}" for p in cfg.perception}, name
 
 
 def test_dry_run_counts_samples_and_calls_nothing(tmp_path: Path, synth_dir: Path, server: FakeProviderServer,
@@ -295,7 +299,7 @@ def test_a_corrupt_image_is_an_error_record_and_the_run_goes_on(
         assert "rgb.png" in recs[k]["error"] and recs[k]["error_kind"] == "input" and recs[k]["metrics"] is None
     assert recs[("apple-1", "zone")]["status"] == "done"  # the zone planner never reads the image
     assert server.state.calls == 1
-    assert "| Traditional pipeline |" in (run_dir / "tables" / "main.md").read_text()
+    assert "| Traditional (colour + box) |" in (run_dir / "tables" / "main.md").read_text()
 
 
 def test_rescore_detects_a_changed_record(tmp_path: Path, synth_dir: Path) -> None:

@@ -359,13 +359,24 @@ def data_import(
 
 @app.command()
 def perceive(
-    scene_dir: Annotated[Path, typer.Argument(help="Scene folder (needs a depth image).")],
-    detector: Annotated[str, typer.Option(help="color or grounding-dino.")] = "color",
+    scene_dir: Annotated[
+        Path, typer.Argument(help="Scene folder (needs a depth image), or a folder of scene folders (pooled).")
+    ],
+    detector: Annotated[
+        str,
+        typer.Option(
+            help="shape (no weights, shape + depth), color, or an open-vocabulary detector: "
+            "grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
+        ),
+    ] = "color",
     segmenter: Annotated[str, typer.Option(help="box or sam2.")] = "box",
     weights: Annotated[
-        str | None, typer.Option(help="Weights folder or model id (grounding-dino; with sam2 use --sam2-weights).")
+        str | None, typer.Option(help="Detector weights folder or cached model id (open-vocabulary detectors).")
     ] = None,
-    sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or model id.")] = None,
+    sam2_weights: Annotated[str | None, typer.Option(help="SAM2 weights folder or cached model id.")] = None,
+    box_threshold: Annotated[float, typer.Option(min=0, max=1, help="Open-vocabulary box confidence.")] = 0.3,
+    text_threshold: Annotated[float, typer.Option(min=0, max=1, help="GroundingDINO text threshold.")] = 0.25,
+    nms_iou: Annotated[float, typer.Option(min=0, max=1, help="Open-vocabulary NMS IoU.")] = 0.789,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     plot: Annotated[Path | None, typer.Option(help="Draw detections and ground truth to this PNG.")] = None,
     eps: Annotated[float, typer.Option(min=1e-4, help="DBSCAN neighbourhood radius, m.")] = 0.04,
@@ -373,36 +384,82 @@ def perceive(
     depth_range: Annotated[str, typer.Option(help="Valid depth d_min-d_max, m.")] = "0.25-6.0",
 ) -> None:
     """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
+    from typing import Any
+
+    from pydantic import ValidationError
+
+    from harvestbench.perception.config import PerceptionConfig
     from harvestbench.perception.lift import LiftParams
-    from harvestbench.perception.pipeline import accuracy, make_detector, make_segmenter
+    from harvestbench.perception.pipeline import Accuracy, RegionPrecision, accuracy, region_precision
     from harvestbench.perception.pipeline import perceive as run_perception
+    from harvestbench.perception.traditional import load_pipeline
     from harvestbench.perception.weights import WeightsError
 
+    def _accuracy_line(a: dict[str, Any], region_precision: float) -> str:
+        return (
+            f"precision {a['precision']:.3f}, recall {a['recall']:.3f} at IoU 0.5 "
+            f"(precision over the labelled region {region_precision:.3f}); "
+            f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
+        )
+
+    single = (scene_dir / "scene.json").is_file() or not scene_dir.is_dir()
+    folders = [scene_dir] if single else sorted(p.parent for p in scene_dir.glob("*/scene.json"))
+    if not folders:
+        raise _fail(f"{scene_dir}: neither a scene folder nor a folder of scene folders")
+    outs, accs, regions = [], [], []
     try:
-        scene = load_scene(scene_dir)
-        scene.check_images()
-        det = make_detector(detector, scene, weights)
-        seg = make_segmenter(segmenter, sam2_weights)
+        cfg = PerceptionConfig(
+            detector=detector, segmenter=segmenter, weights=weights, sam2_weights=sam2_weights,
+            box_threshold=box_threshold, text_threshold=text_threshold, nms_iou=nms_iou,
+        )  # fmt: skip
         d_min, d_max = _parse_float_range(depth_range)
-        params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
-        result = run_perception(scene, det, seg, params)
+        for folder in folders:
+            scene = load_scene(folder)
+            scene.check_images()
+            det, seg = load_pipeline(cfg, scene)
+            params = LiftParams.for_crop(scene.crop, eps_m=eps, min_points=min_points, d_min_m=d_min, d_max_m=d_max)
+            result = run_perception(scene, det, seg, params)
+            acc, region = accuracy(result, scene), region_precision(result, scene)
+            accs.append(acc)
+            regions.append(region)
+            outs.append((scene, result, acc, region))
+    except ValidationError as exc:
+        raise _fail("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
     except (SceneError, WeightsError, ValueError) as exc:
         raise _fail(str(exc)) from None
-    acc = accuracy(result, scene)
-    out = {**result.to_json(), "detector": detector, "segmenter": segmenter, "accuracy": acc.to_json()}
-    if plot is not None:
+    if plot is not None and single:
         from harvestbench.report.perception_plot import plot_perception
 
-        plot_perception(scene, result, plot)
+        plot_perception(outs[0][0], outs[0][1], plot)
+    per_scene = [
+        {
+            **result.to_json(),
+            "detector": detector,
+            "segmenter": segmenter,
+            "pipeline": cfg.label,
+            "accuracy": acc.to_json(),
+            "labelled_region": region.to_json(),
+        }
+        for _, result, acc, region in outs
+    ]
+    pooled, pooled_region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
     if as_json:
-        typer.echo(json.dumps(out))
+        if single:
+            typer.echo(json.dumps(per_scene[0]))
+        else:
+            pooled_json = {"accuracy": pooled.to_json(), "labelled_region": pooled_region.to_json()}
+            typer.echo(
+                json.dumps({"dataset": str(scene_dir), "pipeline": cfg.label, "scenes": per_scene, **pooled_json})
+            )
         return
-    a = out["accuracy"]
-    typer.echo(
-        f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
-        f"(dropped: {result.stats.dropped}); precision {a['precision']:.3f}, recall {a['recall']:.3f} "
-        f"at IoU 0.5; 3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
-    )
+    for (scene, result, _, region), rec in zip(outs, per_scene, strict=True):
+        line = _accuracy_line(rec["accuracy"], region.precision)
+        typer.echo(f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
+                   f"(dropped: {result.stats.dropped}); {line}")  # fmt: skip
+    if not single:
+        typer.echo(
+            f"{scene_dir} ({len(outs)} scenes, pooled): {_accuracy_line(pooled.to_json(), pooled_region.precision)}"
+        )
 
 
 app.command("run")(cli_runs.run_cmd)

@@ -18,6 +18,7 @@ if TYPE_CHECKING:
 class PlanOptions:
     time_limit_s: float = 10.0
     threads: int = 2
+    perception: Any = None  # the Traditional pipeline's PerceptionConfig (None: the default)
 
 
 @dataclass
@@ -48,10 +49,10 @@ def _instance_planner(name: str) -> PlanFn:
 
 
 def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
-    from harvestbench.perception.traditional import plan_traditional
+    from harvestbench.perception.traditional import perception_record, plan_traditional
 
-    result, perceived = plan_traditional(scene, robot, opts.time_limit_s)
-    return Planned(result, {"perception": {"centers": perceived.centers, "lifting": perceived.stats.to_json()}})
+    result, perceived = plan_traditional(scene, robot, opts.time_limit_s, opts.perception)
+    return Planned(result, {"perception": perception_record(opts.perception, perceived, scene)})
 
 
 PLANNERS: dict[str, PlannerSpec] = {
@@ -63,7 +64,12 @@ PLANNERS: dict[str, PlannerSpec] = {
 }
 
 
+def planner_spec(method: str) -> PlannerSpec:
+    """The table entry of a planner sample's method (`traditional:<pipeline>` is `traditional`)."""
+    return PLANNERS[method.partition(":")[0]]
+
+
 def planner_label(name: str) -> str:
     """The row label of a planner (a model's row is its name)."""
-    spec = PLANNERS.get(name)
+    spec = PLANNERS.get(name.partition(":")[0])
     return spec.label if spec is not None else name

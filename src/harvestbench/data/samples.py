@@ -27,6 +27,7 @@ class SampleSpec(Protocol):
     depth: Any
     arms: list[int]
     repeats: int
+    perception: Any  # the Traditional pipelines (one sample each)
 
 
 class DatasetError(ValueError):
@@ -100,7 +101,7 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
             if cfg.scenes is not None and scene_id not in cfg.scenes:
                 continue
             for arms in cfg.arms:
-                for planner in cfg.planners:
+                for planner in _planner_methods(cfg):
                     yield Sample(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
                 for model in models:
                     for variant in cfg.variants:
@@ -111,6 +112,17 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                                         dataset, str(folder), scene_id, group, model, "model",
                                         variant, zone, depth, arms, r,
                                     )  # fmt: skip
+
+
+def _planner_methods(cfg: SampleSpec) -> list[str]:
+    """The planner methods: `traditional` once per pipeline (`traditional:<key>`) when there are several."""
+    out = []
+    for planner in cfg.planners:
+        if planner == "traditional" and len(cfg.perception) > 1:
+            out += [f"traditional:{p.key}" for p in cfg.perception]
+        else:
+            out.append(planner)
+    return out
 
 
 def samples_of(cfg: SampleSpec, models: list[str]) -> list[Sample]:

@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from harvestbench.perception.config import PerceptionConfig
 from harvestbench.records import RECORDS, RobotParams
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
@@ -65,6 +66,8 @@ class RunConfig(BaseModel):
     timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
     base_url: str | None = None  # for openai-compatible models that have none in the registry
     robot: RobotParams = Field(default_factory=RobotParams)  # SPEC 3 numbers; recorded in every record
+    # The Traditional pipeline's parts; a list gives one Traditional row per pipeline.
+    perception: list[PerceptionConfig] = Field(default_factory=lambda: [PerceptionConfig()], min_length=1)
     threads: int = Field(default=2, ge=1, le=64)  # CP-SAT threads of each planning sample
     executor: ExecutorConfig = Field(default_factory=ExecutorConfig)
 
@@ -76,6 +79,35 @@ class RunConfig(BaseModel):
                 f"must be a plain folder name (letters, digits, '.', '_', '-', not starting with '.'), got {v!r}"
             )
         return v
+
+    @field_validator("perception", mode="before")
+    @classmethod
+    def _one_or_many(cls, v: object) -> object:
+        return [v] if isinstance(v, dict) else v
+
+    @field_validator("perception")
+    @classmethod
+    def _distinct_pipelines(cls, v: list[PerceptionConfig]) -> list[PerceptionConfig]:
+        keys = [p.key for p in v]
+        twice = sorted({k for k in keys if keys.count(k) > 1})
+        if twice:
+            raise ValueError(f"two pipelines of the same parts ({', '.join(twice)}): one row each needs other parts")
+        return v
+
+    def pipeline(self, method: str) -> PerceptionConfig:
+        """The perception config of a Traditional sample's method (`traditional` or `traditional:<key>`)."""
+        _, _, key = method.partition(":")
+        return next((p for p in self.perception if p.key == key), self.perception[0])
+
+    def check_pipelines(self) -> None:
+        """Missing weights of a Traditional pipeline: a ConfigError before any sample runs."""
+        if "traditional" not in self.planners:
+            return
+        for p in self.perception:
+            try:
+                p.check()
+            except ValueError as exc:
+                raise ConfigError(f"perception ({p.label}): {exc}") from None
 
     @field_validator("datasets")
     @classmethod

@@ -33,6 +33,7 @@ def dry_run(
 ) -> list[DryRow]:
     """Validate everything `run` would reject (unknown models, missing keys or base URLs, bad
     scenes), then count samples per row with token and cost estimates for the model rows."""
+    cfg.check_pipelines()
     entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url)}
     samples = samples_of(cfg, names)
     done = finished_keys(run_dir) if run_dir is not None else set()

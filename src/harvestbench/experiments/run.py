@@ -78,6 +78,7 @@ def run_experiment(
     """Run every sample not yet done in `run_dir`; append a record as each finishes. `skipped`
     (models `keyed` left out, with the reason) is written to the run's invocation log."""
     check_resumable(cfg, run_dir)
+    cfg.check_pipelines()
     entries = resolve_entries(cfg, models, registry, base_url)
     samples = samples_of(cfg, models)
     write_run_files(cfg, run_dir, argv or sys.argv, models, skipped)

@@ -65,13 +65,13 @@ def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dic
 
 def planner_record(sample: Sample, scene: Scene, robot: RobotParams, opts: PlanOptions) -> Record:
     """Plan one scene with a planner of the table and score the plan."""
-    from harvestbench.methods import PLANNERS
+    from harvestbench.methods import planner_spec
     from harvestbench.plan import plan_from_object
 
     started = now()
     t0 = time.perf_counter()
     rc = robot.config(sample.arms)
-    planned = PLANNERS[sample.method].plan(scene, rc, opts)
+    planned = planner_spec(sample.method).plan(scene, rc, opts)
     plan = planned.result.plan.to_json()
     parsed = plan_from_object(plan, sample.arms)
     metrics = score_parsed(scene, parsed, rc)

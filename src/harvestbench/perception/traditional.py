@@ -3,7 +3,9 @@ perceived centres, on the scene's workspace. Scored against ground truth like ev
 
 from __future__ import annotations
 
+from harvestbench.perception.config import PerceptionConfig
 from harvestbench.perception.pipeline import PerceptionResult, make_detector, make_segmenter, perceive
+from harvestbench.perception.types import Detector, Segmenter
 from harvestbench.planners import Instance, PlannerResult, run_planner
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
@@ -13,10 +15,59 @@ def plan_traditional(
     scene: Scene,
     robot: RobotConfig,
     time_limit_s: float = 2.0,
-    detector: str = "color",
-    segmenter: str = "box",
+    perception: PerceptionConfig | None = None,
     planner: str = "optimal",
 ) -> tuple[PlannerResult, PerceptionResult]:
-    result = perceive(scene, make_detector(detector, scene), make_segmenter(segmenter))
+    """Perceive the scene with `perception` (None: the default no-weights pipeline), then plan.
+
+    Callers running many scenes should build the models once: `load_pipeline` caches loaded
+    open-vocabulary and SAM2 models per configuration, so this is cheap after the first call.
+    """
+    cfg = perception or PerceptionConfig()
+    detector, segmenter = load_pipeline(cfg, scene)
+    result = perceive(scene, detector, segmenter)
     inst = Instance.from_scene(scene, robot, result.centers)
     return run_planner(planner, inst, time_limit_s), result
+
+
+_DETECTORS: dict[tuple[str, ...], Detector] = {}
+_SEGMENTERS: dict[tuple[str, ...], Segmenter] = {}
+
+
+def load_pipeline(cfg: PerceptionConfig, scene: Scene) -> tuple[Detector, Segmenter]:
+    """(detector, segmenter) for one scene; weight-loaded models are loaded once per process."""
+    from harvestbench.perception.pipeline import OPEN_VOCAB_DETECTORS
+
+    if cfg.detector in OPEN_VOCAB_DETECTORS:
+        key = ("det", cfg.detector, str(cfg.weights), str(cfg.detector_options()))
+        if key not in _DETECTORS:
+            _DETECTORS[key] = make_detector(cfg.detector, scene, cfg.weights, **cfg.detector_options())
+        detector = _DETECTORS[key]
+    else:  # the no-weights detectors take the scene's camera and depth prior
+        detector = make_detector(cfg.detector, scene)
+    if cfg.segmenter == "sam2":
+        seg_key = ("seg", "sam2", str(cfg.sam2_weights))
+        if seg_key not in _SEGMENTERS:
+            _SEGMENTERS[seg_key] = make_segmenter("sam2", cfg.sam2_weights)
+        segmenter = _SEGMENTERS[seg_key]
+    else:
+        segmenter = make_segmenter(cfg.segmenter)
+    return detector, segmenter
+
+
+def perception_record(cfg: PerceptionConfig | None, result: PerceptionResult, scene: Scene) -> dict[str, object]:
+    """The `perception` field of a Traditional record: the pipeline (label and parts), the perceived
+    centres, lifting counts, and detection accuracy against the scene's ground truth (precision,
+    recall at IoU 0.5, 3D error; precision over the labelled region) so reports can pool it per dataset."""
+    from harvestbench.perception.pipeline import accuracy, region_precision
+
+    cfg = cfg or PerceptionConfig()
+    acc = accuracy(result, scene)
+    return {
+        "pipeline": cfg.record(),
+        "centers": [list(c) for c in result.centers],
+        "lifting": result.stats.to_json(),
+        "accuracy": acc.to_json(),
+        "center_errors_m": [round(e, 5) for e in acc.errors_m],  # per matched, lifted fruit: pool medians
+        "labelled_region": region_precision(result, scene).to_json(),
+    }

@@ -34,7 +34,11 @@ def row_stats(records: Sequence[Record]) -> RowStats:
 
 
 def label(rec: Record) -> str:
-    return planner_label(rec.method) if rec.sample.kind == "planner" else rec.method
+    """The row name: a model's name, a planner's label, or a Traditional pipeline's own label."""
+    if rec.sample.kind != "planner":
+        return rec.method
+    pipeline = (rec.perception or {}).get("pipeline")
+    return str(pipeline["label"]) if isinstance(pipeline, dict) and "label" in pipeline else planner_label(rec.method)
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,7 @@ def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Gr
 
 def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
     order = {spec.label: i for i, spec in enumerate(PLANNERS.values())}
+    order.update({v: order["Traditional pipeline"] for v in vals if v.startswith("Traditional (")})
     fruit = {"<5": 0, "5-10": 1, ">10": 2}
     return tuple((order.get(v, len(order)), fruit.get(v, 9), int(v) if v.isdigit() else 0, v) for v in vals)
 

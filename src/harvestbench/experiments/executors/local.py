@@ -32,7 +32,8 @@ def planner_sample(sample: Sample, ctx: RunContext, scenes: SceneCache | None = 
     started = now()
     try:
         scene = (scenes or SceneCache())(sample.scene_dir)
-        opts = PlanOptions(ctx.cfg.time_limit_s, ctx.cfg.threads)
+        perception = ctx.cfg.pipeline(sample.method) if sample.method.startswith("traditional") else None
+        opts = PlanOptions(ctx.cfg.time_limit_s, ctx.cfg.threads, perception)
         return planner_record(sample, scene, ctx.cfg.robot, opts)
     except Exception as exc:  # a broken scene file, a planner fault: this sample only
         return error_record(sample, exc, started)
