@@ -6,7 +6,7 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -294,14 +294,15 @@ def data_synth(
     """Write synthetic RGB-D orchard scenes with exact ground truth."""
     from rich.progress import Progress
 
+    from harvestbench.crops import CROPS
     from harvestbench.data.suites import write_synthetic_scene
     from harvestbench.data.synth import SynthConfig
 
-    if crop not in ("apple", "citrus"):
-        raise typer.BadParameter(f"crop must be apple or citrus, got {crop!r}", param_hint="--crop")
+    if crop not in CROPS:
+        raise typer.BadParameter(f"crop must be one of {', '.join(CROPS)}, got {crop!r}", param_hint="--crop")
     lo, hi = _parse_range(fruits)
     w, h = _parse_size(size)
-    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h)  # type: ignore[arg-type]
+    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h)
     with Progress(transient=True) as progress:
         task = progress.add_task(f"rendering {crop} scenes", total=n)
         for i in range(n):
@@ -384,23 +385,14 @@ def perceive(
     depth_range: Annotated[str, typer.Option(help="Valid depth d_min-d_max, m.")] = "0.25-6.0",
 ) -> None:
     """Detect, segment and lift the scene's fruit to 3D; with ground truth, report accuracy."""
-    from typing import Any
-
     from pydantic import ValidationError
 
     from harvestbench.perception.config import PerceptionConfig
     from harvestbench.perception.lift import LiftParams
-    from harvestbench.perception.pipeline import Accuracy, RegionPrecision, accuracy, region_precision
+    from harvestbench.perception.pipeline import accuracy, region_precision
     from harvestbench.perception.pipeline import perceive as run_perception
     from harvestbench.perception.traditional import load_pipeline
     from harvestbench.perception.weights import WeightsError
-
-    def _accuracy_line(a: dict[str, Any], region_precision: float) -> str:
-        return (
-            f"precision {a['precision']:.3f}, recall {a['recall']:.3f} at IoU 0.5 "
-            f"(precision over the labelled region {region_precision:.3f}); "
-            f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
-        )
 
     single = (scene_dir / "scene.json").is_file() or not scene_dir.is_dir()
     folders = [scene_dir] if single else sorted(p.parent for p in scene_dir.glob("*/scene.json"))
@@ -431,12 +423,30 @@ def perceive(
         from harvestbench.report.perception_plot import plot_perception
 
         plot_perception(outs[0][0], outs[0][1], plot)
+    _perceive_output(outs, accs, regions, cfg.label, detector, segmenter, scene_dir, single, as_json)
+
+
+def _accuracy_line(a: dict[str, Any], region_precision: float) -> str:
+    return (
+        f"precision {a['precision']:.3f}, recall {a['recall']:.3f} at IoU 0.5 "
+        f"(precision over the labelled region {region_precision:.3f}); "
+        f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
+    )
+
+
+def _perceive_output(
+    outs: list[Any], accs: list[Any], regions: list[Any], label: str, detector: str, segmenter: str,
+    scene_dir: Path, single: bool, as_json: bool,
+) -> None:  # fmt: skip
+    """`perceive`'s output: per scene, and pooled over a folder of scenes."""
+    from harvestbench.perception.pipeline import Accuracy, RegionPrecision
+
     per_scene = [
         {
             **result.to_json(),
             "detector": detector,
             "segmenter": segmenter,
-            "pipeline": cfg.label,
+            "pipeline": label,
             "accuracy": acc.to_json(),
             "labelled_region": region.to_json(),
         }
@@ -448,9 +458,7 @@ def perceive(
             typer.echo(json.dumps(per_scene[0]))
         else:
             pooled_json = {"accuracy": pooled.to_json(), "labelled_region": pooled_region.to_json()}
-            typer.echo(
-                json.dumps({"dataset": str(scene_dir), "pipeline": cfg.label, "scenes": per_scene, **pooled_json})
-            )
+            typer.echo(json.dumps({"dataset": str(scene_dir), "pipeline": label, "scenes": per_scene, **pooled_json}))
         return
     for (scene, result, _, region), rec in zip(outs, per_scene, strict=True):
         line = _accuracy_line(rec["accuracy"], region.precision)

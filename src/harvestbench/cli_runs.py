@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from harvestbench.cli_common import _fail
 from harvestbench.scene import SceneError
+
+if TYPE_CHECKING:
+    from harvestbench.experiments.run import RunSummary
 
 
 def run_cmd(
@@ -40,7 +43,7 @@ def run_cmd(
     from harvestbench.experiments import config as xcfg
     from harvestbench.experiments import models as xmodels
     from harvestbench.experiments.run import run_experiment
-    from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
+    from harvestbench.records import RECORDS
 
     run_dir = out or Path("runs") / config.stem
     try:
@@ -81,6 +84,14 @@ def run_cmd(
         raise typer.Exit(130) from None
     except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
         raise _fail(str(exc).strip("'\"")) from None
+    _after_run(run_dir, cfg.name, summary, report)
+
+
+def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> None:
+    """The run's summary line, its report and table, and the error summary with exit status 3."""
+    from harvestbench.experiments.config import EXIT_ERRORS
+    from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
+
     typer.echo(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
         f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
@@ -93,7 +104,7 @@ def run_cmd(
         except (ValueError, SceneError, OSError) as exc:
             typer.echo(f"error: the report could not be built: {exc}", err=True)
         else:
-            _print_table(run_dir, cfg.name)
+            _print_table(run_dir, title)
             typer.echo(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}")
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
@@ -101,7 +112,7 @@ def run_cmd(
         for line in error_summary(latest):
             typer.echo(f"  {line}", err=True)
         typer.echo("rerun the same command to retry exactly these samples", err=True)
-        raise typer.Exit(xcfg.EXIT_ERRORS)
+        raise typer.Exit(EXIT_ERRORS)
 
 
 def _print_table(run_dir: Path, title: str) -> None:

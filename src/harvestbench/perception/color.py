@@ -17,9 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from harvestbench.crops import crop_profile
 from harvestbench.perception.types import Detection
-
-CROPS = ("apple", "citrus")
 
 
 @dataclass(frozen=True)
@@ -44,15 +43,17 @@ def color_mask(rgb: np.ndarray, crop: str) -> tuple[np.ndarray, np.ndarray]:
     h = hsv[..., 0].astype(np.int16)
     s = hsv[..., 1].astype(np.float32)
     v = hsv[..., 2].astype(np.float32)
-    if crop == "citrus":
-        hue_ok = (h >= 5) & (h <= 32)
-        s_min = 150.0
-    else:  # apple (and unknown crops): red through yellow-green
-        hue_ok = (h <= 30) | (h >= 165)
-        s_min = 105.0
+    rule = crop_profile(crop).color  # an unknown crop is an error, never another crop's rule
+    hue_ok = np.zeros(h.shape, bool)
+    for lo, hi in rule.hues:
+        hue_ok |= (h >= lo) & (h <= hi)
+    s_min = rule.s_min
     mask = hue_ok & (s >= s_min) & (v >= 40)
-    if crop != "citrus":  # sunlit red skin: pink highlights keep the red hue at lower saturation
-        mask |= ((h <= 10) | (h >= 168)) & (s >= 55) & (v >= 120)
+    if rule.highlight_hues:  # sunlit skin: highlights keep the hue at lower saturation
+        lit = np.zeros(h.shape, bool)
+        for lo, hi in rule.highlight_hues:
+            lit |= (h >= lo) & (h <= hi)
+        mask |= lit & (s >= 55) & (v >= 120)
     strength = np.clip((s - s_min) / (255.0 - s_min), 0, 1) * 0.5 + np.clip(v / 200.0, 0, 1) * 0.5
     return mask, strength.astype(np.float32)
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from harvestbench.perception.open_vocab import DEFAULT_MODELS, QUERIES, OpenVocabDetector
+from harvestbench.perception.open_vocab import DEFAULT_MODELS, OpenVocabDetector
 
 DEFAULT_MODEL = DEFAULT_MODELS["grounding-dino"]
-__all__ = ["DEFAULT_MODEL", "QUERIES", "GroundingDinoDetector"]
+__all__ = ["DEFAULT_MODEL", "GroundingDinoDetector"]
 
 
 class GroundingDinoDetector(OpenVocabDetector):

@@ -17,9 +17,6 @@ import numpy as np
 from harvestbench.robot import Point
 from harvestbench.scene import Camera
 
-# Fruit diameter ranges (metres) per crop; the radius estimate is clamped to half of these.
-CROP_DIAMETER_M: dict[str, tuple[float, float]] = {"apple": (0.06, 0.10), "citrus": (0.06, 0.10)}
-
 # Why a mask yields no fruit (counted per scene).
 REASONS = ("too_few_depth_pixels", "no_cluster")
 
@@ -38,7 +35,10 @@ class LiftParams:
 
     @classmethod
     def for_crop(cls, crop: str, **overrides: object) -> LiftParams:
-        rng = CROP_DIAMETER_M.get(crop, (0.05, 0.12))
+        from harvestbench.crops import crop_profile
+
+        # the crop's diameter range: the radius estimate is clamped to half of it
+        rng = crop_profile(crop).diameter_range_m
         return cls(**{"diameter_range_m": rng, **overrides})  # type: ignore[arg-type]
 
 

@@ -25,7 +25,6 @@ DEFAULT_MODELS = {
     "owlvit": "google/owlvit-base-patch32",
     "open-vocab": "IDEA-Research/grounding-dino-tiny",
 }
-QUERIES = {"apple": "ripe apple.", "citrus": "ripe citrus fruit."}
 LABELS = {
     "grounding-dino": "GroundingDINO",
     "owlv2": "OWLv2",
@@ -53,7 +52,7 @@ class OpenVocabDetector:
         self.box_threshold = box_threshold
         self.text_threshold = text_threshold
         self.nms_iou = nms_iou
-        self.queries = {**QUERIES, **(queries or {})}
+        self.queries = dict(queries or {})  # overrides of the crop table's queries
         post = getattr(processor, "post_process_grounded_object_detection", None)
         self.grounded = post is not None and "input_ids" in inspect.signature(post).parameters
         self.architecture = type(model).__name__
@@ -74,7 +73,9 @@ class OpenVocabDetector:
         return det
 
     def query(self, crop: str) -> str:
-        return self.queries.get(crop, f"ripe {crop}.")
+        from harvestbench.crops import crop_profile
+
+        return self.queries.get(crop) or crop_profile(crop).query
 
     def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
         import torch

@@ -29,8 +29,6 @@ import numpy as np
 
 from harvestbench.perception.types import Detection, nms
 
-CROP_DIAMETERS = {"apple": (0.06, 0.10), "citrus": (0.06, 0.10)}
-
 
 @dataclass(frozen=True)
 class ShapeParams:
@@ -57,7 +55,9 @@ class ShapeParams:
 
     @classmethod
     def for_crop(cls, crop: str, **overrides: object) -> ShapeParams:
-        return replace(cls(diameter_range_m=CROP_DIAMETERS.get(crop, (0.05, 0.12))), **overrides)  # type: ignore[arg-type]
+        from harvestbench.crops import crop_profile
+
+        return replace(cls(diameter_range_m=crop_profile(crop).diameter_range_m), **overrides)  # type: ignore[arg-type]
 
 
 def _box_mean(img: np.ndarray, half: int) -> np.ndarray:
@@ -152,29 +152,7 @@ class ShapeDetector:
             dev = np.maximum(np.abs(np.float32(np.log(r)) - log_mid) - spread, 0)
             score *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
             if dep is not None:
-                c_n = _box_mean(dz * dvalid, max(1, round(0.4 * r)))
-                c_w = _box_mean(dvalid, max(1, round(0.4 * r)))
-                i_n, i_w = _box_mean(dz * dvalid, hi_), _box_mean(dvalid, hi_)
-                o_n, o_w = _box_mean(dz * dvalid, ho), _box_mean(dvalid, ho)
-                d_c = c_n / np.maximum(c_w, 1e-6)
-                d_in = i_n / np.maximum(i_w, 1e-6)
-                ring_w = o_w * a_out - i_w * a_in
-                d_ring = (o_n * a_out - i_n * a_in) / np.maximum(ring_w, 1e-6)
-                radius_m = r * filled / fxw
-                has = (c_w > 0.3) & (ring_w > 0.2 * (a_out - a_in))
-                step = np.clip((d_ring - d_in) / radius_m, -1.0, 2.0)  # rim discontinuity, in radii
-                dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
-                g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
-                g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
-                if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
-                    has_c = (c_w > 0.3) & (i_w > 0.3)
-                    has_r = ring_w > 0.2 * (a_out - a_in)
-                    g_step = np.where(has_r, g_step, p.step_off)
-                    hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
-                    depth_gain = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
-                else:
-                    depth_gain = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
-                score *= depth_gain
+                score *= self._depth_gain(dz, dvalid, r, hi_, ho, r * filled / fxw)
             bonus = _box_mean(fruit_f, hi_)
             score *= 1.0 + p.colour_bonus * bonus
             # local maxima at this scale
@@ -183,6 +161,42 @@ class ShapeDetector:
             ys, xs = np.nonzero(peak)
             for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
                 cands.append((float(score[y, x]), float(x), float(y), r))
+        return self._detections(cands, f, w, h)
+
+    def _depth_gain(
+        self, dz: np.ndarray, dvalid: np.ndarray, r: float, hi_: int, ho: int, radius_m: np.ndarray
+    ) -> np.ndarray:
+        """The depth cues' factor at disc radius `r` (work pixels): the dome of a sphere inside the
+        disc and the depth step at its rim; a disc without readings inside a ring with them (a sky
+        gap) gets its own factor."""
+        p = self.params
+        a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+        c_n = _box_mean(dz * dvalid, max(1, round(0.4 * r)))
+        c_w = _box_mean(dvalid, max(1, round(0.4 * r)))
+        i_n, i_w = _box_mean(dz * dvalid, hi_), _box_mean(dvalid, hi_)
+        o_n, o_w = _box_mean(dz * dvalid, ho), _box_mean(dvalid, ho)
+        d_c = c_n / np.maximum(c_w, 1e-6)
+        d_in = i_n / np.maximum(i_w, 1e-6)
+        ring_w = o_w * a_out - i_w * a_in
+        d_ring = (o_n * a_out - i_n * a_in) / np.maximum(ring_w, 1e-6)
+        has = (c_w > 0.3) & (ring_w > 0.2 * (a_out - a_in))
+        step = np.clip((d_ring - d_in) / radius_m, -1.0, 2.0)  # rim discontinuity, in radii
+        dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
+        g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
+        g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
+        if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
+            has_c = (c_w > 0.3) & (i_w > 0.3)
+            has_r = ring_w > 0.2 * (a_out - a_in)
+            g_step = np.where(has_r, g_step, p.step_off)
+            hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
+            out: np.ndarray = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
+            return out
+        out = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+        return out
+
+    def _detections(self, cands: list[tuple[float, float, float, float]], f: float, w: int, h: int) -> list[Detection]:
+        """Candidate discs (score, x, y, r at the work scale) to boxes in the image, after NMS."""
+        p = self.params
         if not cands:
             return []
         arr = np.array(cands)
