@@ -397,7 +397,7 @@ def perceive(
     single = (scene_dir / "scene.json").is_file() or not scene_dir.is_dir()
     folders = [scene_dir] if single else sorted(p.parent for p in scene_dir.glob("*/scene.json"))
     if not folders:
-        raise _fail(f"{scene_dir}: neither a scene folder nor a folder of scene folders")
+        raise _fail(f"{scene_dir}: no scene.json here, and no scene folders (*/scene.json) inside")
     outs, accs, regions = [], [], []
     try:
         cfg = PerceptionConfig(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from typing import Any
 
 from harvestbench.crops import crop_profile
@@ -51,14 +52,35 @@ def prompt_spec(scene: Scene, arms: int, variant: str = "V1", zone: str = "none"
 
 
 def scene_images(scene: Scene, spec: PromptSpec, limits: ImageLimits) -> tuple[ImagePart, ...]:
-    """The RGB image, and the colourised depth image when the prompt says one is attached."""
+    """The RGB image, and the colourised depth image when the prompt says one is attached.
+
+    Encoded images are kept for the most recent scenes (`_encoded`), so the variants, repeats and
+    models of one scene encode its images once; a scene not loaded from a folder is encoded each time."""
+    scale = spec.depth_scale if spec.depth == "image" else None
+    if scene.root is None:
+        return _encode(scene, scale, limits)
+    key = (str(scene.root), scene.image, scene.depth, scale, limits)
+    hit = _ENCODED.get(key)
+    if hit is None:
+        hit = _ENCODED[key] = _encode(scene, scale, limits)
+        while len(_ENCODED) > _ENCODED_MAX:
+            _ENCODED.popitem(last=False)
+    else:
+        _ENCODED.move_to_end(key)
+    return hit
+
+
+_ENCODED: OrderedDict[tuple[Any, ...], tuple[ImagePart, ...]] = OrderedDict()
+_ENCODED_MAX = 64  # scenes whose encoded images are kept (a few hundred MB even for large real images)
+
+
+def _encode(scene: Scene, scale: tuple[float, float] | None, limits: ImageLimits) -> tuple[ImagePart, ...]:
     images = [encode_image(scene.rgb(), limits, "rgb")]
-    if spec.depth == "image":
+    if scale is not None:
         depth = scene.depth_m()
         if depth is None:
             raise ValueError(f"scene {scene.id} has no depth image for --depth image")
-        lo, hi = spec.depth_scale
-        images.append(encode_image(colorize_depth(depth, lo, hi), limits, "depth"))
+        images.append(encode_image(colorize_depth(depth, *scale), limits, "depth"))
     return tuple(images)
 
 
