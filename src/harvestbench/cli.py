@@ -423,6 +423,12 @@ def run_cmd(
     new: Annotated[
         bool, typer.Option("--new", help="Start a fresh folder beside an existing run (<dir>-2, ...).")
     ] = False,
+    executor: Annotated[
+        str | None, typer.Option("--executor", help="Where samples run: local or ray (overrides the config).")
+    ] = None,
+    address: Annotated[
+        str | None, typer.Option("--address", help="Ray cluster address, or 'auto' (overrides the config).")
+    ] = None,
 ) -> None:
     """Run an experiment; resumes a run directory where it stopped (error samples are retried).
 
@@ -441,6 +447,9 @@ def run_cmd(
             update["limit"] = limit
         if timeout is not None:
             update["timeout_s"] = timeout
+        if executor is not None or address is not None:
+            where = {"kind": executor or cfg.executor.kind, "address": address or cfg.executor.address}
+            update["executor"] = xcfg.ExecutorConfig.model_validate({**cfg.executor.model_dump(), **where})
         cfg = cfg.model_copy(update=update)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
         choice = xmodels.select_models(cfg, override, registry, base_url)

@@ -30,12 +30,18 @@ class ConfigError(ValueError):
 
 
 class ExecutorConfig(BaseModel):
-    """Where samples run: `local` (this process)."""
+    """Where samples run: `local` (this process, the default) or `ray` (a Ray cluster: `address`
+    of a running one, `auto` for the one `ray start` made here, or none for a fresh local
+    instance). On Ray, each planning task asks for `cpus_per_task` CPUs and runs CP-SAT with as
+    many threads (default: the run's `threads`); `perception_actors` is the number of perception
+    actors of the Traditional pipeline (default: one per GPU, else one)."""
 
     model_config = ConfigDict(extra="forbid")
-    kind: Literal["local"] = "local"
+    kind: Literal["local", "ray"] = "local"
     address: str | None = None
-    cpus_per_task: int = Field(default=1, ge=1)
+    cpus_per_task: int | None = Field(default=None, ge=1)
+    perception_actors: int | None = Field(default=None, ge=1)
+    max_retries: int = Field(default=3, ge=0)  # per Ray task, for a worker or node that dies
 
 
 class RunConfig(BaseModel):

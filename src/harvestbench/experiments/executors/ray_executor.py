@@ -1,0 +1,502 @@
+"""The Ray executor: the same samples and records as the local executor, on a Ray cluster.
+
+Where the work runs (docs/scaling.md):
+- planner samples (optimal, baselines): one Ray task each, `num_cpus=cpus_per_task`, CP-SAT
+  with as many threads; the task plans and scores and returns the `Record`;
+- the Traditional pipeline: perception in a pool of actors (`PerceptionWorker`, detector and
+  segmenter built once per actor, `num_gpus=1` when the cluster has GPUs), then planning and
+  scoring as a task like any planner sample;
+- model samples: the call is made from the driver's event loop, so the response cache and one
+  connection limit per provider hold cluster-wide by construction; the reply is scored (and
+  depth-lifted) by a task.
+
+Scene data reaches the workers through the object store: each scene folder is read once by the
+driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
+uses it, so no shared file system is assumed. The driver alone calls `emit` (the only writer of
+records). A task that still fails after `max_retries` (its worker or node died) becomes an
+`error` record of kind `worker`, retried when the run is resumed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import hashlib
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections import Counter, OrderedDict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import ray
+import ray.exceptions
+
+from harvestbench.data.samples import Sample
+from harvestbench.experiments.executors.base import Emit, Executor, RunContext
+from harvestbench.experiments.executors.local import SceneCache, planner_sample
+from harvestbench.experiments.work import error_record, info, metrics_record, now, outcome_record
+from harvestbench.records import Record, RobotParams
+from harvestbench.scene import Scene, load_scene
+
+if TYPE_CHECKING:
+    from harvestbench.experiments.config import RunConfig
+    from harvestbench.vlm.query import Outcome
+    from harvestbench.vlm.registry import ModelEntry
+    from harvestbench.vlm.types import ModelRequest
+
+TRADITIONAL = "traditional"
+SceneFiles = dict[str, bytes]  # path inside the scene folder -> contents
+PROGRESS_EVERY_S = 10.0
+
+
+# ---------------------------------------------------------------- scenes through the object store
+
+
+def pack_scene(folder: str | Path) -> tuple[str, SceneFiles]:
+    """Every file of a scene folder as bytes, and a digest of them (the worker's cache key)."""
+    root = Path(folder)
+    files: SceneFiles = {}
+    for path in sorted(root.rglob("*")):
+        if path.is_file():
+            files[path.relative_to(root).as_posix()] = path.read_bytes()
+    digest = hashlib.sha256()
+    for name, data in files.items():
+        digest.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    return digest.hexdigest()[:24], files
+
+
+class WorkerScenes:
+    """Scenes this worker process has written from the object store, the latest `keep` kept."""
+
+    def __init__(self, keep: int = 32) -> None:
+        self.root = Path(tempfile.mkdtemp(prefix=f"harvestbench-ray-{os.getpid()}-"))
+        self.keep = keep
+        self._folders: OrderedDict[str, Path] = OrderedDict()
+
+    def folder(self, digest: str, files: SceneFiles, name: str) -> Path:
+        """The local folder holding these files (written on first use); `name` is the driver's
+        folder name, so a message naming a file names one the user recognises."""
+        if digest in self._folders:
+            self._folders.move_to_end(digest)
+            return self._folders[digest]
+        folder = self.root / digest / name
+        tmp = self.root / f"{digest}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        for rel, data in files.items():
+            path = tmp / name / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+        (tmp / name).mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, self.root / digest)
+        self._folders[digest] = folder
+        while len(self._folders) > self.keep:
+            _, old = self._folders.popitem(last=False)
+            shutil.rmtree(old.parent, ignore_errors=True)
+        return folder
+
+
+_WORKER: WorkerScenes | None = None
+
+
+def worker_scenes() -> WorkerScenes:
+    global _WORKER
+    if _WORKER is None:
+        _WORKER = WorkerScenes()
+    return _WORKER
+
+
+class ShippedScenes(SceneCache):
+    """The `SceneCache` of a task: the driver's folder name maps to the shipped copy."""
+
+    def __init__(self, driver_folder: str, digest: str, files: SceneFiles) -> None:
+        super().__init__()
+        self.driver_folder = driver_folder
+        self.local = worker_scenes().folder(digest, files, Path(driver_folder).name or "scene")
+
+    def __call__(self, folder: str) -> Scene:
+        return super().__call__(str(self.local) if folder == self.driver_folder else folder)
+
+    def driver_paths(self, rec: Record) -> Record:
+        """The record with the worker's folder replaced by the driver's in its error message."""
+        if rec.error and str(self.local) in rec.error:
+            return rec.model_copy(update={"error": rec.error.replace(str(self.local), self.driver_folder)})
+        return rec
+
+
+def _node() -> str:
+    return ray.get_runtime_context().get_node_id()
+
+
+# ---------------------------------------------------------------- tasks and actors
+
+
+@ray.remote
+def plan_task(sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles]) -> tuple[Record, str]:
+    """One planner sample on a worker (`cfg.threads` already matched to the task's CPUs)."""
+    scenes = ShippedScenes(sample.scene_dir, *shipped)
+    return scenes.driver_paths(planner_sample(sample, RunContext(cfg), scenes)), _node()
+
+
+@ray.remote
+def scene_on_worker(driver_folder: str, shipped: tuple[str, SceneFiles]) -> tuple[str, str, str]:
+    """Where a worker reads a shipped scene: (its local folder, the scene id, the node)."""
+    scenes = ShippedScenes(driver_folder, *shipped)
+    return str(scenes.local), scenes(driver_folder).id, _node()
+
+
+@dataclasses.dataclass
+class Perceived:
+    """What the Traditional pipeline's perception hands its planning task."""
+
+    centers: list[tuple[float, float, float]] | None = None
+    lifting: dict[str, Any] | None = None
+    seconds: float = 0.0
+    error: Record | None = None  # the sample's error record when perception failed
+
+
+class PerceptionWorker:
+    """The Traditional pipeline's perception stage (detect -> segment -> lift), one per actor:
+    the segmenter and any detector with weights are built once, when the actor starts."""
+
+    def __init__(self, detector: str = "color", segmenter: str = "box") -> None:
+        from harvestbench.perception.pipeline import make_segmenter
+
+        self.detector_name = detector
+        self.segmenter = make_segmenter(segmenter)
+        self._detector: Any = None  # a detector with weights, once built
+
+    def _detector_for(self, scene: Scene) -> Any:
+        from harvestbench.perception.pipeline import make_detector
+
+        if self.detector_name == "color":  # no weights; its parameters come from the scene's camera
+            return make_detector("color", scene)
+        if self._detector is None:
+            self._detector = make_detector(self.detector_name, scene)
+        return self._detector
+
+    def perceive(self, sample: Sample, shipped: tuple[str, SceneFiles]) -> Perceived:
+        from harvestbench.perception.pipeline import perceive
+
+        started, t0 = now(), time.perf_counter()
+        scenes = ShippedScenes(sample.scene_dir, *shipped)
+        try:
+            scene = scenes(sample.scene_dir)
+            result = perceive(scene, self._detector_for(scene), self.segmenter)
+        except Exception as exc:  # an unreadable scene, a model fault: this sample only
+            return Perceived(error=scenes.driver_paths(error_record(sample, exc, started)))
+        centers = [(float(c[0]), float(c[1]), float(c[2])) for c in result.centers]
+        return Perceived(centers, result.stats.to_json(), time.perf_counter() - t0)
+
+
+@ray.remote
+def traditional_task(
+    sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles], perceived: Perceived
+) -> tuple[Record, str]:
+    """The Traditional pipeline's planning and scoring on the perceived fruit."""
+    if perceived.error is not None:
+        return perceived.error, _node()
+    scenes = ShippedScenes(sample.scene_dir, *shipped)
+    started = now()
+    try:
+        rec = traditional_record(sample, scenes(sample.scene_dir), cfg, perceived)
+    except Exception as exc:
+        rec = error_record(sample, exc, started)
+    return scenes.driver_paths(rec), _node()
+
+
+def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: Perceived) -> Record:
+    """What `work.planner_record` makes of a Traditional sample, from perception done elsewhere."""
+    from harvestbench.metrics import score_plan
+    from harvestbench.plan import plan_from_object
+    from harvestbench.planners import Instance, run_planner
+
+    started = now()
+    t0 = time.perf_counter()
+    robot: RobotParams = cfg.robot
+    rc = robot.config(sample.arms)
+    result = run_planner("optimal", Instance.from_scene(scene, rc, perceived.centers), cfg.time_limit_s, cfg.threads)
+    plan = result.plan.to_json()
+    metrics = metrics_record(score_plan(scene, plan_from_object(plan, sample.arms), rc))
+    return Record(
+        key=sample.key,
+        sample=info(sample),
+        scene_dir=sample.scene_dir,
+        status="done",
+        robot=robot,
+        plan=plan,
+        solver=result.report.to_json(),
+        perception={"centers": perceived.centers, "lifting": perceived.lifting},
+        parse_status=metrics["parse_status"],
+        metrics=metrics,
+        latency_s=perceived.seconds + time.perf_counter() - t0,
+        cost_usd=0.0,
+        started_at=started,
+        finished_at=now(),
+    )
+
+
+@ray.remote
+def score_task(
+    sample: Sample,
+    shipped: tuple[str, SceneFiles],
+    entry: ModelEntry,
+    outcome: Outcome,
+    request: ModelRequest,
+    robot: RobotParams,
+    lift_depth: bool,
+    started: str,
+) -> tuple[Record, str]:
+    """A model reply parsed, scored and (with `lift_depth`) depth-lifted on a worker; `request`
+    comes without its image bytes (their hashes are set by the driver)."""
+    scenes = ShippedScenes(sample.scene_dir, *shipped)
+    try:
+        rec = outcome_record(sample, scenes(sample.scene_dir), entry, outcome, request, robot, lift_depth, started)
+    except Exception as exc:
+        rec = error_record(sample, exc, started)
+    return scenes.driver_paths(rec), _node()
+
+
+# ---------------------------------------------------------------- the driver side
+
+
+class _Scenes:
+    """The driver's shipped scenes: `ray.put` once, dropped when the last sample using it ends."""
+
+    def __init__(self, samples: Sequence[Sample]) -> None:
+        self.uses = Counter(s.scene_dir for s in samples)
+        self.refs: dict[str, Any] = {}
+
+    def get(self, folder: str) -> Any:
+        if folder not in self.refs:
+            self.refs[folder] = ray.put(pack_scene(folder))
+        return self.refs[folder]
+
+    def release(self, folder: str) -> None:
+        self.uses[folder] -= 1
+        if self.uses[folder] <= 0:
+            self.refs.pop(folder, None)
+
+
+class RayExecutor(Executor):
+    """Runs samples on a Ray cluster (see the module docstring)."""
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, cpus_per_task: int | None = None) -> None:
+        self.address = address
+        self.cpus_per_task = cpus_per_task
+        self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
+        self.running = 0
+        self._last_progress = 0.0
+
+    def connect(self) -> None:
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+            if self.address is None:  # a fresh local instance, on loopback
+                kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
+            ray.init(address=self.address, **kwargs)
+
+    def resources(self) -> tuple[int, float, int]:
+        """(alive nodes, CPUs, GPUs) of the cluster."""
+        self.connect()
+        total = ray.cluster_resources()
+        nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
+        return nodes, float(total.get("CPU", 0.0)), int(total.get("GPU", 0.0))
+
+    def describe(self) -> str:
+        nodes, cpus, gpus = self.resources()
+        where = self.address or ray.get_runtime_context().gcs_address
+        return f"ray {where}: {nodes} nodes, {cpus:g} CPUs, {gpus} GPUs"
+
+    # -- progress
+
+    def _count(self, node: str, rec: Record) -> None:
+        counts = self.by_node.setdefault(node, Counter())
+        counts["failed" if rec.status == "error" else "done"] += 1
+        if time.monotonic() - self._last_progress >= PROGRESS_EVERY_S:
+            self._last_progress = time.monotonic()
+            print(self.progress_line(), file=sys.stderr)
+
+    def progress_line(self) -> str:
+        """Samples done, failed and running, and per node (the first 8 hex digits of its id)."""
+        done = sum(c["done"] for c in self.by_node.values())
+        failed = sum(c["failed"] for c in self.by_node.values())
+        nodes = ", ".join(f"{n[:8]} {c['done']}/{c['failed']}" for n, c in sorted(self.by_node.items()))
+        return f"ray: {done} done, {failed} failed, {self.running} running; per node done/failed: {nodes}"
+
+    # -- the run
+
+    def run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+        if not samples:
+            return
+        self.connect()
+        asyncio.run(self._run(samples, ctx, emit))
+        if self.by_node:
+            print(self.progress_line(), file=sys.stderr)
+
+    async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+        cfg = ctx.cfg
+        cpus = self.cpus_per_task or cfg.threads
+        task_cfg = cfg.model_copy(update={"threads": cpus})  # planner threads = the task's CPUs
+        opts = {"num_cpus": cpus, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
+        _, total_cpus, gpus = self.resources()
+        window = asyncio.Semaphore(max(2, 2 * int(total_cpus // cpus)))  # planner tasks in flight
+        scenes = _Scenes(samples)
+        actors = self._perception_actors(samples, cfg, gpus)
+        traditional_left = sum(s.kind == "planner" and s.method == TRADITIONAL for s in samples)
+        turn = 0
+
+        def finish(s: Sample, rec: Record, node: str) -> None:
+            scenes.release(s.scene_dir)
+            self._count(node, rec)
+            emit(rec)
+
+        async def remote(s: Sample, submit: Any, started: str) -> None:
+            """Await one task; a task that failed after its retries is the sample's error record."""
+            self.running += 1
+            try:
+                rec, node = await submit()
+            except ray.exceptions.RayError as exc:  # its worker, node or actor died, retries spent
+                rec, node = error_record(s, exc, started, kind="worker"), "lost"
+            except Exception as exc:  # a scene folder the driver cannot read, a harness fault
+                rec, node = error_record(s, exc, started), "driver"
+            finally:
+                self.running -= 1
+            finish(s, rec, node)
+
+        async def planner(s: Sample) -> None:
+            nonlocal turn, traditional_left
+            try:
+                if s.method == TRADITIONAL:
+                    actor = actors[turn % len(actors)]
+                    turn += 1
+
+                    def submit() -> Any:
+                        shipped = scenes.get(s.scene_dir)
+                        perceived = actor.perceive.remote(s, shipped)
+                        return traditional_task.options(**opts).remote(s, task_cfg, shipped, perceived)
+
+                else:
+
+                    def submit() -> Any:
+                        return plan_task.options(**opts).remote(s, task_cfg, scenes.get(s.scene_dir))
+
+                await remote(s, _awaiting(submit), now())
+            finally:
+                window.release()
+                if s.method == TRADITIONAL:
+                    traditional_left -= 1
+                    if traditional_left == 0:  # the actors' CPUs or GPUs go back to the cluster
+                        for actor in actors:
+                            ray.kill(actor)
+
+        async def planners() -> None:
+            pending: set[asyncio.Task[None]] = set()
+            for s in samples:
+                if s.kind == "planner":
+                    await window.acquire()
+                    task = asyncio.create_task(planner(s))
+                    pending.add(task)
+                    task.add_done_callback(pending.discard)
+            while pending:
+                await asyncio.gather(*list(pending))
+
+        models = [s for s in samples if s.kind == "model"]
+        await asyncio.gather(planners(), self._models(models, ctx, scenes, remote, finish))
+
+    def _perception_actors(self, samples: Sequence[Sample], cfg: RunConfig, gpus: int) -> list[Any]:
+        """The Traditional pipeline's perception actors: one per GPU (`num_gpus=1`), or
+        `perception_actors` of them; one on CPU when the cluster has no GPU. A dead actor is
+        restarted (on another node when its own died) and its call retried."""
+        if not any(s.kind == "planner" and s.method == TRADITIONAL for s in samples):
+            return []
+        n = cfg.executor.perception_actors or max(1, gpus)
+        need = {"num_gpus": 1} if gpus else {"num_cpus": 1}
+        retries = max(cfg.executor.max_retries, 1)
+        return [PerceptionActor.options(**need, max_restarts=-1, max_task_retries=retries).remote() for _ in range(n)]
+
+    async def _models(self, samples: list[Sample], ctx: RunContext, scenes: _Scenes, remote: Any, finish: Any) -> None:
+        """Every model sample: the call from this event loop (the cache first, one connection
+        limit per model, the same rules as `local.model_samples`), the scoring as a task."""
+        if not samples:
+            return
+        from harvestbench.data.suites import cache_root
+        from harvestbench.vlm.cache import ResponseCache
+        from harvestbench.vlm.query import Querier, RetryPolicy
+
+        cfg = ctx.cfg
+        cache = ResponseCache(ctx.cache_path or cache_root() / "responses.sqlite") if ctx.use_cache else None
+        querier = Querier(cache, RetryPolicy(max_attempts=cfg.max_attempts, base_s=cfg.retry_base_s), seed=cfg.seed)
+        local_scenes = SceneCache()  # the driver reads a scene to build its request
+        by_model: dict[str, list[Sample]] = {}
+        for s in samples:
+            by_model.setdefault(s.method, []).append(s)
+        score_opts = {"num_cpus": 1, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
+
+        async def one_model(name: str, group: list[Sample]) -> None:
+            from harvestbench.vlm.providers import make_provider
+            from harvestbench.vlm.route import build_request, prompt_spec
+
+            entry = ctx.entries[name]
+            try:
+                provider = make_provider(entry, timeout_s=cfg.timeout_s)
+            except Exception as exc:  # an SDK that cannot start: every sample of this model errs
+                for s in group:
+                    finish(s, error_record(s, exc, kind="config"), "driver")
+                return
+            calls = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
+
+            async def one(s: Sample) -> None:
+                started = now()
+                try:  # `calls` was taken for this sample before it started
+                    scene = local_scenes(s.scene_dir)
+                    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
+                    request = build_request(scene, entry, spec, provider.limits, cfg.timeout_s, s.repeat)
+                    outcome = await querier.ask(provider, request)
+                except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
+                    finish(s, error_record(s, exc, started), "driver")
+                    return
+                finally:
+                    calls.release()
+                hashes = [im.sha256 for im in request.images]
+                light = dataclasses.replace(request, images=())  # the images stay here; their hashes go in the record
+
+                async def submit() -> Any:
+                    ref = score_task.options(**score_opts).remote(
+                        s, scenes.get(s.scene_dir), entry, outcome, light, cfg.robot, cfg.lift_depth, started
+                    )
+                    rec, node = await ref
+                    return rec.model_copy(update={"image_sha256": hashes}), node
+
+                await remote(s, submit, started)
+
+            pending = []
+            try:
+                for s in group:  # a request (with its encoded images) is built only when its slot opens
+                    await calls.acquire()
+                    pending.append(asyncio.create_task(one(s)))
+                await asyncio.gather(*pending)
+            finally:
+                await provider.aclose()
+
+        try:
+            await asyncio.gather(*(one_model(n, g) for n, g in by_model.items()))
+        finally:
+            if cache is not None:
+                cache.close()
+
+
+def _awaiting(submit: Any) -> Any:
+    """An async `submit` for `remote` from one that returns an ObjectRef."""
+
+    async def run() -> Any:
+        return await submit()
+
+    return run
+
+
+PerceptionActor = ray.remote(PerceptionWorker)

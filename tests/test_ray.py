@@ -1,0 +1,251 @@
+"""The Ray executor on a real multi-node Ray cluster on this machine (a head with no CPUs and two
+one-CPU worker nodes, all on 127.0.0.1): the same records as the local executor, scenes through
+the object store, a worker node killed mid-run, the driver killed and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+# Ray replaces a loopback address by the machine's own unless told it runs on one host only; this
+# cluster must stay on 127.0.0.1.
+os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+
+import ray  # noqa: E402
+from ray.cluster_utils import Cluster  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from fake_providers import FakeProviderServer  # noqa: E402
+from harvestbench.cli import app  # noqa: E402
+from harvestbench.data.samples import samples_of  # noqa: E402
+from harvestbench.experiments.config import load_config  # noqa: E402
+from harvestbench.experiments.executors import make_executor  # noqa: E402
+from harvestbench.experiments.executors.ray_executor import RayExecutor, pack_scene, scene_on_worker  # noqa: E402
+from harvestbench.experiments.run import run_experiment  # noqa: E402
+from harvestbench.records import Record, read_records  # noqa: E402
+
+FAKE_KEY = "sk-test-HBSECRET0123456789"
+LOOPBACK = {"node_ip_address": "127.0.0.1"}
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Cluster]:
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False, **LOOPBACK})
+    for _ in range(2):
+        c.add_node(num_cpus=1, **LOOPBACK)
+    c.wait_for_nodes()
+    ray.init(address=c.address, log_to_driver=False)
+    yield c
+    ray.shutdown()
+    c.shutdown()
+
+
+@pytest.fixture()
+def server() -> Iterator[FakeProviderServer]:
+    with FakeProviderServer() as srv:
+        yield srv
+
+
+def _reply(arms: int) -> str:
+    return json.dumps({"trajectory_steps_meters": {f"Arm_{k + 1}": [[-0.3 + 0.3 * k, 2.9, 0.0]] for k in range(arms)}})
+
+
+def _registry(tmp_path: Path, url: str) -> Path:
+    reg = tmp_path / "models.yaml"
+    reg.write_text(
+        "models:\n  local-fake:\n    provider: openai-compatible\n    model_id: fake-model\n"
+        f"    base_url: {url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n    concurrency: 1\n"
+        "    params: {temperature: 0.0, max_output_tokens: 256}\n"
+        "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-12'}\n"
+    )
+    return reg
+
+
+def _config(tmp_path: Path, data: Path, **extra: object) -> Path:
+    cfg = {
+        "name": "t",
+        "datasets": [str(data)],
+        "planners": ["optimal", "traditional", "zone"],
+        "models": ["local-fake"],
+        "arms": [2],
+        "threads": 1,
+        "lift_depth": True,
+        **extra,
+    }
+    path = tmp_path / "cfg.yaml"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+def _small(synth_dir: Path, tmp_path: Path, names: tuple[str, ...] = ("apple-0", "apple-1", "citrus-0")) -> Path:
+    """A dataset of the smaller synthetic scenes (the optimal planner proves them at once)."""
+    root = tmp_path / "data"
+    for name in names:
+        shutil.copytree(synth_dir / name, root / name)
+    return root
+
+
+def _plan(rec: Record) -> dict[str, Any]:
+    """The plan without the solver's own timings."""
+    return {k: v for k, v in (rec.plan or {}).items() if k != "solver"}
+
+
+def _by_key(run_dir: Path) -> dict[str, Record]:
+    return {r.key: r for r in read_records(run_dir)}
+
+
+def test_ray_run_gives_the_local_executors_records(
+    cluster: Cluster, tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    server.state.reply = _reply(2)
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
+    cfg, reg = _config(tmp_path, _small(synth_dir, tmp_path)), _registry(tmp_path, server.url)
+    common = ["--registry", str(reg), "--no-report", "--no-cache"]
+    res = runner.invoke(app, ["run", str(cfg), "--out", str(tmp_path / "ray"), *common,
+                              "--executor", "ray", "--address", cluster.address])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert server.state.calls == 3  # one call per model sample, made from the driver
+    res = runner.invoke(app, ["run", str(cfg), "--out", str(tmp_path / "local"), *common])
+    assert res.exit_code == 0, res.output
+    on_ray, local = _by_key(tmp_path / "ray"), _by_key(tmp_path / "local")
+    assert set(on_ray) == set(local) and len(local) == 3 * 4
+    assert Counter(r.method for r in on_ray.values()) == {"optimal": 3, "traditional": 3, "zone": 3, "local-fake": 3}
+    for key, rec in local.items():
+        other = on_ray[key]
+        assert other.status == rec.status == "done"
+        assert other.metrics == rec.metrics and other.metrics_depth_lifted == rec.metrics_depth_lifted
+        assert _plan(other) == _plan(rec) and other.parse_status == rec.parse_status
+        assert other.perception == rec.perception and (rec.perception is not None) == (rec.method == "traditional")
+        assert (other.scene_dir, other.image_sha256, other.prompt_sha256) == (
+            rec.scene_dir,
+            rec.image_sha256,
+            rec.prompt_sha256,
+        )
+
+
+def test_a_scene_reaches_a_worker_through_the_object_store(cluster: Cluster, tmp_path: Path, synth_dir: Path) -> None:
+    """The driver reads the scene once; the worker writes its own copy from the object store,
+    so the task runs even when the driver's folder is gone (no shared file system)."""
+    folder = tmp_path / "apple-0"
+    shutil.copytree(synth_dir / "apple-0", folder)
+    shipped = ray.put(pack_scene(folder))
+    shutil.rmtree(folder)
+    where, scene_id, node = ray.get(scene_on_worker.remote(str(folder), shipped))
+    assert scene_id == "apple-0" and not Path(where).is_relative_to(tmp_path) and Path(where).name == "apple-0"
+    assert node != ray.get_runtime_context().get_node_id()  # a worker node, not the driver's
+
+
+def test_executor_config_and_factory(tmp_path: Path) -> None:
+    path = tmp_path / "c.yaml"
+    path.write_text(json.dumps({"name": "x", "datasets": ["d"], "executor": {"kind": "ray", "cpus_per_task": 2}}))
+    cfg = load_config(path)
+    assert (cfg.executor.kind, cfg.executor.cpus_per_task, cfg.executor.address) == ("ray", 2, None)
+    executor = make_executor("ray", "127.0.0.1:1", 2)
+    assert isinstance(executor, RayExecutor) and executor.cpus_per_task == 2
+    path.write_text(json.dumps({"name": "x", "datasets": ["d"], "executor": {"kind": "dask"}}))
+    with pytest.raises(ValueError, match="executor.kind"):
+        load_config(path)
+
+
+def test_the_local_executor_never_imports_ray(tmp_path: Path, synth_dir: Path) -> None:
+    cfg = _config(tmp_path, _small(synth_dir, tmp_path, ("apple-0",)), planners=["zone"], models=[])
+    code = (
+        "import sys; from harvestbench.cli import main; sys.argv = ['harvestbench', 'run', sys.argv[1], "
+        "'--out', sys.argv[2], '--no-report']\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "assert 'ray' not in sys.modules, 'ray was imported'\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code, str(cfg), str(tmp_path / "r")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert len(read_records(tmp_path / "r")) == 1
+
+
+def _run_cli(cfg: Path, out: Path, reg: Path, address: str) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "HB_TEST_FAKE_KEY": FAKE_KEY}
+    cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(out), "--registry", str(reg),
+           "--no-report", "--executor", "ray", "--address", address]  # fmt: skip
+    return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def test_driver_killed_mid_run_resumes_with_nothing_lost_duplicated_or_called_twice(
+    cluster: Cluster, tmp_path: Path, synth_dir: Path, server: FakeProviderServer
+) -> None:
+    server.state.reply = _reply(2)
+    server.state.delay_s = 0.3
+    cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1", "V3"], lift_depth=False)
+    reg, run_dir = _registry(tmp_path, server.url), tmp_path / "killed"
+    n_models, n_all = 12, 12 + 12
+    proc = _run_cli(cfg, run_dir, reg, cluster.address)
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None:
+        if sum(r.sample.kind == "model" for r in read_records(run_dir)) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = read_records(run_dir)
+    finished_models = {r.key: r for r in before if r.sample.kind == "model"}
+    assert 3 <= len(finished_models) < n_models, "the kill must land in the middle of the model samples"
+    calls_before = server.state.calls
+    resumed = _run_cli(cfg, run_dir, reg, cluster.address)
+    out, _ = resumed.communicate(timeout=120)
+    assert resumed.returncode == 0, out.decode()
+    records = read_records(run_dir)
+    keys = [r.key for r in records]
+    assert len(keys) == len(set(keys)) == n_all, "no sample lost, none duplicated"
+    assert all(r.status == "done" for r in records)
+    assert {k: r.to_json() for k, r in finished_models.items()} == {
+        r.key: r.to_json() for r in records if r.key in finished_models
+    }
+    # every model sample was called once; only a call in flight at the kill (concurrency 1) may
+    # have been made twice, and none of a sample that was finished
+    assert server.state.calls <= n_models + 1 and calls_before >= len(finished_models)
+    texts = Counter(json.dumps(s.body.get("messages"), sort_keys=True) for s in server.state.seen)
+    assert len(texts) == n_models and sum(texts.values()) == server.state.calls
+
+
+class _KillsAWorkerNode(RayExecutor):
+    """The Ray executor, removing one worker node (no graceful stop) when the second record arrives."""
+
+    def __init__(self, cluster: Cluster) -> None:
+        super().__init__(cluster.address)
+        self.cluster = cluster
+        self.victim = next(iter(cluster.worker_nodes))
+
+    def run(self, samples: Any, ctx: Any, emit: Any) -> None:
+        seen = 0
+
+        def killing_emit(rec: Record) -> None:
+            nonlocal seen
+            seen += 1
+            if seen == 2:
+                self.cluster.remove_node(self.victim, allow_graceful=False)
+            emit(rec)
+
+        super().run(samples, ctx, killing_emit)
+
+
+def test_a_worker_node_killed_mid_run_has_its_tasks_retried(cluster: Cluster, tmp_path: Path, synth_dir: Path) -> None:
+    cfg = load_config(_config(tmp_path, synth_dir, planners=["optimal", "zone"], models=[], arms=[2, 3]))
+    executor = _KillsAWorkerNode(cluster)
+    summary = run_experiment(cfg, tmp_path / "run", [], executor=executor)
+    records = read_records(tmp_path / "run")
+    keys = [r.key for r in records]
+    assert len(keys) == len(set(keys)) == len(samples_of(cfg, [])) == 6 * 2 * 2
+    assert summary.done == len(keys) and all(r.status == "done" for r in records)
+    # the victim died while both nodes were busy (4 tasks in flight for 2 CPUs, 22 samples left):
+    # its task ran again on the other node, which recorded every sample
+    alive = [n for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
+    assert len(alive) == 1 and set(executor.by_node) == {alive[0]["NodeID"]}
