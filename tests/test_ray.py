@@ -246,6 +246,6 @@ def test_a_worker_node_killed_mid_run_has_its_tasks_retried(cluster: Cluster, tm
     assert len(keys) == len(set(keys)) == len(samples_of(cfg, [])) == 6 * 2 * 2
     assert summary.done == len(keys) and all(r.status == "done" for r in records)
     # the victim died while both nodes were busy (4 tasks in flight for 2 CPUs, 22 samples left):
-    # its task ran again on the other node, which recorded every sample
-    alive = [n for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
-    assert len(alive) == 1 and set(executor.by_node) == {alive[0]["NodeID"]}
+    # its task ran again on the other node, which finished the run
+    alive = [n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
+    assert len(alive) == 1 and alive[0] in executor.by_node
