@@ -16,7 +16,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 # torch pinned here only: 2.13.0 is the CPU build on this disk (an unpinned torch pulls a CUDA build).
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[test,perception]'
+	$(BIN)/python -m pip install -q -e '.[test,perception,ray]'
 	touch $(VENV)/.installed $@
 
 demo: $(VENV)/.installed

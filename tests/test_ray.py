@@ -22,18 +22,18 @@ import pytest
 # cluster must stay on 127.0.0.1.
 os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
 
-import ray  # noqa: E402
-from ray.cluster_utils import Cluster  # noqa: E402
-from typer.testing import CliRunner  # noqa: E402
+import ray
+from ray.cluster_utils import Cluster
+from typer.testing import CliRunner
 
-from fake_providers import FakeProviderServer  # noqa: E402
-from harvestbench.cli import app  # noqa: E402
-from harvestbench.data.samples import samples_of  # noqa: E402
-from harvestbench.experiments.config import load_config  # noqa: E402
-from harvestbench.experiments.executors import make_executor  # noqa: E402
-from harvestbench.experiments.executors.ray_executor import RayExecutor, pack_scene, scene_on_worker  # noqa: E402
-from harvestbench.experiments.run import run_experiment  # noqa: E402
-from harvestbench.records import Record, read_records  # noqa: E402
+from fake_providers import FakeProviderServer
+from harvestbench.cli import app
+from harvestbench.data.samples import samples_of
+from harvestbench.experiments.config import load_config
+from harvestbench.experiments.executors import make_executor
+from harvestbench.experiments.executors.ray_executor import RayExecutor, pack_scene, scene_on_worker
+from harvestbench.experiments.run import run_experiment
+from harvestbench.records import Record, read_records
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
 LOOPBACK = {"node_ip_address": "127.0.0.1"}
@@ -155,7 +155,7 @@ def test_executor_config_and_factory(tmp_path: Path) -> None:
     executor = make_executor("ray", "127.0.0.1:1", 2)
     assert isinstance(executor, RayExecutor) and executor.cpus_per_task == 2
     path.write_text(json.dumps({"name": "x", "datasets": ["d"], "executor": {"kind": "dask"}}))
-    with pytest.raises(ValueError, match="executor.kind"):
+    with pytest.raises(ValueError, match=r"executor\.kind"):
         load_config(path)
 
 

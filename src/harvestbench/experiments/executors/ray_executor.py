@@ -40,7 +40,7 @@ from harvestbench.experiments.executors.base import Emit, Executor, RunContext
 from harvestbench.experiments.executors.local import SceneCache, planner_sample
 from harvestbench.experiments.work import error_record, info, metrics_record, now, outcome_record
 from harvestbench.records import Record, RobotParams
-from harvestbench.scene import Scene, load_scene
+from harvestbench.scene import Scene
 
 if TYPE_CHECKING:
     from harvestbench.experiments.config import RunConfig
@@ -303,8 +303,8 @@ class RayExecutor(Executor):
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
         self.connect()
-        total = ray.cluster_resources()
-        nodes = sum(1 for n in ray.nodes() if n.get("Alive"))
+        total: dict[str, float] = ray.cluster_resources()  # type: ignore[no-untyped-call]
+        nodes = len([n for n in ray.nodes() if n.get("Alive")])  # type: ignore[no-untyped-call]
         return nodes, float(total.get("CPU", 0.0)), int(total.get("GPU", 0.0))
 
     def describe(self) -> str:
