@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import bench_perception
 import bench_planner
 import bench_query
+import bench_ray
 import bench_report
 import bench_scoring
 import bench_synth
@@ -31,3 +32,5 @@ if __name__ == "__main__":
     bench_perception.main()
     print()
     bench_report.main()
+    print()
+    bench_ray.main()
