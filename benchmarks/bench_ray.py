@@ -112,13 +112,31 @@ def main(n_samples: int = 48, time_limit_s: float = 2.0) -> None:
           f"(goal >= 0.85)")  # fmt: skip
     print(f"  ratio to the local executor: {t_local / many:.2f}x ({cores} worker CPUs), {t_local / one:.2f}x (1)")
     print(f"  per-task overhead (1 worker CPU: wall minus planner time, per task): {overhead * 1000:.0f} ms")
+    _compare(local, runs)
+
+
+def _compare(local: list[Any], runs: dict[int, list[Any]]) -> None:
+    """Which samples got other metrics on Ray than on the local executor, and why they may: a
+    search stopped by its time limit (makespan or distance not proven) depends on timing."""
     by_key = {r.key: r for r in local}
-    proven = {k for k, r in by_key.items() if (r.solver or {}).get("status") == "optimal"}
-    differ = {r.key for rs in runs.values() for r in rs if r.metrics != by_key[r.key].metrics}
+
+    def settled(r: Any) -> bool:
+        solver = r.solver or {}
+        return bool(solver.get("status") == "optimal" and solver.get("distance_proven"))
+
+    proven = {k for k, r in by_key.items() if settled(r)}
+    differ: dict[str, set[str]] = {}
+    for rs in runs.values():
+        for r in rs:
+            mine, theirs = r.metrics or {}, by_key[r.key].metrics or {}
+            keys = {k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k)}
+            if keys:
+                differ.setdefault(r.key, set()).update(keys)
+    fields = sorted({k for ks in differ.values() for k in ks})
     print(
-        f"  metrics equal to the local executor's: {len(proven - differ)}/{len(proven)} samples solved to a "
-        f"proven optimum; {len(differ - proven)} of the {len(by_key) - len(proven)} stopped by the time limit "
-        f"differ (a time-limited search depends on timing); {len(differ & proven)} proven ones differ"
+        f"  metrics equal to the local executor's: {len(proven - differ.keys())}/{len(proven)} samples with "
+        f"makespan and distance proven; of the {len(by_key) - len(proven)} others (time limit reached), "
+        f"{len(differ.keys() - proven)} differ in {', '.join(fields) or 'nothing'}"
     )
 
 
