@@ -42,7 +42,9 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[Cluster]:
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, "include_dashboard": False, **LOOPBACK})
+    fast_death = {"health_check_period_ms": 500, "health_check_failure_threshold": 3}  # a dead node found in ~2 s
+    head = {"num_cpus": 0, "include_dashboard": False, "_system_config": fast_death, **LOOPBACK}
+    c = Cluster(initialize_head=True, head_node_args=head)
     for _ in range(2):
         c.add_node(num_cpus=1, **LOOPBACK)
     c.wait_for_nodes()
@@ -170,6 +172,16 @@ def test_the_local_executor_never_imports_ray(tmp_path: Path, synth_dir: Path) -
     proc = subprocess.run([sys.executable, "-c", code, str(cfg), str(tmp_path / "r")], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert len(read_records(tmp_path / "r")) == 1
+
+
+def test_executor_ray_without_an_address_starts_a_local_instance(tmp_path: Path, synth_dir: Path) -> None:
+    cfg = _config(tmp_path, _small(synth_dir, tmp_path, ("apple-0",)), planners=["zone", "optimal"], models=[])
+    cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(tmp_path / "r"), "--no-report",
+           "--executor", "ray"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "ray: 2 done, 0 failed, 0 running; per node done/failed: " in proc.stderr  # the per-node line
+    assert [r.status for r in read_records(tmp_path / "r")] == ["done", "done"]
 
 
 def _run_cli(cfg: Path, out: Path, reg: Path, address: str) -> subprocess.Popen[bytes]:

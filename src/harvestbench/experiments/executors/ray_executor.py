@@ -296,9 +296,9 @@ class RayExecutor(Executor):
     def connect(self) -> None:
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
-            if self.address is None:  # a fresh local instance, on loopback
+            if self.address is None:  # a fresh local instance on loopback, not a running cluster
                 kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
-            ray.init(address=self.address, **kwargs)
+            ray.init(address=self.address or "local", **kwargs)
 
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
