@@ -229,12 +229,13 @@ def test_driver_killed_mid_run_resumes_with_nothing_lost_duplicated_or_called_tw
 
 
 class _KillsAWorkerNode(RayExecutor):
-    """The Ray executor, removing one worker node (no graceful stop) when the second record arrives."""
+    """The Ray executor, removing (no graceful stop) a worker node that has already recorded a
+    sample, when the third record arrives: its worker process is warm and busy with the next task."""
 
     def __init__(self, cluster: Cluster) -> None:
         super().__init__(cluster.address)
         self.cluster = cluster
-        self.victim = next(iter(cluster.worker_nodes))
+        self.killed: str | None = None
 
     def run(self, samples: Any, ctx: Any, emit: Any) -> None:
         seen = 0
@@ -242,8 +243,11 @@ class _KillsAWorkerNode(RayExecutor):
         def killing_emit(rec: Record) -> None:
             nonlocal seen
             seen += 1
-            if seen == 2:
-                self.cluster.remove_node(self.victim, allow_graceful=False)
+            if seen >= 3 and self.killed is None:
+                busy = [n for n in self.cluster.worker_nodes if n.node_id in self.by_node]
+                if busy:
+                    self.killed = busy[0].node_id
+                    self.cluster.remove_node(busy[0], allow_graceful=False)
             emit(rec)
 
         super().run(samples, ctx, killing_emit)
@@ -260,4 +264,5 @@ def test_a_worker_node_killed_mid_run_has_its_tasks_retried(cluster: Cluster, tm
     # the victim died while both nodes were busy (4 tasks in flight for 2 CPUs, 22 samples left):
     # its task ran again on the other node, which finished the run
     alive = [n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
+    assert executor.killed is not None and executor.killed not in alive
     assert len(alive) == 1 and alive[0] in executor.by_node
