@@ -263,6 +263,11 @@ def test_a_worker_node_killed_mid_run_has_its_tasks_retried(cluster: Cluster, tm
     assert summary.done == len(keys) and all(r.status == "done" for r in records)
     # the victim died while both nodes were busy (4 tasks in flight for 2 CPUs, 22 samples left):
     # its task ran again on the other node, which finished the run
-    alive = [n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
-    assert executor.killed is not None and executor.killed not in alive
+    assert executor.killed is not None
+    for _ in range(300):  # the GCS marks the node dead within a few health checks
+        alive = [n["NodeID"] for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]
+        if executor.killed not in alive:
+            break
+        time.sleep(0.1)
+    assert executor.killed not in alive
     assert len(alive) == 1 and alive[0] in executor.by_node
