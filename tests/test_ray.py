@@ -149,6 +149,18 @@ def test_a_scene_reaches_a_worker_through_the_object_store(cluster: Cluster, tmp
     assert node != ray.get_runtime_context().get_node_id()  # a worker node, not the driver's
 
 
+def test_tasks_larger_than_every_node_are_refused_before_anything_runs(
+    cluster: Cluster, tmp_path: Path, synth_dir: Path
+) -> None:
+    from harvestbench.experiments.executors import RunContext
+
+    cfg = load_config(_config(tmp_path, _small(synth_dir, tmp_path, ("apple-0",)), planners=["zone"], models=[]))
+    emitted: list[Record] = []
+    with pytest.raises(ValueError, match=r"need 2 CPUs .* largest node of the Ray cluster has 1"):
+        RayExecutor(cluster.address, cpus_per_task=2).run(samples_of(cfg, []), RunContext(cfg), emitted.append)
+    assert emitted == []
+
+
 def test_executor_config_and_factory(tmp_path: Path) -> None:
     path = tmp_path / "c.yaml"
     path.write_text(json.dumps({"name": "x", "datasets": ["d"], "executor": {"kind": "ray", "cpus_per_task": 2}}))

@@ -344,6 +344,12 @@ class RayExecutor(Executor):
         task_cfg = cfg.model_copy(update={"threads": cpus})  # planner threads = the task's CPUs
         opts = {"num_cpus": cpus, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
         _, total_cpus, gpus = self.resources()
+        largest = max((n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0)  # type: ignore[no-untyped-call]
+        if any(s.kind == "planner" for s in samples) and cpus > largest:
+            raise ValueError(
+                f"executor: planning tasks need {cpus} CPUs (cpus_per_task, default the config's threads) but the "
+                f"largest node of the Ray cluster has {largest:g}; lower cpus_per_task or threads"
+            )
         window = asyncio.Semaphore(max(2, 2 * int(total_cpus // cpus)))  # planner tasks in flight
         scenes = _Scenes(samples)
         actors = self._perception_actors(samples, cfg, gpus)
