@@ -14,6 +14,7 @@ import bench_parse
 import bench_perception
 import bench_planner
 import bench_query
+import bench_ray
 import bench_report
 import bench_scoring
 import bench_synth
@@ -34,3 +35,5 @@ if __name__ == "__main__":
     bench_perception.main()
     print()
     bench_report.main()
+    print()
+    bench_ray.main()
