@@ -51,7 +51,7 @@ def _instance_planner(name: str) -> PlanFn:
 def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
     from harvestbench.perception.traditional import perception_record, plan_traditional
 
-    result, perceived = plan_traditional(scene, robot, opts.time_limit_s, opts.perception)
+    result, perceived = plan_traditional(scene, robot, opts.time_limit_s, opts.perception, threads=opts.threads)
     return Planned(result, {"perception": perception_record(opts.perception, perceived, scene)})
 
 

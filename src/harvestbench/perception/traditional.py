@@ -17,6 +17,7 @@ def plan_traditional(
     time_limit_s: float = 2.0,
     perception: PerceptionConfig | None = None,
     planner: str = "optimal",
+    threads: int = 2,
 ) -> tuple[PlannerResult, PerceptionResult]:
     """Perceive the scene with `perception` (None: the default no-weights pipeline), then plan.
 
@@ -27,7 +28,7 @@ def plan_traditional(
     detector, segmenter = load_pipeline(cfg, scene)
     result = perceive(scene, detector, segmenter)
     inst = Instance.from_scene(scene, robot, result.centers)
-    return run_planner(planner, inst, time_limit_s), result
+    return run_planner(planner, inst, time_limit_s, threads), result
 
 
 _DETECTORS: dict[tuple[str, ...], Detector] = {}

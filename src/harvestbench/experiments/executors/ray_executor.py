@@ -44,6 +44,7 @@ from harvestbench.scene import Scene
 
 if TYPE_CHECKING:
     from harvestbench.experiments.config import RunConfig
+    from harvestbench.perception.config import PerceptionConfig
     from harvestbench.vlm.query import Outcome
     from harvestbench.vlm.registry import ModelEntry
     from harvestbench.vlm.types import ModelRequest
@@ -153,43 +154,33 @@ class Perceived:
     """What the Traditional pipeline's perception hands its planning task."""
 
     centers: list[tuple[float, float, float]] | None = None
-    lifting: dict[str, Any] | None = None
+    record: dict[str, Any] | None = None  # the record's `perception` field (`perception_record`)
     seconds: float = 0.0
     error: Record | None = None  # the sample's error record when perception failed
 
 
 class PerceptionWorker:
     """The Traditional pipeline's perception stage (detect -> segment -> lift), one per actor:
-    the segmenter and any detector with weights are built once, when the actor starts."""
+    `load_pipeline` builds each pipeline's models with weights once per actor process."""
 
-    def __init__(self, detector: str = "color", segmenter: str = "box") -> None:
-        from harvestbench.perception.pipeline import make_segmenter
-
-        self.detector_name = detector
-        self.segmenter = make_segmenter(segmenter)
-        self._detector: Any = None  # a detector with weights, once built
-
-    def _detector_for(self, scene: Scene) -> Any:
-        from harvestbench.perception.pipeline import make_detector
-
-        if self.detector_name == "color":  # no weights; its parameters come from the scene's camera
-            return make_detector("color", scene)
-        if self._detector is None:
-            self._detector = make_detector(self.detector_name, scene)
-        return self._detector
-
-    def perceive(self, sample: Sample, shipped: tuple[str, SceneFiles]) -> Perceived:
+    def perceive(self, sample: Sample, shipped: tuple[str, SceneFiles], pipeline: PerceptionConfig) -> Perceived:
         from harvestbench.perception.pipeline import perceive
+        from harvestbench.perception.traditional import load_pipeline, perception_record
 
         started, t0 = now(), time.perf_counter()
         scenes = ShippedScenes(sample.scene_dir, *shipped)
         try:
             scene = scenes(sample.scene_dir)
-            result = perceive(scene, self._detector_for(scene), self.segmenter)
+            result = perceive(scene, *load_pipeline(pipeline, scene))
+            record = perception_record(pipeline, result, scene)
         except Exception as exc:  # an unreadable scene, a model fault: this sample only
             return Perceived(error=scenes.driver_paths(error_record(sample, exc, started)))
         centers = [(float(c[0]), float(c[1]), float(c[2])) for c in result.centers]
-        return Perceived(centers, result.stats.to_json(), time.perf_counter() - t0)
+        return Perceived(centers, record, time.perf_counter() - t0)
+
+
+def _is_traditional(s: Sample) -> bool:
+    return s.kind == "planner" and s.method.partition(":")[0] == TRADITIONAL
 
 
 @ray.remote
@@ -218,7 +209,8 @@ def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: 
     t0 = time.perf_counter()
     robot: RobotParams = cfg.robot
     rc = robot.config(sample.arms)
-    result = run_planner("optimal", Instance.from_scene(scene, rc, perceived.centers), cfg.time_limit_s, cfg.threads)
+    threads = cfg.executor.cpus_per_task or cfg.threads
+    result = run_planner("optimal", Instance.from_scene(scene, rc, perceived.centers), cfg.time_limit_s, threads)
     plan = result.plan.to_json()
     metrics = metrics_record(score_plan(scene, plan_from_object(plan, sample.arms), rc))
     return Record(
@@ -229,7 +221,7 @@ def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: 
         robot=robot,
         plan=plan,
         solver=result.report.to_json(),
-        perception={"centers": perceived.centers, "lifting": perceived.lifting},
+        perception=perceived.record,
         parse_status=metrics["parse_status"],
         metrics=metrics,
         latency_s=perceived.seconds + time.perf_counter() - t0,
@@ -353,7 +345,7 @@ class RayExecutor(Executor):
         window = asyncio.Semaphore(max(2, 2 * int(total_cpus // cpus)))  # planner tasks in flight
         scenes = _Scenes(samples)
         actors = self._perception_actors(samples, cfg, gpus)
-        traditional_left = sum(s.kind == "planner" and s.method == TRADITIONAL for s in samples)
+        traditional_left = sum(_is_traditional(s) for s in samples)
         turn = 0
 
         def finish(s: Sample, rec: Record, node: str) -> None:
@@ -377,13 +369,13 @@ class RayExecutor(Executor):
         async def planner(s: Sample) -> None:
             nonlocal turn, traditional_left
             try:
-                if s.method == TRADITIONAL:
+                if _is_traditional(s):
                     actor = actors[turn % len(actors)]
                     turn += 1
 
                     def submit() -> Any:
                         shipped = scenes.get(s.scene_dir)
-                        perceived = actor.perceive.remote(s, shipped)
+                        perceived = actor.perceive.remote(s, shipped, cfg.pipeline(s.method))
                         return traditional_task.options(**opts).remote(s, task_cfg, shipped, perceived)
 
                 else:
@@ -394,7 +386,7 @@ class RayExecutor(Executor):
                 await remote(s, _awaiting(submit), now())
             finally:
                 window.release()
-                if s.method == TRADITIONAL:
+                if _is_traditional(s):
                     traditional_left -= 1
                     if traditional_left == 0:  # the actors' CPUs or GPUs go back to the cluster
                         for actor in actors:
@@ -418,7 +410,7 @@ class RayExecutor(Executor):
         """The Traditional pipeline's perception actors: one per GPU (`num_gpus=1`), or
         `perception_actors` of them; one on CPU when the cluster has no GPU. A dead actor is
         restarted (on another node when its own died) and its call retried."""
-        if not any(s.kind == "planner" and s.method == TRADITIONAL for s in samples):
+        if not any(_is_traditional(s) for s in samples):
             return []
         n = cfg.executor.perception_actors or max(1, gpus)
         need = {"num_gpus": 1} if gpus else {"num_cpus": 1}
