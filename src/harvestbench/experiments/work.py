@@ -11,7 +11,7 @@ from harvestbench.data.samples import Sample
 from harvestbench.records import Record, RobotParams, SampleInfo
 
 if TYPE_CHECKING:
-    from harvestbench.methods import PlanOptions
+    from harvestbench.methods import Planned, PlanOptions
     from harvestbench.metrics import SceneScore
     from harvestbench.plan import ParseResult
     from harvestbench.robot import RobotConfig
@@ -63,15 +63,18 @@ def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dic
     return score_parsed(scene, lifted, robot)
 
 
-def planner_record(sample: Sample, scene: Scene, robot: RobotParams, opts: PlanOptions) -> Record:
-    """Plan one scene with a planner of the table and score the plan."""
+def planner_record(
+    sample: Sample, scene: Scene, robot: RobotParams, opts: PlanOptions, planned: Planned | None = None
+) -> Record:
+    """Plan one scene with a planner of the table (or take `planned`, planned elsewhere) and score
+    the plan."""
     from harvestbench.methods import planner_spec
     from harvestbench.plan import plan_from_object
 
     started = now()
     t0 = time.perf_counter()
     rc = robot.config(sample.arms)
-    planned = planner_spec(sample.method).plan(scene, rc, opts)
+    planned = planned or planner_spec(sample.method).plan(scene, rc, opts)
     plan = planned.result.plan.to_json()
     parsed = plan_from_object(plan, sample.arms)
     metrics = score_parsed(scene, parsed, rc)

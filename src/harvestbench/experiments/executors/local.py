@@ -4,13 +4,19 @@ models at once on one event loop (each model with its own connection limit)."""
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
+from typing import TYPE_CHECKING
 
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
 from harvestbench.experiments.work import error_record, now, outcome_record, planner_record
 from harvestbench.records import Record
 from harvestbench.scene import Scene, load_scene
+
+if TYPE_CHECKING:
+    from harvestbench.vlm.query import Outcome
+    from harvestbench.vlm.registry import ModelEntry
+    from harvestbench.vlm.types import ModelRequest
 
 
 class SceneCache:
@@ -39,10 +45,16 @@ def planner_sample(sample: Sample, ctx: RunContext, scenes: SceneCache | None = 
         return error_record(sample, exc, started)
 
 
-async def model_samples(samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache) -> None:
+AfterCall = Callable[[Sample, Scene, "ModelEntry", "Outcome", "ModelRequest", str], Awaitable[None]]
+
+
+async def model_samples(
+    samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache, after_call: AfterCall | None = None
+) -> None:
     """Every model sample at once, each model with its own connection limit; a request (with its
     encoded images) is built only when its slot opens. No exception of one sample reaches
-    another: each ends as a `done` or an `error` record."""
+    another: each ends as a `done` or an `error` record. The reply is parsed and scored here,
+    or by `after_call` (an executor that scores elsewhere), once the call's slot is free."""
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
     from harvestbench.vlm.query import Querier, RetryPolicy
@@ -75,9 +87,16 @@ async def model_samples(samples: Sequence[Sample], ctx: RunContext, emit: Emit, 
                     spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
                     request = build_request(scene, entry, spec, provider.limits, cfg.timeout_s, s.repeat)
                     outcome = await querier.ask(provider, request)
-                    rec = outcome_record(s, scene, entry, outcome, request, cfg.robot, cfg.lift_depth, started)
                 except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
-                    rec = error_record(s, exc, started)
+                    emit(error_record(s, exc, started))
+                    return
+            if after_call is not None:
+                await after_call(s, scene, entry, outcome, request, started)
+                return
+            try:
+                rec = outcome_record(s, scene, entry, outcome, request, cfg.robot, cfg.lift_depth, started)
+            except Exception as exc:
+                rec = error_record(s, exc, started)
             emit(rec)
 
         try:

@@ -37,8 +37,8 @@ import ray.exceptions
 
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
-from harvestbench.experiments.executors.local import SceneCache, planner_sample
-from harvestbench.experiments.work import error_record, info, metrics_record, now, outcome_record
+from harvestbench.experiments.executors.local import SceneCache, model_samples, planner_sample
+from harvestbench.experiments.work import error_record, now, outcome_record, planner_record
 from harvestbench.records import Record, RobotParams
 from harvestbench.scene import Scene
 
@@ -200,35 +200,17 @@ def traditional_task(
 
 
 def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: Perceived) -> Record:
-    """What `work.planner_record` makes of a Traditional sample, from perception done elsewhere."""
-    from harvestbench.metrics import score_plan
-    from harvestbench.plan import plan_from_object
+    """`work.planner_record` of a Traditional sample whose perception ran in an actor."""
+    from harvestbench.methods import Planned, PlanOptions
     from harvestbench.planners import Instance, run_planner
 
-    started = now()
     t0 = time.perf_counter()
-    robot: RobotParams = cfg.robot
-    rc = robot.config(sample.arms)
+    rc = cfg.robot.config(sample.arms)
     threads = cfg.executor.cpus_per_task or cfg.threads
     result = run_planner("optimal", Instance.from_scene(scene, rc, perceived.centers), cfg.time_limit_s, threads)
-    plan = result.plan.to_json()
-    metrics = metrics_record(score_plan(scene, plan_from_object(plan, sample.arms), rc))
-    return Record(
-        key=sample.key,
-        sample=info(sample),
-        scene_dir=sample.scene_dir,
-        status="done",
-        robot=robot,
-        plan=plan,
-        solver=result.report.to_json(),
-        perception=perceived.record,
-        parse_status=metrics["parse_status"],
-        metrics=metrics,
-        latency_s=perceived.seconds + time.perf_counter() - t0,
-        cost_usd=0.0,
-        started_at=started,
-        finished_at=now(),
-    )
+    opts = PlanOptions(cfg.time_limit_s, threads)
+    rec = planner_record(sample, scene, cfg.robot, opts, Planned(result, {"perception": perceived.record}))
+    return rec.model_copy(update={"latency_s": perceived.seconds + time.perf_counter() - t0})
 
 
 @ray.remote
@@ -418,74 +400,33 @@ class RayExecutor(Executor):
         return [PerceptionActor.options(**need, max_restarts=-1, max_task_retries=retries).remote() for _ in range(n)]
 
     async def _models(self, samples: list[Sample], ctx: RunContext, scenes: _Scenes, remote: Any, finish: Any) -> None:
-        """Every model sample: the call from this event loop (the cache first, one connection
-        limit per model, the same rules as `local.model_samples`), the scoring as a task."""
+        """Every model sample through `local.model_samples` (the call from this event loop: the
+        cache first, one connection limit per model), its reply scored as a task."""
         if not samples:
             return
-        from harvestbench.data.suites import cache_root
-        from harvestbench.vlm.cache import ResponseCache
-        from harvestbench.vlm.query import Querier, RetryPolicy
-
         cfg = ctx.cfg
-        cache = ResponseCache(ctx.cache_path or cache_root() / "responses.sqlite") if ctx.use_cache else None
-        querier = Querier(cache, RetryPolicy(max_attempts=cfg.max_attempts, base_s=cfg.retry_base_s), seed=cfg.seed)
-        local_scenes = SceneCache()  # the driver reads a scene to build its request
-        by_model: dict[str, list[Sample]] = {}
-        for s in samples:
-            by_model.setdefault(s.method, []).append(s)
+        by_key = {s.key: s for s in samples}
         score_opts = {"num_cpus": 1, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
 
-        async def one_model(name: str, group: list[Sample]) -> None:
-            from harvestbench.vlm.providers import make_provider
-            from harvestbench.vlm.route import build_request, prompt_spec
+        async def after_call(
+            s: Sample, scene: Scene, entry: ModelEntry, outcome: Outcome, request: ModelRequest, started: str
+        ) -> None:
+            hashes = [im.sha256 for im in request.images]
+            light = dataclasses.replace(request, images=())  # the images stay here; their hashes go in the record
 
-            entry = ctx.entries[name]
-            try:
-                provider = make_provider(entry, timeout_s=cfg.timeout_s)
-            except Exception as exc:  # an SDK that cannot start: every sample of this model errs
-                for s in group:
-                    finish(s, error_record(s, exc, kind="config"), "driver")
-                return
-            calls = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
+            async def submit() -> Any:
+                ref = score_task.options(**score_opts).remote(
+                    s, scenes.get(s.scene_dir), entry, outcome, light, cfg.robot, cfg.lift_depth, started
+                )
+                rec, node = await ref
+                return rec.model_copy(update={"image_sha256": hashes}), node
 
-            async def one(s: Sample) -> None:
-                started = now()
-                try:  # `calls` was taken for this sample before it started
-                    scene = local_scenes(s.scene_dir)
-                    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
-                    request = build_request(scene, entry, spec, provider.limits, cfg.timeout_s, s.repeat)
-                    outcome = await querier.ask(provider, request)
-                except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
-                    finish(s, error_record(s, exc, started), "driver")
-                    return
-                finally:
-                    calls.release()
-                hashes = [im.sha256 for im in request.images]
-                light = dataclasses.replace(request, images=())  # the images stay here; their hashes go in the record
+            await remote(s, submit, started)
 
-                async def submit() -> Any:
-                    ref = score_task.options(**score_opts).remote(
-                        s, scenes.get(s.scene_dir), entry, outcome, light, cfg.robot, cfg.lift_depth, started
-                    )
-                    rec, node = await ref
-                    return rec.model_copy(update={"image_sha256": hashes}), node
+        def emit(rec: Record) -> None:  # an error before or during the call: made on the driver
+            finish(by_key[rec.key], rec, "driver")
 
-                await remote(s, submit, started)
-
-            pending = []
-            try:
-                for s in group:  # a request (with its encoded images) is built only when its slot opens
-                    await calls.acquire()
-                    pending.append(asyncio.create_task(one(s)))
-                await asyncio.gather(*pending)
-            finally:
-                await provider.aclose()
-
-        try:
-            await asyncio.gather(*(one_model(n, g) for n, g in by_model.items()))
-        finally:
-            if cache is not None:
-                cache.close()
+        await model_samples(samples, ctx, emit, SceneCache(), after_call)
 
 
 def _awaiting(submit: Any) -> Any:
