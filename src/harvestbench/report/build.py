@@ -112,12 +112,10 @@ VARIANT_NOTE = "Mean ± std across models (each model's pooled value); – where
 
 
 def variant_summary(records: Sequence[Record]) -> str:
+    from harvestbench.report.rows import markdown_table
+
     cols, body = variant_table(records)
-    if not body:
-        return ""
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
-    return "\n".join(lines) + "\n\n" + VARIANT_NOTE + "\n"
+    return markdown_table(cols, body, VARIANT_NOTE) if body else ""
 
 
 # ---------------------------------------------------------------- build

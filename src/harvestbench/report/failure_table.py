@@ -73,10 +73,9 @@ def failure_table(rows: Sequence[FailureRow]) -> tuple[list[str], list[list[str]
 def failure_markdown(rows: Sequence[FailureRow]) -> str:
     if not rows:
         return ""
-    head, body = failure_table(rows)
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
-    return "\n".join(lines) + "\n\n" + FAILURE_NOTE + "\n"
+    from harvestbench.report.rows import markdown_table
+
+    return markdown_table(*failure_table(rows), FAILURE_NOTE)
 
 
 FAILURE_NOTE = (

@@ -77,11 +77,10 @@ def paired_table(rows: Sequence[PairedRow], compared: Sequence[str] = COMPARED) 
 def paired_markdown(rows: Sequence[PairedRow]) -> str:
     if not rows:
         return ""
-    head, body = paired_table(rows)
-    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in body]
+    from harvestbench.report.rows import markdown_table
+
     note = (
         "Each condition minus the full prompt (V1, no zones, no depth) for the same model on the same scenes; "
         "[95 % paired bootstrap interval over scenes]; * = the interval excludes 0."
     )
-    return "\n".join(lines) + "\n\n" + note + "\n"
+    return markdown_table(*paired_table(rows), note)

@@ -202,3 +202,10 @@ def solver_notes(groups: Sequence[Group]) -> list[str]:
             f"scenes within the time limit{extra}"
         )
     return out
+
+
+def markdown_table(head: Sequence[str], body: Sequence[Sequence[str]], note: str = "") -> str:
+    """A Markdown table of plain cells, with an optional note under it."""
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in body]
+    return "\n".join(lines) + "\n" + (f"\n{note}\n" if note else "")
