@@ -385,3 +385,31 @@ def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_
     assert "**0.00 [0.00, 0.00]**" not in idle  # shortest, but it harvests nothing
     cells = optimal.split(" | ")  # [0] "| Optimal planner", [3] errors, [10] distance, [11] makespan
     assert cells[3] == "0" and cells[10].startswith("**") and cells[11].startswith("**"), optimal
+
+
+def test_records_of_the_previous_schema_are_read_and_rescore_upgrades_them(tmp_path: Path, synth_dir: Path) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    reply = _reply(2)
+    sample = {"dataset": str(synth_dir), "scene": "apple-0", "fruit_group": "<5", "method": "old-model",
+              "kind": "model", "variant": "V1", "zone": "none", "depth": "none", "arms": 2, "repeat": 0}  # fmt: skip
+    v1 = [  # as runs wrote them before records had a schema: status failed, no parsed plan, no robot
+        {"key": "k-done", "sample": sample, "scene_dir": str(synth_dir / "apple-0"), "status": "done",
+         "reply": reply, "model": "old-model", "scene": "apple-0", "parse_status": "ok", "error": None,
+         "metrics": {"parse_status": "ok"}, "usage": {"input_tokens": 10, "output_tokens": 5, "total_tokens": 15},
+         "latency_s": 0.1, "cost_usd": None},
+        {"key": "k-failed", "sample": {**sample, "scene": "apple-1"}, "scene_dir": str(synth_dir / "apple-1"),
+         "status": "failed", "reply": None, "parse_status": "failed", "metrics": {"parse_status": "failed"},
+         "error": "APIConnectionError: boom", "latency_s": 0.0, "cost_usd": 0.0},
+    ]  # fmt: skip
+    (run_dir / RECORDS).write_text("".join(json.dumps(r) + "\n" for r in v1))
+    recs = {r["key"]: r for r in read_records(run_dir)}
+    assert recs["k-done"]["schema"] == "harvestbench.record/2" and recs["k-done"]["plan"] is not None
+    assert recs["k-failed"]["status"] == "error" and recs["k-failed"]["metrics"] is None
+    res = runner.invoke(app, ["rescore", str(run_dir)])
+    assert res.exit_code == 0, res.output
+    lines = [json.loads(x) for x in (run_dir / RECORDS).read_text().splitlines()]
+    assert all(x["schema"] == "harvestbench.record/2" for x in lines)
+    done = next(x for x in lines if x["key"] == "k-done")
+    assert done["metrics"]["n_gt"] > 0 and done["robot"]["speed"] == 1.0  # scored again, with the default robot
+    assert runner.invoke(app, ["report", str(run_dir)]).exit_code == 0
