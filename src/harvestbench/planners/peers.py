@@ -33,12 +33,11 @@ class PeerResult:
     time_s: float  # wall time to the proof (or to the limit)
 
 
-def milp_relaxation(inst: Instance, time_limit_s: float = 10.0) -> PeerResult:
-    """HiGHS on the MTZ arc model."""
-    from scipy.optimize import Bounds, LinearConstraint, milp
+def _mtz_model(inst: Instance) -> tuple[Any, list[float], list[float], int, int, int]:
+    """The MTZ arc model's constraint matrix and bounds: (matrix, lower, upper, variables, index
+    of the makespan, index of the first MTZ order variable)."""
     from scipy.sparse import coo_matrix
 
-    t0 = time.perf_counter()
     n, m = inst.n, inst.m
     # variables: x[k, i, j] (i in 0..n: 0 = home, i = fruit i-1; j in fruit 0..n-1, i != j+1),
     # y[k, f], u[f] (MTZ order), C (makespan)
@@ -98,6 +97,16 @@ def milp_relaxation(inst: Instance, time_limit_s: float = 10.0) -> PeerResult:
                 np.inf,
             )
     a_mat = coo_matrix((vals, (rows, cols)), shape=(r, nvar)).tocsr()
+    return a_mat, lo, hi, nvar, c_idx, u0
+
+
+def milp_relaxation(inst: Instance, time_limit_s: float = 10.0) -> PeerResult:
+    """HiGHS on the MTZ arc model."""
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    t0 = time.perf_counter()
+    n = inst.n
+    a_mat, lo, hi, nvar, c_idx, u0 = _mtz_model(inst)
     cost = np.zeros(nvar)
     cost[c_idx] = 1.0
     integrality = np.ones(nvar)
