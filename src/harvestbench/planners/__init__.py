@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from harvestbench.planners.instance import Instance
-from harvestbench.planners.optimal import PlannerReport, PlannerResult
+from harvestbench.planners.report import PlannerReport, PlannerResult
 
 PLANNER_NAMES = ("optimal", "zone", "greedy", "xzone-bottom-up")
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import time
 
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.optimal import PlannerReport, PlannerResult
 from harvestbench.planners.partition import best_sequence, x_order
 from harvestbench.planners.relaxation import HK_MAX, _blocks_for
+from harvestbench.planners.report import PlannerReport, PlannerResult
 from harvestbench.planners.timing import solve_timing
 
 
