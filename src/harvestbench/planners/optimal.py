@@ -312,6 +312,10 @@ def plan_optimal(
     # Stage 2: close the gap while it is open, with the whole budget.
     iterations = 0
     note = ""
+    if not state.proven() and relax.blocks and left() > 0.05 and _meets_often(inst, oracle, relax.blocks):
+        # up to max_upper_fruit the Benders loop, the only other proof, keeps most of the time
+        deadline = time.perf_counter() + (0.4 if inst.n <= max_upper_fruit else 0.75) * left()
+        _interaction_search(inst, oracle, relax.blocks, relax.seqs, state, deadline, threads)
     if not state.proven() and relax.blocks and left() > 0.05:
         share = left() if inst.n > max_upper_fruit else 0.5 * left()
         _local_search(inst, oracle, relax.blocks, state, time.perf_counter() + share)
@@ -492,6 +496,69 @@ def _local_search(
         cand = state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
         if cand is not None:
             _descend(inst, oracle, bl, bd, state, deadline, cache, cand.key(inst))
+
+
+def _meets_often(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> bool:
+    """Neighbours meet on many border fruit: at least one pair of fruit of adjacent blocks
+    closer than Delta per two fruit (the `dense` family; the standard one has a few)."""
+    gap = inst.robot.min_gap_m - 1e-9
+    pairs = 0
+    for (i, j), (i2, j2) in itertools.pairwise(blocks):
+        left = oracle.xs[i:j]
+        right = oracle.xs[i2:j2]
+        pairs += sum(1 for a in left for b in right if b - a < gap)
+    return 2 * pairs >= inst.n
+
+
+def _interaction_search(
+    inst: Instance,
+    oracle: BlockOracle,
+    blocks: list[tuple[int, int]],
+    hint: Sequences,
+    state: _Search,
+    deadline: float,
+    threads: int,
+) -> None:
+    """Orders chosen for all arms at once with the interactions in view (`sequencer`), on the
+    relaxation's partition and then on its one-fruit border shifts, each candidate timed."""
+    from harvestbench.planners.sequencer import InteractionOrders
+
+    if state.best is None:
+        return
+    parts = [list(blocks)]
+    shifted = []
+    for a in range(inst.m - 1):
+        (ia, ja), (ic, jc) = blocks[a], blocks[a + 1]
+        for shift in (-1, 1):
+            cut = ja + shift
+            if ja == ic and ia <= cut <= jc:
+                bl = list(blocks)
+                bl[a], bl[a + 1] = (ia, cut), (cut, jc)
+                value = max(oracle.lower(k, i, j) for k, (i, j) in enumerate(bl) if j > i) if inst.n else 0
+                shifted.append((value, bl))
+    parts += [bl for _, bl in sorted(shifted)]
+    for bl in parts:
+        if state.proven() or time.perf_counter() >= deadline or state.best is None:
+            return
+        upper = state.best.timing.makespan_ticks
+        if max((oracle.lower(k, i, j) for k, (i, j) in enumerate(bl) if j > i), default=0) >= upper:
+            continue
+        model = InteractionOrders(inst, [oracle.order[i:j] for i, j in bl], 3 * oracle.limit, state.bound_ticks)
+        idle = 0
+        first_hint: Sequences | None = hint if bl == list(blocks) else None
+        while not state.proven() and time.perf_counter() < deadline and idle < 2:
+            exhausted, orders = model.solve(min(2.5, deadline - time.perf_counter()), threads, first_hint)
+            first_hint = None
+            if exhausted:
+                break
+            before = state.best.timing.makespan_ticks
+            for value, seqs in orders[:3]:
+                if state.proven() or time.perf_counter() >= deadline:
+                    return
+                model.exclude(seqs)
+                if value < state.best.timing.makespan_ticks:  # timed is never below relaxed
+                    state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+            idle = 0 if state.best.timing.makespan_ticks < before else idle + 1
 
 
 def _arm_cached(

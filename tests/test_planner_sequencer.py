@@ -1,0 +1,94 @@
+"""Interaction-aware orders (`sequencer`): candidates only, every plan timed and every proof real."""
+
+import itertools
+import random
+
+import pytest
+
+from harvestbench.planners import optimal
+from harvestbench.planners.instance import Instance
+from harvestbench.planners.optimal import plan_optimal
+from harvestbench.planners.partition import x_order
+from harvestbench.planners.sequencer import InteractionOrders
+from harvestbench.planners.timing import solve_timing
+from harvestbench.robot import RobotConfig
+from harvestbench.verify import execute, order_violation
+
+
+def _dense(n: int, m: int, seed: int) -> Instance:
+    """X spread 0.25 m per arm (neighbours meet on every border), as the benchmark's dense family."""
+    rng = random.Random(seed)
+    half = 0.125 * m
+    pts = [(rng.uniform(-half, half), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
+    return Instance.build(pts, RobotConfig.uniform(m))
+
+
+def _enumerated_optimum(inst: Instance) -> int:
+    """Least lower-level makespan over every contiguous partition and every order per arm."""
+    order = x_order(inst)
+    cands = []
+    for cuts in itertools.combinations_with_replacement(range(inst.n + 1), inst.m - 1):
+        ends = [0, *cuts, inst.n]
+        blocks = [order[ends[k] : ends[k + 1]] for k in range(inst.m)]
+        for perms in itertools.product(*(itertools.permutations(b) for b in blocks)):
+            seqs = [list(p) for p in perms]
+            cands.append((max(inst.arm_ticks(k, s) for k, s in enumerate(seqs)), seqs))
+    best = 10**9
+    for free, seqs in sorted(cands, key=lambda c: c[0]):
+        if free >= best:
+            break  # waits only add time: no later candidate can be faster
+        t = solve_timing(inst, seqs, time_limit_s=10)
+        assert t.status in ("optimal", "infeasible")
+        if t.status == "optimal":
+            best = min(best, t.makespan_ticks)
+    return best
+
+
+def test_orders_are_permutations_of_the_blocks_and_excluded_orders_do_not_return() -> None:
+    inst = _dense(10, 2, 1)
+    order = x_order(inst)
+    blocks = [order[:5], order[5:]]
+    model = InteractionOrders(inst, blocks, 10_000)
+    _, found = model.solve(5.0, 2)
+    assert found
+    values = [v for v, _ in found]
+    assert values == sorted(values)
+    for _, seqs in found:
+        assert [sorted(s) for s in seqs] == [sorted(b) for b in blocks]
+    model.exclude(found[0][1])
+    _, again = model.solve(5.0, 2)
+    assert all(seqs != found[0][1] for _, seqs in again)
+
+
+@pytest.mark.parametrize("seed", [3, 5])
+def test_proofs_with_the_interaction_search_match_enumeration(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    # dense 7 x 2 instances whose collision-free optimum lies above the interaction-free bound
+    inst = _dense(7, 2, seed)
+    monkeypatch.setattr(optimal, "_meets_often", lambda *_: True)
+    res = plan_optimal(inst, time_limit_s=20)
+    rep = res.report
+    best = _enumerated_optimum(inst)
+    tick = inst.tick
+    assert rep.bound_makespan_s <= best * tick + 1e-9  # the bound is never above the true optimum
+    assert rep.makespan_s >= best * tick - 1e-9
+    if rep.makespan_status == "optimal":
+        assert rep.makespan_s == pytest.approx(best * tick)
+    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(res.plan) is None
+
+
+def test_dense_instances_take_the_interaction_search_and_stay_collision_free(monkeypatch: pytest.MonkeyPatch) -> None:
+    inst = _dense(16, 4, 2)
+    calls: list[int] = []
+    search = optimal._interaction_search
+    monkeypatch.setattr(optimal, "_meets_often", lambda *_: True)
+    monkeypatch.setattr(optimal, "_interaction_search", lambda *a: calls.append(1) or search(*a))
+    res = plan_optimal(inst, time_limit_s=4)
+    assert calls
+    rep = res.report
+    assert rep.n_picked == 16 and rep.bound_valid
+    assert 0 < rep.bound_makespan_s <= rep.makespan_s + 1e-9
+    assert (rep.proof_time_s is not None) == (rep.makespan_status == "optimal")
+    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(res.plan) is None
+    assert ex.makespan_s <= rep.makespan_s + 1e-9
