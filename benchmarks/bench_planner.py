@@ -16,6 +16,7 @@ per arm: neighbours interact on every border) and `orchard` (X spread 6 m).
 Part 2 (`--part coordination`): makespan of optimal / zone / greedy on the synthetic suites.
 
 Run: .venv/bin/python benchmarks/bench_planner.py [--quick] [--part proofs|coordination|all]
+     [--rows dense-40x4 ...]  (part 1: only these rows, ours only)
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def _check(inst: Instance, plan: object) -> tuple[bool, float]:
     return not ex.collision, ex.makespan_s
 
 
-def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: float) -> Row:
+def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: float, ours_only: bool = False) -> Row:
     inst = instance(family, n, m, seed)
     t = time.perf_counter()
     res = plan_optimal(inst, time_limit_s=limit, threads=THREADS)
@@ -76,6 +77,23 @@ def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: fl
     proven = rep.makespan_status == "optimal"
     proof = rep.proof_time_s if proven and rep.proof_time_s is not None else limit
     tick = inst.tick
+    if ours_only:
+        none = (False, 0.0, None)
+        return Row(
+            proof,
+            proven,
+            rep.gap,
+            wall,
+            rep.bound_makespan_s,
+            rep.makespan_s,
+            free and rep.n_picked == n,
+            none,
+            none,
+            0.0,
+            False,
+            0.0,
+            False,
+        )
     mi = milp_relaxation(inst, peer_limit)
     cp = cpsat_relaxation(inst, peer_limit, THREADS)
     zone = run_planner("zone", inst)
@@ -121,13 +139,19 @@ def proof_times(*_ignored: object) -> None:
     proofs(quick=False)
 
 
-def proofs(quick: bool) -> None:
+def proofs(quick: bool, rows: list[str] | None = None) -> None:
+    """Part 1; `rows` (e.g. ["dense-40x4"]) runs only those rows and only ours (no peers or
+    baselines: their numbers do not depend on our planner)."""
     _all_cores()
     seeds = 3 if quick else 10
     sizes = [("standard", 20, 4, 10.0), ("standard", 30, 4, 10.0), ("standard", 40, 4, 10.0), ("standard", 60, 4, 10.0)]
     sizes += [("dense", 40, 4, 10.0), ("dense", 60, 4, 10.0), ("orchard", 100, 12, 30.0)]
     if quick:
         sizes = [("standard", 20, 4, 10.0), ("standard", 40, 4, 10.0), ("dense", 40, 4, 10.0)]
+    if rows:
+        sizes = [sz for sz in sizes if f"{sz[0]}-{sz[1]}x{sz[2]}" in rows]
+        _ours_only(sizes, seeds)
+        return
     print(f"## Part 1: time to proof, ours and peers ({seeds} seeds per row, {THREADS} threads)\n")
     print("peers get the same time limit as ours; an unproven instance counts as the limit\n")
     head = (
@@ -167,6 +191,28 @@ def proofs(quick: bool) -> None:
             )
     if ratios_all:
         print(f"\nwall / proof over all proven instances: worst {max(ratios_all):.3f}")
+
+
+def _ours_only(sizes: list[tuple[str, int, int, float]], seeds: int) -> None:
+    print(f"## Part 1, ours only ({seeds} seeds per row, {THREADS} threads)\n")
+    print("| family | fruit x arms | limit s | proven | proof s, median / worst | gap, median / worst | ok |")
+    print("|---|---|---|---|---|---|---|")
+    for family, n, m, limit in sizes:
+        rows = [run_one(family, n, m, s, limit, limit, ours_only=True) for s in range(seeds)]
+        proof = [r.proof for r in rows]
+        gaps = [r.gap for r in rows]
+        print(
+            f"| {family} | {n} x {m} | {limit:.0f} | {sum(r.proven for r in rows)}/{seeds} | "
+            f"{statistics.median(proof):.2f} / {max(proof):.2f} | {statistics.median(gaps):.2%} / {max(gaps):.2%} | "
+            f"{sum(r.ok for r in rows)}/{seeds} |",
+            flush=True,
+        )
+        for s, r in enumerate(rows):
+            print(
+                f"<!-- {family} {n}x{m} seed {s}: proven {r.proven} proof {r.proof:.2f} wall {r.wall:.2f} "
+                f"makespan {r.makespan:.2f} bound {r.bound:.2f} gap {r.gap:.3%} -->",
+                flush=True,
+            )
 
 
 def coordination(n_scenes: int, arms: list[int]) -> None:
@@ -213,8 +259,9 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--part", choices=("proofs", "coordination", "all"), default="all")
+    ap.add_argument("--rows", nargs="+", help="part 1 rows to run, ours only, e.g. dense-40x4 orchard-100x12")
     args = ap.parse_args()
     if args.part in ("proofs", "all"):
-        proofs(args.quick)
+        proofs(args.quick, args.rows)
     if args.part in ("coordination", "all"):
         coordination(6 if args.quick else 30, [2, 3] if args.quick else [2, 3, 4])
