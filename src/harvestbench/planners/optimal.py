@@ -520,12 +520,28 @@ def _interaction_search(
     threads: int,
 ) -> None:
     """Orders chosen for all arms at once with the interactions in view (`sequencer`), on the
-    relaxation's partition and then on its one-fruit border shifts, each candidate timed."""
+    incumbent's partition (starting from the incumbent itself), the relaxation's and its
+    one-fruit border shifts, each candidate timed."""
     from harvestbench.planners.sequencer import InteractionOrders
 
     if state.best is None:
         return
-    parts = [list(blocks)]
+    inc = state.best
+    pos = {f: p for p, f in enumerate(oracle.order)}
+    inc_blocks: list[tuple[int, int]] = []
+    for seq in inc.seqs:
+        if seq:
+            i, j = min(pos[f] for f in seq), max(pos[f] for f in seq) + 1
+            inc_blocks.append((i, j) if j - i == len(seq) else (-1, -1))
+        else:
+            inc_blocks.append((-1, -1))
+    contiguous = all(b[0] >= 0 for b in inc_blocks) and all(a[1] == b[0] for a, b in itertools.pairwise(inc_blocks))
+    inc_ends: dict[int, int] = {}
+    for k, seq in enumerate(inc.seqs):
+        for q, f in enumerate(seq):
+            inc_ends[f] = inc.timing.starts[k][q] + inst.step_ticks(seq[q - 1] if q else -1, f, k)
+    parts = [inc_blocks] if contiguous and inc_blocks != list(blocks) else []
+    parts.append(list(blocks))
     shifted = []
     for a in range(inst.m - 1):
         (ia, ja), (ic, jc) = blocks[a], blocks[a + 1]
@@ -546,9 +562,13 @@ def _interaction_search(
         model = InteractionOrders(inst, [oracle.order[i:j] for i, j in bl], 3 * oracle.limit, state.bound_ticks)
         idle = 0
         first_hint: Sequences | None = hint if bl == list(blocks) else None
+        first_ends: dict[int, int] | None = None
+        if contiguous and bl == inc_blocks:
+            first_hint, first_ends = inc.seqs, inc_ends
         while not state.proven() and time.perf_counter() < deadline and idle < 2:
-            exhausted, orders = model.solve(min(2.5, deadline - time.perf_counter()), threads, first_hint)
-            first_hint = None
+            limit = min(2.5, deadline - time.perf_counter())
+            exhausted, orders = model.solve(limit, threads, first_hint, first_ends)
+            first_hint, first_ends = None, None
             if exhausted:
                 break
             before = state.best.timing.makespan_ticks

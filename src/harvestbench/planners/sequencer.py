@@ -36,6 +36,9 @@ class InteractionOrders:
         end = {f: model.new_int_var(0, horizon, f"e{f}") for blk in blocks for f in blk}
         self.makespan = model.new_int_var(min(floor_ticks, horizon), horizon, "makespan")
         self.arcs: list[list[tuple[int, int, Any]]] = []
+        self.back: dict[tuple[int, int], Any] = {}
+        self.end = end
+        self.firsts: list[tuple[int, int, Any]] = []
         for k, blk in enumerate(blocks):
             arcs: list[tuple[int, int, Any]] = []
             circuit: list[tuple[int, int, Any]] = []
@@ -44,7 +47,9 @@ class InteractionOrders:
                 circuit.append((0, f + 1, lit))
                 arcs.append((-1, f, lit))
                 model.add(end[f] >= int(inst.home_ticks[k, f])).only_enforce_if(lit)
-                circuit.append((f + 1, 0, model.new_bool_var("")))
+                back = model.new_bool_var("")
+                circuit.append((f + 1, 0, back))
+                self.back[(k, f)] = back
                 for g in blk:
                     if g != f:
                         lit = model.new_bool_var("")
@@ -65,8 +70,11 @@ class InteractionOrders:
                         dx = float(inst.points[g, 0] - inst.points[f, 0])
                         if dx >= need - 1e-9:
                             continue
-                        room = max(0, math.floor(inst.robot.x_axis.move_time(need - dx) / inst.tick - 1e-9))
+                        # the carriages move (need - dx) apart between the two picks; one tick
+                        # less, so that every collision-free tick schedule satisfies it
+                        room = max(0, math.floor(inst.robot.x_axis.move_time(need - dx) / inst.tick - 1e-9) - 1)
                         first = model.new_bool_var("")
+                        self.firsts.append((f, g, first))
                         model.add(end[g] - pick[g] >= end[f] + room).only_enforce_if(first)
                         model.add(end[f] - pick[f] >= end[g] + room).only_enforce_if(first.negated())
         model.minimize(self.makespan)
@@ -78,7 +86,11 @@ class InteractionOrders:
             self.model.add_bool_or([lit.negated() for lit in lits])
 
     def solve(
-        self, time_limit_s: float, threads: int, hint: Sequences | None = None
+        self,
+        time_limit_s: float,
+        threads: int,
+        hint: Sequences | None = None,
+        hint_ends: dict[int, int] | None = None,
     ) -> tuple[bool, list[tuple[int, Sequences]]]:
         """(exhausted: no order is left, new (relaxed value, orders), best first)."""
         cp_model = self.cp
@@ -88,6 +100,16 @@ class InteractionOrders:
             for k, arcs in enumerate(self.arcs):
                 for a, b, lit in arcs:
                     self.model.add_hint(lit, (k, a, b) in chosen)
+            lasts = {(k, seq[-1]) for k, seq in enumerate(hint) if seq}
+            for key, lit in self.back.items():
+                self.model.add_hint(lit, key in lasts)
+            if hint_ends is not None:
+                # a complete hint (a timed plan's end times): the search starts from a solution
+                for f, var in self.end.items():
+                    self.model.add_hint(var, hint_ends[f])
+                for f, g, lit in self.firsts:
+                    self.model.add_hint(lit, hint_ends[f] < hint_ends[g])
+                self.model.add_hint(self.makespan, max(hint_ends.values(), default=0))
         found: list[tuple[int, Sequences]] = []
         arc_lits = self.arcs
         floor = self.floor
