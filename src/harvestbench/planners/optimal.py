@@ -520,8 +520,8 @@ def _interaction_search(
     threads: int,
 ) -> None:
     """Orders chosen for all arms at once with the interactions in view (`sequencer`), on the
-    incumbent's partition (starting from the incumbent itself), the relaxation's and its
-    one-fruit border shifts, each candidate timed."""
+    relaxation's partition, the incumbent's (starting from the incumbent itself) and the
+    relaxation's one-fruit border shifts, each candidate timed."""
     from harvestbench.planners.sequencer import InteractionOrders
 
     if state.best is None:
@@ -540,8 +540,9 @@ def _interaction_search(
     for k, seq in enumerate(inc.seqs):
         for q, f in enumerate(seq):
             inc_ends[f] = inc.timing.starts[k][q] + inst.step_ticks(seq[q - 1] if q else -1, f, k)
-    parts = [inc_blocks] if contiguous and inc_blocks != list(blocks) else []
-    parts.append(list(blocks))
+    parts = [list(blocks)]
+    if contiguous and inc_blocks != list(blocks):
+        parts.append(inc_blocks)
     shifted = []
     for a in range(inst.m - 1):
         (ia, ja), (ic, jc) = blocks[a], blocks[a + 1]
