@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from harvestbench.planners.instance import Instance, Sequences
+from harvestbench.planners.interaction import _interaction_search, _meets_often
 from harvestbench.planners.parking import _parked_result, _parking_plan
 from harvestbench.planners.partition import equal_count_plan, partition_dp
 from harvestbench.planners.relaxation import BlockOracle, relaxation
@@ -110,6 +111,10 @@ def _close_gap(
 
     iterations = 0
     note = ""
+    if not state.proven() and relax.blocks and left() > 0.05 and _meets_often(inst, oracle, relax.blocks):
+        # up to max_upper_fruit the Benders loop, the only other proof, keeps most of the time
+        deadline = time.perf_counter() + (0.4 if inst.n <= max_upper_fruit else 0.75) * left()
+        _interaction_search(inst, oracle, relax.blocks, relax.seqs, state, deadline, threads)
     if not state.proven() and relax.blocks and left() > 0.05:
         share = left() if inst.n > max_upper_fruit else 0.5 * left()
         _local_search(inst, oracle, relax.blocks, state, time.perf_counter() + share)
