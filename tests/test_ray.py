@@ -34,6 +34,8 @@ from harvestbench.experiments.executors import make_executor
 from harvestbench.experiments.executors.ray_executor import RayExecutor, pack_scene, scene_on_worker
 from harvestbench.experiments.run import run_experiment
 from harvestbench.records import Record, read_records
+from loopback import loopback_registry as _registry
+from loopback import plan_reply as _reply
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
 LOOPBACK = {"node_ip_address": "127.0.0.1"}
@@ -58,21 +60,6 @@ def cluster() -> Iterator[Cluster]:
 def server() -> Iterator[FakeProviderServer]:
     with FakeProviderServer() as srv:
         yield srv
-
-
-def _reply(arms: int) -> str:
-    return json.dumps({"trajectory_steps_meters": {f"Arm_{k + 1}": [[-0.3 + 0.3 * k, 2.9, 0.0]] for k in range(arms)}})
-
-
-def _registry(tmp_path: Path, url: str) -> Path:
-    reg = tmp_path / "models.yaml"
-    reg.write_text(
-        "models:\n  local-fake:\n    provider: openai-compatible\n    model_id: fake-model\n"
-        f"    base_url: {url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n    concurrency: 1\n"
-        "    params: {temperature: 0.0, max_output_tokens: 256}\n"
-        "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-12'}\n"
-    )
-    return reg
 
 
 def _config(tmp_path: Path, data: Path, **extra: object) -> Path:

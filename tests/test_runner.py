@@ -26,6 +26,7 @@ from harvestbench.experiments.config import load_config
 from harvestbench.records import RECORDS
 from harvestbench.report.build import build_report
 from harvestbench.scene import load_scene
+from loopback import loopback_registry, plan_reply
 from recs import read_records
 
 FAKE_KEY = "sk-test-HBSECRET0123456789"
@@ -39,19 +40,7 @@ def server() -> Iterator[FakeProviderServer]:
         yield srv
 
 
-def _reply(arms: int) -> str:
-    return json.dumps({"trajectory_steps_meters": {f"Arm_{k + 1}": [[-0.3 + 0.3 * k, 2.9, 0.0]] for k in range(arms)}})
-
-
-def _registry(tmp_path: Path, url: str) -> Path:
-    reg = tmp_path / "models.yaml"
-    reg.write_text(
-        "models:\n  local-fake:\n    provider: openai-compatible\n    model_id: fake-model\n"
-        f"    base_url: {url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n    concurrency: 1\n"
-        "    params: {temperature: 0.0, max_output_tokens: 256}\n"
-        "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-12'}\n"
-    )
-    return reg
+_reply, _registry = plan_reply, loopback_registry
 
 
 def _config(tmp_path: Path, synth_dir: Path, **extra: object) -> Path:
