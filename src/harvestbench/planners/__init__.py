@@ -32,15 +32,9 @@ def run_planner(
 
         return plan_greedy(inst, time_limit_s=time_limit_s, threads=threads)
     if name == "xzone-bottom-up":
-        import time
+        from harvestbench.planners.baselines import plan_zone
 
-        from harvestbench.planners.xzone import xzone_bottom_up
-
-        t0 = time.perf_counter()
-        pts = [(float(p[0]), float(p[1]), float(p[2])) for p in inst.points]
-        plan = xzone_bottom_up(pts, inst.workspace, inst.robot)
-        report = PlannerReport(name, "feasible", 0.0, 0.0, inst.n, inst.n, 0.0, 0.0, time.perf_counter() - t0)
-        return PlannerResult(plan, report)
+        return plan_zone(inst, order="bottom-up")
     raise KeyError(f"unknown planner {name!r}; planners: {', '.join(PLANNER_NAMES)}")
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Literal
 
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence, x_order
@@ -39,8 +40,9 @@ def _report(name: str, inst: Instance, seqs: Sequences, makespan_ticks: int, t0:
     )
 
 
-def plan_zone(inst: Instance) -> PlannerResult:
-    """Equal X segments, one per arm, each sequenced optimally, run as soon as possible.
+def plan_zone(inst: Instance, order: Literal["optimal", "bottom-up"] = "optimal") -> PlannerResult:
+    """Equal X segments, one per arm, run as soon as possible: each sequenced optimally (`zone`),
+    or visited bottom to top (`xzone-bottom-up`, the simplest baseline).
 
     No coordination beyond the zones: the plan carries no schedule, and collisions at zone
     borders (arms reaching into each other's clearance) are part of what it shows.
@@ -52,10 +54,15 @@ def plan_zone(inst: Instance) -> PlannerResult:
     for f in range(inst.n):
         k = int((float(inst.points[f, 0]) - ws.x_min) / width) if width > 0 else 0
         zones[min(max(k, 0), inst.m - 1)].append(f)
-    seqs = [_sequence_exact(inst, k, z) for k, z in enumerate(zones)]
+    if order == "optimal":
+        name, note = "zone", "equal X zones, optimal order per zone, no timing"
+        seqs = [_sequence_exact(inst, k, z) for k, z in enumerate(zones)]
+    else:
+        name, note = "xzone-bottom-up", "equal X zones, bottom to top, no timing"
+        seqs = [sorted(z, key=lambda f: (float(inst.points[f, 2]), float(inst.points[f, 0]))) for z in zones]
     mk = max((inst.arm_ticks(k, s) for k, s in enumerate(seqs)), default=0)
-    report = _report("zone", inst, seqs, mk, t0, "equal X zones, optimal order per zone, no timing")
-    plan = inst.to_plan(seqs, None, {"reasoning": "zone baseline", "solver": report.to_json()})
+    report = _report(name, inst, seqs, mk, t0, note)
+    plan = inst.to_plan(seqs, None, {"reasoning": f"{name} baseline", "solver": report.to_json()})
     return PlannerResult(plan, report)
 
 
