@@ -57,13 +57,10 @@ def _costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.n
     return start, pair
 
 
-def held_karp(inst: Instance, arm: int, nodes: list[int], limit: int | None = None) -> list[PerLast]:
-    """Exact fastest (then shortest) open paths from the arm's home: out[j - 1] is the table
-    of the prefix nodes[:j], per last fruit. Stops after the first prefix slower than `limit`."""
-    t = len(nodes)
-    if t == 0:
-        return []
-    c_start, c_pair = _costs(inst, arm, nodes)
+def _hk_tables(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Held-Karp over subsets of the nodes with per-node start costs: (least cost, parent node)
+    per (subset mask, last node)."""
+    t = len(c_start)
     big = np.iinfo(np.int64).max // 4
     size = 1 << t
     dp = np.full((size, t), big, np.int64)
@@ -85,19 +82,34 @@ def held_karp(inst: Instance, arm: int, nodes: list[int], limit: int | None = No
             q = np.argmin(cand, axis=1)
             dp[sel, s] = cand[np.arange(sel.size), q]
             parent[sel, s] = q
+    return dp, parent
+
+
+def _hk_path(parent: np.ndarray, mask: int, last: int) -> list[int]:
+    """The node order of the least-cost path over `mask` ending at `last`."""
+    seq, cur = [], last
+    while mask:
+        seq.append(cur)
+        nxt = int(parent[mask, cur])
+        mask ^= 1 << cur
+        cur = nxt
+    return seq[::-1]
+
+
+def held_karp(inst: Instance, arm: int, nodes: list[int], limit: int | None = None) -> list[PerLast]:
+    """Exact fastest (then shortest) open paths from the arm's home: out[j - 1] is the table
+    of the prefix nodes[:j], per last fruit. Stops after the first prefix slower than `limit`."""
+    t = len(nodes)
+    if t == 0:
+        return []
+    dp, parent = _hk_tables(*_costs(inst, arm, nodes))
     out: list[PerLast] = []
     for j in range(1, t + 1):
         full = (1 << j) - 1
         per_last: PerLast = {}
         for last in range(j):
-            cost = int(dp[full, last])
-            seq, mask, cur = [], full, last
-            while mask:
-                seq.append(nodes[cur])
-                nxt = int(parent[mask, cur])
-                mask ^= 1 << cur
-                cur = nxt
-            per_last[nodes[last]] = (cost // _W, seq[::-1])
+            seq = [nodes[i] for i in _hk_path(parent, full, last)]
+            per_last[nodes[last]] = (int(dp[full, last]) // _W, seq)
         out.append(per_last)
         if limit is not None and min(v[0] for v in per_last.values()) > limit:
             break
@@ -344,35 +356,9 @@ def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list
 def _hk_chain_stage(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
     """Held-Karp over all nodes with per-node start costs: (cost per last node, path per last)."""
     t = len(c_start)
-    big = np.iinfo(np.int64).max // 4
-    size = 1 << t
-    dp = np.full((size, t), big, np.int64)
-    parent = np.full((size, t), -1, np.int64)
-    for s in range(t):
-        dp[1 << s, s] = c_start[s]
-    masks = np.arange(size)
-    popcount = np.zeros(size, np.int64)
-    for b in range(t):
-        popcount += (masks >> b) & 1
-    for p in range(2, t + 1):
-        level = masks[popcount == p]
-        for s in range(t):
-            sel = level[(level >> s) & 1 == 1]
-            before = sel ^ (1 << s)
-            cand = dp[before] + c_pair[:, s][None, :]
-            q = np.argmin(cand, axis=1)
-            dp[sel, s] = cand[np.arange(sel.size), q]
-            parent[sel, s] = q
-    full = size - 1
-    paths = []
-    for last in range(t):
-        seq, mask, cur = [], full, last
-        while mask:
-            seq.append(cur)
-            nxt = int(parent[mask, cur])
-            mask ^= 1 << cur
-            cur = nxt
-        paths.append(seq[::-1])
+    dp, parent = _hk_tables(c_start, c_pair)
+    full = (1 << t) - 1
+    paths = [_hk_path(parent, full, last) for last in range(t)]
     return dp[full].copy(), paths
 
 
