@@ -235,14 +235,18 @@ class _Handler(BaseHTTPRequestHandler):
         return {"error": {"message": message, "type": "server_error", "code": code}}
 
 
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+    request_queue_size = 128  # a real server's accept queue (the default 5 drops a burst of connects)
+
+
 class FakeProviderServer:
     """Start with `with FakeProviderServer() as srv:`; `srv.url` is http://127.0.0.1:PORT."""
 
     def __init__(self) -> None:
         self.state = FakeState()
         handler = type("Handler", (_Handler,), {"state": self.state})
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-        self.httpd.daemon_threads = True
+        self.httpd = _Server(("127.0.0.1", 0), handler)
         self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
 
     @property

@@ -202,6 +202,9 @@ class Handler(BaseHTTPRequestHandler):
 
 class Server(ThreadingHTTPServer):
     daemon_threads = True
+    # A real server's accept queue: with the default 5, a run opening 20 connections at once has
+    # SYNs dropped and retried after 1, 2, 4 s, so a call can pass its deadline before it connects.
+    request_queue_size = 128
 
     def handle_error(self, request: Any, client_address: Any) -> None:  # resets and broken pipes: quiet
         return

@@ -126,7 +126,8 @@ def test_every_fault_is_an_error_or_a_model_result_and_a_rerun_retries_only_erro
     recs = read_records(run_dir)
     assert sorted(r["sample"]["method"] for r in recs) == names  # one record per sample
     by = {r["sample"]["method"]: r for r in recs}
-    assert {n: by[n]["status"] for n in names} == FAULTS
+    why = {n: (by[n]["status"], by[n]["attempts"], by[n]["error"]) for n in names}
+    assert {n: by[n]["status"] for n in names} == FAULTS, why
 
     for n, r in by.items():
         if r["status"] == "error":  # no output: no metrics, a kind and a one-line reason
