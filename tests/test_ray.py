@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -114,7 +115,7 @@ def test_ray_run_gives_the_local_executors_records(
     for key, rec in local.items():
         other = on_ray[key]
         assert other.status == rec.status == "done"
-        assert other.metrics == rec.metrics and other.metrics_depth_lifted == rec.metrics_depth_lifted
+        assert other.metrics == rec.metrics and other.metrics_depth_lifted == rec.metrics_depth_lifted, key
         assert _plan(other) == _plan(rec) and other.parse_status == rec.parse_status
         assert other.perception == rec.perception and (rec.perception is not None) == (rec.method == "traditional")
         assert (other.scene_dir, other.image_sha256, other.prompt_sha256) == (
@@ -270,3 +271,21 @@ def test_a_worker_node_killed_mid_run_has_its_tasks_retried(cluster: Cluster, tm
         time.sleep(0.1)
     assert executor.killed not in alive
     assert len(alive) == 1 and alive[0] in executor.by_node
+
+
+def test_progress_shows_running_tasks_and_per_node_counts(cluster: Cluster, tmp_path: Path, synth_dir: Path) -> None:
+    from harvestbench.experiments.executors import RunContext
+
+    cfg = load_config(_config(tmp_path, _small(synth_dir, tmp_path, ("apple-0", "apple-1")), planners=["zone"],
+                              models=[]))  # fmt: skip
+    executor = RayExecutor(cluster.address)
+    seen: list[str] = []
+    executor.run(samples_of(cfg, []), RunContext(cfg), lambda rec: seen.append(executor.status()))
+    assert len(seen) == 2
+    per_node = re.fullmatch(r"\| 0 running; per node done/failed: (.*)", seen[-1])
+    assert per_node is not None, seen
+    counts = {n: tuple(map(int, c.split("/"))) for n, c in (p.split(" ") for p in per_node.group(1).split(", "))}
+    workers = {n["NodeID"][:8] for n in ray.nodes() if n.get("Alive")}
+    assert (
+        set(counts) <= workers and sum(d for d, _ in counts.values()) == 2 and all(f == 0 for _, f in counts.values())
+    )

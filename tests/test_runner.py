@@ -402,3 +402,32 @@ def test_records_of_the_previous_schema_are_read_and_rescore_upgrades_them(tmp_p
     done = next(x for x in lines if x["key"] == "k-done")
     assert done["metrics"]["n_gt"] > 0 and done["robot"]["speed"] == 1.0  # scored again, with the default robot
     assert runner.invoke(app, ["report", str(run_dir)]).exit_code == 0
+
+
+def test_the_progress_bar_shows_the_executors_status(
+    tmp_path: Path, synth_dir: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from harvestbench.experiments.executors.local import LocalExecutor
+    from harvestbench.experiments.run import run_experiment
+
+    class Counting(LocalExecutor):
+        seen = 0
+
+        def run(self, samples: Any, ctx: Any, emit: Any) -> None:
+            def counted(rec: Any) -> None:
+                self.seen += 1
+                emit(rec)
+
+            super().run(samples, ctx, counted)
+
+        def status(self) -> str:
+            return f"| status-{self.seen}-of-2"
+
+    monkeypatch.setenv("COLUMNS", "400")  # a wide console, so the bar's last column is not cut
+    data = tmp_path / "data"
+    shutil.copytree(synth_dir / "apple-0", data / "apple-0")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps({"name": "bar", "datasets": [str(data)], "planners": ["zone", "greedy"],
+                               "arms": [2], "figures": []}))  # fmt: skip
+    run_experiment(load_config(cfg), tmp_path / "run", [], executor=Counting())
+    assert "| status-2-of-2" in capsys.readouterr().err

@@ -101,7 +101,8 @@ def run_experiment(
                 summary.cached += rec.cached
                 tally.add(rec)
                 tokens, cost = tally.text()
-                update(done=summary.done, errors=summary.failed, cached=summary.cached, tokens=tokens, cost=cost)
+                update(done=summary.done, errors=summary.failed, cached=summary.cached, tokens=tokens, cost=cost,
+                       status=executor.status())  # fmt: skip
 
             executor.run(todo, ctx, emit)
     finally:
@@ -122,7 +123,8 @@ def _strict(rec: Record) -> Record:
 
 
 class _progress:
-    """A rich progress bar on stderr: samples done, errors, cache hits, tokens, cost."""
+    """A rich progress bar on stderr: samples done, errors, cache hits, tokens, cost, and the
+    executor's own status (Ray: running tasks and per-node counts)."""
 
     def __init__(self, name: str, executor: Executor, total: int) -> None:
         from rich.console import Console
@@ -138,7 +140,7 @@ class _progress:
         cols = (
             TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("done {task.fields[done]} errors {task.fields[errors]} cached {task.fields[cached]} "
-                       "tokens {task.fields[tokens]} cost {task.fields[cost]}"),
+                       "tokens {task.fields[tokens]} cost {task.fields[cost]} {task.fields[status]}"),
             TimeElapsedColumn(), TimeRemainingColumn(),
         )  # fmt: skip
         self.progress = Progress(*cols, console=Console(stderr=True), transient=False)
@@ -148,7 +150,7 @@ class _progress:
     def __enter__(self) -> Any:
         self.progress.__enter__()
         task = self.progress.add_task(
-            self.description, total=self.total, done=0, errors=0, cached=0, tokens=0, cost="$0.00"
+            self.description, total=self.total, done=0, errors=0, cached=0, tokens=0, cost="$0.00", status=""
         )
 
         def update(**fields: Any) -> None:

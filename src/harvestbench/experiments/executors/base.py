@@ -40,3 +40,7 @@ class Executor(ABC):
     def describe(self) -> str:
         """A line for the console: where the samples run."""
         return self.name
+
+    def status(self) -> str:
+        """What the progress bar shows beside the totals while samples run (e.g. per node)."""
+        return ""

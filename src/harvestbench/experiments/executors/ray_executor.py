@@ -291,16 +291,21 @@ class RayExecutor(Executor):
     def _count(self, node: str, rec: Record) -> None:
         counts = self.by_node.setdefault(node, Counter())
         counts["failed" if rec.status == "error" else "done"] += 1
-        if time.monotonic() - self._last_progress >= PROGRESS_EVERY_S:
+        # the progress bar shows `status()`; a log file (no terminal) gets a line now and then
+        if not sys.stderr.isatty() and time.monotonic() - self._last_progress >= PROGRESS_EVERY_S:
             self._last_progress = time.monotonic()
             print(self.progress_line(), file=sys.stderr)
 
+    def status(self) -> str:
+        """Running tasks and per node (the first 8 hex digits of its id) done/failed samples."""
+        nodes = ", ".join(f"{n[:8]} {c['done']}/{c['failed']}" for n, c in sorted(self.by_node.items()))
+        return f"| {self.running} running; per node done/failed: {nodes or '-'}"
+
     def progress_line(self) -> str:
-        """Samples done, failed and running, and per node (the first 8 hex digits of its id)."""
+        """Samples done, failed and running, and per node."""
         done = sum(c["done"] for c in self.by_node.values())
         failed = sum(c["failed"] for c in self.by_node.values())
-        nodes = ", ".join(f"{n[:8]} {c['done']}/{c['failed']}" for n, c in sorted(self.by_node.items()))
-        return f"ray: {done} done, {failed} failed, {self.running} running; per node done/failed: {nodes}"
+        return f"ray: {done} done, {failed} failed, " + self.status()[2:]
 
     # -- the run
 
