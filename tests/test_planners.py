@@ -1,5 +1,6 @@
 import itertools
 import random
+from pathlib import Path
 
 import pytest
 
@@ -155,3 +156,58 @@ def test_reports_carry_status_bound_gap_and_time() -> None:
     for key in ("status", "makespan_s", "objective_bound_makespan_s", "gap", "solve_time_s", "n_picked"):
         assert key in rep
     assert rep["status"] == "optimal" and rep["gap"] == 0.0
+
+
+def test_a_limit_too_short_for_any_search_still_returns_a_timed_plan() -> None:
+    # A loaded machine or a tiny limit: the first plan is timed past the limit, never "no plan".
+    inst = Instance.build(_points(random.Random(7), 12), RobotConfig.uniform(3))
+    res = plan_optimal(inst, time_limit_s=1e-4)
+    assert res.report.status in ("optimal", "feasible") and res.report.n_picked == 12
+    assert _run(inst, res.plan) == pytest.approx(res.report.makespan_s, abs=0.02)
+    assert res.report.solve_time_s > 1e-4  # the report says how long it really took
+
+
+def test_no_plan_in_the_time_is_unknown_and_an_error_record_never_a_zero(
+    monkeypatch: pytest.MonkeyPatch, synth_dir: Path
+) -> None:
+    from harvestbench.data.samples import Sample
+    from harvestbench.experiments.config import RunConfig
+    from harvestbench.experiments.executors import RunContext
+    from harvestbench.experiments.executors.local import planner_sample
+    from harvestbench.planners import parking, upper
+    from harvestbench.planners.timing import TimingResult
+
+    def never(*args: object, **kwargs: object) -> TimingResult:  # the lower level finds nothing in time
+        return TimingResult("unknown", [], 0, 0)
+
+    monkeypatch.setattr(upper, "solve_timing", never)
+    monkeypatch.setattr(parking, "solve_timing", never)
+    inst = Instance.build(_points(random.Random(3), 6), RobotConfig.uniform(2))
+    res = plan_optimal(inst, time_limit_s=0.5)
+    assert res.report.status == res.report.makespan_status == "unknown" and res.report.n_picked == 0
+    assert "no collision-free plan found" in res.report.note
+    folder = synth_dir / "apple-0"
+    cfg = RunConfig(name="t", datasets=[str(synth_dir)], planners=["optimal"], arms=[2], time_limit_s=0.5)
+    sample = Sample("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
+    rec = planner_sample(sample, RunContext(cfg))
+    assert rec.status == "error" and rec.error_kind == "timeout" and rec.metrics is None
+    assert "no collision-free plan found" in (rec.error or "")
+
+
+def test_greedy_never_drops_fruit_because_the_timing_ran_out_of_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    from harvestbench.planners import baselines
+    from harvestbench.planners.timing import TimingResult, solve_timing
+
+    def slow_machine(inst: Instance, seqs: object, time_limit_s: float = 5.0, **kw: object) -> TimingResult:
+        if time_limit_s < 0.5:  # a loaded machine: nothing found in a short budget
+            return TimingResult("unknown", [], 0, 0)
+        return solve_timing(inst, seqs, time_limit_s=time_limit_s, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(baselines, "solve_timing", slow_machine)
+    inst = Instance.build(_points(random.Random(4), 8), RobotConfig.uniform(2))  # greedy picks all 8 here
+    res = plan_greedy(inst, time_limit_s=0.2)
+    assert res.report.n_picked == 8 and res.report.status == "feasible"  # timed past the limit, nothing dropped
+    _run(inst, res.plan)
+    monkeypatch.setattr(baselines, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
+    res = plan_greedy(inst, time_limit_s=0.2)
+    assert res.report.status == "unknown" and res.report.n_picked == 0  # no plan: said so, not "0 picked"

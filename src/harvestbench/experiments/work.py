@@ -75,6 +75,8 @@ def planner_record(
     t0 = time.perf_counter()
     rc = robot.config(sample.arms)
     planned = planned or planner_spec(sample.method).plan(scene, rc, opts)
+    if planned.result.report.status == "unknown":  # no plan in the time: the run's fault, retried
+        raise TimeoutError(f"{sample.method}: {planned.result.report.note}")
     plan = planned.result.plan.to_json()
     parsed = plan_from_object(plan, sample.arms)
     metrics = score_parsed(scene, parsed, rc)
@@ -155,7 +157,9 @@ def error_record(sample: Sample, exc: BaseException, started: str | None = None,
     `error`, no metrics, the kind and a one-line reason; resuming the run retries it."""
     from harvestbench.scene import SceneError
 
-    kind = kind or ("input" if isinstance(exc, SceneError | OSError) else "internal")
+    if kind is None:
+        timeout, unreadable = isinstance(exc, TimeoutError), isinstance(exc, SceneError | OSError)
+        kind = "timeout" if timeout else "input" if unreadable else "internal"
     return Record(
         key=sample.key,
         sample=info(sample),

@@ -9,7 +9,7 @@ from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence, x_order
 from harvestbench.planners.relaxation import HK_MAX, _blocks_for
 from harvestbench.planners.report import PlannerReport, PlannerResult
-from harvestbench.planners.timing import solve_timing
+from harvestbench.planners.timing import FIRST_PLAN_S, solve_timing
 
 
 def _sequence_exact(inst: Instance, arm: int, fruits: list[int]) -> list[int]:
@@ -110,20 +110,27 @@ def greedy_sequences(inst: Instance) -> Sequences:
 def plan_greedy(inst: Instance, time_limit_s: float = 5.0, threads: int = 2) -> PlannerResult:
     """Greedy sequences, then the least-makespan collision-free waits (CP-SAT timing).
 
-    When the greedy sequences cannot be timed collision-free, the last pick of the arm with the
-    most picks is dropped until they can; the report says how many fruit were picked.
+    When the greedy sequences are proven impossible to time collision-free, the last pick of the
+    arm with the most picks is dropped until they can; the report says how many fruit were
+    picked. Sequences the lower level could not time within the limit are given `FIRST_PLAN_S`
+    more; still untimed, the report's status is `unknown` (no plan: not a result).
     """
     t0 = time.perf_counter()
     seqs = greedy_sequences(inst)
     picked_all = sum(len(s) for s in seqs)
     while True:
-        timing = solve_timing(
-            inst, seqs, time_limit_s=max(0.1, time_limit_s - (time.perf_counter() - t0)), threads=threads
-        )
-        if timing.status in ("optimal", "feasible") or not any(seqs):
+        budget = max(0.1, time_limit_s - (time.perf_counter() - t0))
+        timing = solve_timing(inst, seqs, time_limit_s=budget, threads=threads)
+        if timing.status == "unknown" and budget < FIRST_PLAN_S:  # past the limit, once
+            timing = solve_timing(inst, seqs, time_limit_s=FIRST_PLAN_S, threads=threads)
+        if timing.status != "infeasible" or not any(seqs):
             break
         k = max(range(inst.m), key=lambda a: (len(seqs[a]), a))
         seqs[k] = seqs[k][:-1]
+    if timing.status == "unknown":
+        report = _report("greedy", inst, [[] for _ in seqs], 0, t0, "no collision-free timing found in the limit")
+        report.status = report.makespan_status = "unknown"
+        return PlannerResult(inst.to_plan([[] for _ in seqs], [[] for _ in seqs], {}), report)
     starts = timing.starts if timing.status in ("optimal", "feasible") else [[] for _ in seqs]
     if not timing.starts:
         seqs = [[] for _ in seqs]

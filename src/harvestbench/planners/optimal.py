@@ -29,6 +29,7 @@ from harvestbench.planners.partition import equal_count_plan, partition_dp
 from harvestbench.planners.relaxation import BlockOracle, relaxation
 from harvestbench.planners.report import PlannerReport, PlannerResult, PlanStatus
 from harvestbench.planners.search import _local_search, _Search, _staged_plans
+from harvestbench.planners.timing import FIRST_PLAN_S
 from harvestbench.planners.upper import MM, _benders, _simple_bound
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
@@ -95,9 +96,12 @@ def _first_plans(inst: Instance, state: _Search, time_limit_s: float, left: Call
     sep = partition_dp(inst, separated=True)
     firsts += [s for s in (sep, quick) if s is not None]
     for seqs in firsts:
-        if state.proven() or left() <= 0.02:
+        if state.proven() or (left() <= 0.02 and state.best is not None):
             break
-        state.evaluate(seqs, min(left(), max(0.5, time_limit_s / 4)))
+        # the first plan is timed even past the limit (a loaded machine, a tiny limit): a call
+        # returns a plan, and its report says how long it took
+        floor = FIRST_PLAN_S if state.best is None else 0.0
+        state.evaluate(seqs, max(floor, min(left(), max(0.5, time_limit_s / 4))))
     return oracle, relax
 
 
@@ -135,27 +139,16 @@ def _result(
     makespan_proven = state.proven()
     elapsed = time.perf_counter() - t0
     best = state.best
-    if best is None:
+    if best is None:  # no first plan could be timed: parking, else no plan (not a result)
+        parked = _parking_plan(inst, max(FIRST_PLAN_S, left()), threads)
+        if parked is not None:
+            return _parked_result(inst, parked, t0, iterations)
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
-        simple = _simple_bound(inst) * inst.tick
         report = PlannerReport(
-            "optimal",
-            "infeasible",
-            0.0,
-            0.0,
-            inst.n,
-            0,
-            simple,
-            1.0,
-            elapsed,
-            iterations,
-            "no collision-free plan found",
-            makespan_status="infeasible",
-            distance_status="infeasible",
-            proof_time_s=None,
-            bound_valid=True,
-            extra={"distance_proven": False},
-        )
+            "optimal", "unknown", 0.0, 0.0, inst.n, 0, _simple_bound(inst) * inst.tick, 1.0, elapsed, iterations,
+            f"no collision-free plan found in {elapsed:.1f} s", makespan_status="unknown", distance_status="unknown",
+            proof_time_s=None, bound_valid=True, extra={"distance_proven": False},
+        )  # fmt: skip
         return PlannerResult(plan, report)
     key = best.key(inst)
     picked = inst.n - key[0]

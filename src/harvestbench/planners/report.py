@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from harvestbench.plan import Plan
 
-PlanStatus = Literal["optimal", "feasible", "infeasible"]
+PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]  # unknown: no plan found in the time limit
 
 
 @dataclass

@@ -26,6 +26,9 @@ TimingStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
 PIECE_S = 0.05
 
 
+FIRST_PLAN_S = 1.0  # least time a plan's first timing gets, past the planner's limit if need be
+
+
 @dataclass(frozen=True)
 class _Seg:
     lo: float
