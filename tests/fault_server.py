@@ -1,7 +1,12 @@
-"""A loopback OpenAI-compatible server, run in its own process, that misbehaves the way real ones do.
+"""A loopback model server, run in its own process, that misbehaves the way real ones do.
 
-The request's `model` names the fault (see FAULTS). `POST /control {"mode": "healthy"}` switches
-every model to a correct answer; `GET /calls` lists every call seen (model, headers, mode).
+It speaks three wire formats, chosen by the path: Anthropic Messages (`POST /v1/messages`),
+Gemini generateContent (`POST /v1beta/models/{model}:generateContent`), and OpenAI chat
+completions (any other POST). The model names the fault: FAULTS for OpenAI; COMMON (status
+codes, the transport, the deadline, bodies that are not JSON) and ANTHROPIC_BODIES /
+GEMINI_BODIES (200 bodies of wrong shape) for the other two. `POST /control {"mode": "healthy"}`
+switches every model to a correct answer; `GET /calls` lists every call seen (wire, model,
+headers, mode).
 Start it with `python tests/fault_server.py PORT_FILE`; it writes its port there and serves until
 killed. Only 127.0.0.1 is bound.
 """
@@ -47,6 +52,98 @@ FAULTS: dict[str, str] = {
 }
 
 
+# faults every wire answers, each in its own error and reply format (the OpenAI wire: those in FAULTS)
+COMMON = {
+    "f-429-seconds", "f-429-date", "f-429-retry-info", "f-500", "f-502", "f-503", "f-529", "f-400", "f-401",
+    "f-403", "f-reset", "f-hang", "f-trickle", "f-invalid-json", "f-html",
+}  # fmt: skip
+A_TEXT = [{"type": "text", "text": REPLY}]
+A_USAGE = {"input_tokens": 1000, "output_tokens": 100, "cache_read_input_tokens": 0, "cache_creation_input_tokens": 0}
+G_PARTS = [{"text": REPLY}]
+G_USAGE = {"promptTokenCount": 1000, "candidatesTokenCount": 100, "totalTokenCount": 1100}
+SAFETY = [{"category": "HARM_CATEGORY_DANGEROUS_CONTENT", "probability": "HIGH"}]
+
+
+def message(content: Any, usage: Any = A_USAGE, **extra: Any) -> dict[str, Any]:
+    """An Anthropic Messages API reply."""
+    body: dict[str, Any] = {
+        "id": "msg_fault",
+        "type": "message",
+        "role": "assistant",
+        "model": "fault",
+        "content": content,
+        "stop_reason": "end_turn",
+        "stop_sequence": None,
+        **extra,
+    }
+    if usage is not None:
+        body["usage"] = usage
+    return body
+
+
+def generated(candidate: Any = None, usage: Any = G_USAGE, **extra: Any) -> dict[str, Any]:
+    """A Gemini generateContent reply with one candidate (by default the good answer)."""
+    cand = {"content": {"role": "model", "parts": G_PARTS}, "finishReason": "STOP", "index": 0}
+    body: dict[str, Any] = {
+        "candidates": [cand if candidate is None else candidate],
+        "modelVersion": "fault",
+        "responseId": "resp-fault",
+        **extra,
+    }
+    if usage is not None:
+        body["usageMetadata"] = usage
+    return body
+
+
+_HALF = len(REPLY) // 2
+# 200 bodies of the wrong shape, by model name
+ANTHROPIC_BODIES: dict[str, Any] = {
+    "f-content-string": message(REPLY),  # content is a list of blocks
+    "f-content-null": message(None),
+    "f-block-without-text": message([{"type": "text"}]),
+    "f-block-string": message([REPLY]),
+    "f-text-blocks": message([{"type": "text", "text": REPLY[:_HALF]}, {"type": "text", "text": REPLY[_HALF:]}]),
+    "f-usage-string": message(A_TEXT, usage="a lot"),
+    "f-tokens-string": message(A_TEXT, usage={**A_USAGE, "input_tokens": "many"}),
+    "f-cache-tokens-string": message(A_TEXT, usage={**A_USAGE, "cache_read_input_tokens": "some"}),
+    "f-missing-usage": message(A_TEXT, usage=None),
+    "f-refusal": message([], stop_reason="refusal"),
+    "f-thinking-only": message([{"type": "thinking", "thinking": "Let me think.", "signature": "c2ln"}]),
+    "f-empty-content": message([]),
+    "f-error-200": {"type": "error", "error": {"type": "overloaded_error", "message": "Overloaded"}},
+    "f-error-200-unknown": {"type": "error", "error": "it broke"},
+    "f-list-body": [message(A_TEXT)],
+}
+GEMINI_BODIES: dict[str, Any] = {
+    "f-candidates-empty": {**generated(), "candidates": []},
+    "f-candidates-string": {**generated(), "candidates": "many"},
+    "f-candidate-string": generated("a candidate"),
+    "f-content-string": generated({"content": REPLY, "finishReason": "STOP", "index": 0}),
+    "f-parts-missing": generated({"content": {"role": "model"}, "finishReason": "STOP", "index": 0}),
+    "f-parts-string": generated({"content": {"role": "model", "parts": REPLY}, "finishReason": "STOP"}),
+    "f-part-text-number": generated({"content": {"role": "model", "parts": [{"text": 42}]}, "finishReason": "STOP"}),
+    "f-text-parts": generated(
+        {"content": {"role": "model", "parts": [{"text": REPLY[:_HALF]}, {"text": REPLY[_HALF:]}]}, "index": 0}
+    ),
+    "f-thought-part": generated(
+        {"content": {"role": "model", "parts": [{"text": "Let me think.", "thought": True}, *G_PARTS]}, "index": 0},
+        usage={**G_USAGE, "thoughtsTokenCount": 50, "totalTokenCount": 1150},
+    ),
+    "f-safety": generated({"finishReason": "SAFETY", "index": 0, "safetyRatings": SAFETY}),
+    "f-prompt-blocked": {  # proto3 JSON leaves out zero counts: no candidatesTokenCount
+        "promptFeedback": {"blockReason": "SAFETY", "safetyRatings": SAFETY},
+        "usageMetadata": {"promptTokenCount": 1000, "totalTokenCount": 1000},
+        "modelVersion": "fault",
+    },
+    "f-usage-string": generated(usage="a lot"),
+    "f-tokens-string": generated(usage={**G_USAGE, "promptTokenCount": "many"}),
+    "f-thoughts-string": generated(usage={**G_USAGE, "thoughtsTokenCount": "some"}),
+    "f-missing-usage": generated(usage=None),
+    "f-error-200": {"error": {"code": 503, "message": "The model is overloaded.", "status": "UNAVAILABLE"}},
+    "f-list-body": [generated()],
+}
+
+
 def completion(content: Any, usage: Any = USAGE, **extra: Any) -> dict[str, Any]:
     body: dict[str, Any] = {
         "id": "chatcmpl-fault",
@@ -72,6 +169,7 @@ class State:
 class Handler(BaseHTTPRequestHandler):
     state: State
     protocol_version = "HTTP/1.1"
+    wire = "openai"  # of the request being answered
 
     def log_message(self, *args: object) -> None:
         return
@@ -101,34 +199,75 @@ class Handler(BaseHTTPRequestHandler):
             self._send(200, {"mode": self.state.mode})
             return
         body = json.loads(raw)
-        model = str(body.get("model"))
+        if self.path.endswith("/v1/messages"):
+            self.wire, model, bodies = "anthropic", str(body.get("model")), ANTHROPIC_BODIES
+        elif self.path.endswith(":generateContent"):
+            self.wire, model = "gemini", self.path.rsplit("/models/", 1)[-1].split(":")[0]
+            bodies = GEMINI_BODIES
+        else:
+            self.wire, model, bodies = "openai", str(body.get("model")), {}
         st = self.state
         with st.lock:
-            st.seen[model] = st.seen.get(model, 0) + 1
-            nth = st.seen[model]
+            st.seen[self.wire + ":" + model] = nth = st.seen.get(self.wire + ":" + model, 0) + 1
             mode = st.mode
-            st.calls.append({"model": model, "mode": mode, "headers": dict(self.headers.items()), "t": time.time()})
-        if mode == "healthy" or model not in FAULTS:
-            self._send(200, completion(REPLY))
-            return
-        getattr(self, "_" + model[2:].replace("-", "_"))(nth)
+            st.calls.append(
+                {
+                    "wire": self.wire,
+                    "model": model,
+                    "mode": mode,
+                    "headers": dict(self.headers.items()),
+                    "t": time.time(),
+                }
+            )
+        known = model in FAULTS if self.wire == "openai" else model in COMMON
+        if mode != "healthy" and model in bodies:
+            self._send(200, bodies[model])
+        elif mode == "healthy" or not known:
+            self._send(200, self._ok())
+        else:
+            getattr(self, "_" + model[2:].replace("-", "_"))(nth)
+
+    def _ok(self) -> dict[str, Any]:
+        """The good answer in this request's wire format."""
+        if self.wire == "anthropic":
+            return message(A_TEXT)
+        return generated() if self.wire == "gemini" else completion(REPLY)
 
     # --- faults -------------------------------------------------------------------------
 
-    def _error(self, code: int, **headers: str) -> None:
-        self._send(code, {"error": {"message": f"fault {code}", "type": "server_error", "code": code}}, **headers)
+    def _error(self, code: int, details: list[Any] | None = None, **headers: str) -> None:
+        if self.wire == "anthropic":  # the Messages API's error types by status
+            types = {400: "invalid_request_error", 401: "authentication_error", 403: "permission_error",
+                     429: "rate_limit_error", 529: "overloaded_error"}  # fmt: skip
+            body: dict[str, Any] = {
+                "type": "error",
+                "error": {"type": types.get(code, "api_error"), "message": "fault"},
+            }
+        elif self.wire == "gemini":  # google.rpc.Status
+            status = {400: "INVALID_ARGUMENT", 401: "UNAUTHENTICATED", 403: "PERMISSION_DENIED",
+                      429: "RESOURCE_EXHAUSTED", 503: "UNAVAILABLE"}.get(code, "INTERNAL")  # fmt: skip
+            body = {"error": {"code": code, "message": f"fault {code}", "status": status, "details": details or []}}
+        else:
+            body = {"error": {"message": f"fault {code}", "type": "server_error", "code": code}}
+        self._send(code, body, **headers)
 
     def _429_seconds(self, nth: int) -> None:
         if nth == 1:
             self._error(429, Retry_After="1")
         else:
-            self._send(200, completion(REPLY))
+            self._send(200, self._ok())
 
     def _429_date(self, nth: int) -> None:
         if nth == 1:
             self._error(429, Retry_After=email.utils.formatdate(time.time() + 1.5, usegmt=True))
         else:
-            self._send(200, completion(REPLY))
+            self._send(200, self._ok())
+
+    def _429_retry_info(self, nth: int) -> None:  # Google's RetryInfo in the error body, no header
+        if nth == 1:
+            self._error(429, [{"@type": "type.googleapis.com/google.rpc.RetryInfo", "retryDelay": "1s"}])
+        else:
+            self._send(200, self._ok())
 
     def _500(self, nth: int) -> None:
         self._error(500)
@@ -145,6 +284,12 @@ class Handler(BaseHTTPRequestHandler):
     def _401(self, nth: int) -> None:
         self._error(401)
 
+    def _403(self, nth: int) -> None:
+        self._error(403)
+
+    def _529(self, nth: int) -> None:  # Anthropic: overloaded
+        self._error(529)
+
     def _reset(self, nth: int) -> None:
         self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
         self.connection.close()
@@ -153,10 +298,10 @@ class Handler(BaseHTTPRequestHandler):
     def _hang(self, nth: int) -> None:
         time.sleep(30)
         with contextlib.suppress(OSError):
-            self._send(200, completion(REPLY))
+            self._send(200, self._ok())
 
     def _trickle(self, nth: int) -> None:
-        data = json.dumps(completion(REPLY)).encode()
+        data = json.dumps(self._ok()).encode()
         self.send_response(200)
         self.send_header("Content-Type", "application/json")
         self.send_header("Content-Length", str(len(data)))
