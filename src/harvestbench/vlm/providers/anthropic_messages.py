@@ -8,7 +8,7 @@ from typing import Any
 from harvestbench.vlm.images import ImageLimits
 from harvestbench.vlm.providers.base import Provider, json_body, malformed, redact, sdk_error, token_count
 from harvestbench.vlm.registry import ModelEntry
-from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
+from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError, Usage
 
 
 class AnthropicProvider(Provider):
@@ -65,13 +65,39 @@ class AnthropicProvider(Provider):
         await self.client.close()
 
 
+# The Messages API's error types (also sent as `{"type": "error", ...}` after a 200 status)
+ERROR_TYPES: dict[str, ErrorKind] = {
+    "rate_limit_error": "rate_limit",
+    "overloaded_error": "server",
+    "api_error": "server",
+    "timeout_error": "timeout",
+    "authentication_error": "auth",
+    "permission_error": "auth",
+    "invalid_request_error": "client",
+    "not_found_error": "client",
+    "request_too_large": "client",
+    "billing_error": "client",
+}
+
+
 def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
-    """(text, usage, stop reason, id) of a Messages API body, checked field by field."""
+    """(text, usage, stop reason, id) of a Messages API body, checked field by field.
+
+    Text blocks are joined; other blocks (thinking, tool use) are not the answer, so a reply of
+    only those, or none (a refusal), is an empty reply. An error object with status 200 is an
+    error of its type; anything else that is not the wire format is a malformed-body error."""
     if not isinstance(body, dict):
         raise malformed(f"expected a JSON object, got {type(body).__name__}")
     blocks = body.get("content")
     if not isinstance(blocks, list):
-        raise malformed(f"'content' is {type(blocks).__name__ if blocks is not None else 'missing'}, not a list")
+        err = body.get("error") if body.get("type") == "error" else None
+        kind = ERROR_TYPES.get(str(err.get("type"))) if isinstance(err, dict) else None
+        if kind is not None:
+            raise ProviderError(kind, f"error in a 200 response: {str(err)[:200]}")
+        if err is not None:
+            raise malformed(f"error object in a 200 response: {str(err)[:200]}")
+        what = "missing" if "content" not in body else type(blocks).__name__
+        raise malformed(f"'content' is {what}, not a list")
     parts = []
     for b in blocks:
         if not isinstance(b, dict):
@@ -82,12 +108,8 @@ def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
             parts.append(b["text"])
     u = body.get("usage")
     usage = Usage.unknown()
-    if isinstance(u, dict):
-        usage = Usage(
-            token_count(u, "input_tokens"),
-            token_count(u, "output_tokens"),
-            0,
-            token_count(u, "cache_read_input_tokens") or 0,
-        )
+    if isinstance(u, dict):  # a cache count left out is 0; one of the wrong type is unknown
+        cached = token_count(u, "cache_read_input_tokens") if u.get("cache_read_input_tokens") is not None else 0
+        usage = Usage(token_count(u, "input_tokens"), token_count(u, "output_tokens"), 0, cached)
     stop, ident = body.get("stop_reason"), body.get("id")
     return "".join(parts), usage, stop if isinstance(stop, str) else None, ident if isinstance(ident, str) else None
