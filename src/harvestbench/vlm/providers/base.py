@@ -51,12 +51,13 @@ def token_count(obj: Any, *names: str) -> int | None:
     return None
 
 
-def json_body(content: bytes) -> Any:
+def json_body(content: bytes | str) -> Any:
     """The decoded JSON body of a response, or a malformed-body error."""
     try:
         return json.loads(content)
     except (ValueError, UnicodeDecodeError):
-        head = content[:60].decode("utf-8", errors="replace").replace("\n", " ")
+        text = content if isinstance(content, str) else content[:60].decode("utf-8", errors="replace")
+        head = text[:60].replace("\n", " ")
         raise malformed(f"not JSON ({head!r}...)") from None
 
 
