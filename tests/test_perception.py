@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.705; synthetic-apple P 0.460 R 0.601;
-# synthetic-citrus P 0.535 R 0.683).
-SHAPE_FLOORS = {"synthetic-apple": (0.42, 0.56), "synthetic-citrus": (0.50, 0.64)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681; synthetic-apple P 0.551 R 0.608;
+# synthetic-citrus P 0.596 R 0.709).
+SHAPE_FLOORS = {"synthetic-apple": (0.52, 0.58), "synthetic-citrus": (0.57, 0.68)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
@@ -310,7 +310,7 @@ def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> No
         regions.append(region_precision(result, scene))
         colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
-    assert pooled.recall >= 0.74 and region.precision >= 0.66, (pooled.to_json(), region.to_json())
+    assert pooled.recall >= 0.74 and region.precision >= 0.64, (pooled.to_json(), region.to_json())
     assert float(np.median(pooled.errors_m)) <= 0.02
     assert region.precision > RegionPrecision.pooled(colour).precision
 
@@ -353,8 +353,8 @@ def test_shape_detector_finds_pale_fruit_at_night_without_depth(night_scenes: li
             accs.append(accuracy(PerceptionResult(scene.id, dets, LiftStats()), scene))
             colour += len(make_detector("color", scene).detect(rgb, scene.crop))
         pooled = Accuracy.pooled(accs)
-        # measured 10 of 31 pale fruit at IoU 0.5 from shape cues alone; the colour rule finds none
-        assert pooled.matched >= 8 and pooled.n_gt == 31, pooled.to_json()
+        # measured 12 of 31 pale fruit at IoU 0.5 from shape cues alone; the colour rule finds none
+        assert pooled.matched >= 10 and pooled.n_gt == 31, pooled.to_json()
         assert colour == 0
 
 

@@ -15,10 +15,15 @@ expected fruit is about `work_diameter_px` wide:
    as sky behind an isolated leaf, counts as outside it); both multiply the score. A disc with
    no readings inside a ring that has them (a gap to the sky through the canopy) is scaled by
    `hole_gain`.
-4. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
+4. Colour rarity: x (`rarity_ref` / (density + `rarity_ref`)) ** `rarity_exp`, the density being the
+   share of the image's pixels with the disc's mean Lab colour (`shape_parts.py`): leaves are the
+   commonest colour of a canopy, a fruit's colour is rare in its scene. No hue rule.
+5. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
    (the rule of `color.py`); a candidate is never created by colour.
-Local maxima over (x, y) at each radius above `min_score` (2.9), overlaps suppressed across radii
-(NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r).
+Local maxima over (x, y) at each radius above `min_score` (2.7), overlaps suppressed across radii
+(NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r), or, for a disc that
+depth shows partly hidden by a nearer occluder, the box and mask of its rare-coloured visible part
+(`shape_parts.visible_part`).
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from harvestbench.perception.types import Detection, nms
+from harvestbench.perception.shape_parts import colour_density, lookup, visible_part
+from harvestbench.perception.types import Detection, box_slices, nms
 
 
 @dataclass(frozen=True)
@@ -50,8 +56,14 @@ class ShapeParams:
     no_depth_gain: float = 1.0
     split_depth_cues: bool = True
     hole_gain: float = 0.5
-    min_score: float = 2.9
+    min_score: float = 2.7
     nms_iou: float = 0.3
+    rarity_ref: float = 3e-3  # colour rarity: score x (ref / (density + ref)) ** rarity_exp; 0 = off
+    rarity_exp: float = 0.3
+    part_rare: float = 1e-3  # visible part: disc pixels whose colour density is below this; 0 = off
+    part_share: tuple[float, float] = (0.08, 0.5)  # the part's share of the disc for a cut
+    part_front: float = 0.5  # occluder: disc pixels nearer than the part by this x radius
+    part_occluded: float = 0.25  # share of the other disc pixels (with depth) that must be occluders
 
     @classmethod
     def for_crop(cls, crop: str, **overrides: object) -> ShapeParams:
@@ -129,6 +141,7 @@ class ShapeDetector:
         r_exp_lo = fxw * dia_lo / 2 / filled
         r_exp_hi = fxw * dia_hi / 2 / filled
         r_lo, r_hi = float(r_exp_lo.min()) * 0.8, float(r_exp_hi.max()) * 1.2
+        dens = colour_density(lab) if p.rarity_ref > 0 else None
         log_mid = (0.5 * np.log(r_exp_lo * r_exp_hi)).astype(np.float32)
         spread = (0.5 * np.log(r_exp_hi / r_exp_lo)).astype(np.float32)
         radii = []
@@ -151,6 +164,8 @@ class ShapeDetector:
             # size agreement with depth
             dev = np.maximum(np.abs(np.float32(np.log(r)) - log_mid) - spread, 0)
             score *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
+            if dens is not None:
+                score *= (p.rarity_ref / (lookup(dens, m_in) + p.rarity_ref)) ** p.rarity_exp
             if dep is not None:
                 score *= self._depth_gain(dz, dvalid, r, hi_, ho, r * filled / fxw)
             bonus = _box_mean(fruit_f, hi_)
@@ -161,7 +176,10 @@ class ShapeDetector:
             ys, xs = np.nonzero(peak)
             for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
                 cands.append((float(score[y, x]), float(x), float(y), r))
-        return self._detections(cands, f, w, h)
+        parts = None
+        if dens is not None and p.part_rare > 0 and dep is not None:
+            parts = (lookup(dens, lab), dep, filled / fxw)
+        return self._detections(cands, f, w, h, parts)
 
     def _depth_gain(
         self, dz: np.ndarray, dvalid: np.ndarray, r: float, hi_: int, ho: int, radius_m: np.ndarray
@@ -194,7 +212,14 @@ class ShapeDetector:
         out = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
         return out
 
-    def _detections(self, cands: list[tuple[float, float, float, float]], f: float, w: int, h: int) -> list[Detection]:
+    def _detections(
+        self,
+        cands: list[tuple[float, float, float, float]],
+        f: float,
+        w: int,
+        h: int,
+        parts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> list[Detection]:
         """Candidate discs (score, x, y, r at the work scale) to boxes in the image, after NMS."""
         p = self.params
         if not cands:
@@ -214,9 +239,26 @@ class ShapeDetector:
         out = []
         for i in keep:
             b = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
+            cut = visible_part(parts, arr[i, 1], arr[i, 2], arr[i, 3], f, p) if parts is not None else None
+            if cut is not None:
+                out.append(_part_detection(cut[0], cut[1], float(arr[i, 0]), w, h))
+                continue
             mask = _disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)
             out.append(Detection(b, float(arr[i, 0]), mask=mask))
         return out
+
+
+def _part_detection(
+    box: tuple[float, float, float, float], piece: np.ndarray, score: float, w: int, h: int
+) -> Detection:
+    """A visible-part detection: the box clipped to the image, the work-scale mask fitted to its pixels."""
+    import cv2
+
+    b = (max(box[0], 0.0), max(box[1], 0.0), min(box[2], w - 1.0), min(box[3], h - 1.0))
+    rows, cols = box_slices(b, (h, w))
+    size = (cols.stop - cols.start, rows.stop - rows.start)
+    mask = cv2.resize(piece.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
+    return Detection(b, score, mask=mask)
 
 
 def _channel_sum(a: np.ndarray) -> np.ndarray:
