@@ -49,6 +49,8 @@ FAULTS: dict[str, str] = {
     "f-empty-choices": "error",
     "f-html": "error",
     "f-missing-usage": "done",  # tokens and cost unknown
+    "f-408": "error",  # request timeout: retried, then a timeout
+    "f-details-string": "done",  # reasoning and cached counts of the wrong type: unknown, not 0
 }
 
 
@@ -343,6 +345,13 @@ class Handler(BaseHTTPRequestHandler):
 
     def _missing_usage(self, nth: int) -> None:
         self._send(200, completion(REPLY, usage=None))
+
+    def _408(self, nth: int) -> None:
+        self._error(408)
+
+    def _details_string(self, nth: int) -> None:
+        details = {"completion_tokens_details": {"reasoning_tokens": "some"}, "prompt_tokens_details": "cached"}
+        self._send(200, completion(REPLY, usage={**USAGE, **details}))
 
 
 class Server(ThreadingHTTPServer):

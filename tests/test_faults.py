@@ -137,7 +137,9 @@ def test_every_fault_is_an_error_or_a_model_result_and_a_rerun_retries_only_erro
     kinds = {n: by[n]["error_kind"] for n in names if FAULTS[n] == "error"}
     assert kinds["f-500"] == kinds["f-502"] == kinds["f-503"] == "server"
     assert (kinds["f-400"], kinds["f-401"], kinds["f-reset"]) == ("client", "auth", "connection")
-    assert kinds["f-hang"] == kinds["f-trickle"] == "timeout"
+    assert kinds["f-hang"] == kinds["f-trickle"] == kinds["f-408"] == "timeout" and by["f-408"]["attempts"] == 2
+    details = by["f-details-string"]["usage"]
+    assert (details["reasoning_tokens"], details["cached_tokens"], details["output_tokens"]) == (None, None, 100)
     assert {
         kinds[k] for k in ("f-invalid-json", "f-choices-string", "f-content-dict", "f-empty-choices", "f-html")
     } == {"malformed"}

@@ -51,6 +51,17 @@ def token_count(obj: Any, *names: str) -> int | None:
     return None
 
 
+def detail_count(usage: dict[str, Any], details: str, name: str) -> int | None:
+    """A count inside a usage details object (`completion_tokens_details.reasoning_tokens`): 0
+    when the details or the count are not reported, None (unknown) when either has the wrong type."""
+    obj = usage.get(details)
+    if obj is None:
+        return 0
+    if not isinstance(obj, dict):
+        return None
+    return 0 if obj.get(name) is None else token_count(obj, name)
+
+
 def json_body(content: bytes | str) -> Any:
     """The decoded JSON body of a response, or a malformed-body error."""
     try:
@@ -73,8 +84,9 @@ def sdk_error(sdk: ModuleType, exc: Exception, message: str) -> ProviderError | 
     if isinstance(exc, sdk.AuthenticationError | sdk.PermissionDeniedError):
         return ProviderError("auth", message, exc.status_code)
     if isinstance(exc, sdk.APIStatusError):
-        kind: ErrorKind = "server" if exc.status_code >= 500 else "client"
-        return ProviderError(kind, message, exc.status_code, parse_retry_after(exc.response.headers.get("retry-after")))
+        code = exc.status_code
+        kind: ErrorKind = "server" if code >= 500 else "timeout" if code == 408 else "client"  # 408: retried
+        return ProviderError(kind, message, code, parse_retry_after(exc.response.headers.get("retry-after")))
     if isinstance(exc, sdk.APIResponseValidationError | ValueError):
         return ProviderError("malformed", message)
     return None

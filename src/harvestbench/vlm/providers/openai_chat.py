@@ -6,7 +6,7 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, json_body, malformed, redact, sdk_error, token_count
+from harvestbench.vlm.providers.base import Provider, detail_count, json_body, malformed, redact, sdk_error, token_count
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
@@ -107,8 +107,8 @@ def chat_completion(body: Any) -> tuple[str, Usage, str | None, str | None]:
         usage = Usage(
             token_count(u, "prompt_tokens"),
             token_count(u, "completion_tokens"),
-            token_count(u.get("completion_tokens_details") or {}, "reasoning_tokens") or 0,
-            token_count(u.get("prompt_tokens_details") or {}, "cached_tokens") or 0,
+            detail_count(u, "completion_tokens_details", "reasoning_tokens"),
+            detail_count(u, "prompt_tokens_details", "cached_tokens"),
         )
     finish = choice.get("finish_reason")
     ident = body.get("id")
