@@ -1,12 +1,14 @@
-"""Shared fixtures: small hand-made scenes and real synthetic scenes rendered once per session."""
+"""Shared fixtures: small hand-made scenes, real synthetic scenes rendered once per session, and a
+misbehaving model server."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
 
+from fault_client import FaultServer, running
 from harvestbench.data.suites import write_synthetic_scene
 from harvestbench.data.synth import SynthConfig
 from harvestbench.scene import Scene
@@ -54,3 +56,9 @@ def synth_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HARVESTBENCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+@pytest.fixture()
+def fault_server(tmp_path: Path) -> Iterator[FaultServer]:
+    """A misbehaving model server (tests/fault_server.py) in its own process."""
+    yield from running(tmp_path)

@@ -10,54 +10,19 @@ import shutil
 import subprocess
 import sys
 import time
-import urllib.request
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
 
+from fault_client import FaultServer
 from fault_server import FAULTS
 from harvestbench.experiments.config import EXIT_ERRORS
 from harvestbench.records import RECORDS
 from recs import read_records
 
-HERE = Path(__file__).resolve().parent
 CANARY = "sk-canary-0123456789abcdefghij"
-
-
-class FaultServer:
-    def __init__(self, tmp: Path) -> None:
-        port_file = tmp / "port"
-        self.proc = subprocess.Popen([sys.executable, str(HERE / "fault_server.py"), str(port_file)])
-        deadline = time.monotonic() + 20
-        while not port_file.exists():
-            assert time.monotonic() < deadline and self.proc.poll() is None, "fault server did not start"
-            time.sleep(0.05)
-        self.url = f"http://127.0.0.1:{port_file.read_text()}"
-
-    def calls(self) -> list[dict[str, Any]]:
-        with urllib.request.urlopen(self.url + "/calls", timeout=10) as resp:
-            calls: list[dict[str, Any]] = json.loads(resp.read())["calls"]
-        return calls
-
-    def set_mode(self, mode: str) -> None:
-        req = urllib.request.Request(self.url + "/control", data=json.dumps({"mode": mode}).encode(), method="POST")
-        urllib.request.urlopen(req, timeout=10).close()
-
-    def stop(self) -> None:
-        self.proc.kill()
-        self.proc.wait()
-
-
-@pytest.fixture()
-def fault_server(tmp_path: Path) -> Iterator[FaultServer]:
-    srv = FaultServer(tmp_path)
-    try:
-        yield srv
-    finally:
-        srv.stop()
 
 
 def _cli(*args: str, env: dict[str, str] | None = None, timeout: float = 180) -> subprocess.CompletedProcess[str]:

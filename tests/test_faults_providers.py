@@ -15,17 +15,17 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
 
+from fault_client import FaultServer
 from harvestbench.experiments.config import EXIT_ERRORS
 from harvestbench.records import RECORDS
 from recs import read_records
-from test_faults import FaultServer, _one_scene
+from test_faults import _one_scene
 
 DONE: tuple[str, None] = ("done", None)
 # the faults both wires answer alike: fault -> (status, error kind)
@@ -84,15 +84,6 @@ PARSE_FAILED = {
     "gemini": {"f-parts-missing", "f-safety", "f-prompt-blocked"},
 }
 WIRES = {"anthropic": ANTHROPIC, "gemini": GEMINI}
-
-
-@pytest.fixture()
-def fault_server(tmp_path: Path) -> Iterator[FaultServer]:
-    srv = FaultServer(tmp_path)
-    try:
-        yield srv
-    finally:
-        srv.stop()
 
 
 def _name(wire: str, fault: str) -> str:
