@@ -77,36 +77,17 @@ def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: fl
     proven = rep.makespan_status == "optimal"
     proof = rep.proof_time_s if proven and rep.proof_time_s is not None else limit
     tick = inst.tick
+    ours = (proof, proven, rep.gap, wall, rep.bound_makespan_s, rep.makespan_s, free and rep.n_picked == n)
     if ours_only:
         none = (False, 0.0, None)
-        return Row(
-            proof,
-            proven,
-            rep.gap,
-            wall,
-            rep.bound_makespan_s,
-            rep.makespan_s,
-            free and rep.n_picked == n,
-            none,
-            none,
-            0.0,
-            False,
-            0.0,
-            False,
-        )
+        return Row(*ours, none, none, 0.0, False, 0.0, False)
     mi = milp_relaxation(inst, peer_limit)
     cp = cpsat_relaxation(inst, peer_limit, THREADS)
     zone = run_planner("zone", inst)
     z_free, z_mk = _check(inst, zone.plan)
     greedy = run_planner("greedy", inst, time_limit_s=limit, threads=THREADS)
     return Row(
-        proof,
-        proven,
-        rep.gap,
-        wall,
-        rep.bound_makespan_s,
-        rep.makespan_s,
-        free and rep.n_picked == n,
+        *ours,
         (mi.proven, mi.time_s, None if mi.makespan_ticks is None else mi.makespan_ticks * tick),
         (cp.proven, cp.time_s, None if cp.makespan_ticks is None else cp.makespan_ticks * tick),
         z_mk,

@@ -48,9 +48,11 @@ def _file_error(path: Path, field: str | None, problem: str) -> SceneError:
     return SceneError(f"{path} (scene.json field {field!r}): {problem}" if field else f"{path}: {problem}")
 
 
-def _read_bytes(path: Path, field: str | None) -> bytes:
+def _read_bytes(path: Path, field: str | None, size: int = -1) -> bytes:
+    """The file's bytes (the first `size` of them when given), or an error naming file and field."""
     try:
-        return path.read_bytes()
+        with path.open("rb") as fh:
+            return fh.read(size)
     except FileNotFoundError:
         raise _file_error(path, field, "file not found") from None
     except IsADirectoryError:
@@ -170,18 +172,7 @@ def check_file(
     marker, a .npy's data length (so truncation fails here, before decoding). `kind` (image,
     depth, masks) gives the rules when `field` is None (a file that is not a scene's)."""
     kind = kind or field or "image"
-    if full:
-        data = _read_bytes(path, field)
-    else:
-        try:
-            with path.open("rb") as fh:
-                data = fh.read(4096)
-        except FileNotFoundError:
-            raise _file_error(path, field, "file not found") from None
-        except IsADirectoryError:
-            raise _file_error(path, field, "is a folder, not a file") from None
-        except OSError as exc:
-            raise _file_error(path, field, f"cannot read ({exc.strerror})") from None
+    data = _read_bytes(path, field, -1 if full else 4096)  # without `full`, the header only
     if kind == "depth" and path.suffix.lower() == ".npy":
         shape, dtype = _npy_structure(data, path, field, full)
         _check_npy_depth(shape, dtype, path, field)

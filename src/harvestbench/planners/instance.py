@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,20 @@ from harvestbench.scene import Scene
 TICK_S = 0.01
 
 Sequences = list[list[int]]  # per arm, fruit indices in picking order
+
+
+def circuit_sequences(arcs: list[list[tuple[int, int, Any]]], chosen: Callable[[Any], bool]) -> Sequences:
+    """Per arm, the fruit in order along the chosen arcs (a, b, literal) of its circuit from the
+    depot -1, as a CP-SAT solution gives them."""
+    seqs: Sequences = []
+    for arm_arcs in arcs:
+        nxt = {a: b for a, b, lit in arm_arcs if chosen(lit)}
+        seq, cur = [], -1
+        while cur in nxt:
+            cur = nxt[cur]
+            seq.append(cur)
+        seqs.append(seq)
+    return seqs
 
 
 def _move_times(axis: AxisLimits, d: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from harvestbench.planners.instance import Instance, Sequences
+from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
 
 
 class InteractionOrders:
@@ -118,15 +118,7 @@ class InteractionOrders:
 
         class _Collect(base):  # type: ignore[misc]
             def on_solution_callback(self) -> None:
-                seqs: Sequences = []
-                for arcs in arc_lits:
-                    nxt = {a: b for a, b, lit in arcs if self.boolean_value(lit)}
-                    seq, cur = [], -1
-                    while cur in nxt:
-                        cur = nxt[cur]
-                        seq.append(cur)
-                    seqs.append(seq)
-                found.append((int(self.objective_value), seqs))
+                found.append((int(self.objective_value), circuit_sequences(arc_lits, self.boolean_value)))
                 if self.objective_value <= floor:
                     self.stop_search()
 

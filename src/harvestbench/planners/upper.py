@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from harvestbench.planners.instance import Instance, Sequences
+from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
 from harvestbench.planners.partition import x_order
 from harvestbench.planners.timing import TimingResult, solve_timing
 
@@ -164,14 +164,7 @@ class _UpperModel:
         bound = int(solver.best_objective_bound) if status in (cp.OPTIMAL, cp.FEASIBLE) else 0
         if status not in (cp.OPTIMAL, cp.FEASIBLE):
             return "unknown", None, bound
-        seqs: Sequences = []
-        for arcs in self.arcs:
-            nxt = {a: b for a, b, lit in arcs if solver.boolean_value(lit)}
-            seq, cur = [], -1
-            while cur in nxt:
-                cur = nxt[cur]
-                seq.append(cur)
-            seqs.append(seq)
+        seqs = circuit_sequences(self.arcs, solver.boolean_value)
         return ("optimal" if status == cp.OPTIMAL else "feasible"), seqs, bound
 
     def cut(self, seqs: Sequences) -> None:
