@@ -92,3 +92,30 @@ def test_dense_instances_take_the_interaction_search_and_stay_collision_free(mon
     ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
     assert not ex.collision and order_violation(res.plan) is None
     assert ex.makespan_s <= rep.makespan_s + 1e-9
+
+
+def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
+    """Dense 40 x 4 (the benchmark's seed 1): the interaction-free bound is attained. The arm that
+    sets it keeps its fastest order without a wait, the others' orders come from the interaction
+    model capped at the bound, and the plan timed at the bound is a proof (the search before this
+    step ended at gaps of 0.9-2.2 % on this instance)."""
+    import time
+
+    from harvestbench.planners.interaction import _at_bound_search
+    from harvestbench.planners.partition import equal_count_plan
+    from harvestbench.planners.relaxation import BlockOracle, relaxation
+    from harvestbench.planners.search import _Search
+
+    inst = _dense(40, 4, 1000 * 1 + 10 * 40 + 4)
+    quick = equal_count_plan(inst)
+    oracle = BlockOracle(inst, max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
+    relax = relaxation(inst, oracle)
+    state = _Search(inst, 1, time.perf_counter())
+    state.raise_bound(relax.bound_ticks)
+    _at_bound_search(inst, oracle, relax.blocks, relax.seqs, state, time.perf_counter() + 20.0, threads=1)
+    assert state.proven() and state.best is not None
+    assert state.best.timing.makespan_ticks == relax.bound_ticks
+    plan = inst.to_plan(state.best.seqs, state.best.timing.starts, {})
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(plan) is None
+    assert sorted(f for s in state.best.seqs for f in s) == list(range(inst.n))

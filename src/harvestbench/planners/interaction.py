@@ -1,6 +1,7 @@
 """Interaction-aware plan search for dense borders: where adjacent arms meet on many border fruit,
 every arm's order is chosen at once with the interactions in view (`sequencer`), each candidate
-timed by the lower level. It finds plans; it proves nothing (the bound is the relaxation's)."""
+timed by the lower level. It finds plans; it proves nothing (the bound is the relaxation's), but
+a plan it finds at the bound is optimal (`_at_bound_search`)."""
 
 from __future__ import annotations
 
@@ -94,3 +95,38 @@ def _interaction_search(
                 if value < state.best.timing.makespan_ticks:  # timed is never below relaxed
                     state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
             idle = 0 if state.best.timing.makespan_ticks < before else idle + 1
+
+
+def _at_bound_search(
+    inst: Instance,
+    oracle: BlockOracle,
+    blocks: list[tuple[int, int]],
+    hint: Sequences,
+    state: _Search,
+    deadline: float,
+    threads: int,
+) -> None:
+    """A plan of the bound's makespan on the relaxation's partition. Such a plan runs every arm
+    whose block sets the bound (its exact value equals the bound) in its fastest order without a
+    wait, so those arms' orders are fixed to the relaxation's and the interaction model, capped
+    at the bound, chooses the others'; each solution is timed, and one timed at the bound is a
+    proof. Only the fastest order found for a critical arm is tried, so finding nothing proves
+    nothing."""
+    from harvestbench.planners.sequencer import InteractionOrders
+
+    bound = state.bound_ticks
+    critical = [k for k, (i, j) in enumerate(blocks) if j > i and oracle.lower(k, i, j) >= bound]
+    if not critical or any(not oracle.is_exact(k, *blocks[k]) for k in critical):
+        return
+    model = InteractionOrders(inst, [oracle.order[i:j] for i, j in blocks], bound, bound)
+    for k in critical:
+        model.fix_order(k, hint[k])
+    while not state.proven() and time.perf_counter() < deadline:
+        exhausted, orders = model.solve(min(3.0, deadline - time.perf_counter()), threads)
+        if exhausted or not orders:
+            return
+        for _, seqs in orders[:2]:
+            if state.proven() or time.perf_counter() >= deadline:
+                return
+            model.exclude(seqs)
+            state.evaluate(seqs, min(2.0, max(0.05, deadline - time.perf_counter())))

@@ -79,6 +79,12 @@ class InteractionOrders:
                         model.add(end[f] - pick[f] >= end[g] + room).only_enforce_if(first.negated())
         model.minimize(self.makespan)
 
+    def fix_order(self, k: int, seq: list[int]) -> None:
+        """Arm k picks its block in exactly this order."""
+        chosen = set(zip([-1, *seq], seq, strict=False))
+        for a, b, lit in self.arcs[k]:
+            self.model.add(lit == int((a, b) in chosen))
+
     def exclude(self, seqs: Sequences) -> None:
         chosen = {(k, a, b) for k, seq in enumerate(seqs) for a, b in zip([-1, *seq], seq, strict=False)}
         lits = [lit for k, arcs in enumerate(self.arcs) for a, b, lit in arcs if (k, a, b) in chosen]
