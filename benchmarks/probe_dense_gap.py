@@ -26,34 +26,11 @@ import numpy as np
 from bench_planner import THREADS, instance
 from harvestbench.planners import Instance
 from harvestbench.planners.optimal import plan_optimal
-from harvestbench.planners.relaxation import BlockOracle
+from harvestbench.planners.relaxation import BlockOracle, partitions_below
 from harvestbench.planners.sequencer import InteractionOrders
 
 CAP = 100_000
 PAIR_S = 2.0
-
-
-def partitions_below(oracle: BlockOracle, m: int, upper: int) -> list[tuple[int, list[tuple[int, int]]]]:
-    """(largest block bound, blocks) of every contiguous partition whose block bounds are all below `upper`."""
-    n = oracle.inst.n
-    out: list[tuple[int, list[tuple[int, int]]]] = []
-
-    def walk(k: int, i: int, value: int, path: list[tuple[int, int]]) -> None:
-        if k == m:
-            if i == n:
-                out.append((value, path))
-            return
-        last = n if k == m - 1 else oracle.max_end(k, i)
-        for j in range(n if k == m - 1 else i, last + 1):
-            bound = oracle.lower(k, i, j) if j > i else 0
-            if bound >= upper:
-                if j > i:
-                    break  # a longer block is no faster
-                continue
-            walk(k + 1, j, max(value, bound), [*path, (i, j)])
-
-    walk(0, 0, 0, [])
-    return sorted(out)
 
 
 def orders_within(inst: Instance, arm: int, nodes: list[int], limit: int) -> int:

@@ -112,10 +112,50 @@ def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
     relax = relaxation(inst, oracle)
     state = _Search(inst, 1, time.perf_counter())
     state.raise_bound(relax.bound_ticks)
-    _at_bound_search(inst, oracle, relax.blocks, relax.seqs, state, time.perf_counter() + 20.0, threads=1)
+    _at_bound_search(inst, oracle, state, time.perf_counter() + 20.0, threads=1)
     assert state.proven() and state.best is not None
     assert state.best.timing.makespan_ticks == relax.bound_ticks
     plan = inst.to_plan(state.best.seqs, state.best.timing.starts, {})
     ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
     assert not ex.collision and order_violation(plan) is None
     assert sorted(f for s in state.best.seqs for f in s) == list(range(inst.n))
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed: int) -> None:
+    """With stays (a carriage occupies a fruit's X from its X arrival until it leaves, its last
+    fruit's X for ever) and the least time to make room, the model's optimum on a fixed partition
+    is never above the lower level's best plan on that partition (by enumeration), and the
+    pruning of steps by their least whole-order time keeps that true; on two of the three seeds
+    it lies above the interaction-free optimum."""
+    from ortools.sat.python import cp_model
+
+    inst = _dense(6, 2, seed)
+    order = x_order(inst)
+    above_free = False  # the stays lift the optimum above the interaction-free one somewhere
+    for cut in range(inst.n + 1):
+        blocks = [order[:cut], order[cut:]]
+        best = 10**9
+        combos = sorted(
+            (max(inst.arm_ticks(k, s) for k, s in enumerate(seqs)), seqs)
+            for seqs in (
+                [list(a), list(b)] for a in itertools.permutations(blocks[0]) for b in itertools.permutations(blocks[1])
+            )
+        )
+        for free, seqs in combos:
+            if free >= best:
+                break
+            t = solve_timing(inst, seqs, time_limit_s=10)
+            if t.status == "optimal":
+                best = min(best, t.makespan_ticks)
+        if best == 10**9:
+            continue
+        model = InteractionOrders(inst, blocks, best)  # capped at the best plan: pruning is active
+        solver = cp_model.CpSolver()
+        solver.parameters.max_time_in_seconds = 20
+        status = solver.solve(model.model)
+        assert status == cp_model.OPTIMAL, (cut, solver.status_name(status))
+        assert solver.objective_value <= best, (cut, solver.objective_value, best)
+        above_free = above_free or solver.objective_value > combos[0][0]
+    # measured: seed 3 cut 2, free 1264, model 1295, best plan 1302; seed 5 cut 3, 1440 / 1525 / 1539
+    assert above_free == (seed in (3, 5))

@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import itertools
 import time
+from typing import Any
 
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.relaxation import BlockOracle
+from harvestbench.planners.partition import best_sequence
+from harvestbench.planners.relaxation import BlockOracle, partitions_below
 from harvestbench.planners.search import _Search
 
 
@@ -75,7 +77,9 @@ def _interaction_search(
         upper = state.best.timing.makespan_ticks
         if max((oracle.lower(k, i, j) for k, (i, j) in enumerate(bl) if j > i), default=0) >= upper:
             continue
-        model = InteractionOrders(inst, [oracle.order[i:j] for i, j in bl], 3 * oracle.limit, state.bound_ticks)
+        # only plans faster than the incumbent are of use: the cap prunes the steps beyond it
+        cap = max(state.bound_ticks, upper - 1)
+        model = InteractionOrders(inst, [oracle.order[i:j] for i, j in bl], cap, state.bound_ticks)
         idle = 0
         first_hint: Sequences | None = hint if bl == list(blocks) else None
         first_ends: dict[int, int] | None = None
@@ -97,32 +101,68 @@ def _interaction_search(
             idle = 0 if state.best.timing.makespan_ticks < before else idle + 1
 
 
-def _at_bound_search(
-    inst: Instance,
-    oracle: BlockOracle,
-    blocks: list[tuple[int, int]],
-    hint: Sequences,
-    state: _Search,
-    deadline: float,
-    threads: int,
-) -> None:
-    """A plan of the bound's makespan on the relaxation's partition. Such a plan runs every arm
-    whose block sets the bound (its exact value equals the bound) in its fastest order without a
-    wait, so those arms' orders are fixed to the relaxation's and the interaction model, capped
-    at the bound, chooses the others'; each solution is timed, and one timed at the bound is a
-    proof. Only the fastest order found for a critical arm is tried, so finding nothing proves
-    nothing."""
+def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadline: float, threads: int) -> None:
+    """A plan of the bound's makespan. Its partition has every block within the bound, and every
+    arm whose block's exact value equals the bound (a critical arm) runs a fastest order of it
+    without a wait. So, per such partition and per fastest order of its critical arms, those
+    orders are fixed and the interaction model, capped at the bound, chooses the other arms'
+    orders; each solution is timed, and one timed at the bound is a proof. The model is tried
+    twice: first with the room to pass taken as a full stop-to-stop move (stricter than the
+    lower level, so its solutions more often time at the bound), then as the least time to
+    cover it. Fastest orders are those of the block tables (one per last fruit), so finding
+    nothing proves nothing."""
     from harvestbench.planners.sequencer import InteractionOrders
 
     bound = state.bound_ticks
-    critical = [k for k, (i, j) in enumerate(blocks) if j > i and oracle.lower(k, i, j) >= bound]
-    if not critical or any(not oracle.is_exact(k, *blocks[k]) for k in critical):
-        return
-    model = InteractionOrders(inst, [oracle.order[i:j] for i, j in blocks], bound, bound)
-    for k in critical:
-        model.fix_order(k, hint[k])
+    parts = partitions_below(oracle, inst.m, bound + 1, cap=AT_BOUND_PARTS)
+    parts = [(v, p) for v, p in parts if max(j - i for i, j in p) <= AT_BOUND_BLOCK]
+    for room_rest in (True, False):
+        for _, part in parts:
+            for fixed in _fastest_orders(oracle, part, bound):
+                if state.proven() or time.perf_counter() >= deadline:
+                    return
+                blocks = [oracle.order[i:j] for i, j in part]
+                model = InteractionOrders(inst, blocks, bound, bound, room_rest=room_rest)
+                for k, seq in fixed.items():
+                    model.fix_order(k, seq)
+                # the hint: each block's fastest order
+                hint = [fixed.get(k) or _fastest(oracle, k, i, j) for k, (i, j) in enumerate(part)]
+                _time_solutions(model, state, deadline, threads, hint)
+
+
+AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
+AT_BOUND_BLOCK = 13  # longest block it takes on (measured: beyond, CP-SAT finds no solution in time)
+AT_BOUND_ORDERS = 4  # combinations of the critical arms' fastest orders per partition
+
+
+def _fastest_orders(oracle: BlockOracle, part: list[tuple[int, int]], bound: int) -> list[dict[int, list[int]]]:
+    """Per combination of fastest orders (at most AT_BOUND_ORDERS), the critical arms' orders;
+    none where a critical block is known only by a bound."""
+    choices: list[list[tuple[int, list[int]]]] = []
+    for k, (i, j) in enumerate(part):
+        if j > i and oracle.lower(k, i, j) >= bound:
+            if not oracle.is_exact(k, i, j):
+                return []
+            choices.append([(k, seq) for ticks, seq in oracle.ends[k][i][j].values() if ticks <= bound])
+    combos = itertools.islice(itertools.product(*choices), AT_BOUND_ORDERS)
+    return [dict(c) for c in combos]
+
+
+def _fastest(oracle: BlockOracle, k: int, i: int, j: int) -> list[int]:
+    if j == i:
+        return []
+    if oracle.is_exact(k, i, j):
+        return min(oracle.ends[k][i][j].values())[1]
+    return best_sequence(oracle.inst, k, oracle.order[i:j])
+
+
+def _time_solutions(model: Any, state: _Search, deadline: float, threads: int, hint: Sequences) -> None:
+    """Solve (from the hint), time the best two solutions and exclude them, until the model has
+    none left, a solve finds none, the makespan is proven or the deadline."""
+    first: Sequences | None = hint
     while not state.proven() and time.perf_counter() < deadline:
-        exhausted, orders = model.solve(min(3.0, deadline - time.perf_counter()), threads)
+        exhausted, orders = model.solve(min(3.0, deadline - time.perf_counter()), threads, first)
+        first = None
         if exhausted or not orders:
             return
         for _, seqs in orders[:2]:

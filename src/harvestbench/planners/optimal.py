@@ -118,7 +118,7 @@ def _close_gap(
     if not state.proven() and relax.blocks and left() > 0.05 and _meets_often(inst, oracle, relax.blocks):
         # a plan at the bound first (a proof when found), then the search for better plans;
         # up to max_upper_fruit the Benders loop, the only other proof, keeps most of the time
-        _at_bound_search(inst, oracle, relax.blocks, relax.seqs, state, time.perf_counter() + 0.25 * left(), threads)
+        _at_bound_search(inst, oracle, state, time.perf_counter() + 0.6 * left(), threads)
         deadline = time.perf_counter() + (0.4 if inst.n <= max_upper_fruit else 0.75) * left()
         _interaction_search(inst, oracle, relax.blocks, relax.seqs, state, deadline, threads)
     if not state.proven() and relax.blocks and left() > 0.05:

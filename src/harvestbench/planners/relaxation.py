@@ -284,6 +284,35 @@ def relaxation(inst: Instance, oracle: BlockOracle, deadline: float | None = Non
                 refinements += 1
 
 
+def partitions_below(
+    oracle: BlockOracle, m: int, upper: int, cap: int | None = None
+) -> list[tuple[int, list[tuple[int, int]]]]:
+    """(largest block bound, blocks), least first, of the contiguous partitions whose every
+    block's valid lower bound is below `upper` (every plan faster than `upper` uses one of
+    them; resting conditions left out); the first `cap` found when capped."""
+    n = oracle.inst.n
+    out: list[tuple[int, list[tuple[int, int]]]] = []
+
+    def walk(k: int, i: int, value: int, path: list[tuple[int, int]]) -> None:
+        if cap is not None and len(out) >= cap:
+            return
+        if k == m:
+            if i == n:
+                out.append((value, path))
+            return
+        last = n if k == m - 1 else oracle.max_end(k, i)
+        for j in range(n if k == m - 1 else i, last + 1):
+            bound = oracle.lower(k, i, j) if j > i else 0
+            if bound >= upper:
+                if j > i:
+                    break  # a longer block is no faster
+                continue
+            walk(k + 1, j, max(value, bound), [*path, (i, j)])
+
+    walk(0, 0, 0, [])
+    return sorted(out)
+
+
 def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list[tuple[int, int, int]] | None]:
     """Min over partitions of the slowest block (exact values or bounds), with the resting
     conditions; per arm (i, j, last fruit or -1)."""

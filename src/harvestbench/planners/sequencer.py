@@ -2,14 +2,22 @@
 
 The staged orders and the local search choose each arm's order without looking at its
 neighbours. Here one CP-SAT model chooses all arms' orders at once for a fixed contiguous
-partition, with a cheap picture of the interactions: every fruit has an end time (end of its
-retraction); a fruit's pick (extension, detach, retraction) occupies its X; two fruit of
-different arms whose X are closer than the arms' least separation (Delta per arm between
-them) are picked at different times, with the time the carriages need to make room between
-the two picks. Travel and the exact carriage geometry are left out, so the model's optimum is
-neither a bound nor a plan: every solution it finds is only a candidate, timed collision-free
-by the lower level (`timing.solve_timing`) like every other plan. It finds plans the
-neighbour-blind orders miss where arms meet on every border (the `dense` benchmark family).
+partition, with a picture of the interactions: every fruit has an end time (end of its
+retraction). A carriage stays at a fruit's X from the moment its X axis arrives there until it
+leaves for the next fruit (waits included), at its last fruit's X for ever, and at its home
+until it first leaves (`stays`; without it, a fruit's pick alone occupies its X). Two stays of
+different arms whose X are closer than the arms' least separation (Delta per arm between them)
+do not overlap, and the second starts at least the time to make room after the first ends:
+the least time to cover the missing distance from rest (valid for every plan), or with
+`room_rest` a full stop-to-stop move over it (stricter than the lower level, a search aid).
+Steps that no order of the block takes within the horizon are ruled out (`arc_floors`).
+
+Travel between stays is otherwise left out, so with `stays` and without `room_rest` the
+model is a relaxation of every collision-free plan on that partition within the horizon (a
+test checks it against enumeration), but CP-SAT rarely proves its optimum at 40 fruit; the
+planner uses it to find candidates only, each timed collision-free by the lower level
+(`timing.solve_timing`) like every other plan. It finds plans the neighbour-blind orders miss
+where arms meet on every border (the `dense` benchmark family).
 """
 
 from __future__ import annotations
@@ -17,14 +25,57 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
+from harvestbench.planners.relaxation import _hk_tables
+from harvestbench.robot import AxisLimits
+
+
+def reach_s(axis: AxisLimits, d: float) -> float:
+    """Least time to cover `d` metres from rest (full acceleration, then full speed)."""
+    v, a = axis.speed, axis.accel
+    return math.sqrt(2.0 * d / a) if d <= v * v / (2.0 * a) else d / v + v / (2.0 * a)
+
+
+def arc_floors(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least wait-free time, in ticks, of a whole order of `nodes` from the arm's home that uses a
+    given step: (first fruit b, from the home) per b, (a then b) per pair, (a last) per a."""
+    t = len(nodes)
+    idx = np.asarray(nodes)
+    home = inst.home_ticks[arm, idx].astype(np.int64)
+    step = inst.fruit_ticks[np.ix_(idx, idx)].astype(np.int64)
+    fwd, _ = _hk_tables(home, step)  # fwd[M, a]: home, then M, ending at a
+    rest, _ = _hk_tables(np.zeros(t, np.int64), step.T.copy())  # rest[M, b]: from b over M
+    full = (1 << t) - 1
+    masks = np.arange(1 << t)
+    first = rest[full, np.arange(t)] + home
+    last = fwd[full, np.arange(t)]
+    pair = np.full((t, t), np.iinfo(np.int64).max // 4, np.int64)
+    for a in range(t):
+        for b in range(t):
+            if a != b:
+                sel = masks[((masks >> a) & 1 == 1) & ((masks >> b) & 1 == 0)]
+                pair[a, b] = int(np.min(fwd[sel, a] + rest[full ^ sel, b])) + int(step[a, b])
+    return first, pair, last
+
+
+PRUNE_MAX = 14  # longest block whose steps are pruned by their least whole-order time
 
 
 class InteractionOrders:
     """The model for one fixed partition (blocks: per arm, fruit indices); `solve` returns new
     orders, best relaxed value first, and `exclude` rules an order set out of later solves."""
 
-    def __init__(self, inst: Instance, blocks: list[list[int]], upper_ticks: int, floor_ticks: int = 0) -> None:
+    def __init__(
+        self,
+        inst: Instance,
+        blocks: list[list[int]],
+        upper_ticks: int,
+        floor_ticks: int = 0,
+        stays: bool = True,
+        room_rest: bool = False,
+    ) -> None:
         from ortools.sat.python import cp_model
 
         self.cp = cp_model
@@ -39,6 +90,17 @@ class InteractionOrders:
         self.back: dict[tuple[int, int], Any] = {}
         self.end = end
         self.firsts: list[tuple[int, int, Any]] = []
+        # with `stays`, a carriage occupies a fruit's X until it leaves for the next one (waits
+        # included) and its last fruit's X for ever, and its home's X until it first leaves
+        leave = {f: model.new_int_var(0, horizon, f"d{f}") for f in end} if stays else end
+        # and a fruit's X from the moment the X axis arrives there (the Z axis may still be moving)
+        arrive = {f: model.new_int_var(0, horizon, f"a{f}") for f in end} if stays else None
+        x_axis = inst.robot.x_axis
+
+        def x_ticks(x0: float, x1: float) -> int:
+            return math.ceil(x_axis.move_time(x1 - x0) / inst.tick - 1e-9)
+
+        home_leave = {k: model.new_int_var(0, horizon, f"h{k}") for k, blk in enumerate(blocks) if blk and stays}
         for k, blk in enumerate(blocks):
             arcs: list[tuple[int, int, Any]] = []
             circuit: list[tuple[int, int, Any]] = []
@@ -50,18 +112,38 @@ class InteractionOrders:
                 back = model.new_bool_var("")
                 circuit.append((f + 1, 0, back))
                 self.back[(k, f)] = back
+                if arrive is not None:
+                    model.add(home_leave[k] == end[f] - int(inst.home_ticks[k, f])).only_enforce_if(lit)
+                    hx = inst.homes[k][0]
+                    model.add(arrive[f] == home_leave[k] + x_ticks(hx, float(inst.points[f, 0]))).only_enforce_if(lit)
+                    model.add(leave[f] == horizon).only_enforce_if(back)
                 for g in blk:
                     if g != f:
                         lit = model.new_bool_var("")
                         circuit.append((f + 1, g + 1, lit))
                         arcs.append((f, g, lit))
                         model.add(end[g] >= end[f] + int(inst.fruit_ticks[f, g])).only_enforce_if(lit)
+                        if arrive is not None:
+                            model.add(leave[f] == end[g] - int(inst.fruit_ticks[f, g])).only_enforce_if(lit)
+                            dx_ticks = x_ticks(float(inst.points[f, 0]), float(inst.points[g, 0]))
+                            model.add(arrive[g] == leave[f] + dx_ticks).only_enforce_if(lit)
                 model.add(self.makespan >= end[f])
             if circuit:
                 model.add_circuit(circuit)
             self.arcs.append(arcs)
+            if 0 < len(blk) <= PRUNE_MAX:
+                self._prune(k, blk, arcs, horizon)
         pick = {f: max(0, math.floor(inst.pick_s(f) / inst.tick - 1e-9)) for f in end}
+        # the start of a fruit's stay: the X arrival, or (without `stays`) the pick's start
+        at = arrive if arrive is not None else {f: end[f] - pick[f] for f in end}
         gap = inst.robot.min_gap_m
+
+        def room(missing: float) -> int:
+            # the carriage that left moves `missing` before the other arrives: at least the time
+            # to cover it from rest at full acceleration (it need not stop there), in whole ticks
+            t = x_axis.move_time(missing) if room_rest else reach_s(x_axis, missing)
+            return max(0, math.floor(t / inst.tick - 1e-9))
+
         for k in range(len(blocks)):
             for q in range(k + 1, len(blocks)):
                 need = (q - k) * gap
@@ -70,14 +152,33 @@ class InteractionOrders:
                         dx = float(inst.points[g, 0] - inst.points[f, 0])
                         if dx >= need - 1e-9:
                             continue
-                        # the carriages move (need - dx) apart between the two picks; one tick
-                        # less, so that every collision-free tick schedule satisfies it
-                        room = max(0, math.floor(inst.robot.x_axis.move_time(need - dx) / inst.tick - 1e-9) - 1)
                         first = model.new_bool_var("")
                         self.firsts.append((f, g, first))
-                        model.add(end[g] - pick[g] >= end[f] + room).only_enforce_if(first)
-                        model.add(end[f] - pick[f] >= end[g] + room).only_enforce_if(first.negated())
+                        model.add(at[g] >= leave[f] + room(need - dx)).only_enforce_if(first)
+                        model.add(at[f] >= leave[g] + room(need - dx)).only_enforce_if(first.negated())
+                if k in home_leave and q in home_leave:
+                    # a fruit too close to a neighbour's home is picked after that arm left it
+                    hk, hq = inst.homes[k][0], inst.homes[q][0]
+                    for g in blocks[q]:
+                        if float(inst.points[g, 0]) - hk < need - 1e-9:
+                            model.add(at[g] >= home_leave[k] + room(need - float(inst.points[g, 0]) + hk))
+                    for f in blocks[k]:
+                        if hq - float(inst.points[f, 0]) < need - 1e-9:
+                            model.add(at[f] >= home_leave[q] + room(need - hq + float(inst.points[f, 0])))
         model.minimize(self.makespan)
+
+    def _prune(self, k: int, blk: list[int], arcs: list[tuple[int, int, Any]], horizon: int) -> None:
+        """Rule out the steps that no order of the block within the horizon takes (every wait
+        only adds time), so the model holds every plan it held before."""
+        first, pair, last = arc_floors(self.inst, k, blk)
+        pos = {f: i for i, f in enumerate(blk)}
+        for a, b, lit in arcs:
+            floor = first[pos[b]] if a < 0 else pair[pos[a], pos[b]]
+            if floor > horizon:
+                self.model.add(lit == 0)
+        for f in blk:
+            if last[pos[f]] > horizon:
+                self.model.add(self.back[(k, f)] == 0)
 
     def fix_order(self, k: int, seq: list[int]) -> None:
         """Arm k picks its block in exactly this order."""
