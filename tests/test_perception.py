@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681; synthetic-apple P 0.551 R 0.608;
-# synthetic-citrus P 0.596 R 0.709).
-SHAPE_FLOORS = {"synthetic-apple": (0.52, 0.58), "synthetic-citrus": (0.57, 0.68)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681; synthetic-apple P 0.586 R 0.664;
+# synthetic-citrus P 0.601 R 0.715).
+SHAPE_FLOORS = {"synthetic-apple": (0.56, 0.64), "synthetic-citrus": (0.58, 0.69)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))

@@ -24,6 +24,10 @@ Local maxima over (x, y) at each radius above `min_score` (2.7), overlaps suppre
 (NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r), or, for a disc that
 depth shows partly hidden by a nearer occluder, the box and mask of its rare-coloured visible part
 (`shape_parts.visible_part`).
+6. With depth, a second candidate source (`shape_parts.rare_pieces`): connected pieces of rare colour
+   and depth-agreeing pairs of them (a fruit split by a nearer leaf), kept when fruit-sized in metres,
+   compact, with depth readings and contrasting with their surroundings. A piece overlapping a kept
+   disc gives it its box and mask; a high-contrast piece overlapping none is added.
 """
 
 from __future__ import annotations
@@ -32,8 +36,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from harvestbench.perception.shape_parts import colour_density, lookup, visible_part
-from harvestbench.perception.types import Detection, box_slices, nms
+from harvestbench.perception.shape_parts import colour_density, lookup, overlaps, rare_pieces, visible_part
+from harvestbench.perception.types import Detection, box_slices, iou, nms
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,19 @@ class ShapeParams:
     part_share: tuple[float, float] = (0.08, 0.5)  # the part's share of the disc for a cut
     part_front: float = 0.5  # occluder: disc pixels nearer than the part by this x radius
     part_occluded: float = 0.25  # share of the other disc pixels (with depth) that must be occluders
+    # rare-colour pieces (shape_parts.rare_pieces), with depth only: pieces and depth-agreeing pairs of
+    # pieces of pixels rarer than piece_rare; 0 = off
+    piece_rare: float = 1e-3
+    piece_dens: float = 1.5e-4  # the piece's mean colour density must be below this
+    piece_contrast: float = 27.0  # Lab distance of the piece's mean colour from its surrounding ring
+    piece_fill: float = 0.4  # share of the piece's box it fills
+    piece_area: int = 20  # work pixels
+    piece_depth_share: float = 0.3  # share of its pixels with depth readings
+    piece_size_m: tuple[float, float] = (0.05, 0.11)  # width at its median depth
+    piece_pair_dz: float = 0.06  # two pieces are one fruit when their median depths agree within this
+    piece_pair_size: float = 0.105  # and their union is at most this wide (metres)
+    piece_replace_iou: float = 0.2  # a piece overlapping a detection this much gives it its box and mask
+    piece_add_contrast: float = 45.0  # a piece overlapping no detection is added above this contrast
 
     @classmethod
     def for_crop(cls, crop: str, **overrides: object) -> ShapeParams:
@@ -177,9 +194,43 @@ class ShapeDetector:
             for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
                 cands.append((float(score[y, x]), float(x), float(y), r))
         parts = None
-        if dens is not None and p.part_rare > 0 and dep is not None:
-            parts = (lookup(dens, lab), dep, filled / fxw)
-        return self._detections(cands, f, w, h, parts)
+        dens_px = lookup(dens, lab) if dens is not None and dep is not None else None
+        if dens_px is not None and p.part_rare > 0 and dep is not None:
+            parts = (dens_px, dep, filled / fxw)
+        out = self._detections(cands, f, w, h, parts)
+        if dens_px is not None and p.piece_rare > 0 and dep is not None:
+            z_mid = float(np.sqrt(p.depth_prior_m[0] * p.depth_prior_m[1]))
+            out = self._with_pieces(out, rare_pieces(dens_px, lab, dep, fxw, z_mid, p), f, w, h)
+        return out
+
+    def _with_pieces(
+        self,
+        dets: list[Detection],
+        pieces: list[tuple[float, tuple[int, int, int, int], np.ndarray]],
+        f: float,
+        w: int,
+        h: int,
+    ) -> list[Detection]:
+        """Rare-colour pieces (work scale) into the detections: a piece overlapping a detection by IoU
+        above `piece_replace_iou` gives that detection its box and mask (once); a piece of contrast above
+        `piece_add_contrast` that overlaps none (IoU 0.2, or half of either inside the other) is added."""
+        p = self.params
+        out = list(dets)
+        boxes = [d.bbox for d in dets]
+        replaced: set[int] = set()
+        for contrast, (x0, y0, x1, y1), piece in pieces:
+            b = (x0 * f, y0 * f, (x1 + 1) * f - 1, (y1 + 1) * f - 1)
+            ov = [iou(b, d) for d in boxes]
+            j = int(np.argmax(ov)) if ov else -1
+            if j >= 0 and ov[j] > p.piece_replace_iou:
+                if j not in replaced:
+                    replaced.add(j)
+                    out[j] = _part_detection(b, piece, dets[j].score, w, h)
+                continue
+            if contrast < p.piece_add_contrast or any(overlaps(b, d, 0.2, 0.5) for d in boxes):
+                continue
+            out.append(_part_detection(b, piece, p.min_score, w, h))
+        return out
 
     def _depth_gain(
         self, dz: np.ndarray, dvalid: np.ndarray, r: float, hi_: int, ho: int, radius_m: np.ndarray

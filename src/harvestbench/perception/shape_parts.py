@@ -84,3 +84,113 @@ def visible_part(
     )
     piece = lbl[by : by + bh, bx : bx + bw] == k
     return box, piece  # the mask at work scale: the caller fits it to the box's pixels
+
+
+def rare_pieces(
+    dens_px: np.ndarray, lab: np.ndarray, dep: np.ndarray, fxw: float, z_default: float, p: ShapeParams
+) -> list[tuple[float, tuple[int, int, int, int], np.ndarray]]:
+    """Fruit-sized pieces of rare colour at work scale: (contrast, box x0 y0 x1 y1, mask over the box).
+
+    The connected pieces of pixels whose colour density is below `piece_rare`, and every pair of them
+    whose depths agree within `piece_pair_dz` and whose union is at most `piece_pair_size` metres wide
+    (one fruit split by a nearer leaf or twig). A piece is kept when its mean density is below
+    `piece_dens`, it fills at least `piece_fill` of its box, at least `piece_depth_share` of its pixels
+    have depth, its width at its median depth is within `piece_size_m`, it has at least `piece_area`
+    pixels, and its mean colour differs from that of a ring around its box by more than
+    `piece_contrast` (Lab). Sorted by contrast x rarity, overlaps suppressed."""
+    import cv2
+
+    hh, ww = dens_px.shape
+    n, lbl, st, _ = cv2.connectedComponentsWithStats((dens_px < p.piece_rare).astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return []
+    flat = lbl.ravel()
+    area = np.bincount(flat, minlength=n).astype(np.float64)
+    dsum = np.bincount(flat, dens_px.ravel().astype(np.float64), minlength=n)
+    ids = [k for k in range(1, n) if area[k] >= 4]
+    if not ids:
+        return []
+    zmed = {}
+    finite = np.isfinite(dep)
+    for k in ids:
+        x, y, bw, bh = (int(v) for v in st[k, :4])
+        m = lbl[y : y + bh, x : x + bw] == k
+        dv = dep[y : y + bh, x : x + bw][m & finite[y : y + bh, x : x + bw]]
+        zmed[k] = float(np.median(dv)) if dv.size >= 3 else np.nan
+    ks = np.array(ids)
+    bx = np.column_stack([st[ks, 0], st[ks, 1], st[ks, 0] + st[ks, 2] - 1, st[ks, 1] + st[ks, 3] - 1]).astype(float)
+    zs = np.array([zmed[k] for k in ids])
+    groups: list[tuple[int, ...]] = [(int(k),) for k in ks]
+    if len(ids) > 1:
+        i, j = np.triu_indices(len(ids), 1)
+        u = np.column_stack(
+            [
+                np.minimum(bx[i, 0], bx[j, 0]),
+                np.minimum(bx[i, 1], bx[j, 1]),
+                np.maximum(bx[i, 2], bx[j, 2]),
+                np.maximum(bx[i, 3], bx[j, 3]),
+            ]
+        )
+        zi, zj = zs[i], zs[j]
+        zz = np.where(
+            np.isfinite(zi), np.where(np.isfinite(zj), (zi + zj) / 2, zi), np.where(np.isfinite(zj), zj, z_default)
+        )
+        ext = np.maximum(u[:, 2] - u[:, 0] + 1, u[:, 3] - u[:, 1] + 1)
+        ok = ext * zz / fxw <= p.piece_pair_size
+        ok &= ~(np.isfinite(zi) & np.isfinite(zj) & (np.abs(zi - zj) > p.piece_pair_dz))
+        a_u = area[ks[i]] + area[ks[j]]
+        ok &= (a_u >= p.piece_area) & ((dsum[ks[i]] + dsum[ks[j]]) / a_u < p.piece_dens)
+        ok &= a_u / ((u[:, 2] - u[:, 0] + 1) * (u[:, 3] - u[:, 1] + 1)) >= p.piece_fill
+        groups += [(int(ks[a]), int(ks[b])) for a, b in zip(i[ok].tolist(), j[ok].tolist(), strict=True)]
+    out: list[tuple[float, float, tuple[int, int, int, int], np.ndarray]] = []
+    for g in groups:
+        a_g = float(sum(area[k] for k in g))
+        if a_g < p.piece_area or sum(dsum[k] for k in g) / a_g >= p.piece_dens:
+            continue
+        x0 = min(int(st[k, 0]) for k in g)
+        y0 = min(int(st[k, 1]) for k in g)
+        x1 = max(int(st[k, 0] + st[k, 2]) - 1 for k in g)
+        y1 = max(int(st[k, 1] + st[k, 3]) - 1 for k in g)
+        if a_g / ((x1 - x0 + 1) * (y1 - y0 + 1)) < p.piece_fill:
+            continue
+        sub = lbl[y0 : y1 + 1, x0 : x1 + 1]
+        piece = sub == g[0] if len(g) == 1 else (sub == g[0]) | (sub == g[1])
+        dv = dep[y0 : y1 + 1, x0 : x1 + 1][piece]
+        fin = np.isfinite(dv)
+        if fin.mean() < p.piece_depth_share or fin.sum() < 3:
+            continue
+        ext = max(x1 - x0 + 1, y1 - y0 + 1)
+        size_m = ext * float(np.median(dv[fin])) / fxw
+        if not p.piece_size_m[0] <= size_m <= p.piece_size_m[1]:
+            continue
+        pad = max(2, round(0.25 * ext))
+        X0, Y0, X1, Y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad + 1, ww), min(y1 + pad + 1, hh)
+        ring = np.ones((Y1 - Y0, X1 - X0), bool)
+        ring[y0 - Y0 : y1 - Y0 + 1, x0 - X0 : x1 - X0 + 1] = False
+        lb = lab[Y0:Y1, X0:X1]
+        contrast = float(np.sqrt(((lab[y0 : y1 + 1, x0 : x1 + 1][piece].mean(0) - lb[ring].mean(0)) ** 2).sum()))
+        if contrast <= p.piece_contrast:
+            continue
+        rank = contrast * 3e-4 / (sum(dsum[k] for k in g) / a_g + 3e-4)
+        out.append((rank, contrast, (x0, y0, x1, y1), piece))
+    out.sort(key=lambda t: -t[0])
+    kept: list[tuple[float, tuple[int, int, int, int], np.ndarray]] = []
+    for _rank, contrast, b, piece in out:
+        if any(overlaps(b, k[1], p.nms_iou, 0.6) for k in kept):
+            continue
+        kept.append((contrast, b, piece))
+    return kept
+
+
+def overlaps(a: tuple[float, ...], b: tuple[float, ...], iou_max: float, inside_max: float) -> bool:
+    """IoU of two inclusive boxes above `iou_max`, or either lying inside the other by more than `inside_max`."""
+    ix = min(a[2], b[2]) - max(a[0], b[0]) + 1
+    iy = min(a[3], b[3]) - max(a[1], b[1]) + 1
+    if ix <= 0 or iy <= 0:
+        return False
+    inter = ix * iy
+    area_a = (a[2] - a[0] + 1) * (a[3] - a[1] + 1)
+    area_b = (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+    return bool(
+        inter / (area_a + area_b - inter) > iou_max or inter / area_a > inside_max or inter / area_b > inside_max
+    )
