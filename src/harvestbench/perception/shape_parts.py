@@ -121,8 +121,12 @@ def rare_pieces(
     bx = np.column_stack([st[ks, 0], st[ks, 1], st[ks, 0] + st[ks, 2] - 1, st[ks, 1] + st[ks, 3] - 1]).astype(float)
     zs = np.array([zmed[k] for k in ids])
     groups: list[tuple[int, ...]] = [(int(k),) for k in ks]
-    if len(ids) > 1:
-        i, j = np.triu_indices(len(ids), 1)
+    rare_k = np.nonzero(dsum[ks] / area[ks] < p.piece_dens)[0]  # a pair below piece_dens has one such piece
+    if len(ids) > 1 and rare_k.size:
+        i = np.repeat(rare_k, len(ids))
+        j = np.tile(np.arange(len(ids)), rare_k.size)
+        sel = (j != i) & ~(np.isin(j, rare_k) & (j < i))  # each pair once
+        i, j = i[sel], j[sel]
         u = np.column_stack(
             [
                 np.minimum(bx[i, 0], bx[j, 0]),
