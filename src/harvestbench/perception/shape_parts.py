@@ -100,7 +100,6 @@ def rare_pieces(
     `piece_contrast` (Lab). Sorted by contrast x rarity, overlaps suppressed."""
     import cv2
 
-    hh, ww = dens_px.shape
     n, lbl, st, _ = cv2.connectedComponentsWithStats((dens_px < p.piece_rare).astype(np.uint8), connectivity=8)
     if n <= 1:
         return []
@@ -118,13 +117,36 @@ def rare_pieces(
         dv = dep[y : y + bh, x : x + bw][m & finite[y : y + bh, x : x + bw]]
         zmed[k] = float(np.median(dv)) if dv.size >= 3 else np.nan
     ks = np.array(ids)
-    bx = np.column_stack([st[ks, 0], st[ks, 1], st[ks, 0] + st[ks, 2] - 1, st[ks, 1] + st[ks, 3] - 1]).astype(float)
     zs = np.array([zmed[k] for k in ids])
     groups: list[tuple[int, ...]] = [(int(k),) for k in ks]
+    groups += _depth_pairs(ks, st, area, dsum, zs, fxw, z_default, p)
+    out = [c for g in groups if (c := _gated_piece(g, lbl, st, area, dsum, dep, lab, fxw, p)) is not None]
+    out.sort(key=lambda t: -t[0])
+    kept: list[tuple[float, tuple[int, int, int, int], np.ndarray]] = []
+    for _rank, contrast, b, piece in out:
+        if any(overlaps(b, k[1], p.nms_iou, 0.6) for k in kept):
+            continue
+        kept.append((contrast, b, piece))
+    return kept
+
+
+def _depth_pairs(
+    ks: np.ndarray,
+    st: np.ndarray,
+    area: np.ndarray,
+    dsum: np.ndarray,
+    zs: np.ndarray,
+    fxw: float,
+    z_default: float,
+    p: ShapeParams,
+) -> list[tuple[int, int]]:
+    """Pairs of pieces (labels) that may be one fruit split by an occluder: depths within
+    `piece_pair_dz`, union at most `piece_pair_size` wide, rare and compact enough together."""
+    bx = np.column_stack([st[ks, 0], st[ks, 1], st[ks, 0] + st[ks, 2] - 1, st[ks, 1] + st[ks, 3] - 1]).astype(float)
     rare_k = np.nonzero(dsum[ks] / area[ks] < p.piece_dens)[0]  # a pair below piece_dens has one such piece
-    if len(ids) > 1 and rare_k.size:
-        i = np.repeat(rare_k, len(ids))
-        j = np.tile(np.arange(len(ids)), rare_k.size)
+    if len(ks) > 1 and rare_k.size:
+        i = np.repeat(rare_k, len(ks))
+        j = np.tile(np.arange(len(ks)), rare_k.size)
         sel = (j != i) & ~(np.isin(j, rare_k) & (j < i))  # each pair once
         i, j = i[sel], j[sel]
         u = np.column_stack(
@@ -145,45 +167,52 @@ def rare_pieces(
         a_u = area[ks[i]] + area[ks[j]]
         ok &= (a_u >= p.piece_area) & ((dsum[ks[i]] + dsum[ks[j]]) / a_u < p.piece_dens)
         ok &= a_u / ((u[:, 2] - u[:, 0] + 1) * (u[:, 3] - u[:, 1] + 1)) >= p.piece_fill
-        groups += [(int(ks[a]), int(ks[b])) for a, b in zip(i[ok].tolist(), j[ok].tolist(), strict=True)]
-    out: list[tuple[float, float, tuple[int, int, int, int], np.ndarray]] = []
-    for g in groups:
-        a_g = float(sum(area[k] for k in g))
-        if a_g < p.piece_area or sum(dsum[k] for k in g) / a_g >= p.piece_dens:
-            continue
-        x0 = min(int(st[k, 0]) for k in g)
-        y0 = min(int(st[k, 1]) for k in g)
-        x1 = max(int(st[k, 0] + st[k, 2]) - 1 for k in g)
-        y1 = max(int(st[k, 1] + st[k, 3]) - 1 for k in g)
-        if a_g / ((x1 - x0 + 1) * (y1 - y0 + 1)) < p.piece_fill:
-            continue
-        sub = lbl[y0 : y1 + 1, x0 : x1 + 1]
-        piece = sub == g[0] if len(g) == 1 else (sub == g[0]) | (sub == g[1])
-        dv = dep[y0 : y1 + 1, x0 : x1 + 1][piece]
-        fin = np.isfinite(dv)
-        if fin.mean() < p.piece_depth_share or fin.sum() < 3:
-            continue
-        ext = max(x1 - x0 + 1, y1 - y0 + 1)
-        size_m = ext * float(np.median(dv[fin])) / fxw
-        if not p.piece_size_m[0] <= size_m <= p.piece_size_m[1]:
-            continue
-        pad = max(2, round(0.25 * ext))
-        X0, Y0, X1, Y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad + 1, ww), min(y1 + pad + 1, hh)
-        ring = np.ones((Y1 - Y0, X1 - X0), bool)
-        ring[y0 - Y0 : y1 - Y0 + 1, x0 - X0 : x1 - X0 + 1] = False
-        lb = lab[Y0:Y1, X0:X1]
-        contrast = float(np.sqrt(((lab[y0 : y1 + 1, x0 : x1 + 1][piece].mean(0) - lb[ring].mean(0)) ** 2).sum()))
-        if contrast <= p.piece_contrast:
-            continue
-        rank = contrast * 3e-4 / (sum(dsum[k] for k in g) / a_g + 3e-4)
-        out.append((rank, contrast, (x0, y0, x1, y1), piece))
-    out.sort(key=lambda t: -t[0])
-    kept: list[tuple[float, tuple[int, int, int, int], np.ndarray]] = []
-    for _rank, contrast, b, piece in out:
-        if any(overlaps(b, k[1], p.nms_iou, 0.6) for k in kept):
-            continue
-        kept.append((contrast, b, piece))
-    return kept
+        return [(int(ks[a]), int(ks[b])) for a, b in zip(i[ok].tolist(), j[ok].tolist(), strict=True)]
+    return []
+
+
+def _gated_piece(
+    g: tuple[int, ...],
+    lbl: np.ndarray,
+    st: np.ndarray,
+    area: np.ndarray,
+    dsum: np.ndarray,
+    dep: np.ndarray,
+    lab: np.ndarray,
+    fxw: float,
+    p: ShapeParams,
+) -> tuple[float, float, tuple[int, int, int, int], np.ndarray] | None:
+    """(rank, contrast, box, mask) of a piece or pair that passes the gates of `rare_pieces`."""
+    hh, ww = lbl.shape
+    a_g = float(sum(area[k] for k in g))
+    if a_g < p.piece_area or sum(dsum[k] for k in g) / a_g >= p.piece_dens:
+        return None
+    x0 = min(int(st[k, 0]) for k in g)
+    y0 = min(int(st[k, 1]) for k in g)
+    x1 = max(int(st[k, 0] + st[k, 2]) - 1 for k in g)
+    y1 = max(int(st[k, 1] + st[k, 3]) - 1 for k in g)
+    if a_g / ((x1 - x0 + 1) * (y1 - y0 + 1)) < p.piece_fill:
+        return None
+    sub = lbl[y0 : y1 + 1, x0 : x1 + 1]
+    piece = sub == g[0] if len(g) == 1 else (sub == g[0]) | (sub == g[1])
+    dv = dep[y0 : y1 + 1, x0 : x1 + 1][piece]
+    fin = np.isfinite(dv)
+    if fin.mean() < p.piece_depth_share or fin.sum() < 3:
+        return None
+    ext = max(x1 - x0 + 1, y1 - y0 + 1)
+    size_m = ext * float(np.median(dv[fin])) / fxw
+    if not p.piece_size_m[0] <= size_m <= p.piece_size_m[1]:
+        return None
+    pad = max(2, round(0.25 * ext))
+    X0, Y0, X1, Y1 = max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + pad + 1, ww), min(y1 + pad + 1, hh)
+    ring = np.ones((Y1 - Y0, X1 - X0), bool)
+    ring[y0 - Y0 : y1 - Y0 + 1, x0 - X0 : x1 - X0 + 1] = False
+    lb = lab[Y0:Y1, X0:X1]
+    contrast = float(np.sqrt(((lab[y0 : y1 + 1, x0 : x1 + 1][piece].mean(0) - lb[ring].mean(0)) ** 2).sum()))
+    if contrast <= p.piece_contrast:
+        return None
+    rank = contrast * 3e-4 / (sum(dsum[k] for k in g) / a_g + 3e-4)
+    return rank, contrast, (x0, y0, x1, y1), piece
 
 
 def overlaps(a: tuple[float, ...], b: tuple[float, ...], iou_max: float, inside_max: float) -> bool:

@@ -81,26 +81,32 @@ class InteractionOrders:
         self.cp = cp_model
         self.inst = inst
         self.floor = floor_ticks
-        model = cp_model.CpModel()
-        self.model = model
-        horizon = max(1, upper_ticks)
-        end = {f: model.new_int_var(0, horizon, f"e{f}") for blk in blocks for f in blk}
-        self.makespan = model.new_int_var(min(floor_ticks, horizon), horizon, "makespan")
+        self.model = cp_model.CpModel()
+        self.horizon = max(1, upper_ticks)
+        self.end = {f: self.model.new_int_var(0, self.horizon, f"e{f}") for blk in blocks for f in blk}
+        self.makespan = self.model.new_int_var(min(floor_ticks, self.horizon), self.horizon, "makespan")
         self.arcs: list[list[tuple[int, int, Any]]] = []
         self.back: dict[tuple[int, int], Any] = {}
-        self.end = end
         self.firsts: list[tuple[int, int, Any]] = []
-        # with `stays`, a carriage occupies a fruit's X until it leaves for the next one (waits
-        # included) and its last fruit's X for ever, and its home's X until it first leaves
-        leave = {f: model.new_int_var(0, horizon, f"d{f}") for f in end} if stays else end
-        # and a fruit's X from the moment the X axis arrives there (the Z axis may still be moving)
-        arrive = {f: model.new_int_var(0, horizon, f"a{f}") for f in end} if stays else None
-        x_axis = inst.robot.x_axis
+        self._circuits(blocks, stays)
+        self._separations(blocks, room_rest)
+        self.model.minimize(self.makespan)
+
+    def _circuits(self, blocks: list[list[int]], stays: bool) -> None:
+        """One circuit per arm over its block, end times along the chosen steps; with `stays`, each
+        fruit's X arrival and departure, and the home's departure."""
+        inst, model, end, horizon = self.inst, self.model, self.end, self.horizon
+        # with `stays`, a carriage occupies a fruit's X from the moment its X axis arrives there
+        # (the Z axis may still be moving) until it leaves for the next fruit (waits included),
+        # its last fruit's X for ever, and its home's X until it first leaves
+        self.leave = {f: model.new_int_var(0, horizon, f"d{f}") for f in end} if stays else end
+        self.arrive = {f: model.new_int_var(0, horizon, f"a{f}") for f in end} if stays else None
+        self.home_leave = {k: model.new_int_var(0, horizon, f"h{k}") for k, b in enumerate(blocks) if b and stays}
+        leave, arrive, home_leave = self.leave, self.arrive, self.home_leave
 
         def x_ticks(x0: float, x1: float) -> int:
-            return math.ceil(x_axis.move_time(x1 - x0) / inst.tick - 1e-9)
+            return math.ceil(inst.robot.x_axis.move_time(x1 - x0) / inst.tick - 1e-9)
 
-        home_leave = {k: model.new_int_var(0, horizon, f"h{k}") for k, blk in enumerate(blocks) if blk and stays}
         for k, blk in enumerate(blocks):
             arcs: list[tuple[int, int, Any]] = []
             circuit: list[tuple[int, int, Any]] = []
@@ -133,10 +139,16 @@ class InteractionOrders:
             self.arcs.append(arcs)
             if 0 < len(blk) <= PRUNE_MAX:
                 self._prune(k, blk, arcs, horizon)
+
+    def _separations(self, blocks: list[list[int]], room_rest: bool) -> None:
+        """Stays of two arms closer than their least separation do not overlap, the second
+        starting at least the time to make room after the first ends."""
+        inst, model, end, leave, home_leave = self.inst, self.model, self.end, self.leave, self.home_leave
         pick = {f: max(0, math.floor(inst.pick_s(f) / inst.tick - 1e-9)) for f in end}
         # the start of a fruit's stay: the X arrival, or (without `stays`) the pick's start
-        at = arrive if arrive is not None else {f: end[f] - pick[f] for f in end}
+        at = self.arrive if self.arrive is not None else {f: end[f] - pick[f] for f in end}
         gap = inst.robot.min_gap_m
+        x_axis = inst.robot.x_axis
 
         def room(missing: float) -> int:
             # the carriage that left moves `missing` before the other arrives: at least the time
@@ -165,7 +177,6 @@ class InteractionOrders:
                     for f in blocks[k]:
                         if hq - float(inst.points[f, 0]) < need - 1e-9:
                             model.add(at[f] >= home_leave[q] + room(need - hq + float(inst.points[f, 0])))
-        model.minimize(self.makespan)
 
     def _prune(self, k: int, blk: list[int], arcs: list[tuple[int, int, Any]], horizon: int) -> None:
         """Rule out the steps that no order of the block within the horizon takes (every wait
