@@ -10,8 +10,8 @@ optimal planner (2 CP-SAT threads; its makespan is the incumbent U, its bound B)
   at most U - 1 ticks, counted exactly by a depth-first walk pruned with a suffix Held-Karp
   table (capped at CAP). An enumeration of order combinations is hopeless where this is large;
 - pairs: on the same partition, per pair of adjacent arms, the interaction model of
-  `planners/sequencer.py` restricted to the two arms (picks of fruit closer than Delta at
-  different times, with the room to pass; a relaxation of every plan on that partition) solved
+  `planners/sequencer.py` without stays, restricted to the two arms (picks of fruit closer than
+  Delta at different times, with a stop-to-stop room to pass less one tick, as first measured) solved
   by CP-SAT for PAIR_S seconds: its status, best solution and proven bound, in ticks.
 
 Run: PYTHONPATH=src .venv/bin/python benchmarks/probe_dense_gap.py [--n 40] [--m 4] [--seeds 0 1 2]
@@ -73,7 +73,7 @@ def pair_relaxation(inst: Instance, blocks: list[list[int]], k: int, upper: int,
     from ortools.sat.python import cp_model
 
     only = [blk if a in (k, k + 1) else [] for a, blk in enumerate(blocks)]
-    model = InteractionOrders(inst, only, upper, floor)
+    model = InteractionOrders(inst, only, upper, floor, stays=False, room_rest=1)  # the picks-only model
     solver = cp_model.CpSolver()
     solver.parameters.max_time_in_seconds = PAIR_S
     solver.parameters.num_workers = THREADS

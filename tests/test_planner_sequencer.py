@@ -150,7 +150,7 @@ def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed
                 best = min(best, t.makespan_ticks)
         if best == 10**9:
             continue
-        model = InteractionOrders(inst, blocks, best)  # capped at the best plan: pruning is active
+        model = InteractionOrders(inst, blocks, best, prune=True)  # capped at the best plan: pruning bites
         solver = cp_model.CpSolver()
         solver.parameters.max_time_in_seconds = 20
         status = solver.solve(model.model)

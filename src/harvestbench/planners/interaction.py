@@ -77,9 +77,10 @@ def _interaction_search(
         upper = state.best.timing.makespan_ticks
         if max((oracle.lower(k, i, j) for k, (i, j) in enumerate(bl) if j > i), default=0) >= upper:
             continue
-        # only plans faster than the incumbent are of use: the cap prunes the steps beyond it
-        cap = max(state.bound_ticks, upper - 1)
-        model = InteractionOrders(inst, [oracle.order[i:j] for i, j in bl], cap, state.bound_ticks)
+        # picks alone occupy their X, rest-to-rest room (measured: more candidates that time well
+        # here than the model with stays, or one capped below the incumbent)
+        blks = [oracle.order[i:j] for i, j in bl]
+        model = InteractionOrders(inst, blks, 3 * oracle.limit, state.bound_ticks, stays=False, room_rest=1)
         idle = 0
         first_hint: Sequences | None = hint if bl == list(blocks) else None
         first_ends: dict[int, int] | None = None
@@ -107,30 +108,39 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
     without a wait. So, per such partition and per fastest order of its critical arms, those
     orders are fixed and the interaction model, capped at the bound, chooses the other arms'
     orders; each solution is timed, and one timed at the bound is a proof. The model is tried
-    twice: first with the room to pass taken as a full stop-to-stop move (stricter than the
-    lower level, so its solutions more often time at the bound), then as the least time to
-    cover it. Fastest orders are those of the block tables (one per last fruit), so finding
-    nothing proves nothing."""
+    with the room to pass taken as a full stop-to-stop move (stricter than the lower level, so
+    its solutions more often time at the bound) over every partition, then as the least time to
+    cover it (`ROOMS`), each try for at least 1.5 s or its share of the time. Fastest orders
+    are those of the block tables (one per last fruit), so finding nothing proves nothing."""
     from harvestbench.planners.sequencer import InteractionOrders
 
     bound = state.bound_ticks
+    if inst.n > inst.m * AT_BOUND_BLOCK:
+        return  # some block is longer than AT_BOUND_BLOCK in every partition
     parts = partitions_below(oracle, inst.m, bound + 1, cap=AT_BOUND_PARTS)
     parts = [(v, p) for v, p in parts if max(j - i for i, j in p) <= AT_BOUND_BLOCK]
-    for room_rest in (True, False):
-        for _, part in parts:
-            for fixed in _fastest_orders(oracle, part, bound):
-                if state.proven() or time.perf_counter() >= deadline:
-                    return
-                blocks = [oracle.order[i:j] for i, j in part]
-                model = InteractionOrders(inst, blocks, bound, bound, room_rest=room_rest)
-                for k, seq in fixed.items():
-                    model.fix_order(k, seq)
-                # the hint: each block's fastest order
-                hint = [fixed.get(k) or _fastest(oracle, k, i, j) for k, (i, j) in enumerate(part)]
-                _time_solutions(model, state, deadline, threads, hint)
+    tries = [
+        (rest, part, fixed) for rest in ROOMS for _, part in parts for fixed in _fastest_orders(oracle, part, bound)
+    ]
+    for n, (room_rest, part, fixed) in enumerate(tries):
+        now = time.perf_counter()
+        if state.proven() or now >= deadline:
+            return
+        blocks = [oracle.order[i:j] for i, j in part]
+        model = InteractionOrders(inst, blocks, bound, bound, room_rest=room_rest, prune=True)
+        for k, seq in fixed.items():
+            model.fix_order(k, seq)
+        # the hint: each block's fastest order; each try gets at least its share of the time
+        hint = [fixed.get(k) or _fastest(oracle, k, i, j) for k, (i, j) in enumerate(part)]
+        share = max(1.5, (deadline - now) / (len(tries) - n))
+        _time_solutions(model, state, min(deadline, now + share), threads, hint)
 
 
 AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
+# rooms tried, each over every partition: stop-to-stop, then the least (measured on dense 40 x 4:
+# which first yields a solution timed at the bound differs from seed to seed; adding stop-to-stop
+# less 1 tick as a third proved 4 and 5 of 10 in two runs, against 5 and 5 with these two)
+ROOMS = (0, None)
 AT_BOUND_BLOCK = 13  # longest block it takes on (measured: beyond, CP-SAT finds no solution in time)
 AT_BOUND_ORDERS = 4  # combinations of the critical arms' fastest orders per partition
 

@@ -9,8 +9,10 @@ until it first leaves (`stays`; without it, a fruit's pick alone occupies its X)
 different arms whose X are closer than the arms' least separation (Delta per arm between them)
 do not overlap, and the second starts at least the time to make room after the first ends:
 the least time to cover the missing distance from rest (valid for every plan), or with
-`room_rest` a full stop-to-stop move over it (stricter than the lower level, a search aid).
-Steps that no order of the block takes within the horizon are ruled out (`arc_floors`).
+`room_rest` (a margin in ticks) a full stop-to-stop move over it less the margin (stricter
+than the lower level: a search aid).
+With `prune`, steps that no order of the block takes within the horizon are ruled out
+(`arc_floors`; worth its cost where the horizon is tight).
 
 Travel between stays is otherwise left out, so with `stays` and without `room_rest` the
 model is a relaxation of every collision-free plan on that partition within the horizon (a
@@ -74,7 +76,8 @@ class InteractionOrders:
         upper_ticks: int,
         floor_ticks: int = 0,
         stays: bool = True,
-        room_rest: bool = False,
+        room_rest: int | None = None,
+        prune: bool = False,
     ) -> None:
         from ortools.sat.python import cp_model
 
@@ -88,11 +91,11 @@ class InteractionOrders:
         self.arcs: list[list[tuple[int, int, Any]]] = []
         self.back: dict[tuple[int, int], Any] = {}
         self.firsts: list[tuple[int, int, Any]] = []
-        self._circuits(blocks, stays)
+        self._circuits(blocks, stays, prune)
         self._separations(blocks, room_rest)
         self.model.minimize(self.makespan)
 
-    def _circuits(self, blocks: list[list[int]], stays: bool) -> None:
+    def _circuits(self, blocks: list[list[int]], stays: bool, prune: bool) -> None:
         """One circuit per arm over its block, end times along the chosen steps; with `stays`, each
         fruit's X arrival and departure, and the home's departure."""
         inst, model, end, horizon = self.inst, self.model, self.end, self.horizon
@@ -137,10 +140,10 @@ class InteractionOrders:
             if circuit:
                 model.add_circuit(circuit)
             self.arcs.append(arcs)
-            if 0 < len(blk) <= PRUNE_MAX:
+            if prune and 0 < len(blk) <= PRUNE_MAX:
                 self._prune(k, blk, arcs, horizon)
 
-    def _separations(self, blocks: list[list[int]], room_rest: bool) -> None:
+    def _separations(self, blocks: list[list[int]], room_rest: int | None) -> None:
         """Stays of two arms closer than their least separation do not overlap, the second
         starting at least the time to make room after the first ends."""
         inst, model, end, leave, home_leave = self.inst, self.model, self.end, self.leave, self.home_leave
@@ -152,9 +155,11 @@ class InteractionOrders:
 
         def room(missing: float) -> int:
             # the carriage that left moves `missing` before the other arrives: at least the time
-            # to cover it from rest at full acceleration (it need not stop there), in whole ticks
-            t = x_axis.move_time(missing) if room_rest else reach_s(x_axis, missing)
-            return max(0, math.floor(t / inst.tick - 1e-9))
+            # to cover it from rest at full acceleration (it need not stop there), in whole ticks;
+            # with `room_rest` (a margin in ticks) a stop-to-stop move over it, less the margin
+            if room_rest is not None:
+                return max(0, math.floor(x_axis.move_time(missing) / inst.tick - 1e-9) - room_rest)
+            return max(0, math.floor(reach_s(x_axis, missing) / inst.tick - 1e-9))
 
         for k in range(len(blocks)):
             for q in range(k + 1, len(blocks)):
