@@ -159,3 +159,23 @@ def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed
         above_free = above_free or solver.objective_value > combos[0][0]
     # measured: seed 3 cut 2, free 1264, model 1295, best plan 1302; seed 5 cut 3, 1440 / 1525 / 1539
     assert above_free == (seed in (3, 5))
+
+
+def test_arc_floors_are_the_least_whole_order_time_through_each_step() -> None:
+    from harvestbench.planners.sequencer import arc_floors
+
+    inst = _dense(7, 2, 3)
+    nodes = [0, 2, 3, 5, 6]
+    first, pair, last = arc_floors(inst, 1, nodes)
+    want_first: dict[int, int] = {}
+    want_pair: dict[tuple[int, int], int] = {}
+    want_last: dict[int, int] = {}
+    for perm in itertools.permutations(range(len(nodes))):
+        ticks = inst.arm_ticks(1, [nodes[i] for i in perm])
+        want_first[perm[0]] = min(want_first.get(perm[0], 10**9), ticks)
+        want_last[perm[-1]] = min(want_last.get(perm[-1], 10**9), ticks)
+        for a, b in itertools.pairwise(perm):
+            want_pair[(a, b)] = min(want_pair.get((a, b), 10**9), ticks)
+    assert {b: int(first[b]) for b in want_first} == want_first
+    assert {a: int(last[a]) for a in want_last} == want_last
+    assert {ab: int(pair[ab]) for ab in want_pair} == want_pair
