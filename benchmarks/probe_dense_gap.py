@@ -7,7 +7,7 @@ optimal planner (2 CP-SAT threads; its makespan is the incumbent U, its bound B)
   than U uses one of them, so when there are few the gap is a question of orders and timing
   inside a few fixed partitions, not of the partition;
 - orders: on the best of them, per arm, how many orders of its block run (without waits) in
-  at most U - 1 ticks, counted exactly by a depth-first walk pruned with a suffix Held-Karp
+  at most U - 1 ticks, counted exactly by a depth-first walk pruned with a reverse Held-Karp
   table (capped at CAP). An enumeration of order combinations is hopeless where this is large;
 - pairs: on the same partition, per pair of adjacent arms, the interaction model of
   `planners/sequencer.py` without stays, restricted to the two arms (picks of fruit closer than
@@ -26,7 +26,7 @@ import numpy as np
 from bench_planner import THREADS, instance
 from harvestbench.planners import Instance
 from harvestbench.planners.optimal import plan_optimal
-from harvestbench.planners.relaxation import BlockOracle, partitions_below
+from harvestbench.planners.relaxation import BlockOracle, _hk_tables, partitions_below
 from harvestbench.planners.sequencer import InteractionOrders
 
 CAP = 100_000
@@ -38,17 +38,8 @@ def orders_within(inst: Instance, arm: int, nodes: list[int], limit: int) -> int
     t = len(nodes)
     idx = np.asarray(nodes)
     step = inst.fruit_ticks[np.ix_(idx, idx)].astype(np.int64)
-    big = 10**12
-    # rest[mask, s]: least ticks to visit the nodes of mask from node s (s not in mask)
-    rest = np.full((1 << t, t), big, np.int64)
-    rest[0, :] = 0
-    inside = np.array([[mask >> s & 1 for s in range(t)] for mask in range(1 << t)], bool)
-    for mask in range(1, 1 << t):
-        row = np.full(t, big, np.int64)
-        for q in np.nonzero(inside[mask])[0]:
-            np.minimum(row, step[:, q] + rest[mask ^ (1 << int(q)), q], out=row)
-        row[inside[mask]] = big
-        rest[mask] = row
+    # rest[M, q]: least ticks of a path from q over M (q in M)
+    rest, _ = _hk_tables(np.zeros(t, np.int64), step.T.copy())
     full = (1 << t) - 1
     count = 0
 
@@ -62,7 +53,7 @@ def orders_within(inst: Instance, arm: int, nodes: list[int], limit: int) -> int
                 return
             if not mask >> q & 1:
                 c = ticks + int(inst.home_ticks[arm, nodes[q]] if last < 0 else step[last, q])
-                if c + rest[full ^ mask ^ (1 << q), q] <= limit:
+                if c + rest[full ^ mask, q] <= limit:
                     walk(mask | (1 << q), q, c)
 
     walk(0, -1, 0)

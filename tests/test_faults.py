@@ -6,17 +6,15 @@ from __future__ import annotations
 import csv
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 import yaml
 
-from fault_client import FaultServer
+from fault_client import FaultServer, fault_config, one_scene
 from fault_server import FAULTS
 from harvestbench.experiments.config import EXIT_ERRORS
 from harvestbench.records import RECORDS
@@ -52,37 +50,12 @@ def _registry(tmp: Path, url: str, names: list[str]) -> Path:
     return path
 
 
-def _one_scene(tmp: Path, synth_dir: Path) -> Path:
-    data = tmp / "data"
-    shutil.copytree(synth_dir / "apple-1", data / "apple-1")
-    return data
-
-
-def _config(tmp: Path, data: Path, models: list[str], file: str = "faults.yaml", **extra: Any) -> Path:
-    cfg = {
-        "name": "faults",
-        "datasets": [str(data)],
-        "planners": [],
-        "models": models,
-        "arms": [2],
-        "timeout_s": 5.0,  # generous for a loaded machine; the hang and the trickle take 30 s and 60 s
-        "max_attempts": 2,
-        "retry_base_s": 0.05,
-        "concurrency": 4,
-        "figures": [],
-        **extra,
-    }
-    path = tmp / file
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
 def test_every_fault_is_an_error_or_a_model_result_and_a_rerun_retries_only_errors(
     tmp_path: Path, synth_dir: Path, fault_server: FaultServer
 ) -> None:
     names = sorted(FAULTS)
     reg = _registry(tmp_path, fault_server.url, names)
-    cfg = _config(tmp_path, _one_scene(tmp_path, synth_dir), names)
+    cfg = fault_config(tmp_path, one_scene(tmp_path, synth_dir), names)
     run_dir = tmp_path / "run"
     args = ("run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache")
     res = _cli(*args)
@@ -155,7 +128,7 @@ def test_no_openai_key_reaches_an_openai_compatible_server(
     env = {"OPENAI_API_KEY": CANARY}
     monkeypatch.delenv("HARVESTBENCH_OPENAI_COMPATIBLE_KEY", raising=False)
     reg = _registry(tmp_path, fault_server.url, ["local"])
-    cfg = _config(tmp_path, _one_scene(tmp_path, synth_dir), ["local", "openai-compatible:other"])
+    cfg = fault_config(tmp_path, one_scene(tmp_path, synth_dir), ["local", "openai-compatible:other"])
     out = tmp_path / "run"
     res = _cli("run", str(cfg), "--out", str(out), "--registry", str(reg), "--base-url", fault_server.url + "/v1",
                env=env)  # fmt: skip
@@ -173,7 +146,7 @@ def test_openai_compatible_without_a_base_url_is_a_clear_error(tmp_path: Path, s
     res = _cli("ask", str(synth_dir / "apple-1"), "--model", "openai-compatible:llava", "--arms", "2")
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "openai-compatible:llava" in res.stderr and "base URL" in res.stderr
-    cfg = _config(tmp_path, _one_scene(tmp_path, synth_dir), ["openai-compatible:llava"])
+    cfg = fault_config(tmp_path, one_scene(tmp_path, synth_dir), ["openai-compatible:llava"])
     for args in (("--dry-run",), ()):
         res = _cli("run", str(cfg), "--out", str(tmp_path / "r"), *args)
         assert res.returncode == 2 and "base URL" in res.stderr and "Traceback" not in res.stderr
@@ -202,7 +175,7 @@ def test_keyed_skips_an_openai_compatible_model_without_a_base_url(
 
 def test_repeats_are_real_calls(tmp_path: Path, synth_dir: Path, fault_server: FaultServer) -> None:
     reg = _registry(tmp_path, fault_server.url, ["local"])
-    cfg = _config(tmp_path, _one_scene(tmp_path, synth_dir), ["local"], repeats=3)
+    cfg = fault_config(tmp_path, one_scene(tmp_path, synth_dir), ["local"], repeats=3)
     res = _cli("run", str(cfg), "--out", str(tmp_path / "run"), "--registry", str(reg))  # the cache is on
     assert res.returncode == 0, res.stdout + res.stderr
     assert len(fault_server.calls()) == 3
@@ -227,19 +200,19 @@ def test_a_trickled_body_ends_at_the_deadline(synth_dir: Path, fault_server: Fau
 def test_dry_run_rejects_what_run_rejects_and_estimates_tokens_and_cost(
     tmp_path: Path, synth_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    data = _one_scene(tmp_path, synth_dir)
+    data = one_scene(tmp_path, synth_dir)
     reg = _registry(tmp_path, "http://127.0.0.1:9", ["priced"])
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     bad = {
-        "arms": _config(tmp_path, data, ["priced"], "a.yaml", arms=[0]),
-        "unknown model 'gpt-9'": _config(tmp_path, data, ["gpt-9"], "b.yaml"),
+        "arms": fault_config(tmp_path, data, ["priced"], "a.yaml", arms=[0]),
+        "unknown model 'gpt-9'": fault_config(tmp_path, data, ["gpt-9"], "b.yaml"),
     }
     for needle, cfg in bad.items():
         res = _cli("run", str(cfg), "--dry-run", "--registry", str(reg))
         assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, res.stderr
-    res = _cli("run", str(_config(tmp_path, data, ["gpt-4o"])), "--dry-run")
+    res = _cli("run", str(fault_config(tmp_path, data, ["gpt-4o"])), "--dry-run")
     assert res.returncode == 2 and "OPENAI_API_KEY" in res.stderr
-    cfg = _config(tmp_path, data, ["priced", "openai-compatible:free"], planners=["zone"], repeats=2)
+    cfg = fault_config(tmp_path, data, ["priced", "openai-compatible:free"], planners=["zone"], repeats=2)
     res = _cli("run", str(cfg), "--dry-run", "--registry", str(reg), "--base-url", "http://127.0.0.1:9/v1")
     assert res.returncode == 0, res.stderr
     lines = {ln.split()[1]: ln.split() for ln in res.stdout.splitlines() if ln.startswith(("model", "planner"))}

@@ -21,11 +21,10 @@ from typing import Any
 import pytest
 import yaml
 
-from fault_client import FaultServer
+from fault_client import FaultServer, fault_config, one_scene
 from harvestbench.experiments.config import EXIT_ERRORS
 from harvestbench.records import RECORDS
 from recs import read_records
-from test_faults import _one_scene
 
 DONE: tuple[str, None] = ("done", None)
 # the faults both wires answer alike: fault -> (status, error kind)
@@ -116,24 +115,6 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _config(tmp: Path, data: Path, models: list[str]) -> Path:
-    cfg = {
-        "name": "faults-providers",
-        "datasets": [str(data)],
-        "planners": [],
-        "models": models,
-        "arms": [2],
-        "timeout_s": 4.0,  # the hang and the trickle take 30 s and 60 s
-        "max_attempts": 2,
-        "retry_base_s": 0.05,
-        "concurrency": 4,
-        "figures": [],
-    }
-    path = tmp / "faults.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
 def _check_records(by: dict[str, dict[str, Any]], expected: dict[str, tuple[str, str | None]]) -> None:
     why = {n: (r["status"], r["error_kind"], r["attempts"], r["error"]) for n, r in by.items()}
     assert {n: (r["status"], r["error_kind"]) for n, r in by.items()} == expected, why
@@ -177,7 +158,9 @@ def test_every_anthropic_and_gemini_fault_is_an_error_or_a_model_result(
 ) -> None:
     reg, expected = _registry(tmp_path, fault_server.url)
     names = sorted(expected)
-    cfg = _config(tmp_path, _one_scene(tmp_path, synth_dir), names)
+    cfg = fault_config(
+        tmp_path, one_scene(tmp_path, synth_dir), names, name="faults-providers", timeout_s=4.0
+    )  # the hang and the trickle take 30 s and 60 s
     run_dir = tmp_path / "run"
     args = ("run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-cache")
     res = _run(*args)
