@@ -121,13 +121,43 @@ def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
     assert sorted(f for s in state.best.seqs for f in s) == list(range(inst.n))
 
 
+def test_the_climb_and_a_plan_at_its_bound_prove_a_dense_instance(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Dense 40 x 4 (the benchmark's seed 6): no plan attains the interaction-free bound (37.24 s),
+    the climb proves none is faster than 37.31 s, and the interaction model capped there gives a
+    plan timed at 37.31 s: a proof (the planner before the climb ended at 37.52 s, unproven)."""
+    import time
+
+    import harvestbench.planners.interaction as interaction
+    from harvestbench.planners.partition import equal_count_plan
+    from harvestbench.planners.relaxation import BlockOracle, relaxation
+    from harvestbench.planners.search import _Search
+
+    monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 1.0)  # levels settled on a loaded machine too
+    inst = _dense(40, 4, 1000 * 6 + 10 * 40 + 4)
+    quick = equal_count_plan(inst)
+    oracle = BlockOracle(inst, max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
+    state = _Search(inst, 2, time.perf_counter())
+    state.raise_bound(relaxation(inst, oracle).bound_ticks)
+    assert state.bound_ticks == 3724
+    state.evaluate(quick, 5.0)
+    interaction._climb_bound(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
+    assert state.bound_ticks == 3731
+    interaction._at_bound_search(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
+    assert state.proven() and state.best is not None and state.best.timing.makespan_ticks == 3731
+    plan = inst.to_plan(state.best.seqs, state.best.timing.starts, {})
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(plan) is None
+
+
+@pytest.mark.parametrize("room", [None, 0])
 @pytest.mark.parametrize("seed", [0, 3, 5])
-def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed: int) -> None:
+def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed: int, room: int | None) -> None:
     """With stays (a carriage occupies a fruit's X from its X arrival until it leaves, its last
-    fruit's X for ever) and the least time to make room, the model's optimum on a fixed partition
-    is never above the lower level's best plan on that partition (by enumeration), and the
-    pruning of steps by their least whole-order time keeps that true; on two of the three seeds
-    it lies above the interaction-free optimum."""
+    fruit's X for ever) and the time to make room (the least from rest, or a full stop-to-stop
+    move: both carriages are at rest where stays end and begin), the model's optimum on a fixed
+    partition is never above the lower level's best plan on that partition (by enumeration), and
+    the pruning of steps by their least whole-order time keeps that true; on two of the three
+    seeds it lies above the interaction-free optimum."""
     from ortools.sat.python import cp_model
 
     inst = _dense(6, 2, seed)
@@ -150,14 +180,15 @@ def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed
                 best = min(best, t.makespan_ticks)
         if best == 10**9:
             continue
-        model = InteractionOrders(inst, blocks, best, prune=True)  # capped at the best plan: pruning bites
+        model = InteractionOrders(inst, blocks, best, room_rest=room, prune=True)  # capped: pruning bites
         solver = cp_model.CpSolver()
         solver.parameters.max_time_in_seconds = 20
         status = solver.solve(model.model)
         assert status == cp_model.OPTIMAL, (cut, solver.status_name(status))
         assert solver.objective_value <= best, (cut, solver.objective_value, best)
         above_free = above_free or solver.objective_value > combos[0][0]
-    # measured: seed 3 cut 2, free 1264, model 1295, best plan 1302; seed 5 cut 3, 1440 / 1525 / 1539
+    # measured: seed 3 cut 2, free 1264, model 1295 (stop-to-stop room 1302), best plan 1302;
+    # seed 5 cut 3, 1440 / 1525 (1533) / 1539
     assert above_free == (seed in (3, 5))
 
 
@@ -179,3 +210,40 @@ def test_arc_floors_are_the_least_whole_order_time_through_each_step() -> None:
     assert {b: int(first[b]) for b in want_first} == want_first
     assert {a: int(last[a]) for a in want_last} == want_last
     assert {ab: int(pair[ab]) for ab in want_pair} == want_pair
+
+
+@pytest.mark.parametrize(("seed", "limit"), [(0, "above"), (6, "above"), (4, "quick")])
+def test_the_climb_raises_the_bound_but_never_above_the_optimum(
+    seed: int, limit: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The climb (the interaction model with stays and stop-to-stop room has no solution at a
+    level on any partition, so no plan is that fast) on dense 6 x 3: with block tables above the
+    optimum it lifts the bound from the interaction-free one to the enumerated optimum (seed 0)
+    or part of the way (seed 6), never past it; with the planner's own tables (limit: the quick
+    plan's value, below the optimum of seed 4) it stops at their limit, where partitions with a
+    longer block are unknown (measured: without that stop it claimed 1443 against an optimum of
+    1105)."""
+    import time
+
+    import harvestbench.planners.interaction as interaction
+    from harvestbench.planners.partition import equal_count_plan
+    from harvestbench.planners.relaxation import BlockOracle, relaxation
+    from harvestbench.planners.search import _Search
+
+    monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 10.0)  # every level settled, on a loaded machine too
+    inst = _dense(6, 3, seed)
+    opt = _enumerated_optimum(inst)
+    quick = equal_count_plan(inst)
+    cap = opt + 200 if limit == "above" else max(inst.arm_ticks(k, s) for k, s in enumerate(quick))
+    oracle = BlockOracle(inst, cap)
+    free = relaxation(inst, oracle).bound_ticks
+    state = _Search(inst, 1, time.perf_counter())
+    state.raise_bound(free)
+    interaction._climb_bound(inst, oracle, state, time.perf_counter() + 60.0, threads=1)
+    assert state.bound_ticks <= opt
+    if limit == "above":
+        # measured: seed 0 820 -> 1165 (the optimum), seed 6 1072 -> 1339 (optimum 1414)
+        assert free < state.bound_ticks
+        assert (state.bound_ticks == opt) == (seed == 0)
+    else:
+        assert cap < opt and state.bound_ticks <= cap + 1

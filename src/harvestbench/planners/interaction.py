@@ -108,10 +108,12 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
     without a wait. So, per such partition and per fastest order of its critical arms, those
     orders are fixed and the interaction model, capped at the bound, chooses the other arms'
     orders; each solution is timed, and one timed at the bound is a proof. The model is tried
-    with the room to pass taken as a full stop-to-stop move (stricter than the lower level, so
-    its solutions more often time at the bound) over every partition, then as the least time to
-    cover it (`ROOMS`), each try for at least 1.5 s or its share of the time. Fastest orders
-    are those of the block tables (one per last fruit), so finding nothing proves nothing."""
+    with the room to pass taken as a full stop-to-stop move (the tighter relaxation, so its
+    solutions more often time at the bound) over every partition, then as the least time to
+    cover it (`ROOMS`), each try for at least AT_BOUND_TRY_S or its share of the time (at most
+    AT_BOUND_TRY_S, and the first room only, where no arm is critical: above the
+    interaction-free bound, after the climb). Fastest orders are those of the block tables (one
+    per last fruit), so finding nothing proves nothing."""
     from harvestbench.planners.sequencer import InteractionOrders
 
     bound = state.bound_ticks
@@ -119,8 +121,14 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
         return  # some block is longer than AT_BOUND_BLOCK in every partition
     parts = partitions_below(oracle, inst.m, bound + 1, cap=AT_BOUND_PARTS)
     parts = [(v, p) for v, p in parts if max(j - i for i, j in p) <= AT_BOUND_BLOCK]
+    # with no critical arm (the bound raised by the climb) only the first room (measured: the
+    # second found nothing on dense 40 x 4 and took the time of the search for better plans)
     tries = [
-        (rest, part, fixed) for rest in ROOMS for _, part in parts for fixed in _fastest_orders(oracle, part, bound)
+        (rest, part, fixed)
+        for rest in ROOMS
+        for _, part in parts
+        for fixed in _fastest_orders(oracle, part, bound)
+        if fixed or rest == ROOMS[0]
     ]
     for n, (room_rest, part, fixed) in enumerate(tries):
         now = time.perf_counter()
@@ -132,8 +140,54 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
             model.fix_order(k, seq)
         # the hint: each block's fastest order; each try gets at least its share of the time
         hint = [fixed.get(k) or _fastest(oracle, k, i, j) for k, (i, j) in enumerate(part)]
-        share = max(1.5, (deadline - now) / (len(tries) - n))
+        share = max(AT_BOUND_TRY_S, (deadline - now) / (len(tries) - n))
+        share = share if fixed else min(share, AT_BOUND_TRY_S)  # no critical arm: a long shot
         _time_solutions(model, state, min(deadline, now + share), threads, hint)
+
+
+def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, deadline: float, threads: int) -> None:
+    """Raise the bound above the interaction-free one. The interaction model with stays and a
+    stop-to-stop move to make room is a relaxation of every plan on its partition (`sequencer`),
+    so where it has no solution capped at c on any partition whose blocks fit within c, no plan
+    is faster than c + 1. Levels gallop up from the bound (c = bound + 0, 1, 3, 7, ..., the
+    step doubling while levels have no solution and halving when one has), each level's solves
+    short (an unfinished one counts as a solution), until a level just at the bound has one; a
+    solution found on the way is timed."""
+    from harvestbench.planners.sequencer import InteractionOrders
+
+    def top() -> int:  # the incumbent's makespan, or the horizon while no plan picks every fruit
+        best = state.best
+        return best.timing.makespan_ticks if best is not None and best.key(inst)[0] == 0 else 3 * oracle.limit
+
+    # the block tables hold every block within their limit, so the partitions are all known up
+    # to a level of that limit
+    lo, hi, step = state.bound_ticks, min(top() - 1, oracle.limit), 1
+    while lo <= hi and not state.proven() and time.perf_counter() < deadline:
+        mid = min(lo + step - 1, hi)
+        parts = partitions_below(oracle, inst.m, mid + 1, cap=CLIMB_PARTS + 1)
+        none = len(parts) <= CLIMB_PARTS
+        for _, part in parts if none else []:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                return
+            model = InteractionOrders(inst, [oracle.order[i:j] for i, j in part], mid, mid, room_rest=0, prune=True)
+            exhausted, orders = model.solve(min(CLIMB_SOLVE_S, left), threads)
+            if not exhausted:
+                none = False
+                for _, seqs in orders[:2]:
+                    state.evaluate(seqs, min(2.0, max(0.05, deadline - time.perf_counter())))
+                break
+        if none:
+            state.raise_bound(mid + 1)
+            lo, step = mid + 1, 2 * step
+        elif step == 1:
+            return  # a plan at the bound may exist: the at-bound search's part
+        else:
+            hi, step = min(mid, top()) - 1, step // 2
+
+
+CLIMB_PARTS = 12  # partitions the climb takes on at one level (beyond, it proves nothing there)
+CLIMB_SOLVE_S = 0.35  # a level's solve per partition (measured: infeasible ones end in 0.05-0.3 s)
 
 
 AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
@@ -141,6 +195,7 @@ AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
 # which first yields a solution timed at the bound differs from seed to seed; adding stop-to-stop
 # less 1 tick as a third proved 4 and 5 of 10 in two runs, against 5 and 5 with these two)
 ROOMS = (0, None)
+AT_BOUND_TRY_S = 3.5  # least time a try gets (measured: seed 6 of dense 40 x 4 needs 2.1-2.9 s)
 AT_BOUND_BLOCK = 13  # longest block it takes on (measured: beyond, CP-SAT finds no solution in time)
 AT_BOUND_ORDERS = 4  # combinations of the critical arms' fastest orders per partition
 
@@ -171,7 +226,7 @@ def _time_solutions(model: Any, state: _Search, deadline: float, threads: int, h
     none left, a solve finds none, the makespan is proven or the deadline."""
     first: Sequences | None = hint
     while not state.proven() and time.perf_counter() < deadline:
-        exhausted, orders = model.solve(min(3.0, deadline - time.perf_counter()), threads, first)
+        exhausted, orders = model.solve(deadline - time.perf_counter(), threads, first)
         first = None
         if exhausted or not orders:
             return

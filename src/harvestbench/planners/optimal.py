@@ -23,7 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.interaction import _at_bound_search, _interaction_search, _meets_often
+from harvestbench.planners.interaction import _at_bound_search, _climb_bound, _interaction_search, _meets_often
 from harvestbench.planners.parking import _parked_result, _parking_plan
 from harvestbench.planners.partition import equal_count_plan, partition_dp
 from harvestbench.planners.relaxation import BlockOracle, relaxation
@@ -116,8 +116,10 @@ def _close_gap(
     iterations = 0
     note = ""
     if not state.proven() and relax.blocks and left() > 0.05 and _meets_often(inst, oracle, relax.blocks):
-        # a plan at the bound first (a proof when found), then the search for better plans;
-        # up to max_upper_fruit the Benders loop, the only other proof, keeps most of the time
+        # the bound raised where the interaction model has no plan, a plan at the bound (a proof
+        # when found), then the search for better plans; up to max_upper_fruit the Benders loop,
+        # the only other proof, keeps most of the time
+        _climb_bound(inst, oracle, state, time.perf_counter() + 0.25 * left(), threads)
         _at_bound_search(inst, oracle, state, time.perf_counter() + 0.6 * left(), threads)
         deadline = time.perf_counter() + (0.4 if inst.n <= max_upper_fruit else 0.75) * left()
         _interaction_search(inst, oracle, relax.blocks, relax.seqs, state, deadline, threads)

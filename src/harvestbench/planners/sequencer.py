@@ -8,18 +8,24 @@ leaves for the next fruit (waits included), at its last fruit's X for ever, and 
 until it first leaves (`stays`; without it, a fruit's pick alone occupies its X). Two stays of
 different arms whose X are closer than the arms' least separation (Delta per arm between them)
 do not overlap, and the second starts at least the time to make room after the first ends:
-the least time to cover the missing distance from rest (valid for every plan), or with
-`room_rest` (a margin in ticks) a full stop-to-stop move over it less the margin (stricter
-than the lower level: a search aid).
+the least time to cover the missing distance from rest, or with `room_rest` (a margin in
+ticks) a full stop-to-stop move over it less the margin. With stays both are valid for every
+plan at margin 0: a stay ends and begins at rest (moves are stop-to-stop), so t after the
+first carriage leaves it is at most D(t) from its stay, and the second at most D(T - t) from
+its own, D being the distance covered from rest; at t = T/2 the two together cover at most
+what a stop-to-stop move covers in T. Without stays (picks alone occupy their X) the margin
+makes the model stricter than the lower level: a search aid.
 With `prune`, steps that no order of the block takes within the horizon are ruled out
 (`arc_floors`; worth its cost where the horizon is tight).
 
-Travel between stays is otherwise left out, so with `stays` and without `room_rest` the
-model is a relaxation of every collision-free plan on that partition within the horizon (a
-test checks it against enumeration), but CP-SAT rarely proves its optimum at 40 fruit; the
-planner uses it to find candidates only, each timed collision-free by the lower level
-(`timing.solve_timing`) like every other plan. It finds plans the neighbour-blind orders miss
-where arms meet on every border (the `dense` benchmark family).
+Travel between stays is otherwise left out, so with `stays` (and `room_rest` None or 0) the
+model is a relaxation of every collision-free plan on that partition within the horizon (tests
+check it against enumeration). CP-SAT rarely proves its optimum at 40 fruit, but often proves
+it has no solution under a cap near the interaction-free bound: the planner's climb
+(`interaction._climb_bound`) raises the bound that way. Its solutions are candidates only,
+each timed collision-free by the lower level (`timing.solve_timing`) like every other plan.
+It finds plans the neighbour-blind orders miss where arms meet on every border (the `dense`
+benchmark family).
 """
 
 from __future__ import annotations
@@ -155,8 +161,9 @@ class InteractionOrders:
 
         def room(missing: float) -> int:
             # the carriage that left moves `missing` before the other arrives: at least the time
-            # to cover it from rest at full acceleration (it need not stop there), in whole ticks;
-            # with `room_rest` (a margin in ticks) a stop-to-stop move over it, less the margin
+            # to cover it from rest at full acceleration, in whole ticks; with `room_rest` (a
+            # margin in ticks) a stop-to-stop move over it, less the margin (valid at margin 0
+            # with stays: both carriages are at rest where stays end and begin)
             if room_rest is not None:
                 return max(0, math.floor(x_axis.move_time(missing) / inst.tick - 1e-9) - room_rest)
             return max(0, math.floor(reach_s(x_axis, missing) / inst.tick - 1e-9))
