@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681; synthetic-apple P 0.586 R 0.664;
-# synthetic-citrus P 0.601 R 0.715).
-SHAPE_FLOORS = {"synthetic-apple": (0.56, 0.64), "synthetic-citrus": (0.58, 0.69)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681, P 0.568; synthetic-apple P 0.699
+# R 0.664; synthetic-citrus P 0.661 R 0.715).
+SHAPE_FLOORS = {"synthetic-apple": (0.68, 0.64), "synthetic-citrus": (0.64, 0.69)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
@@ -311,6 +311,7 @@ def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> No
         colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
     assert pooled.recall >= 0.74 and region.precision >= 0.64, (pooled.to_json(), region.to_json())
+    assert pooled.precision >= 0.55, pooled.to_json()  # no candidate beyond the depth sensor's range
     assert float(np.median(pooled.errors_m)) <= 0.02
     assert region.precision > RegionPrecision.pooled(colour).precision
 

@@ -12,9 +12,11 @@ expected fruit is about `work_diameter_px` wide:
 3. Depth, where the disc has readings: a sphere seen as a disc bulges like a dome (the mean
    depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
    front of its ring by a fraction of its radius (`step_range`; a ring without readings, such
-   as sky behind an isolated leaf, counts as outside it); both multiply the score. A disc with
-   no readings inside a ring that has them (a gap to the sky through the canopy) is scaled by
-   `hole_gain`.
+   as sky behind an isolated leaf, counts as outside it); both multiply the score. Where the
+   image has depth, a disc without readings (under 30 % of its centre or inner box) is no
+   candidate: x `hole_gain` where its ring has readings (a gap to the sky through the canopy),
+   x `no_depth_gain` where it has none either (background beyond the sensor's range), both 0:
+   such a disc cannot be lifted to 3D, and on the test scenes none of them was a fruit.
 4. Colour rarity: x (`rarity_ref` / (density + `rarity_ref`)) ** `rarity_exp`, the density being the
    share of the image's pixels with the disc's mean Lab colour (`shape_parts.py`): leaves are the
    commonest colour of a canopy, a fruit's colour is rare in its scene. No hue rule.
@@ -57,9 +59,9 @@ class ShapeParams:
     dome_floor: float = 0.5
     step_range: tuple[float, float] = (0.2, 1.5)
     step_off: float = 0.7
-    no_depth_gain: float = 1.0
+    no_depth_gain: float = 0.0  # with depth in the image: a disc with no readings in it or its ring
     split_depth_cues: bool = True
-    hole_gain: float = 0.5
+    hole_gain: float = 0.0  # with depth in the image: a disc with no readings inside a ring with them
     min_score: float = 2.7
     nms_iou: float = 0.3
     rarity_ref: float = 3e-3  # colour rarity: score x (ref / (density + ref)) ** rarity_exp; 0 = off
