@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.681, P 0.568; synthetic-apple P 0.699
-# R 0.664; synthetic-citrus P 0.661 R 0.715).
-SHAPE_FLOORS = {"synthetic-apple": (0.68, 0.64), "synthetic-citrus": (0.64, 0.69)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.687, P 0.572; synthetic-apple P 0.792
+# R 0.664; synthetic-citrus P 0.837 R 0.715).
+SHAPE_FLOORS = {"synthetic-apple": (0.77, 0.64), "synthetic-citrus": (0.81, 0.69)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))

@@ -11,8 +11,10 @@ expected fruit is about `work_diameter_px` wide:
    spread is not penalised: a lit sphere is shaded and carries a highlight.
 3. Depth, where the disc has readings: a sphere seen as a disc bulges like a dome (the mean
    depth of the inner box lies about 0.18 r behind that of the centre box), and it stands in
-   front of its ring by a fraction of its radius (`step_range`; a ring without readings, such
-   as sky behind an isolated leaf, counts as outside it); both multiply the score. Where the
+   front of its ring by a fraction of its radius (`step_range`); both multiply the score. A
+   disc with readings in a ring without them (under 20 % of it: an isolated leaf or twig
+   against the sky, the commonest false positive on the synthetic scenes) is no candidate
+   (x `sky_ring_gain`, 0: fruit hang in the canopy; no test scene's fruit was lost by it). Where the
    image has depth, a disc without readings (under 30 % of its centre or inner box) is no
    candidate: x `hole_gain` where its ring has readings (a gap to the sky through the canopy),
    x `no_depth_gain` where it has none either (background beyond the sensor's range), both 0:
@@ -59,6 +61,7 @@ class ShapeParams:
     dome_floor: float = 0.5
     step_range: tuple[float, float] = (0.2, 1.5)
     step_off: float = 0.7
+    sky_ring_gain: float = 0.0  # a disc with readings in a ring without them (a leaf against the sky)
     no_depth_gain: float = 0.0  # with depth in the image: a disc with no readings in it or its ring
     split_depth_cues: bool = True
     hole_gain: float = 0.0  # with depth in the image: a disc with no readings inside a ring with them
@@ -258,7 +261,7 @@ class ShapeDetector:
         if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
             has_c = (c_w > 0.3) & (i_w > 0.3)
             has_r = ring_w > 0.2 * (a_out - a_in)
-            g_step = np.where(has_r, g_step, p.step_off)
+            g_step = np.where(has_r, g_step, p.sky_ring_gain)
             hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
             out: np.ndarray = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
             return out
