@@ -2,15 +2,19 @@
 
 import itertools
 import random
+import time
 
 import pytest
 
 from harvestbench.planners import optimal
 from harvestbench.planners.instance import Instance
 from harvestbench.planners.optimal import plan_optimal
-from harvestbench.planners.partition import x_order
+from harvestbench.planners.partition import equal_count_plan, x_order
+from harvestbench.planners.relaxation import BlockOracle, relaxation
+from harvestbench.planners.search import _Search
 from harvestbench.planners.sequencer import InteractionOrders
 from harvestbench.planners.timing import solve_timing
+from harvestbench.planners.upper import _Candidate
 from harvestbench.robot import RobotConfig
 from harvestbench.verify import execute, order_violation
 
@@ -21,6 +25,22 @@ def _dense(n: int, m: int, seed: int) -> Instance:
     half = 0.125 * m
     pts = [(rng.uniform(-half, half), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
     return Instance.build(pts, RobotConfig.uniform(m))
+
+
+def _planner_state(inst: Instance, threads: int, limit: int | None = None) -> tuple[BlockOracle, _Search]:
+    """The planner's block tables (limit: the quick plan's value unless given) and a search state
+    holding the interaction-free bound, as `plan_optimal` builds them."""
+    quick = equal_count_plan(inst)
+    oracle = BlockOracle(inst, limit or max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
+    state = _Search(inst, threads, time.perf_counter())
+    state.raise_bound(relaxation(inst, oracle).bound_ticks)
+    return oracle, state
+
+
+def _assert_collision_free(inst: Instance, cand: _Candidate) -> None:
+    plan = inst.to_plan(cand.seqs, cand.timing.starts, {})
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(plan) is None
 
 
 def _enumerated_optimum(inst: Instance) -> int:
@@ -99,25 +119,15 @@ def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
     sets it keeps its fastest order without a wait, the others' orders come from the interaction
     model capped at the bound, and the plan timed at the bound is a proof (the search before this
     step ended at gaps of 0.9-2.2 % on this instance)."""
-    import time
-
     from harvestbench.planners.interaction import _at_bound_search
-    from harvestbench.planners.partition import equal_count_plan
-    from harvestbench.planners.relaxation import BlockOracle, relaxation
-    from harvestbench.planners.search import _Search
 
     inst = _dense(40, 4, 1000 * 1 + 10 * 40 + 4)
-    quick = equal_count_plan(inst)
-    oracle = BlockOracle(inst, max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
-    relax = relaxation(inst, oracle)
-    state = _Search(inst, 1, time.perf_counter())
-    state.raise_bound(relax.bound_ticks)
+    oracle, state = _planner_state(inst, threads=1)
+    free = state.bound_ticks
     _at_bound_search(inst, oracle, state, time.perf_counter() + 20.0, threads=1)
     assert state.proven() and state.best is not None
-    assert state.best.timing.makespan_ticks == relax.bound_ticks
-    plan = inst.to_plan(state.best.seqs, state.best.timing.starts, {})
-    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-    assert not ex.collision and order_violation(plan) is None
+    assert state.best.timing.makespan_ticks == free
+    _assert_collision_free(inst, state.best)
     assert sorted(f for s in state.best.seqs for f in s) == list(range(inst.n))
 
 
@@ -125,28 +135,18 @@ def test_the_climb_and_a_plan_at_its_bound_prove_a_dense_instance(monkeypatch: p
     """Dense 40 x 4 (the benchmark's seed 6): no plan attains the interaction-free bound (37.24 s),
     the climb proves none is faster than 37.31 s, and the interaction model capped there gives a
     plan timed at 37.31 s: a proof (the planner before the climb ended at 37.52 s, unproven)."""
-    import time
-
     import harvestbench.planners.interaction as interaction
-    from harvestbench.planners.partition import equal_count_plan
-    from harvestbench.planners.relaxation import BlockOracle, relaxation
-    from harvestbench.planners.search import _Search
 
     monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 1.0)  # levels settled on a loaded machine too
     inst = _dense(40, 4, 1000 * 6 + 10 * 40 + 4)
-    quick = equal_count_plan(inst)
-    oracle = BlockOracle(inst, max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
-    state = _Search(inst, 2, time.perf_counter())
-    state.raise_bound(relaxation(inst, oracle).bound_ticks)
+    oracle, state = _planner_state(inst, threads=2)
     assert state.bound_ticks == 3724
-    state.evaluate(quick, 5.0)
+    state.evaluate(equal_count_plan(inst), 5.0)
     interaction._climb_bound(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
     assert state.bound_ticks == 3731
     interaction._at_bound_search(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
     assert state.proven() and state.best is not None and state.best.timing.makespan_ticks == 3731
-    plan = inst.to_plan(state.best.seqs, state.best.timing.starts, {})
-    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-    assert not ex.collision and order_violation(plan) is None
+    _assert_collision_free(inst, state.best)
 
 
 @pytest.mark.parametrize("room", [None, 0])
@@ -223,22 +223,13 @@ def test_the_climb_raises_the_bound_but_never_above_the_optimum(
     plan's value, below the optimum of seed 4) it stops at their limit, where partitions with a
     longer block are unknown (measured: without that stop it claimed 1443 against an optimum of
     1105)."""
-    import time
-
     import harvestbench.planners.interaction as interaction
-    from harvestbench.planners.partition import equal_count_plan
-    from harvestbench.planners.relaxation import BlockOracle, relaxation
-    from harvestbench.planners.search import _Search
 
     monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 10.0)  # every level settled, on a loaded machine too
     inst = _dense(6, 3, seed)
     opt = _enumerated_optimum(inst)
-    quick = equal_count_plan(inst)
-    cap = opt + 200 if limit == "above" else max(inst.arm_ticks(k, s) for k, s in enumerate(quick))
-    oracle = BlockOracle(inst, cap)
-    free = relaxation(inst, oracle).bound_ticks
-    state = _Search(inst, 1, time.perf_counter())
-    state.raise_bound(free)
+    oracle, state = _planner_state(inst, threads=1, limit=opt + 200 if limit == "above" else None)
+    cap, free = oracle.limit, state.bound_ticks
     interaction._climb_bound(inst, oracle, state, time.perf_counter() + 60.0, threads=1)
     assert state.bound_ticks <= opt
     if limit == "above":

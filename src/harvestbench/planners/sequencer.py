@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
+from harvestbench.planners.instance import Instance, Sequences, ceil_ticks, circuit_sequences
 from harvestbench.planners.relaxation import _hk_tables
 from harvestbench.robot import AxisLimits
 
@@ -113,8 +113,8 @@ class InteractionOrders:
         self.home_leave = {k: model.new_int_var(0, horizon, f"h{k}") for k, b in enumerate(blocks) if b and stays}
         leave, arrive, home_leave = self.leave, self.arrive, self.home_leave
 
-        def x_ticks(x0: float, x1: float) -> int:
-            return math.ceil(inst.robot.x_axis.move_time(x1 - x0) / inst.tick - 1e-9)
+        def x_ticks(x0: float, x1: float) -> int:  # the X move, rounded up as the lower level does
+            return ceil_ticks(inst.robot.x_axis.move_time(x1 - x0), inst.tick)
 
         for k, blk in enumerate(blocks):
             arcs: list[tuple[int, int, Any]] = []
