@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.687, P 0.572; synthetic-apple P 0.792
-# R 0.664; synthetic-citrus P 0.837 R 0.715).
-SHAPE_FLOORS = {"synthetic-apple": (0.77, 0.64), "synthetic-citrus": (0.81, 0.69)}
+# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.712, P 0.590; synthetic-apple P 0.833
+# R 0.664; synthetic-citrus P 0.911 R 0.715).
+SHAPE_FLOORS = {"synthetic-apple": (0.81, 0.64), "synthetic-citrus": (0.89, 0.69)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
@@ -301,6 +301,19 @@ def test_shape_detector_precision_recall_synthetic(suite: str) -> None:
     assert float(np.median(pooled.errors_m)) < 0.02
 
 
+def test_shape_detector_keeps_one_detection_per_fruit() -> None:
+    from harvestbench.perception.shape import drop_contained
+
+    big = Detection((100, 100, 119, 119), 5.0)
+    part = Detection((104, 104, 113, 113), 3.0)  # a disc on a highlight, wholly inside the fruit's box
+    strong = Detection((104, 104, 113, 113), 8.0)  # ... scoring over 1.5x the box around it
+    edge = Detection((112, 100, 131, 119), 4.0)  # a neighbour: 40 % of it inside the first box
+    assert drop_contained([big, part, edge], 0.8, 1.5) == [big, edge]
+    assert drop_contained([part, big], 0.8, 1.5) == [big]
+    assert drop_contained([big, strong], 0.8, 1.5) == [strong]
+    assert drop_contained([big, part], 1.0, 1.5) == [big, part]  # share 1: off
+
+
 def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> None:
     accs, regions, colour = [], [], []
     for folder in ak_scenes:
@@ -310,8 +323,8 @@ def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> No
         regions.append(region_precision(result, scene))
         colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
-    assert pooled.recall >= 0.74 and region.precision >= 0.64, (pooled.to_json(), region.to_json())
-    assert pooled.precision >= 0.55, pooled.to_json()  # no candidate beyond the depth sensor's range
+    assert pooled.recall >= 0.74 and region.precision >= 0.69, (pooled.to_json(), region.to_json())
+    assert pooled.precision >= 0.57, pooled.to_json()  # no candidate beyond the depth sensor's range
     assert float(np.median(pooled.errors_m)) <= 0.02
     assert region.precision > RegionPrecision.pooled(colour).precision
 

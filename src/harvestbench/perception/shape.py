@@ -32,6 +32,12 @@ depth shows partly hidden by a nearer occluder, the box and mask of its rare-col
    and depth-agreeing pairs of them (a fruit split by a nearer leaf), kept when fruit-sized in metres,
    compact, with depth readings and contrasting with their surroundings. A piece overlapping a kept
    disc gives it its box and mask; a high-contrast piece overlapping none is added.
+7. Last, one fruit, one detection: a box lying mostly inside another's (`contain_share`, 0.8 of its
+   area) is a part of the same fruit - a small disc on a highlight or blush inside a fruit whose box
+   a piece or the visible part widened after the discs' NMS - and is dropped, unless it scores
+   `contain_keep` (1.5) times the other, which is then the one dropped (a weak disc that merged a
+   fruit with its surroundings). No labelled box of the synthetic suites (60 scenes each) or of
+   ak-fuji lies 0.8 inside another, so two fruit are never merged by it.
 """
 
 from __future__ import annotations
@@ -40,7 +46,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from harvestbench.perception.shape_parts import colour_density, lookup, overlaps, rare_pieces, visible_part
+from harvestbench.perception.shape_parts import (
+    colour_density,
+    inside_share,
+    lookup,
+    overlaps,
+    rare_pieces,
+    visible_part,
+)
 from harvestbench.perception.types import Detection, box_slices, iou, nms
 
 
@@ -86,6 +99,8 @@ class ShapeParams:
     piece_pair_size: float = 0.105  # and their union is at most this wide (metres)
     piece_replace_iou: float = 0.2  # a piece overlapping a detection this much gives it its box and mask
     piece_add_contrast: float = 45.0  # a piece overlapping no detection is added above this contrast
+    contain_share: float = 0.8  # a box this much inside another's is a part of the same fruit; 1 = off
+    contain_keep: float = 1.5  # ... unless it scores this many times the other, which is then dropped
 
     @classmethod
     def for_crop(cls, crop: str, **overrides: object) -> ShapeParams:
@@ -206,7 +221,7 @@ class ShapeDetector:
         if dens_px is not None and p.piece_rare > 0 and dep is not None:
             z_mid = float(np.sqrt(p.depth_prior_m[0] * p.depth_prior_m[1]))
             out = self._with_pieces(out, rare_pieces(dens_px, lab, dep, fxw, z_mid, p), f, w, h)
-        return out
+        return drop_contained(out, p.contain_share, p.contain_keep)
 
     def _with_pieces(
         self,
@@ -302,6 +317,23 @@ class ShapeDetector:
             mask = _disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)
             out.append(Detection(b, float(arr[i, 0]), mask=mask))
         return out
+
+
+def drop_contained(dets: list[Detection], share: float, keep: float) -> list[Detection]:
+    """One detection per fruit: of two boxes, one lying at least `share` of its area inside the other,
+    the inner one is dropped, or the outer one where the inner scores at least `keep` times it."""
+    if share >= 1.0:
+        return dets
+    dropped: set[int] = set()
+    for i, d in enumerate(dets):
+        for j, e in enumerate(dets):
+            if i == j or j in dropped or inside_share(d.bbox, e.bbox) < share:
+                continue
+            if d.score < keep * e.score:
+                dropped.add(i)
+                break
+            dropped.add(j)
+    return [d for i, d in enumerate(dets) if i not in dropped]
 
 
 def _part_detection(

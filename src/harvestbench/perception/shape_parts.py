@@ -215,15 +215,28 @@ def _gated_piece(
     return rank, contrast, (x0, y0, x1, y1), piece
 
 
-def overlaps(a: tuple[float, ...], b: tuple[float, ...], iou_max: float, inside_max: float) -> bool:
-    """IoU of two inclusive boxes above `iou_max`, or either lying inside the other by more than `inside_max`."""
+def _inter(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """The intersection area of two inclusive boxes (0 when they do not meet)."""
     ix = min(a[2], b[2]) - max(a[0], b[0]) + 1
     iy = min(a[3], b[3]) - max(a[1], b[1]) + 1
-    if ix <= 0 or iy <= 0:
+    return float(ix * iy) if ix > 0 and iy > 0 else 0.0
+
+
+def _area(a: tuple[float, ...]) -> float:
+    return float((a[2] - a[0] + 1) * (a[3] - a[1] + 1))
+
+
+def inside_share(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """The share of inclusive box a's area that lies inside box b."""
+    return _inter(a, b) / _area(a)
+
+
+def overlaps(a: tuple[float, ...], b: tuple[float, ...], iou_max: float, inside_max: float) -> bool:
+    """IoU of two inclusive boxes above `iou_max`, or either lying inside the other by more than `inside_max`."""
+    inter = _inter(a, b)
+    if inter <= 0:
         return False
-    inter = ix * iy
-    area_a = (a[2] - a[0] + 1) * (a[3] - a[1] + 1)
-    area_b = (b[2] - b[0] + 1) * (b[3] - b[1] + 1)
+    area_a, area_b = _area(a), _area(b)
     return bool(
         inter / (area_a + area_b - inter) > iou_max or inter / area_a > inside_max or inter / area_b > inside_max
     )
