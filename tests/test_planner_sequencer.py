@@ -103,6 +103,7 @@ def test_dense_instances_take_the_interaction_search_and_stay_collision_free(mon
     search = optimal._interaction_search
     monkeypatch.setattr(optimal, "_meets_often", lambda *_: True)
     monkeypatch.setattr(optimal, "_interaction_search", lambda *a: calls.append(1) or search(*a))
+    monkeypatch.setattr(optimal, "_chain_search", lambda *a: None)  # it may prove the instance first
     res = plan_optimal(inst, time_limit_s=4)
     assert calls
     rep = res.report

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from harvestbench.planners.chain import _chain_search
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.interaction import _at_bound_search, _climb_bound, _interaction_search, _meets_often
 from harvestbench.planners.parking import _parked_result, _parking_plan
@@ -33,6 +34,8 @@ from harvestbench.planners.timing import FIRST_PLAN_S
 from harvestbench.planners.upper import MM, _benders, _simple_bound
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
+
+CHAIN_SHARE = 0.3  # of the time limit, at most, for the chained plans of dense instances
 
 
 def plan_optimal(
@@ -91,6 +94,9 @@ def _first_plans(inst: Instance, state: _Search, time_limit_s: float, left: Call
     oracle = BlockOracle(inst, limit)
     relax = relaxation(inst, oracle, deadline=state.t0 + 0.5 * time_limit_s)
     state.raise_bound(relax.bound_ticks)
+    if relax.blocks and _meets_often(inst, oracle, relax.blocks):
+        # dense borders: a chained plan at (or just above) the bound first (`chain`)
+        _chain_search(inst, oracle, relax.blocks, state, state.t0 + CHAIN_SHARE * time_limit_s)
     firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
     firsts += _staged_plans(inst, oracle, relax.blocks) if relax.blocks else []
     sep = partition_dp(inst, separated=True)

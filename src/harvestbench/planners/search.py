@@ -37,12 +37,13 @@ class _Search:
             self.bound_ticks = ticks
             self._check()
 
-    def evaluate(self, seqs: Sequences, time_left: float) -> _Candidate | None:
+    def evaluate(self, seqs: Sequences, time_left: float, hint: Sequences | None = None) -> _Candidate | None:
+        """Time `seqs` (from the start ticks `hint`, a schedule known to be feasible, if given)."""
         sig = tuple(tuple(s) for s in seqs)
         if sig in self.evaluated:
             return None
         self.evaluated.add(sig)
-        cand = _evaluate(self.inst, seqs, time_left, self.threads)
+        cand = _evaluate(self.inst, seqs, time_left, self.threads, hint)
         if cand is not None and (self.best is None or cand.key(self.inst) < self.best.key(self.inst)):
             self.best = cand
             if self.first_plan_time is None:

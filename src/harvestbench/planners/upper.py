@@ -29,8 +29,10 @@ class _Candidate:
         return (inst.n - picked, self.timing.makespan_ticks, round(dist * MM))
 
 
-def _evaluate(inst: Instance, seqs: Sequences, time_left: float, threads: int) -> _Candidate | None:
-    t = solve_timing(inst, seqs, time_limit_s=max(0.05, time_left), threads=threads)
+def _evaluate(
+    inst: Instance, seqs: Sequences, time_left: float, threads: int, hint: Sequences | None = None
+) -> _Candidate | None:
+    t = solve_timing(inst, seqs, time_limit_s=max(0.05, time_left), threads=threads, hint=hint)
     if t.status in ("optimal", "feasible"):
         return _Candidate([list(s) for s in seqs], t)
     return None

@@ -1,0 +1,137 @@
+"""Chained single-arm schedules (`planners/chain.py`): exact without neighbours, feasible for the
+lower level's model with them (checked against `timing`'s own segments and by the exact timed
+check), and proofs at orchard density."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import pytest
+
+from harvestbench.planners import optimal
+from harvestbench.planners.chain import _arm_program, chain_plan, track
+from harvestbench.planners.instance import Instance, ceil_ticks
+from harvestbench.planners.optimal import plan_optimal
+from harvestbench.planners.timing import _segments, conflicting_pairs, solve_timing
+from harvestbench.robot import RobotConfig
+from harvestbench.verify import execute, order_violation
+from test_planner_sequencer import _dense, _planner_state
+
+
+def _lower_level_clash(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> bool:
+    """Whether the schedule breaks a pair constraint of the lower level's model (its segments on
+    integer ticks, `timing._segments` and `conflicting_pairs`): two segments too close in X whose
+    time windows overlap."""
+    segs, _ = _segments(inst, seqs, 0.05)
+    flat = [s for arm in starts for s in arm]
+
+    def at(ref: tuple[int | None, int] | None) -> float:
+        if ref is None:
+            return float("inf")
+        idx, off = ref
+        return float(off if idx is None else flat[idx] + off)
+
+    return any(at(a.start) < at(b.end) and at(b.start) < at(a.end) for a, b in conflicting_pairs(inst, segs))
+
+
+def _ends(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> list[int]:
+    """The end tick of each non-empty arm's last pick."""
+    out = []
+    for k, (seq, st) in enumerate(zip(seqs, starts, strict=True)):
+        if seq:
+            out.append(st[-1] + inst.step_ticks(seq[-2] if len(seq) > 1 else -1, seq[-1], k))
+    return out
+
+
+def test_without_neighbours_the_program_is_the_exact_single_arm_optimum() -> None:
+    inst = _dense(40, 4, 1000 * 1 + 10 * 40 + 4)
+    oracle, _ = _planner_state(inst, threads=1)
+    checked = 0
+    for k in range(inst.m):
+        for i, j in ((0, 7), (5, 14), (10, 20)):
+            if not oracle.is_exact(k, i, j):
+                continue
+            block = oracle.order[i:j]
+            got = _arm_program(inst, k, block, 10**5, None, None)
+            assert got is not None
+            seq, starts, end = got
+            assert sorted(seq) == sorted(block) and end == inst.arm_ticks(k, seq)
+            assert end == oracle.lower(k, i, j)  # the block table's Held-Karp value
+            assert starts[0] == 0  # no neighbour: no wait
+            checked += 1
+    assert checked >= 6
+    # a level below the optimum leaves nothing
+    block = oracle.order[0:7]
+    assert _arm_program(inst, 0, block, oracle.lower(0, 0, 7) - 1, None, None) is None
+
+
+def test_a_neighbour_resting_within_delta_for_ever_leaves_no_schedule_and_one_leaving_forces_a_wait() -> None:
+    # arm 0 picks at x = 0.00 and then (or not) far left; arm 1's fruit at x = 0.05 lies within
+    # Delta of it, its other fruit far right
+    pts = [(0.0, 3.0, 0.0), (-0.5, 3.0, 0.0), (0.05, 3.0, 0.0), (0.6, 3.0, 0.0)]
+    inst = Instance.build(pts, RobotConfig.uniform(2))
+    level = 6000
+    for left_seq in ([0], [0, 1]):
+        starts0 = [0]
+        for prev, f in itertools.pairwise(left_seq):
+            starts0.append(starts0[-1] + inst.step_ticks(prev, f, 0))
+        got = _arm_program(inst, 1, [2, 3], level, track(inst, 0, left_seq, starts0, level + 2), None)
+        if left_seq == [0]:
+            assert got is None  # arm 0 rests 5 cm from fruit 2 for ever
+            continue
+        assert got is not None
+        seq, starts, end = got
+        assert sorted(seq) == [2, 3] and end <= level
+        assert not _lower_level_clash(inst, [left_seq, seq], [starts0, starts])
+        q = seq.index(2)
+        x_from = inst.xz(seq[q - 1] if q else -1, 1)[0]
+        arrive = ceil_ticks(inst.robot.x_axis.move_time(0.05 - x_from), inst.tick)
+        assert starts[q] + arrive > starts0[1]  # at fruit 2 only once arm 0 has set off to the left
+        prev_end = starts[q - 1] + inst.step_ticks(seq[q - 2] if q > 1 else -1, seq[q - 1], 1) if q else 0
+        sooner = [*starts[:q], starts[q] - 1, *starts[q + 1 :]]
+        assert starts[q] == prev_end or _lower_level_clash(inst, [left_seq, seq], [starts0, sooner])
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: int) -> None:
+    inst = _dense(60, 4, 1000 * seed + 10 * 60 + 4)
+    oracle, _ = _planner_state(inst, threads=2)
+    from harvestbench.planners.relaxation import relaxation
+
+    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    blocks = [oracle.order[i:j] for i, j in relax.blocks]
+    found = 0
+    for level in (relax.bound_ticks, relax.bound_ticks + 60):
+        for anchor in range(2):
+            got = chain_plan(inst, blocks, level, anchor)
+            if got is None:
+                continue
+            seqs, starts = got
+            ends = _ends(inst, seqs, starts)
+            assert max(ends) <= level
+            assert sorted(f for s in seqs for f in s) == list(range(inst.n))
+            assert not _lower_level_clash(inst, seqs, starts)
+            timed = solve_timing(inst, seqs, 5.0, 2, hint=starts)
+            assert timed.status in ("optimal", "feasible") and timed.makespan_ticks <= max(ends)
+            plan = inst.to_plan(seqs, timed.starts, {})
+            ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+            assert not ex.collision and order_violation(plan) is None
+            found += 1
+    assert found >= 2
+
+
+def test_the_chain_proves_dense_60_x_4_instances(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The benchmark's dense 60 x 4 seed 1: the chain at the interaction-free bound is a plan of
+    that makespan, so a proof (before the chain this row was proven on 0 of 10 instances)."""
+    inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
+    calls: list[int] = []
+    chain = optimal._chain_search
+    monkeypatch.setattr(optimal, "_chain_search", lambda *a: calls.append(1) or chain(*a))
+    res = plan_optimal(inst, time_limit_s=10)
+    rep = res.report
+    assert calls and rep.makespan_status == "optimal" and rep.gap == 0.0
+    assert rep.proof_time_s is not None and rep.proof_time_s < 10
+    assert rep.makespan_s == pytest.approx(rep.bound_makespan_s)
+    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(res.plan) is None and rep.n_picked == 60
