@@ -5,6 +5,7 @@ check), and proofs at orchard density."""
 from __future__ import annotations
 
 import itertools
+import random
 import time
 
 import pytest
@@ -135,3 +136,45 @@ def test_the_chain_proves_dense_60_x_4_instances(monkeypatch: pytest.MonkeyPatch
     assert rep.makespan_s == pytest.approx(rep.bound_makespan_s)
     ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
     assert not ex.collision and order_violation(res.plan) is None and rep.n_picked == 60
+
+
+def test_partitions_below_is_every_partition_under_the_level_and_fast_with_many_arms() -> None:
+    import itertools as it
+
+    from harvestbench.planners.relaxation import partitions_below
+
+    inst = _dense(14, 5, 3)
+    oracle, state = _planner_state(inst, threads=1)
+    # up to the block tables' limit (beyond it blocks longer than their tables are left out)
+    for upper in (state.bound_ticks + 1, (state.bound_ticks + oracle.limit) // 2, oracle.limit + 1):
+        brute = set()
+        for cuts in it.combinations_with_replacement(range(inst.n + 1), inst.m - 1):
+            ends = [0, *cuts, inst.n]
+            part = tuple((ends[k], ends[k + 1]) for k in range(inst.m))
+            if all(j == i or oracle.lower(k, i, j) < upper for k, (i, j) in enumerate(part)):
+                brute.add(part)
+        got = {tuple(p) for _, p in partitions_below(oracle, inst.m, upper)}
+        assert got == brute
+    # 100 fruit x 12 arms (the benchmark's orchard row): the walk ends at once (it took minutes
+    # without the record of the starts from which nothing completes)
+    rng = random.Random(1000 * 0 + 10 * 100 + 12)
+    pts = [(rng.uniform(-3.0, 3.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(100)]
+    big = Instance.build(pts, RobotConfig.uniform(12))
+    oracle, state = _planner_state(big, threads=1)
+    t = time.perf_counter()
+    partitions_below(oracle, big.m, state.bound_ticks + 1, cap=40)
+    assert time.perf_counter() - t < 5.0
+
+
+def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
+    """The benchmark's orchard 100 x 12 seed 2 (X over 6 m): proven at the interaction-free bound
+    (before the chain: gap 0.1-4.9 % after the full 30 s on most seeds)."""
+    rng = random.Random(1000 * 2 + 10 * 100 + 12)
+    pts = [(rng.uniform(-3.0, 3.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(100)]
+    inst = Instance.build(pts, RobotConfig.uniform(12))
+    res = plan_optimal(inst, time_limit_s=30)
+    rep = res.report
+    assert rep.makespan_status == "optimal" and rep.proof_time_s is not None and rep.proof_time_s < 15
+    assert rep.n_picked == 100
+    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(res.plan) is None

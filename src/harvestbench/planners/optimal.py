@@ -5,7 +5,8 @@ Held-Karp blocks where computed, valid block bounds elsewhere, refined on demand
 resting conditions every collision-free plan meets. It holds for every plan that picks every
 fruit, so the reported gap is always to a proven bound.
 
-Plans: the relaxation's partition with its fastest orders and with border-staged orders
+Plans: where neighbours meet on many border fruit, first chained single-arm schedules at or just
+above the bound (`chain`); the relaxation's partition with its fastest orders and with border-staged orders
 (fruit near a block's left end first, near its right end last, so neighbours reach a shared
 border at different times), each timed collision-free by the lower level
 (`timing.solve_timing`); then, while the gap is open and for the whole budget, a local search
@@ -94,20 +95,26 @@ def _first_plans(inst: Instance, state: _Search, time_limit_s: float, left: Call
     oracle = BlockOracle(inst, limit)
     relax = relaxation(inst, oracle, deadline=state.t0 + 0.5 * time_limit_s)
     state.raise_bound(relax.bound_ticks)
-    if relax.blocks and _meets_often(inst, oracle, relax.blocks):
-        # dense borders: a chained plan at (or just above) the bound first (`chain`)
-        _chain_search(inst, oracle, relax.blocks, state, state.t0 + CHAIN_SHARE * time_limit_s)
+    # chained plans at (or just above) the bound (`chain`): first where neighbours meet on many
+    # border fruit (the timing of the other first plans is slow there), else after the
+    # relaxation's own plan
+    dense = bool(relax.blocks) and _meets_often(inst, oracle, relax.blocks)
+    chain_end = state.t0 + CHAIN_SHARE * time_limit_s
+    if dense:
+        _chain_search(inst, oracle, relax.blocks, state, chain_end)
     firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
     firsts += _staged_plans(inst, oracle, relax.blocks) if relax.blocks else []
     sep = partition_dp(inst, separated=True)
     firsts += [s for s in (sep, quick) if s is not None]
-    for seqs in firsts:
+    for n, seqs in enumerate(firsts):
         if state.proven() or (left() <= 0.02 and state.best is not None):
             break
         # the first plan is timed even past the limit (a loaded machine, a tiny limit): a call
         # returns a plan, and its report says how long it took
         floor = FIRST_PLAN_S if state.best is None else 0.0
         state.evaluate(seqs, max(floor, min(left(), max(0.5, time_limit_s / 4))))
+        if n == 0 and not dense and relax.blocks and not state.proven():
+            _chain_search(inst, oracle, relax.blocks, state, chain_end)
     return oracle, relax
 
 

@@ -292,14 +292,16 @@ def partitions_below(
     them; resting conditions left out); the first `cap` found when capped."""
     n = oracle.inst.n
     out: list[tuple[int, list[tuple[int, int]]]] = []
+    dead: set[tuple[int, int]] = set()  # (arm, start) from which no partition completes below upper
 
     def walk(k: int, i: int, value: int, path: list[tuple[int, int]]) -> None:
-        if cap is not None and len(out) >= cap:
+        if (cap is not None and len(out) >= cap) or (k, i) in dead:
             return
         if k == m:
             if i == n:
                 out.append((value, path))
             return
+        found = len(out)
         last = n if k == m - 1 else oracle.max_end(k, i)
         for j in range(n if k == m - 1 else i, last + 1):
             bound = oracle.lower(k, i, j) if j > i else 0
@@ -308,6 +310,8 @@ def partitions_below(
                     break  # a longer block is no faster
                 continue
             walk(k + 1, j, max(value, bound), [*path, (i, j)])
+        if len(out) == found:
+            dead.add((k, i))  # whatever the path before, nothing completes from here
 
     walk(0, 0, 0, [])
     return sorted(out)
