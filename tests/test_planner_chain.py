@@ -178,3 +178,13 @@ def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
     assert rep.n_picked == 100
     ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
     assert not ex.collision and order_violation(res.plan) is None
+
+
+def test_an_arm_without_fruit_rests_at_home_and_blocks_a_neighbour_there() -> None:
+    # three arms, homes at x = 0.03, 0.30, 0.57: arm 1 idle at home is within Delta of fruit 1
+    inst = Instance.build([(0.0, 3.0, 0.0), (0.3, 3.0, 0.1), (0.6, 3.0, 0.0)], RobotConfig.uniform(3))
+    assert abs(inst.homes[1][0] - 0.3) < 1e-9
+    assert chain_plan(inst, [[0, 1], [], [2]], 10_000, 0) is None
+    got = chain_plan(inst, [[0], [1], [2]], 10_000, 1)
+    assert got is not None and got[0] == [[0], [1], [2]]
+    assert not _lower_level_clash(inst, *got)

@@ -155,7 +155,7 @@ def _arm_program(
             if p != q:
                 dur[p, q] = inst.step_ticks(block[p] if p < b else -1, block[q], arm)
     horizon = level + 1
-    size = horizon + int(dur.max()) + 2
+    size = horizon + (int(dur.max()) if dur.size else 0) + 2
     xs = [inst.xz(f, arm)[0] for f in block] + [inst.homes[arm][0]]
     free = np.full((b + 1, b, horizon), _NEVER, np.int64)
     if left is None and right is None:  # nothing to avoid: every start is clear
