@@ -14,26 +14,65 @@ from harvestbench.planners import optimal
 from harvestbench.planners.chain import _arm_program, chain_plan, track
 from harvestbench.planners.instance import Instance, ceil_ticks
 from harvestbench.planners.optimal import plan_optimal
-from harvestbench.planners.timing import _segments, conflicting_pairs, solve_timing
+from harvestbench.planners.timing import schedule_timing, solve_timing
 from harvestbench.robot import RobotConfig
 from harvestbench.verify import execute, order_violation
 from test_planner_sequencer import _dense, _planner_state
 
 
 def _lower_level_clash(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> bool:
-    """Whether the schedule breaks a pair constraint of the lower level's model (its segments on
-    integer ticks, `timing._segments` and `conflicting_pairs`): two segments too close in X whose
-    time windows overlap."""
-    segs, _ = _segments(inst, seqs, 0.05)
-    flat = [s for arm in starts for s in arm]
+    """Whether the schedule breaks a constraint of the lower level's model (`timing.schedule_timing`,
+    itself checked against CP-SAT's solutions below)."""
+    return schedule_timing(inst, seqs, starts) is None
 
-    def at(ref: tuple[int | None, int] | None) -> float:
-        if ref is None:
-            return float("inf")
-        idx, off = ref
-        return float(off if idx is None else flat[idx] + off)
 
-    return any(at(a.start) < at(b.end) and at(b.start) < at(a.end) for a, b in conflicting_pairs(inst, segs))
+def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], int]:
+    """The benchmark's dense 60 x 4 seed 1 and a chain of it at its interaction-free bound."""
+    from harvestbench.planners.relaxation import relaxation
+
+    inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
+    oracle, _ = _planner_state(inst, threads=2)
+    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    blocks = [oracle.order[i:j] for i, j in relax.blocks]
+    got = chain_plan(inst, blocks, relax.bound_ticks, 0) or chain_plan(inst, blocks, relax.bound_ticks, 1)
+    assert got is not None
+    return inst, got, relax.bound_ticks
+
+
+def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes() -> None:
+    inst, (seqs, _), _bound = _seed1_chain()
+    solved = solve_timing(inst, seqs, 5.0, 2)  # CP-SAT's own schedule of these orders
+    assert solved.status in ("optimal", "feasible")
+    own = schedule_timing(inst, seqs, solved.starts)
+    assert own is not None and own.makespan_ticks == solved.makespan_ticks
+    # two arms at fruit 5 cm apart at the same time: a clash; CP-SAT's timing of the same orders passes
+    pair = Instance.build(
+        [(0.0, 3.0, 0.0), (-0.5, 3.0, 0.0), (0.05, 3.0, 0.0), (0.6, 3.0, 0.0)], RobotConfig.uniform(2)
+    )
+    orders = [[0, 1], [2, 3]]
+    together = [[0, pair.step_ticks(-1, 0, 0)], [0, pair.step_ticks(-1, 2, 1)]]
+    assert schedule_timing(pair, orders, together) is None
+    timed = solve_timing(pair, orders, 5.0, 2)
+    kept = schedule_timing(pair, orders, timed.starts)
+    assert kept is not None and kept.makespan_ticks == timed.makespan_ticks
+    # a step that starts before the previous one ends
+    bad = [list(r) for r in solved.starts]
+    k = next(k for k, r in enumerate(bad) if len(r) > 1)
+    bad[k][1] = bad[k][0]
+    assert schedule_timing(inst, seqs, bad) is None
+
+
+def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPatch) -> None:
+    import harvestbench.planners.upper as upper
+    from harvestbench.planners.timing import TimingResult
+
+    inst, got, bound = _seed1_chain()
+    monkeypatch.setattr(upper, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
+    cand = upper._evaluate(inst, got[0], 1.0, 2, hint=got[1])
+    assert cand is not None and cand.timing.makespan_ticks <= bound
+    plan = inst.to_plan(cand.seqs, cand.timing.starts, {})
+    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
+    assert not ex.collision and order_violation(plan) is None
 
 
 def _ends(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> list[int]:

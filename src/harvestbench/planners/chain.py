@@ -1,18 +1,21 @@
-"""Plans at a level by chained single-arm schedules, for blocks too long for the interaction model.
+"""Plans at a level by chained single-arm schedules (on every instance; on dense borders the one
+search that reaches blocks too long for the interaction model).
 
 One arm (the anchor) runs a fastest order of its block without a wait; then, outwards from it,
 each next arm gets the order and start times that finish its block earliest while never coming
-closer than Delta to the arms already fixed: an exact Held-Karp-style program over (fruit picked,
-last fruit) whose labels are the earliest end of the last pick, each step started at the first
-tick at which it and the wait before it are clear of the fixed neighbour (`_arm_program`). The
+closer than Delta to the arm fixed before it: a Held-Karp-style program over (fruit picked,
+last fruit) whose label is the earliest end of the last pick, each step started at the first
+tick at which it and the wait before it are clear of the fixed neighbour (`_arm_program`); it is
+exact over every order and wait but for the one-label rule below. The
 occupancy of an arm is the lower level's (`timing`): each X move cut into its pieces, each stay at
 a fruit's X from the end of the move to the start of the next, the last one for ever, on the same
 integer ticks, so a chain found here is a feasible schedule of the lower level's model (its
 solution, timed again there from these starts, is never later).
 
-It is a plan finder: a label keeps only the earliest end (a later one could leave a neighbour
-more room), and each arm ignores the arms not yet fixed, so finding nothing proves nothing; a
-chain that ends at the bound is a proof (the caller times it)."""
+It is a plan finder: a label keeps only the earliest end (a later one can matter where a wait at
+the last fruit's X is not clear of the neighbour), and each arm ignores the arms not yet fixed,
+so finding nothing proves nothing; a chain that ends at the bound is a proof (the caller times
+it, and keeps the chain's own schedule where CP-SAT returns worse: `timing.schedule_timing`)."""
 
 from __future__ import annotations
 
@@ -277,7 +280,9 @@ def _chain_search(
                     return
 
 
-CHAIN_LEVELS = (0, 10, 30, 60, 100, 160, 250)  # ticks above the bound (measured: dense 60 x 4 ...)
+# ticks above the bound (measured on dense 60 x 4: the first chain lies 0-27 ticks above it; on
+# dense 40 x 4 seed 5 it takes the level 250)
+CHAIN_LEVELS = (0, 10, 30, 60, 100, 160, 250)
 CHAIN_SCAN = 40  # partitions within a level looked at, the least CHAIN_PARTS - 1 taken
 CHAIN_PARTS = 3
 CHAIN_ANCHORS = 2

@@ -200,3 +200,31 @@ def solve_timing(
         int(solver.value(makespan)),
         int(solver.best_objective_bound),
     )
+
+
+def schedule_timing(inst: Instance, seqs: Sequences, starts: Sequence[Sequence[int]]) -> TimingResult | None:
+    """The given start ticks as a timing of `seqs` when they meet every constraint of the model of
+    `solve_timing` (each step after the previous one's end; no pair of adjacent arms' segments
+    closer than Delta overlapping in time), else None. A schedule built elsewhere on the same
+    occupancy (the chained plans) is so kept even where CP-SAT, hinted with it, returns worse in
+    its time."""
+    segs, durations = _segments(inst, seqs, PIECE_S)
+    if [len(s) for s in starts] != [len(d) for d in durations]:
+        return None
+    for st, durs in zip(starts, durations, strict=True):
+        if (st and st[0] < 0) or any(st[j + 1] < st[j] + durs[j] for j in range(len(durs) - 1)):
+            return None
+    flat = [s for arm in starts for s in arm]
+
+    def at(ref: tuple[int | None, int] | None) -> float:
+        if ref is None:
+            return math.inf
+        idx, off = ref
+        return float(off if idx is None else flat[idx] + off)
+
+    for a, b in conflicting_pairs(inst, segs):
+        if at(a.start) < at(b.end) and at(b.start) < at(a.end):
+            return None
+    ends = [st[-1] + durs[-1] for st, durs in zip(starts, durations, strict=True) if durs]
+    bound = max((sum(d) for d in durations if d), default=0)
+    return TimingResult("feasible", [list(s) for s in starts], max(ends, default=0), bound)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
 from harvestbench.planners.partition import x_order
-from harvestbench.planners.timing import TimingResult, solve_timing
+from harvestbench.planners.timing import TimingResult, schedule_timing, solve_timing
 
 if TYPE_CHECKING:
     from harvestbench.planners.search import _Search
@@ -33,6 +33,9 @@ def _evaluate(
     inst: Instance, seqs: Sequences, time_left: float, threads: int, hint: Sequences | None = None
 ) -> _Candidate | None:
     t = solve_timing(inst, seqs, time_limit_s=max(0.05, time_left), threads=threads, hint=hint)
+    own = schedule_timing(inst, seqs, hint) if hint is not None else None
+    if own is not None and (t.status not in ("optimal", "feasible") or own.makespan_ticks < t.makespan_ticks):
+        t = own  # the hinted schedule itself: feasible for the model, and CP-SAT returned worse in its time
     if t.status in ("optimal", "feasible"):
         return _Candidate([list(s) for s in seqs], t)
     return None
