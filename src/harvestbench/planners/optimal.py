@@ -5,8 +5,9 @@ Held-Karp blocks where computed, valid block bounds elsewhere, refined on demand
 resting conditions every collision-free plan meets. It holds for every plan that picks every
 fruit, so the reported gap is always to a proven bound.
 
-Plans: where neighbours meet on many border fruit, first chained single-arm schedules at or just
-above the bound (`chain`); the relaxation's partition with its fastest orders and with border-staged orders
+Plans: chained single-arm schedules at or just above the bound (`chain`: first where neighbours
+meet on many border fruit, else after the relaxation's own plan); the relaxation's partition with
+its fastest orders and with border-staged orders
 (fruit near a block's left end first, near its right end last, so neighbours reach a shared
 border at different times), each timed collision-free by the lower level
 (`timing.solve_timing`); then, while the gap is open and for the whole budget, a local search
@@ -36,7 +37,7 @@ from harvestbench.planners.upper import MM, _benders, _simple_bound
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
 
-CHAIN_SHARE = 0.3  # of the time limit, at most, for the chained plans of dense instances
+CHAIN_SHARE = 0.3  # the chained plans end by this share of the time limit
 
 
 def plan_optimal(
