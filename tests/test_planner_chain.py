@@ -75,6 +75,13 @@ def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPa
     assert not ex.collision and order_violation(plan) is None
 
 
+def _orchard(seed: int) -> Instance:
+    """The benchmark's orchard row, 100 fruit x 12 arms, X over 6 m (`bench_planner.instance`)."""
+    rng = random.Random(1000 * seed + 10 * 100 + 12)
+    pts = [(rng.uniform(-3.0, 3.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(100)]
+    return Instance.build(pts, RobotConfig.uniform(12))
+
+
 def _ends(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> list[int]:
     """The end tick of each non-empty arm's last pick."""
     out = []
@@ -196,9 +203,7 @@ def test_partitions_below_is_every_partition_under_the_level_and_fast_with_many_
         assert got == brute
     # 100 fruit x 12 arms (the benchmark's orchard row): the walk ends at once (it took minutes
     # without the record of the starts from which nothing completes)
-    rng = random.Random(1000 * 0 + 10 * 100 + 12)
-    pts = [(rng.uniform(-3.0, 3.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(100)]
-    big = Instance.build(pts, RobotConfig.uniform(12))
+    big = _orchard(0)
     oracle, state = _planner_state(big, threads=1)
     t = time.perf_counter()
     partitions_below(oracle, big.m, state.bound_ticks + 1, cap=40)
@@ -208,9 +213,7 @@ def test_partitions_below_is_every_partition_under_the_level_and_fast_with_many_
 def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
     """The benchmark's orchard 100 x 12 seed 2 (X over 6 m): proven at the interaction-free bound
     (before the chain: gap 0.1-4.9 % after the full 30 s on most seeds)."""
-    rng = random.Random(1000 * 2 + 10 * 100 + 12)
-    pts = [(rng.uniform(-3.0, 3.0), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(100)]
-    inst = Instance.build(pts, RobotConfig.uniform(12))
+    inst = _orchard(2)
     res = plan_optimal(inst, time_limit_s=30)
     rep = res.report
     assert rep.makespan_status == "optimal" and rep.proof_time_s is not None and rep.proof_time_s < 15

@@ -6,10 +6,10 @@ each next arm gets the order and start times that finish its block earliest whil
 closer than Delta to the arm fixed before it: a Held-Karp-style program over (fruit picked,
 last fruit) whose label is the earliest end of the last pick, each step started at the first
 tick at which it and the wait before it are clear of the fixed neighbour (`_arm_program`); it is
-exact over every order and wait but for the one-label rule below. The
-occupancy of an arm is the lower level's (`timing`): each X move cut into its pieces, each stay at
-a fruit's X from the end of the move to the start of the next, the last one for ever, on the same
-integer ticks, so a chain found here is a feasible schedule of the lower level's model (its
+exact over every order and wait but for the one-label rule below. The occupancy of an arm is the
+lower level's (`timing.step_segments`): each X move cut into its pieces, each stay at a fruit's X
+from the end of the move to the start of the next, the last one for ever, on the same integer
+ticks, so a chain found here is a feasible schedule of the lower level's model (its
 solution, timed again there from these starts, is never later).
 
 It is a plan finder: a label keeps only the earliest end (a later one can matter where a wait at
@@ -19,16 +19,15 @@ it, and keeps the chain's own schedule where CP-SAT returns worse: `timing.sched
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from harvestbench.planners.instance import Instance, ceil_ticks
+from harvestbench.planners.instance import Instance
 from harvestbench.planners.relaxation import partitions_below
-from harvestbench.planners.timing import FIRST_PLAN_S, travel_pieces
+from harvestbench.planners.timing import FIRST_PLAN_S, step_segments
 
 if TYPE_CHECKING:
     from harvestbench.planners.relaxation import BlockOracle
@@ -47,19 +46,6 @@ class _Track:
     lo: np.ndarray
 
 
-def _step_parts(inst: Instance, arm: int, prev: int, f: int) -> list[tuple[int, int | None, float, float]]:
-    """(start offset, end offset or None = until the next step, X low, X high) of the segments of
-    the step from `prev` (-1: home) to `f`, as `timing._segments` builds them."""
-    x0, _ = inst.xz(prev, arm)
-    x1, _ = inst.xz(f, arm)
-    out: list[tuple[int, int | None, float, float]] = [
-        (math.floor(t0 / inst.tick + 1e-9), ceil_ticks(t1, inst.tick), lo, hi)
-        for t0, t1, lo, hi in travel_pieces(inst.robot.x_axis, x0, x1)
-    ]
-    out.append((ceil_ticks(inst.robot.x_axis.move_time(x1 - x0), inst.tick), None, x1, x1))
-    return out
-
-
 def track(inst: Instance, arm: int, seq: list[int], starts: list[int], horizon: int) -> _Track:
     """The occupancy of arm `arm` running `seq` from `starts` (ticks), over [0, horizon)."""
     hi = np.full(horizon + 1, -_FAR)
@@ -76,7 +62,7 @@ def track(inst: Instance, arm: int, seq: list[int], starts: list[int], horizon: 
     prev = -1
     for q, f in enumerate(seq):
         nxt = starts[q + 1] if q + 1 < len(seq) else horizon + 1
-        for o0, o1, a, b in _step_parts(inst, arm, prev, f):
+        for o0, o1, a, b in step_segments(inst, arm, prev, f):
             put(starts[q] + o0, nxt if o1 is None else starts[q] + o1, a, b)
         prev = f
     return _Track(hi, lo)
@@ -147,7 +133,7 @@ def _arm_program(
     gap = inst.robot.min_gap_m
     home = b
     steps = {
-        (p, q): _step_parts(inst, arm, block[p] if p < b else -1, block[q])
+        (p, q): step_segments(inst, arm, block[p] if p < b else -1, block[q])
         for p in range(b + 1)
         for q in range(b)
         if p != q

@@ -83,6 +83,22 @@ def travel_pieces(
     return out
 
 
+def step_segments(
+    inst: Instance, arm: int, prev: int, f: int, piece_s: float = PIECE_S
+) -> list[tuple[int, int | None, float, float]]:
+    """The occupancy of arm `arm`'s step from `prev` (-1: home) to `f`: (start, end or None = until
+    the next step starts, X low, X high), ticks from the step's start. The X move's pieces, each
+    over its outward-rounded window, then the stay at f's X from the X axis's arrival."""
+    x0, _ = inst.xz(prev, arm)
+    x1, _ = inst.xz(f, arm)
+    out: list[tuple[int, int | None, float, float]] = [
+        (math.floor(t0 / inst.tick + 1e-9), ceil_ticks(t1, inst.tick), lo, hi)
+        for t0, t1, lo, hi in travel_pieces(inst.robot.x_axis, x0, x1, piece_s)
+    ]
+    out.append((ceil_ticks(inst.robot.x_axis.move_time(x1 - x0), inst.tick), None, x1, x1))
+    return out
+
+
 def _segments(inst: Instance, seqs: Sequences, piece_s: float) -> tuple[list[list[_Seg]], list[list[int]]]:
     """Occupancy segments per arm, and each step's duration in ticks; variable ids are global."""
     segs: list[list[_Seg]] = []
@@ -99,13 +115,9 @@ def _segments(inst: Instance, seqs: Sequences, piece_s: float) -> tuple[list[lis
             prev = -1
             for j, f in enumerate(seq):
                 s = var + j
-                x0, _ = inst.xz(prev, k)
-                x1, _ = inst.xz(f, k)
-                for t0, t1, lo, hi in travel_pieces(inst.robot.x_axis, x0, x1, piece_s):
-                    arm.append(_Seg(lo, hi, (s, math.floor(t0 / inst.tick + 1e-9)), (s, ceil_ticks(t1, inst.tick))))
-                arrive = ceil_ticks(inst.robot.x_axis.move_time(x1 - x0), inst.tick)
-                end = (s + 1, 0) if j + 1 < len(seq) else None
-                arm.append(_Seg(x1, x1, (s, arrive), end))
+                nxt = (s + 1, 0) if j + 1 < len(seq) else None
+                for o0, o1, lo, hi in step_segments(inst, k, prev, f, piece_s):
+                    arm.append(_Seg(lo, hi, (s, o0), nxt if o1 is None else (s, o1)))
                 durs.append(inst.step_ticks(prev, f, k))
                 prev = f
             var += len(seq)
