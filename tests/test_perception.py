@@ -284,9 +284,9 @@ def test_perceive_cli_missing_sam2_weights_names_its_flag(synth_dir: Path, tmp_p
 
 
 # The shape + depth detector (no weights, no hue rule): floors a margin below the measured values
-# (docs/perception.md: ak-fuji R 0.760, labelled-region P 0.712, P 0.590; synthetic-apple P 0.833
-# R 0.664; synthetic-citrus P 0.911 R 0.715).
-SHAPE_FLOORS = {"synthetic-apple": (0.81, 0.64), "synthetic-citrus": (0.89, 0.69)}
+# (docs/perception.md: ak-fuji R 0.779, labelled-region P 0.757, P 0.618; synthetic-apple P 0.860
+# R 0.685; synthetic-citrus P 0.934 R 0.722).
+SHAPE_FLOORS = {"synthetic-apple": (0.84, 0.66), "synthetic-citrus": (0.91, 0.70)}
 
 
 @pytest.mark.parametrize("suite", sorted(SHAPE_FLOORS))
@@ -314,6 +314,28 @@ def test_shape_detector_keeps_one_detection_per_fruit() -> None:
     assert drop_contained([big, part], 1.0, 1.5) == [big, part]  # share 1: off
 
 
+def test_shape_detector_refines_a_disc_inside_the_fruit_to_its_rim() -> None:
+    from harvestbench.perception.shape import ShapeParams, _refine
+
+    h = w = 80
+    yy, xx = np.mgrid[0:h, 0:w]
+    lab = np.zeros((h, w, 3), np.float32)
+    lab[...] = (40.0, -20.0, 30.0)  # leaves
+    lab[(xx - 40) ** 2 + (yy - 38) ** 2 <= 10**2] = (55.0, 40.0, 35.0)  # a fruit of radius 10 px at (40, 38)
+    radii = [6.6 * 1.15**k for k in range(6)]  # 6.6 7.59 8.73 10.04 11.54 13.27
+    size = (np.full((h, w), np.log(9.0), np.float32), np.full((h, w), 1.0, np.float32))  # every radius fits
+    p = ShapeParams()
+    # a disc of radius 7.6 off-centre inside the fruit: its ring still holds the rim; moved to the centre
+    # and to a radius whose ring starts outside the fruit (8.73: ring from 10 px; 10.04: from 11 px)
+    (_, x, y, r) = _refine([(5.0, 41.0, 39.0, radii[1])], radii, lab, size, p)[0]
+    assert (x, y) == (40.0, 38.0) and r == radii[2]
+    assert _refine([(5.0, 41.0, 39.0, radii[3])], radii, lab, size, p)[0][1:] == (40.0, 38.0, radii[3])  # never shrinks
+    # one step at most: 6.6 -> 7.59, whose ring (from 8 px) still holds the rim, is as far as it goes
+    assert _refine([(5.0, 40.0, 38.0, radii[0])], radii, lab, size, ShapeParams(refine_steps=1))[0][3] == radii[1]
+    # the score is kept
+    assert _refine([(5.0, 41.0, 39.0, radii[1])], radii, lab, size, p)[0][0] == 5.0
+
+
 def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> None:
     accs, regions, colour = [], [], []
     for folder in ak_scenes:
@@ -323,8 +345,8 @@ def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> No
         regions.append(region_precision(result, scene))
         colour.append(region_precision(perceive(scene, make_detector("color", scene), make_segmenter("box")), scene))
     pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
-    assert pooled.recall >= 0.74 and region.precision >= 0.69, (pooled.to_json(), region.to_json())
-    assert pooled.precision >= 0.57, pooled.to_json()  # no candidate beyond the depth sensor's range
+    assert pooled.recall >= 0.76 and region.precision >= 0.73, (pooled.to_json(), region.to_json())
+    assert pooled.precision >= 0.60, pooled.to_json()  # no candidate beyond the depth sensor's range
     assert float(np.median(pooled.errors_m)) <= 0.02
     assert region.precision > RegionPrecision.pooled(colour).precision
 

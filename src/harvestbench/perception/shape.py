@@ -24,10 +24,12 @@ expected fruit is about `work_diameter_px` wide:
    commonest colour of a canopy, a fruit's colour is rare in its scene. No hue rule.
 5. Colour adds score only: 1 + `colour_bonus` x the share of fruit-coloured pixels in the disc
    (the rule of `color.py`); a candidate is never created by colour.
-Local maxima over (x, y) at each radius above `min_score` (2.7), overlaps suppressed across radii
-(NMS at `nms_iou`); the box is the disc's box and the mask the disc (0.85 r), or, for a disc that
-depth shows partly hidden by a nearer occluder, the box and mask of its rare-coloured visible part
-(`shape_parts.visible_part`).
+Local maxima over (x, y) at each radius above `min_score` (2.7), each moved to the radius (its own or
+up to `refine_steps` larger) and centre nearby where its colour differs most from a ring that starts
+just outside the disc (`_refine`: the contrast above favours a disc inside the fruit, whose ring still
+holds the fruit's rim), overlaps suppressed across radii (NMS at `nms_iou`); the box is the disc's box
+and the mask the disc (0.85 r), or, for a disc that depth shows partly hidden by a nearer occluder,
+the box and mask of its rare-coloured visible part (`shape_parts.visible_part`).
 6. With depth, a second candidate source (`shape_parts.rare_pieces`): connected pieces of rare colour
    and depth-agreeing pairs of them (a fruit split by a nearer leaf), kept when fruit-sized in metres,
    compact, with depth readings and contrasting with their surroundings. A piece overlapping a kept
@@ -99,6 +101,12 @@ class ShapeParams:
     piece_pair_size: float = 0.105  # and their union is at most this wide (metres)
     piece_replace_iou: float = 0.2  # a piece overlapping a detection this much gives it its box and mask
     piece_add_contrast: float = 45.0  # a piece overlapping no detection is added above this contrast
+    # size refinement: each candidate disc takes the radius (its own or up to refine_steps larger) and the
+    # centre (within refine_window x r) where the contrast against a ring starting outside the disc
+    # (half-side refine_gap x r) is highest; 0 steps = off
+    refine_steps: int = 2
+    refine_gap: float = 1.1
+    refine_window: float = 0.25
     contain_share: float = 0.8  # a box this much inside another's is a part of the same fruit; 1 = off
     contain_keep: float = 1.5  # ... unless it scores this many times the other, which is then dropped
 
@@ -213,6 +221,8 @@ class ShapeDetector:
             ys, xs = np.nonzero(peak)
             for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
                 cands.append((float(score[y, x]), float(x), float(y), r))
+        if p.refine_steps > 0 and cands:
+            cands = _refine(cands, radii, lab, (log_mid, spread), p)
         parts = None
         dens_px = lookup(dens, lab) if dens is not None and dep is not None else None
         if dens_px is not None and p.part_rare > 0 and dep is not None:
@@ -317,6 +327,70 @@ class ShapeDetector:
             mask = _disc_mask(b, (arr[i, 1] * f, arr[i, 2] * f), arr[i, 3] * f * 0.85)
             out.append(Detection(b, float(arr[i, 0]), mask=mask))
         return out
+
+
+def _refine(
+    cands: list[tuple[float, float, float, float]],
+    radii: list[float],
+    lab: np.ndarray,
+    size: tuple[np.ndarray, np.ndarray],
+    p: ShapeParams,
+) -> list[tuple[float, float, float, float]]:
+    """Each candidate (score, x, y, r) moved to the radius (its own or up to `refine_steps` larger on the
+    ladder) and the centre (within `refine_window` x r) where the disc's colour differs most from a ring
+    that starts outside the disc (half-side `refine_gap` x r), over the ring's spread and times the size
+    agreement with depth; the score is kept. The detection contrast favours a disc inside the fruit,
+    whose ring still holds the fruit's rim; this ring does not, so it peaks at the rim.
+    Box sums from integral images, over the part of each box inside the image."""
+    import cv2
+
+    hh, ww = lab.shape[:2]
+    s1, s2 = cv2.integral(lab), cv2.integral(lab * lab)  # (h + 1, w + 1, 3), float64
+    index = {r: k for k, r in enumerate(radii)}
+    rows = []  # (candidate, x, y, ladder index) of every trial
+    for c, (_s, x, y, r) in enumerate(cands):
+        half = max(1, round(p.refine_window * r))
+        k0 = index[r]
+        d = np.arange(-half, half + 1)
+        gy, gx = np.meshgrid(y + d, x + d, indexing="ij")
+        ok = (gx >= 0) & (gx < ww) & (gy >= 0) & (gy < hh)
+        for k in range(k0, min(k0 + p.refine_steps, len(radii) - 1) + 1):
+            rows.append(np.column_stack([np.full(ok.sum(), c), gx[ok], gy[ok], np.full(ok.sum(), k)]))
+    t = np.concatenate(rows).astype(np.intp)
+    rr = np.asarray(radii)[t[:, 3]]
+    xs, ys = t[:, 1], t[:, 2]
+
+    def box(half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x0, x1 = np.clip(xs - half, 0, ww), np.clip(xs + half + 1, 0, ww)
+        y0, y1 = np.clip(ys - half, 0, hh), np.clip(ys + half + 1, 0, hh)
+        n = ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
+
+        def total(im: np.ndarray) -> np.ndarray:
+            out: np.ndarray = im[y1, x1] - im[y0, x1] - im[y1, x0] + im[y0, x0]
+            return out
+
+        return total(s1), total(s2), n
+
+    h_in = np.maximum(1, np.round(p.inner * rr)).astype(np.intp)
+    h_gap = np.maximum(h_in, np.round(p.refine_gap * rr)).astype(np.intp)
+    h_out = np.maximum(h_gap + 1, np.round(p.outer * rr)).astype(np.intp)
+    a_in, _, n_in = box(h_in)
+    a_gap, q_gap, n_gap = box(h_gap)
+    a_out, q_out, n_out = box(h_out)
+    n_ring = np.maximum(n_out - n_gap, 1.0)
+    ring, ring_q = (a_out - a_gap) / n_ring, (q_out - q_gap) / n_ring
+    spread_ring = np.sqrt(np.maximum(ring_q - ring * ring, 0).sum(axis=1))
+    edge = np.sqrt(((a_in / n_in - ring) ** 2).sum(axis=1)) / (p.ring_weight * spread_ring + p.smooth)
+    log_mid, spread = size
+    dev = np.maximum(np.abs(np.log(rr) - log_mid[ys, xs]) - spread[ys, xs], 0)
+    edge *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
+    order = np.lexsort((-edge, t[:, 0]))  # by candidate, best first
+    first = order[np.r_[True, t[order[1:], 0] != t[order[:-1], 0]]]
+    out = list(cands)
+    for i in first.tolist():
+        c = int(t[i, 0])
+        out[c] = (cands[c][0], float(xs[i]), float(ys[i]), float(radii[int(t[i, 3])]))
+    return out
 
 
 def drop_contained(dets: list[Detection], share: float, keep: float) -> list[Detection]:
