@@ -16,8 +16,7 @@ from harvestbench.planners.instance import Instance, ceil_ticks
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.planners.timing import schedule_timing, solve_timing
 from harvestbench.robot import RobotConfig
-from harvestbench.verify import execute, order_violation
-from test_planner_sequencer import _dense, _planner_state
+from test_planner_sequencer import _assert_collision_free, _assert_plan_collision_free, _dense, _planner_state
 
 
 def _lower_level_clash(inst: Instance, seqs: list[list[int]], starts: list[list[int]]) -> bool:
@@ -70,9 +69,7 @@ def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(upper, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
     cand = upper._evaluate(inst, got[0], 1.0, 2, hint=got[1])
     assert cand is not None and cand.timing.makespan_ticks <= bound
-    plan = inst.to_plan(cand.seqs, cand.timing.starts, {})
-    ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-    assert not ex.collision and order_violation(plan) is None
+    _assert_collision_free(inst, cand)
 
 
 def _orchard(seed: int) -> Instance:
@@ -161,9 +158,7 @@ def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: 
             assert not _lower_level_clash(inst, seqs, starts)
             timed = solve_timing(inst, seqs, 5.0, 2, hint=starts)
             assert timed.status in ("optimal", "feasible") and timed.makespan_ticks <= max(ends)
-            plan = inst.to_plan(seqs, timed.starts, {})
-            ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-            assert not ex.collision and order_violation(plan) is None
+            _assert_plan_collision_free(inst, inst.to_plan(seqs, timed.starts, {}))
             found += 1
     assert found >= 2
 
@@ -180,8 +175,8 @@ def test_the_chain_proves_dense_60_x_4_instances(monkeypatch: pytest.MonkeyPatch
     assert calls and rep.makespan_status == "optimal" and rep.gap == 0.0
     assert rep.proof_time_s is not None and rep.proof_time_s < 10
     assert rep.makespan_s == pytest.approx(rep.bound_makespan_s)
-    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-    assert not ex.collision and order_violation(res.plan) is None and rep.n_picked == 60
+    _assert_plan_collision_free(inst, res.plan)
+    assert rep.n_picked == 60
 
 
 def test_partitions_below_is_every_partition_under_the_level_and_fast_with_many_arms() -> None:
@@ -218,8 +213,7 @@ def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
     rep = res.report
     assert rep.makespan_status == "optimal" and rep.proof_time_s is not None and rep.proof_time_s < 15
     assert rep.n_picked == 100
-    ex = execute(res.plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
-    assert not ex.collision and order_violation(res.plan) is None
+    _assert_plan_collision_free(inst, res.plan)
 
 
 def test_an_arm_without_fruit_rests_at_home_and_blocks_a_neighbour_there() -> None:

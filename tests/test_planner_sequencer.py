@@ -3,6 +3,7 @@
 import itertools
 import random
 import time
+from typing import Any
 
 import pytest
 
@@ -38,7 +39,11 @@ def _planner_state(inst: Instance, threads: int, limit: int | None = None) -> tu
 
 
 def _assert_collision_free(inst: Instance, cand: _Candidate) -> None:
-    plan = inst.to_plan(cand.seqs, cand.timing.starts, {})
+    _assert_plan_collision_free(inst, inst.to_plan(cand.seqs, cand.timing.starts, {}))
+
+
+def _assert_plan_collision_free(inst: Instance, plan: dict[str, Any]) -> None:
+    """The exact timed check of a plan: no collision and no order violation."""
     ex = execute(plan, list(inst.homes), inst.robot, inst.workspace.y_retract)
     assert not ex.collision and order_violation(plan) is None
 

@@ -132,12 +132,6 @@ def _arm_program(
     b = len(block)
     gap = inst.robot.min_gap_m
     home = b
-    steps = {
-        (p, q): step_segments(inst, arm, block[p] if p < b else -1, block[q])
-        for p in range(b + 1)
-        for q in range(b)
-        if p != q
-    }
     dur = np.zeros((b + 1, b), np.int64)
     for p in range(b + 1):
         for q in range(b):
@@ -153,6 +147,12 @@ def _arm_program(
         return _program(block, level, dur, free, next_bad, home)
     clear = _Clearance(left, right, gap, size)
     next_bad = np.stack([_next_true(clear.bad(x, x))[:horizon] for x in xs])
+    steps = {
+        (p, q): step_segments(inst, arm, block[p] if p < b else -1, block[q])
+        for p in range(b + 1)
+        for q in range(b)
+        if p != q
+    }
     for (p, q), parts in steps.items():
         blocked = np.zeros(horizon, bool)  # per start tick t: some segment of the step is too close
         for o0, o1, lo, hi in parts:
