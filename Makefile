@@ -1,22 +1,29 @@
-# The two commands of the quick start. Each creates .venv when it is missing.
+# The two commands of the quick start. Each creates .venv when it is missing and installs the
+# exact versions of the lock (requirements/*.txt, made by `make lock` from pyproject.toml).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
+PIP_VERSION := 26.3.1
+PIP_TOOLS_VERSION := 7.7.0
+LOCK_CORE := requirements/core.txt
+LOCK_TEST := requirements/test.txt
 
-.PHONY: demo test lint typecheck bench clean chromium
+.PHONY: demo test test-latest lint typecheck bench clean chromium lock
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q pip==$(PIP_VERSION)
 
-$(VENV)/.installed: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e .
+# The demo needs the core dependencies only; the test set is a superset at the same versions.
+$(VENV)/.installed: $(LOCK_CORE) pyproject.toml | $(BIN)/python
+	@if [ ! -f $(VENV)/.installed-test ]; then \
+	  $(BIN)/python -m pip install -q -r $(LOCK_CORE) && $(BIN)/python -m pip install -q --no-deps -e .; fi
 	touch $@
 
-# torch pinned here only: 2.13.0 is the CPU build on this disk (an unpinned torch pulls a CUDA build).
-$(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[test,perception,ray]'
+$(VENV)/.installed-test: $(LOCK_TEST) pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -r $(LOCK_TEST)
+	$(BIN)/python -m pip install -q --no-deps -e .
+	$(BIN)/python -m harvestbench.environment sync $(LOCK_TEST)
 	touch $(VENV)/.installed $@
 
 demo: $(VENV)/.installed
@@ -34,10 +41,35 @@ chromium:
 	@command -v chromium >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; }
 
 test: lint typecheck chromium
-	$(BIN)/python -m pytest
+	HARVESTBENCH_LOCK=$(LOCK_TEST) $(BIN)/python -m pytest
+
+# The newest releases of everything (torch stays at the CPU build), in a venv of its own: an
+# upstream change shows up here as a named failure. Not part of CI, which must not depend on the day.
+LATEST := .venv-latest
+test-latest: chromium
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install -q --upgrade pip
+	$(LATEST)/bin/python -m pip install -q torch==2.13.0
+	$(LATEST)/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,perception,ray]'
+	$(LATEST)/bin/python -m harvestbench.environment diff $(LOCK_TEST) || true
+	$(LATEST)/bin/ruff check src tests benchmarks
+	$(LATEST)/bin/ruff format --check src tests benchmarks
+	$(LATEST)/bin/mypy src
+	$(LATEST)/bin/python -m pytest
+
+# Refresh the lock from pyproject.toml (newest releases that fit its ranges, torch at the CPU build).
+LOCKENV := .venv-lock
+lock:
+	@test -x $(LOCKENV)/bin/pip-compile || { $(PYTHON) -m venv $(LOCKENV) && \
+	  $(LOCKENV)/bin/python -m pip install -q pip==$(PIP_VERSION) pip-tools==$(PIP_TOOLS_VERSION); }
+	$(LOCKENV)/bin/pip-compile -q --upgrade --strip-extras --no-emit-index-url --no-emit-find-links --allow-unsafe \
+	  --extra test --extra perception --extra ray -c requirements/torch-cpu.in -o $(LOCK_TEST) pyproject.toml
+	$(LOCKENV)/bin/pip-compile -q --upgrade --strip-extras --no-emit-index-url --no-emit-find-links --allow-unsafe \
+	  -c $(LOCK_TEST) -o $(LOCK_CORE) pyproject.toml
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(LATEST) $(LOCKENV) runs .pytest_cache .mypy_cache .ruff_cache

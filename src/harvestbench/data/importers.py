@@ -52,7 +52,7 @@ def read_mat_depth(path: Path) -> np.ndarray:
     if len(arrays) != 1:
         raise SceneError(f"{path}: expected one 2-D depth array, found {len(arrays)}")
     mm: np.ndarray = np.asarray(arrays[0], dtype=np.float32)
-    d = mm / 1000.0
+    d: np.ndarray = mm / 1000.0
     d[~np.isfinite(d) | (mm <= 0)] = np.nan
     return d
 

@@ -47,7 +47,8 @@ def circuit_sequences(arcs: list[list[tuple[int, int, Any]]], chosen: Callable[[
 
 def _move_times(axis: AxisLimits, d: np.ndarray) -> np.ndarray:
     v, a = axis.speed, axis.accel
-    return np.where(d <= v * v / a, 2.0 * np.sqrt(d / a), d / v + v / a)
+    times: np.ndarray = np.where(d <= v * v / a, 2.0 * np.sqrt(d / a), d / v + v / a)
+    return times
 
 
 def ceil_ticks(seconds: float, tick: float = TICK_S) -> int:

@@ -277,7 +277,7 @@ class RayExecutor(Executor):
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
         self.connect()
-        total: dict[str, float] = ray.cluster_resources()  # type: ignore[no-untyped-call]
+        total: dict[str, float] = ray.cluster_resources()
         nodes = len([n for n in ray.nodes() if n.get("Alive")])  # type: ignore[no-untyped-call]
         return nodes, float(total.get("CPU", 0.0)), int(total.get("GPU", 0.0))
 
