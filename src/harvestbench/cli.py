@@ -474,6 +474,7 @@ app.command("run")(cli_runs.run_cmd)
 app.command("report")(cli_runs.report_cmd)
 app.command("rescore")(cli_runs.rescore_cmd)
 app.command("demo")(cli_runs.demo)
+app.command("env")(cli_runs.env_cmd)
 
 
 def main() -> None:

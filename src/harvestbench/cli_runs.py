@@ -197,3 +197,16 @@ def demo(
         raise _fail(str(exc)) from None
     if errors:
         raise typer.Exit(EXIT_ERRORS)
+
+
+def env_cmd(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the facts as JSON.")] = False,
+) -> None:
+    """What this installation runs on, for a bug report: Python, platform, git revision, the lock
+    and whether the installed set matches it, and every installed distribution."""
+    import json
+
+    from harvestbench.environment import environment, format_environment
+
+    env = environment()
+    typer.echo(json.dumps(env, indent=1) if as_json else format_environment(env))

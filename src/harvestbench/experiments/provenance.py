@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -13,11 +12,6 @@ import yaml
 
 from harvestbench.experiments.config import RunConfig
 from harvestbench.records import RECORDS
-
-DEPENDENCIES = (
-    *("numpy", "scipy", "ortools", "pydantic", "openai", "anthropic", "google-genai", "opencv-python-headless"),
-    *("scikit-learn", "json-repair", "torch", "transformers", "matplotlib", "pyyaml", "rich", "typer"),
-)
 
 
 def _now() -> str:
@@ -43,35 +37,25 @@ def write_run_files(
         write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
     if fresh or not (run_dir / "provenance.json").is_file():
         write_text_atomic(run_dir / "provenance.json", json.dumps(prov, indent=1))
+    # each invocation says what it ran on too: a resumed run may continue on another machine
+    lock = prov["lock"] or {}
     line = {"at": _now(), "command": argv, "models": models, "skipped": skipped or [], "limit": cfg.limit,
-            "package_version": prov["package_version"], "git_revision": prov["git_revision"]}  # fmt: skip
+            "package_version": prov["package_version"], "git_revision": prov["git_revision"],
+            "git_dirty": prov["git_dirty"], "python": prov["python"], "lock_sha256": lock.get("sha256"),
+            "lock_matches": lock.get("matches")}  # fmt: skip
     with (run_dir / "invocations.jsonl").open("a", encoding="utf-8") as fh:
         fh.write(json.dumps(line, sort_keys=True) + "\n")
 
 
 def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
-    import platform
-    import subprocess
-    from importlib import metadata
-
+    """What the run ran on (`harvestbench.environment`: every installed distribution, Python,
+    platform, git revision and dirty flag, the lock and whether the installed set matches it),
+    the datasets and the config. Unknown facts are None, never guessed."""
+    from harvestbench.environment import environment
     from harvestbench.vlm.cache import package_version
     from harvestbench.vlm.prompt import TEMPLATE_VERSION
 
-    deps: dict[str, str | None] = {}
-    for dist in DEPENDENCIES:
-        try:
-            deps[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            deps[dist] = None
-    try:
-        rev = (
-            subprocess.run(
-                ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, cwd=Path(__file__).parent
-            ).stdout.strip()
-            or None
-        )
-    except (OSError, subprocess.SubprocessError):
-        rev = None
+    env = environment()
     from harvestbench.data.suites import AK_FUJI, AK_FUJI_VERSION, SUITES
     from harvestbench.data.synth import GENERATOR_VERSION
 
@@ -87,10 +71,14 @@ def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
     return {
         "package_version": package_version(),
         "datasets": datasets,
-        "git_revision": rev,
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "dependencies": deps,
+        "git_revision": env["git"]["revision"],
+        "git_dirty": env["git"]["dirty"],
+        "python": env["python"]["version"],
+        "python_build": f"{env['python']['implementation']} {env['python']['build']} ({env['python']['compiler']})",
+        "platform": env["platform"]["system"],
+        "machine": env["platform"]["machine"],
+        "lock": env["lock"],
+        "dependencies": env["distributions"],
         "template_version": TEMPLATE_VERSION,
         "seed": cfg.seed,
         "command": argv,

@@ -207,6 +207,24 @@ def datasets_html(data: ReportData) -> str:
     return "<ul>" + "".join(items) + "</ul>"
 
 
+def _revision(prov: dict[str, Any]) -> str:
+    rev = prov.get("git_revision")
+    if not rev:
+        return "unknown"
+    dirty = prov.get("git_dirty")
+    state = "unknown whether clean" if dirty is None else ("with uncommitted changes" if dirty else "clean")
+    return f"{rev} ({state})"
+
+
+def _lock_fact(prov: dict[str, Any]) -> str:
+    lock = prov.get("lock")
+    if not isinstance(lock, dict):
+        return "unknown (no lock file beside the installation)" if "lock" in prov else "not recorded"
+    diff = lock.get("differences") or []
+    state = "the installed set matches it" if lock.get("matches") else f"{len(diff)} differences: " + "; ".join(diff)
+    return f"{lock.get('file')} (sha256 {lock.get('sha256')}): {state}"
+
+
 def provenance_html(data: ReportData) -> str:
     path = data.run_dir / "provenance.json"
     prov: dict[str, Any] = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
@@ -214,9 +232,10 @@ def provenance_html(data: ReportData) -> str:
         ("package version", prov.get("package_version")),
         ("prompt template version", prov.get("template_version")),
         ("seed", prov.get("seed")),
-        ("git revision", prov.get("git_revision") or "unknown"),
-        ("python", prov.get("python")),
-        ("platform", prov.get("platform")),
+        ("git revision", _revision(prov)),
+        ("lock", _lock_fact(prov)),
+        ("python", " ".join(str(prov[k]) for k in ("python", "python_build") if prov.get(k)) or None),
+        ("platform", " ".join(str(prov[k]) for k in ("platform", "machine") if prov.get(k)) or None),
         ("command", " ".join(prov.get("command") or [])),
     ]
     deps = sorted((prov.get("dependencies") or {}).items())
@@ -224,9 +243,10 @@ def provenance_html(data: ReportData) -> str:
 
     config = yaml.safe_dump(data.cfg, sort_keys=False) if data.cfg else "(no config.yaml)"
     return (
-        _simple_table(["", ""], [(k, str(v)) for k, v in facts], "facts")
-        + "<h3>Dependencies</h3>"
+        _simple_table(["", ""], [(k, "unknown" if v is None else str(v)) for k, v in facts], "facts")
+        + f"<details><summary>Installed distributions ({len(deps)})</summary>"
         + _simple_table(["package", "version"], [(k, str(v or "not installed")) for k, v in deps], "facts")
+        + "</details>"
         + f"<h3>Resolved config</h3><pre class=config>{_e(config)}</pre>"
     )
 
