@@ -14,9 +14,11 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q pip==$(PIP_VERSION)
 
-# The demo needs the core dependencies only; the test set is a superset at the same versions.
+# The demo needs the core dependencies only; the test set is a superset at the same versions,
+# so a current test install serves the demo as it is.
 $(VENV)/.installed: $(LOCK_CORE) pyproject.toml | $(BIN)/python
-	@if [ ! -f $(VENV)/.installed-test ]; then \
+	@if [ -f $(VENV)/.installed-test ] && [ $(VENV)/.installed-test -nt $(LOCK_TEST) ] \
+	  && [ $(VENV)/.installed-test -nt pyproject.toml ]; then :; else \
 	  $(BIN)/python -m pip install -q -r $(LOCK_CORE) && $(BIN)/python -m pip install -q --no-deps -e .; fi
 	touch $@
 
@@ -51,12 +53,13 @@ test-latest: chromium
 	$(PYTHON) -m venv $(LATEST)
 	$(LATEST)/bin/python -m pip install -q --upgrade pip
 	$(LATEST)/bin/python -m pip install -q torch==2.13.0
-	$(LATEST)/bin/python -m pip install -q --upgrade --upgrade-strategy eager -e '.[test,perception,ray]'
-	$(LATEST)/bin/python -m harvestbench.environment diff $(LOCK_TEST) || true
+	$(LATEST)/bin/python -m pip install -q --upgrade --upgrade-strategy eager -c requirements/torch-cpu.in \
+	  -e '.[test,perception,ray]'
+	@echo "newer than the lock:"; $(LATEST)/bin/python -m harvestbench.environment diff $(LOCK_TEST) || true
 	$(LATEST)/bin/ruff check src tests benchmarks
 	$(LATEST)/bin/ruff format --check src tests benchmarks
 	$(LATEST)/bin/mypy src
-	$(LATEST)/bin/python -m pytest
+	$(LATEST)/bin/python -m pytest --deselect tests/test_environment.py::test_installed_set_is_the_lock
 
 # Refresh the lock from pyproject.toml (newest releases that fit its ranges, torch at the CPU build).
 LOCKENV := .venv-lock
