@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from typing import Literal
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence, x_order
 from harvestbench.planners.relaxation import HK_MAX, _blocks_for
@@ -107,29 +108,36 @@ def greedy_sequences(inst: Instance) -> Sequences:
     return seqs
 
 
-def plan_greedy(inst: Instance, time_limit_s: float = 5.0, threads: int = 2) -> PlannerResult:
-    """Greedy sequences, then the least-makespan collision-free waits (CP-SAT timing).
+def plan_greedy(
+    inst: Instance, time_limit_s: float = 5.0, threads: int = 1, wall_limit_s: float | None = None
+) -> PlannerResult:
+    """Greedy sequences, then the least-makespan collision-free waits (CP-SAT timing), within a
+    deterministic work budget of `time_limit_s` units (`threads` CP-SAT workers, `wall_limit_s`
+    the wall-clock safety stop, as the optimal planner's).
 
     When the greedy sequences are proven impossible to time collision-free, the last pick of the
     arm with the most picks is dropped until they can; the report says how many fruit were
-    picked. Sequences the lower level could not time within the limit are given `FIRST_PLAN_S`
+    picked. Sequences the lower level could not time within the budget are given `FIRST_PLAN_S`
     more; still untimed, the report's status is `unknown` (no plan: not a result).
     """
     t0 = time.perf_counter()
+    budget = Budget(time_limit_s, threads, wall_limit_s)
     seqs = greedy_sequences(inst)
+    budget.count("candidate", inst.n * inst.m)
     picked_all = sum(len(s) for s in seqs)
     while True:
-        budget = max(0.1, time_limit_s - (time.perf_counter() - t0))
-        timing = solve_timing(inst, seqs, time_limit_s=budget, threads=threads)
-        if timing.status == "unknown" and budget < FIRST_PLAN_S:  # past the limit, once
-            timing = solve_timing(inst, seqs, time_limit_s=FIRST_PLAN_S, threads=threads)
+        given = max(0.1, budget.left())
+        timing = solve_timing(inst, seqs, budget.at_least(0.1))
+        if timing.status == "unknown" and given < FIRST_PLAN_S:  # past the budget, once
+            timing = solve_timing(inst, seqs, budget.at_least(FIRST_PLAN_S))
         if timing.status != "infeasible" or not any(seqs):
             break
         k = max(range(inst.m), key=lambda a: (len(seqs[a]), a))
         seqs[k] = seqs[k][:-1]
     if timing.status == "unknown":
-        report = _report("greedy", inst, [[] for _ in seqs], 0, t0, "no collision-free timing found in the limit")
+        report = _report("greedy", inst, [[] for _ in seqs], 0, t0, "no collision-free timing found in the budget")
         report.status = report.makespan_status = "unknown"
+        report.stopped_by, report.work_units = budget.stopped_by(False), budget.total_spent
         return PlannerResult(inst.to_plan([[] for _ in seqs], [[] for _ in seqs], {}), report)
     starts = timing.starts if timing.status in ("optimal", "feasible") else [[] for _ in seqs]
     if not timing.starts:
@@ -139,6 +147,7 @@ def plan_greedy(inst: Instance, time_limit_s: float = 5.0, threads: int = 2) -> 
     if picked_all < inst.n:
         note = note or f"greedy left {inst.n - picked_all} fruit without a rail-order-feasible arm"
     report = _report("greedy", inst, seqs, timing.makespan_ticks, t0, note)
+    report.stopped_by, report.work_units = budget.stopped_by(timing.status == "optimal"), budget.total_spent
     plan = inst.to_plan(seqs, starts, {"reasoning": "greedy baseline", "solver": report.to_json()})
     return PlannerResult(plan, report)
 

@@ -19,12 +19,12 @@ it, and keeps the chain's own schedule where CP-SAT returns worse: `timing.sched
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance
 from harvestbench.planners.relaxation import partitions_below
 from harvestbench.planners.timing import FIRST_PLAN_S, step_segments
@@ -123,12 +123,18 @@ def _next_true(mask: np.ndarray) -> np.ndarray:
 
 
 def _arm_program(
-    inst: Instance, arm: int, block: list[int], level: int, left: _Track | None, right: _Track | None
+    inst: Instance,
+    arm: int,
+    block: list[int],
+    level: int,
+    left: _Track | None,
+    right: _Track | None,
+    budget: Budget | None = None,
 ) -> tuple[list[int], list[int], int] | None:
     """(order, start ticks, end) of arm `arm` over `block` ending earliest, at most at `level`,
     clear of the fixed neighbours `left` and `right` (None: no neighbour fixed on that side), or
     None. Exact over orders and waits except that each (fruit set, last fruit) keeps its earliest
-    end only."""
+    end only. Its work (ticks scanned, labels) is charged to `budget` when given."""
     b = len(block)
     gap = inst.robot.min_gap_m
     home = b
@@ -144,7 +150,7 @@ def _arm_program(
     if left is None and right is None:  # nothing to avoid: every start is clear
         next_bad = np.full((b + 1, horizon), _NEVER, np.int64)
         free[:] = np.arange(horizon)
-        return _program(block, level, dur, free, next_bad, home)
+        return _program(block, level, dur, free, next_bad, home, budget)
     clear = _Clearance(left, right, gap, size)
     next_bad = np.stack([_next_true(clear.bad(x, x))[:horizon] for x in xs])
     steps = {
@@ -153,17 +159,25 @@ def _arm_program(
         for q in range(b)
         if p != q
     }
+    if budget is not None:
+        budget.count("tick", horizon * (len(xs) + sum(len(parts) for parts in steps.values())))
     for (p, q), parts in steps.items():
         blocked = np.zeros(horizon, bool)  # per start tick t: some segment of the step is too close
         for o0, o1, lo, hi in parts:
             e = int(dur[p, q]) if o1 is None else o1
             blocked |= clear.window_bad(e - o0, lo, hi, horizon + o0)[o0:]
         free[p, q] = _next_true(~blocked)
-    return _program(block, level, dur, free, next_bad, home)
+    return _program(block, level, dur, free, next_bad, home, budget)
 
 
 def _program(
-    block: list[int], level: int, dur: np.ndarray, free: np.ndarray, next_bad: np.ndarray, home: int
+    block: list[int],
+    level: int,
+    dur: np.ndarray,
+    free: np.ndarray,
+    next_bad: np.ndarray,
+    home: int,
+    budget: Budget | None = None,
 ) -> tuple[list[int], list[int], int] | None:
     """The layered program of `_arm_program` over bit sets of block positions."""
     b = len(block)
@@ -196,6 +210,8 @@ def _program(
         if not out:
             return None
         S2, L2, T2, st, par = (np.concatenate(c) for c in zip(*out, strict=True))
+        if budget is not None:
+            budget.count("label", S2.size)
         key = S2 * b + L2
         order = np.lexsort((T2, key))
         _, first = np.unique(key[order], return_index=True)
@@ -217,11 +233,11 @@ def _program(
 
 
 def chain_plan(
-    inst: Instance, blocks: list[list[int]], level: int, anchor: int
+    inst: Instance, blocks: list[list[int]], level: int, anchor: int, budget: Budget | None = None
 ) -> tuple[list[list[int]], list[list[int]]] | None:
     """(orders, start ticks) of every arm, each ending by `level`: the anchor's fastest order
     without waits, then each arm outwards from it scheduled against the neighbour fixed before
-    it (`_arm_program`); None where some arm cannot end by `level` so."""
+    it (`_arm_program`, its work charged to `budget`); None where some arm cannot end by `level` so."""
     m = inst.m
     size = level + 2
     seqs: list[list[int]] = [[] for _ in range(m)]
@@ -231,7 +247,7 @@ def chain_plan(
     for k in order:
         left = tracks.get(k - 1) if k > anchor else None
         right = tracks.get(k + 1) if k < anchor else None
-        got = _arm_program(inst, k, blocks[k], level, left, right)
+        got = _arm_program(inst, k, blocks[k], level, left, right, budget)
         if got is None:
             return None
         seqs[k], starts[k], _ = got
@@ -240,12 +256,12 @@ def chain_plan(
 
 
 def _chain_search(
-    inst: Instance, oracle: BlockOracle, hint_blocks: list[tuple[int, int]], state: _Search, deadline: float
+    inst: Instance, oracle: BlockOracle, hint_blocks: list[tuple[int, int]], state: _Search, budget: Budget
 ) -> None:
     """Chains at levels rising from the bound (`CHAIN_LEVELS` ticks above it), on the hinted
     partition (the relaxation's) and the least partitions within the level, anchored at their
-    slowest blocks; the first chain found is timed (from its starts) and the search ends: at the
-    bound it is a proof."""
+    slowest blocks, until `budget` is spent; the first chain found is timed (from its starts) and
+    the search ends: at the bound it is a proof."""
     for step in CHAIN_LEVELS:
         level = state.bound_ticks + step
         best = state.best
@@ -258,11 +274,11 @@ def _chain_search(
             if max(values) > level or max(j - i for i, j in part) > CHAIN_BLOCK:
                 continue
             for anchor in sorted(range(inst.m), key=lambda k: -values[k])[:CHAIN_ANCHORS]:
-                if state.proven() or time.perf_counter() >= deadline:
+                if state.proven() or budget.done():
                     return
-                got = chain_plan(inst, [oracle.order[i:j] for i, j in part], level, anchor)
+                got = chain_plan(inst, [oracle.order[i:j] for i, j in part], level, anchor, budget)
                 if got is not None:
-                    state.evaluate(got[0], max(FIRST_PLAN_S, deadline - time.perf_counter()), hint=got[1])
+                    state.evaluate(got[0], budget.at_least(FIRST_PLAN_S), hint=got[1])
                     return
 
 

@@ -6,13 +6,13 @@ a plan it finds at the bound is optimal (`_at_bound_search`)."""
 from __future__ import annotations
 
 import itertools
-import time
 from typing import Any
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence
 from harvestbench.planners.relaxation import BlockOracle, partitions_below
-from harvestbench.planners.search import _Search
+from harvestbench.planners.search import EVAL_CAP, _Search
 
 
 def _meets_often(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> bool:
@@ -33,8 +33,7 @@ def _interaction_search(
     blocks: list[tuple[int, int]],
     hint: Sequences,
     state: _Search,
-    deadline: float,
-    threads: int,
+    budget: Budget,
 ) -> None:
     """Orders chosen for all arms at once with the interactions in view (`sequencer`), on the
     relaxation's partition, the incumbent's (starting from the incumbent itself) and the
@@ -72,7 +71,7 @@ def _interaction_search(
                 shifted.append((value, bl))
     parts += [bl for _, bl in sorted(shifted)]
     for bl in parts:
-        if state.proven() or time.perf_counter() >= deadline or state.best is None:
+        if state.proven() or budget.done() or state.best is None:
             return
         upper = state.best.timing.makespan_ticks
         if max((oracle.lower(k, i, j) for k, (i, j) in enumerate(bl) if j > i), default=0) >= upper:
@@ -81,28 +80,28 @@ def _interaction_search(
         # here than the model with stays, or one capped below the incumbent)
         blks = [oracle.order[i:j] for i, j in bl]
         model = InteractionOrders(inst, blks, 3 * oracle.limit, state.bound_ticks, stays=False, room_rest=1)
+        budget.charge_model(model.model)
         idle = 0
         first_hint: Sequences | None = hint if bl == list(blocks) else None
         first_ends: dict[int, int] | None = None
         if contiguous and bl == inc_blocks:
             first_hint, first_ends = inc.seqs, inc_ends
-        while not state.proven() and time.perf_counter() < deadline and idle < 2:
-            limit = min(2.5, deadline - time.perf_counter())
-            exhausted, orders = model.solve(limit, threads, first_hint, first_ends)
+        while not state.proven() and not budget.done() and idle < 2:
+            exhausted, orders = model.solve(budget.part(INTERACTION_SOLVE), first_hint, first_ends)
             first_hint, first_ends = None, None
             if exhausted:
                 break
             before = state.best.timing.makespan_ticks
             for value, seqs in orders[:3]:
-                if state.proven() or time.perf_counter() >= deadline:
+                if state.proven() or budget.done():
                     return
                 model.exclude(seqs)
                 if value < state.best.timing.makespan_ticks:  # timed is never below relaxed
-                    state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+                    state.evaluate(seqs, budget.part(EVAL_CAP))
             idle = 0 if state.best.timing.makespan_ticks < before else idle + 1
 
 
-def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadline: float, threads: int) -> None:
+def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, budget: Budget) -> None:
     """A plan of the bound's makespan. Its partition has every block within the bound, and every
     arm whose block's exact value equals the bound (a critical arm) runs a fastest order of it
     without a wait. So, per such partition and per fastest order of its critical arms, those
@@ -110,8 +109,8 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
     orders; each solution is timed, and one timed at the bound is a proof. The model is tried
     with the room to pass taken as a full stop-to-stop move (the tighter relaxation, so its
     solutions more often time at the bound) over every partition, then as the least time to
-    cover it (`ROOMS`), each try for at least AT_BOUND_TRY_S or its share of the time (at most
-    AT_BOUND_TRY_S, and the first room only, where no arm is critical: above the
+    cover it (`ROOMS`), each try for at least AT_BOUND_TRY units or its share of the budget (at
+    most AT_BOUND_TRY, and the first room only, where no arm is critical: above the
     interaction-free bound, after the climb). Fastest orders are those of the block tables (one
     per last fruit), so finding nothing proves nothing."""
     from harvestbench.planners.sequencer import InteractionOrders
@@ -131,21 +130,21 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, deadli
         if fixed or rest == ROOMS[0]
     ]
     for n, (room_rest, part, fixed) in enumerate(tries):
-        now = time.perf_counter()
-        if state.proven() or now >= deadline:
+        if state.proven() or budget.done():
             return
         blocks = [oracle.order[i:j] for i, j in part]
         model = InteractionOrders(inst, blocks, bound, bound, room_rest=room_rest, prune=True)
         for k, seq in fixed.items():
             model.fix_order(k, seq)
-        # the hint: each block's fastest order; each try gets at least its share of the time
+        budget.charge_model(model.model)
+        # the hint: each block's fastest order; each try gets at least its share of the budget
         hint = [fixed.get(k) or _fastest(oracle, k, i, j) for k, (i, j) in enumerate(part)]
-        share = max(AT_BOUND_TRY_S, (deadline - now) / (len(tries) - n))
-        share = share if fixed else min(share, AT_BOUND_TRY_S)  # no critical arm: a long shot
-        _time_solutions(model, state, min(deadline, now + share), threads, hint)
+        share = max(AT_BOUND_TRY, budget.left() / (len(tries) - n))
+        share = share if fixed else min(share, AT_BOUND_TRY)  # no critical arm: a long shot
+        _time_solutions(model, state, budget.part(share), hint)
 
 
-def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, deadline: float, threads: int) -> None:
+def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, budget: Budget) -> None:
     """Raise the bound above the interaction-free one. The interaction model with stays and a
     stop-to-stop move to make room is a relaxation of every plan on its partition (`sequencer`),
     so where it has no solution capped at c on any partition whose blocks fit within c, no plan
@@ -162,20 +161,20 @@ def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, deadline: 
     # the block tables hold every block within their limit, so the partitions are all known up
     # to a level of that limit
     lo, hi, step = state.bound_ticks, min(top() - 1, oracle.limit), 1
-    while lo <= hi and not state.proven() and time.perf_counter() < deadline:
+    while lo <= hi and not state.proven() and not budget.done():
         mid = min(lo + step - 1, hi)
         parts = partitions_below(oracle, inst.m, mid + 1, cap=CLIMB_PARTS + 1)
         none = len(parts) <= CLIMB_PARTS
         for _, part in parts if none else []:
-            left = deadline - time.perf_counter()
-            if left <= 0:
+            if budget.done():
                 return
             model = InteractionOrders(inst, [oracle.order[i:j] for i, j in part], mid, mid, room_rest=0, prune=True)
-            exhausted, orders = model.solve(min(CLIMB_SOLVE_S, left), threads)
+            budget.charge_model(model.model)
+            exhausted, orders = model.solve(budget.part(CLIMB_SOLVE))
             if not exhausted:
                 none = False
                 for _, seqs in orders[:2]:
-                    state.evaluate(seqs, min(2.0, max(0.05, deadline - time.perf_counter())))
+                    state.evaluate(seqs, budget.part(EVAL_CAP))
                 break
         if none:
             state.raise_bound(mid + 1)
@@ -187,7 +186,8 @@ def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, deadline: 
 
 
 CLIMB_PARTS = 12  # partitions the climb takes on at one level (beyond, it proves nothing there)
-CLIMB_SOLVE_S = 0.35  # a level's solve per partition (measured: infeasible ones end in 0.05-0.3 s)
+CLIMB_SOLVE = 0.35  # a level's solve per partition, units (measured: infeasible ones end in 0.05-0.3 s)
+INTERACTION_SOLVE = 2.5  # most work (units) of one solve of the search for better plans
 
 
 AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
@@ -195,7 +195,7 @@ AT_BOUND_PARTS = 12  # partitions tried by the at-bound search
 # which first yields a solution timed at the bound differs from seed to seed; adding stop-to-stop
 # less 1 tick as a third proved 4 and 5 of 10 in two runs, against 5 and 5 with these two)
 ROOMS = (0, None)
-AT_BOUND_TRY_S = 3.5  # least time a try gets (measured: seed 6 of dense 40 x 4 needs 2.1-2.9 s)
+AT_BOUND_TRY = 3.5  # least work (units) a try gets (measured: seed 6 of dense 40 x 4 needs 2.1-2.9 s)
 AT_BOUND_BLOCK = 13  # longest block it takes on (measured: beyond, CP-SAT finds no solution in time)
 AT_BOUND_ORDERS = 4  # combinations of the critical arms' fastest orders per partition
 
@@ -221,17 +221,17 @@ def _fastest(oracle: BlockOracle, k: int, i: int, j: int) -> list[int]:
     return best_sequence(oracle.inst, k, oracle.order[i:j])
 
 
-def _time_solutions(model: Any, state: _Search, deadline: float, threads: int, hint: Sequences) -> None:
+def _time_solutions(model: Any, state: _Search, budget: Budget, hint: Sequences) -> None:
     """Solve (from the hint), time the best two solutions and exclude them, until the model has
-    none left, a solve finds none, the makespan is proven or the deadline."""
+    none left, a solve finds none, the makespan is proven or `budget` is spent."""
     first: Sequences | None = hint
-    while not state.proven() and time.perf_counter() < deadline:
-        exhausted, orders = model.solve(deadline - time.perf_counter(), threads, first)
+    while not state.proven() and not budget.done():
+        exhausted, orders = model.solve(budget, first)
         first = None
         if exhausted or not orders:
             return
         for _, seqs in orders[:2]:
-            if state.proven() or time.perf_counter() >= deadline:
+            if state.proven() or budget.done():
                 return
             model.exclude(seqs)
-            state.evaluate(seqs, min(2.0, max(0.05, deadline - time.perf_counter())))
+            state.evaluate(seqs, budget.part(EVAL_CAP))

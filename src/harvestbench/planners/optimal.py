@@ -15,38 +15,46 @@ over per-arm border choices and one-fruit boundary moves, and (up to `max_upper_
 the CP-SAT upper level (assignment with the rail order + one circuit per arm) coupled to the
 lower level by logic-based Benders cuts, which also raises the bound. The call returns as
 soon as the makespan is proven; the distance tie-break among plans of the proven makespan
-runs only when asked (`tie_break`) and for at most `distance_time_s`.
+runs only when asked (`tie_break`) and for at most `distance_time_s` units.
+
+Every limit is the one `Budget` of the call (`budget`): `time_limit_s` deterministic work units
+(about a second each of one core here), `threads` CP-SAT workers, and a wall-clock safety stop
+(`wall_limit_s`, default 10 times the budget); stages take shares of what is left. So a call
+repeats itself, plan and report (the wall-time fields aside), on any machine and under any
+load, unless the wall stop fires (`stopped_by` says `wall_limit`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Any
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.chain import _chain_search
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.interaction import _at_bound_search, _climb_bound, _interaction_search, _meets_often
 from harvestbench.planners.parking import _parked_result, _parking_plan
 from harvestbench.planners.partition import equal_count_plan, partition_dp
-from harvestbench.planners.relaxation import BlockOracle, relaxation
+from harvestbench.planners.relaxation import BlockOracle, hk_ops, relaxation
 from harvestbench.planners.report import PlannerReport, PlannerResult, PlanStatus
-from harvestbench.planners.search import _local_search, _Search, _staged_plans
+from harvestbench.planners.search import BORDER_M, _local_search, _Search, _staged_plans
 from harvestbench.planners.timing import FIRST_PLAN_S
 from harvestbench.planners.upper import MM, _benders, _simple_bound
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
 
-CHAIN_SHARE = 0.3  # the chained plans end by this share of the time limit
+CHAIN_SHARE = 0.3  # the chained plans end by this share of the budget
+RELAX_SHARE = 0.5  # the relaxation ends by this share of the budget
 
 
 def plan_optimal(
     inst: Instance,
     time_limit_s: float = 10.0,
-    threads: int = 2,
+    threads: int = 1,
     max_upper_fruit: int = 40,
     tie_break: bool = False,
     distance_time_s: float = 2.0,
+    wall_limit_s: float | None = None,
 ) -> PlannerResult:
     """Collision-free plan of least makespan; proven optimal when `makespan_status` says so.
 
@@ -56,124 +64,122 @@ def plan_optimal(
     local search over border-staged sequences and partition moves (every candidate timed by
     the lower level), then, up to `max_upper_fruit` fruit, the CP-SAT upper level with Benders
     cuts, which also raises the bound. (3) Only with `tie_break`, and for at most
-    `distance_time_s` seconds after the makespan proof, the distance among plans of optimal
+    `distance_time_s` units after the makespan proof, the distance among plans of optimal
     makespan is settled (`distance_status`).
+
+    `time_limit_s` is the deterministic work budget (units), `threads` the CP-SAT workers,
+    `wall_limit_s` the wall-clock safety stop (None: 10 times the budget, in seconds).
     """
-    t0 = time.perf_counter()
-    end = t0 + time_limit_s
-
-    def left() -> float:
-        return end - time.perf_counter()
-
+    budget = Budget(time_limit_s, threads, wall_limit_s)
     if inst.n == 0:
         return _no_fruit_result(inst)
-    state = _Search(inst, threads, t0)
-    oracle, relax = _first_plans(inst, state, time_limit_s, left)
-    iterations, note = _close_gap(inst, state, oracle, relax, end, threads, max_upper_fruit)
+    state = _Search(inst, budget)
+    oracle, relax = _first_plans(inst, state, budget)
+    iterations, note = _close_gap(inst, state, oracle, relax, budget, max_upper_fruit)
     makespan_proven = state.proven()
     distance_status = "feasible" if tie_break else "not_requested"
     if makespan_proven and tie_break and inst.n <= max_upper_fruit:
-        d_end = min(end, time.perf_counter() + max(0.0, distance_time_s))
-        if _benders(inst, state, d_end, threads, tie_break=True) < 0:
-            distance_status = "optimal"
-    return _result(inst, state, relax, t0, left, threads, iterations, note, distance_status)
+        distance = budget.part(max(0.0, distance_time_s))
+        distance_status = "optimal" if _benders(inst, state, distance, tie_break=True) < 0 else distance_status
+    return _result(inst, state, relax, iterations, note, distance_status)
 
 
 def _no_fruit_result(inst: Instance) -> PlannerResult:
     plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
     report = PlannerReport(
         "optimal", "optimal", 0.0, 0.0, 0, 0, 0.0, 0.0, 0.0, makespan_status="optimal", distance_status="optimal",
-        proof_time_s=0.0, bound_valid=True, extra={"distance_proven": True},
+        proof_time_s=0.0, bound_valid=True, extra={"distance_proven": True}, stopped_by="proved",
     )  # fmt: skip
     return PlannerResult(plan, report)
 
 
-def _first_plans(inst: Instance, state: _Search, time_limit_s: float, left: Callable[[], float]) -> tuple[Any, Any]:
-    """Stage 1: a quick plan (the limit of the block tables), the relaxation (the bound) and the
-    plans built on its partition, each timed collision-free."""
+def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, Any]:
+    """Stage 1: a quick plan (the limit of the block tables), the relaxation (the bound, within
+    RELAX_SHARE of the budget) and the plans built on its partition, each timed collision-free."""
     quick = equal_count_plan(inst)
     limit = max(inst.arm_ticks(k, s) for k, s in enumerate(quick))
-    oracle = BlockOracle(inst, limit)
-    relax = relaxation(inst, oracle, deadline=state.t0 + 0.5 * time_limit_s)
+    oracle = BlockOracle(inst, limit, budget)
+    relax = relaxation(inst, oracle, budget.part(RELAX_SHARE * budget.work))
     state.raise_bound(relax.bound_ticks)
     # chained plans at (or just above) the bound (`chain`): first where neighbours meet on many
     # border fruit (the timing of the other first plans is slow there), else after the
-    # relaxation's own plan
+    # relaxation's own plan; the chain ends by CHAIN_SHARE of the budget
     dense = bool(relax.blocks) and _meets_often(inst, oracle, relax.blocks)
-    chain_end = state.t0 + CHAIN_SHARE * time_limit_s
+    chain_work = CHAIN_SHARE * budget.work
     if dense:
-        _chain_search(inst, oracle, relax.blocks, state, chain_end)
+        _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
-    firsts += _staged_plans(inst, oracle, relax.blocks) if relax.blocks else []
+    if relax.blocks:
+        firsts += _staged_plans(inst, oracle, relax.blocks)
+        budget.count("hk", sum(hk_ops(min(j - i, 13)) for i, j in relax.blocks) * len(BORDER_M))
     sep = partition_dp(inst, separated=True)
+    budget.count("dp", inst.n * inst.n * inst.m)
     firsts += [s for s in (sep, quick) if s is not None]
     for n, seqs in enumerate(firsts):
-        if state.proven() or (left() <= 0.02 and state.best is not None):
+        if state.proven() or (budget.done(0.02) and state.best is not None):
             break
-        # the first plan is timed even past the limit (a loaded machine, a tiny limit): a call
-        # returns a plan, and its report says how long it took
+        # the first plan is timed even past the budget (a tiny budget): a call returns a plan,
+        # and its report says what it spent
         floor = FIRST_PLAN_S if state.best is None else 0.0
-        state.evaluate(seqs, max(floor, min(left(), max(0.5, time_limit_s / 4))))
+        state.evaluate(seqs, budget.part(max(0.5, budget.work / 4)).at_least(floor))
         if n == 0 and not dense and relax.blocks and not state.proven():
-            _chain_search(inst, oracle, relax.blocks, state, chain_end)
+            _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     return oracle, relax
 
 
 def _close_gap(
-    inst: Instance, state: _Search, oracle: Any, relax: Any, end: float, threads: int, max_upper_fruit: int
+    inst: Instance, state: _Search, oracle: Any, relax: Any, budget: Budget, max_upper_fruit: int
 ) -> tuple[int, str]:
     """Stage 2: close the gap while it is open, with the whole budget; (Benders iterations, note)."""
-
-    def left() -> float:
-        return end - time.perf_counter()
-
     iterations = 0
     note = ""
-    if not state.proven() and relax.blocks and left() > 0.05 and _meets_often(inst, oracle, relax.blocks):
+    if not state.proven() and relax.blocks and not budget.done(0.05) and _meets_often(inst, oracle, relax.blocks):
         # the bound raised where the interaction model has no plan, a plan at the bound (a proof
         # when found), then the search for better plans; up to max_upper_fruit the Benders loop,
-        # the only other proof, keeps most of the time
-        _climb_bound(inst, oracle, state, time.perf_counter() + 0.25 * left(), threads)
-        _at_bound_search(inst, oracle, state, time.perf_counter() + 0.6 * left(), threads)
-        deadline = time.perf_counter() + (0.4 if inst.n <= max_upper_fruit else 0.75) * left()
-        _interaction_search(inst, oracle, relax.blocks, relax.seqs, state, deadline, threads)
-    if not state.proven() and relax.blocks and left() > 0.05:
-        share = left() if inst.n > max_upper_fruit else 0.5 * left()
-        _local_search(inst, oracle, relax.blocks, state, time.perf_counter() + share)
-    if not state.proven() and inst.n <= max_upper_fruit and left() > 0.05:
-        iterations = _benders(inst, state, end, threads, tie_break=False)
-        if not state.proven() and relax.blocks and left() > 0.1:
-            _local_search(inst, oracle, relax.blocks, state, end)  # the upper level gave up early
+        # the only other proof, keeps most of the budget
+        _climb_bound(inst, oracle, state, budget.share(0.25))
+        _at_bound_search(inst, oracle, state, budget.share(0.6))
+        _interaction_search(
+            inst, oracle, relax.blocks, relax.seqs, state, budget.share(0.4 if inst.n <= max_upper_fruit else 0.75)
+        )
+    if not state.proven() and relax.blocks and not budget.done(0.05):
+        _local_search(inst, oracle, relax.blocks, state, budget.share(1.0 if inst.n > max_upper_fruit else 0.5))
+    if not state.proven() and inst.n <= max_upper_fruit and not budget.done(0.05):
+        iterations = _benders(inst, state, budget, tie_break=False)
+        if not state.proven() and relax.blocks and not budget.done(0.1):
+            _local_search(inst, oracle, relax.blocks, state, budget)  # the upper level gave up early
     elif not state.proven() and inst.n > max_upper_fruit:
         note = f"more than {max_upper_fruit} fruit: relaxation bound and local search (no upper level)"
     return iterations, note
 
 
 def _result(
-    inst: Instance, state: _Search, relax: Any, t0: float, left: Callable[[], float], threads: int,
-    iterations: int, note: str, distance_status: str,
-) -> PlannerResult:  # fmt: skip
-    """The plan and its report: statuses, bound, gap and the time of the final proof."""
+    inst: Instance, state: _Search, relax: Any, iterations: int, note: str, distance_status: str
+) -> PlannerResult:
+    """The plan and its report: statuses, bound, gap, what stopped the call, the work spent and
+    the time (wall seconds and work units) of the first plan and of the final proof."""
     makespan_proven = state.proven()
-    elapsed = time.perf_counter() - t0
+    budget = state.budget
     best = state.best
     if best is None:  # no first plan could be timed: parking, else no plan (not a result)
-        parked = _parking_plan(inst, max(FIRST_PLAN_S, left()), threads)
+        parked = _parking_plan(inst, budget.at_least(FIRST_PLAN_S))
         if parked is not None:
-            return _parked_result(inst, parked, t0, iterations)
+            return _parked_result(inst, parked, state.t0, iterations, budget)
+        elapsed = time.perf_counter() - state.t0
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
         report = PlannerReport(
             "optimal", "unknown", 0.0, 0.0, inst.n, 0, _simple_bound(inst) * inst.tick, 1.0, elapsed, iterations,
-            f"no collision-free plan found in {elapsed:.1f} s", makespan_status="unknown", distance_status="unknown",
-            proof_time_s=None, bound_valid=True, extra={"distance_proven": False},
+            f"no collision-free plan found in {budget.total_spent:.2f} work units", makespan_status="unknown",
+            distance_status="unknown", proof_time_s=None, bound_valid=True, extra={"distance_proven": False},
+            stopped_by=budget.stopped_by(False), work_units=budget.total_spent,
         )  # fmt: skip
         return PlannerResult(plan, report)
     key = best.key(inst)
     picked = inst.n - key[0]
     if picked < inst.n:
-        parked = _parking_plan(inst, max(0.5, left()), threads)
+        parked = _parking_plan(inst, budget.at_least(0.5))
         if parked is not None:
-            return _parked_result(inst, parked, t0, iterations)
+            return _parked_result(inst, parked, state.t0, iterations, budget)
         note = (note + "; " if note else "") + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
     mk_ticks = key[1]
     bound_ticks = min(state.bound_ticks, mk_ticks) if picked == inst.n else min(_simple_bound(inst), mk_ticks)
@@ -183,6 +189,7 @@ def _result(
     bound_s = bound_ticks * inst.tick
     gap = (mk - bound_s) / mk if mk > 0 else 0.0
     status: PlanStatus = "optimal" if makespan_proven else "feasible"
+    elapsed = time.perf_counter() - state.t0
     report = PlannerReport(
         "optimal",
         status,
@@ -204,7 +211,11 @@ def _result(
             "tick_s": inst.tick,
             "bound_exact_relaxation": relax.exact,
             "time_to_first_plan_s": state.first_plan_time,
+            "work_to_first_plan": state.first_plan_work,
+            "proof_work_units": state.proof_work if makespan_proven else None,
         },
+        stopped_by=budget.stopped_by(makespan_proven),
+        work_units=budget.total_spent,
     )
     plan = inst.to_plan(best.seqs, best.timing.starts, {"reasoning": "optimal planner", "solver": report.to_json()})
     return PlannerResult(plan, report)

@@ -6,21 +6,24 @@ import time
 
 import numpy as np
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.report import PlannerReport, PlannerResult
 from harvestbench.planners.timing import TimingResult, solve_timing
 from harvestbench.planners.upper import _simple_bound
 
 
-def _parking_plan(inst: Instance, time_limit_s: float, threads: int) -> tuple[Instance, Sequences, TimingResult] | None:
+def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, TimingResult] | None:
     """When idle arms at home leave no room (a narrow scene with many arms): one arm picks every
     fruit while each other arm first moves to a parking waypoint outside the fruit's X range
-    (at the retracted plane), so that nobody stays in the way. Tried arm by arm."""
+    (at the retracted plane), so that nobody stays in the way. Tried arm by arm, each try with an
+    equal part of `budget`."""
     from harvestbench.planners.partition import best_sequence
 
     gap = inst.robot.min_gap_m + 0.02
     lo, hi = float(inst.points[:, 0].min()), float(inst.points[:, 0].max())
     centre = (lo + hi) / 2.0
+    each = budget.work / inst.m
     for w in sorted(range(inst.m), key=lambda k: abs(inst.homes[k][0] - centre)):
         parks, owners = [], []
         for k in range(inst.m):
@@ -38,14 +41,14 @@ def _parking_plan(inst: Instance, time_limit_s: float, threads: int) -> tuple[In
         seqs[w] = best_sequence(ext, w, list(range(inst.n)))
         for i, k in enumerate(owners):
             seqs[k] = [inst.n + i]
-        timing = solve_timing(ext, seqs, time_limit_s=time_limit_s / inst.m, threads=threads)
+        timing = solve_timing(ext, seqs, budget.part(each))
         if timing.status in ("optimal", "feasible"):
             return ext, seqs, timing
     return None
 
 
 def _parked_result(
-    inst: Instance, parked: tuple[Instance, Sequences, TimingResult], t0: float, iterations: int
+    inst: Instance, parked: tuple[Instance, Sequences, TimingResult], t0: float, iterations: int, budget: Budget
 ) -> PlannerResult:
     ext, seqs, timing = parked
     dist = sum(ext.arm_distance(k, s) for k, s in enumerate(seqs))
@@ -71,6 +74,8 @@ def _parked_result(
         makespan_status="feasible",
         distance_status="feasible",
         bound_valid=True,
+        stopped_by=budget.stopped_by(False),
+        work_units=budget.total_spent,
     )
     plan = ext.to_plan(seqs, timing.starts, {"reasoning": "optimal planner (parking)", "solver": report.to_json()})
     return PlannerResult(plan, report)

@@ -19,17 +19,17 @@ Block times come from a `BlockOracle`:
 optimal partition uses a block known only by its bound, that block is made exact (Held-Karp
 grown to its length) and the programme runs again. When every block of the optimum is exact
 the value is the exact interaction-free optimum (`exact`); otherwise (a block beyond
-`HK_LAZY_MAX`, or the deadline) it is still a valid lower bound, never zero.
+`HK_LAZY_MAX`, or the end of its budget) it is still a valid lower bound, never zero.
 """
 
 from __future__ import annotations
 
 import itertools
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence, x_order
 
@@ -142,9 +142,10 @@ def _blocks_for(
 class BlockOracle:
     """Exact block tables where computed, valid lower bounds elsewhere, per arm and block."""
 
-    def __init__(self, inst: Instance, limit: int) -> None:
+    def __init__(self, inst: Instance, limit: int, budget: Budget | None = None) -> None:
         self.inst = inst
         self.limit = limit
+        self.budget = budget  # charged for every table grown and partition walk (None: not counted)
         self.order = x_order(inst)
         self.xs = [float(inst.points[f, 0]) for f in self.order]
         n, m = inst.n, inst.m
@@ -183,6 +184,7 @@ class BlockOracle:
         n = self.inst.n
         nodes = self._trim(k, self.order[i : min(n, i + length)])
         tables = held_karp(self.inst, k, nodes, self.limit)
+        self.count("hk", hk_ops(len(nodes)))
         e = self.ends[k][i]
         for j, per_last in enumerate(tables, start=1):
             e[i + j] = per_last
@@ -190,6 +192,10 @@ class BlockOracle:
         over = bool(tables) and min(v[0] for v in tables[-1].values()) > self.limit
         self.closed[k][i] = over or i + len(tables) >= n or len(tables) == 0
         self.exact_min[k][i] = min(v[0] for v in tables[-1].values()) if tables else 0
+
+    def count(self, kind: str, ops: float) -> None:
+        if self.budget is not None:
+            self.budget.count(kind, ops)
 
     def max_end(self, k: int, i: int) -> int:
         """Largest j worth considering for a block starting at i on arm k."""
@@ -246,7 +252,12 @@ class BlockOracle:
         return True
 
 
-def relaxation(inst: Instance, oracle: BlockOracle, deadline: float | None = None) -> Relaxation:
+def hk_ops(t: int) -> int:
+    """The work counted for a Held-Karp table over t nodes: its (subset, last, previous) steps."""
+    return (1 << t) * t * t if t > 0 else 0
+
+
+def relaxation(inst: Instance, oracle: BlockOracle, budget: Budget | None = None) -> Relaxation:
     """The least interaction-free makespan over order-respecting plans picking every fruit.
 
     Besides the rail order it keeps two conditions every collision-free plan meets: carriages
@@ -265,7 +276,7 @@ def relaxation(inst: Instance, oracle: BlockOracle, deadline: float | None = Non
             return Relaxation(oracle.limit + 1, [], True, [], refinements)
         pending = [(k, i, j) for k, (i, j, _) in enumerate(path) if j > i and not oracle.is_exact(k, i, j)]
         todo = [b for b in pending if b not in unrefinable]
-        timed_out = deadline is not None and time.perf_counter() > deadline
+        timed_out = budget is not None and budget.done()
         if not pending or not todo or timed_out:
             seqs: Sequences = []
             for k, (i, j, last) in enumerate(path):
@@ -295,6 +306,7 @@ def partitions_below(
     dead: set[tuple[int, int]] = set()  # (arm, start) from which no partition completes below upper
 
     def walk(k: int, i: int, value: int, path: list[tuple[int, int]]) -> None:
+        oracle.count("label", 1)
         if (cap is not None and len(out) >= cap) or (k, i) in dead:
             return
         if k == m:
@@ -372,6 +384,7 @@ def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list
                     pruned[st] = v
                     best_val = v[0]
         history.append(pruned)
+        oracle.count("label", len(nxt))
         layer = pruned
     finals = [(v, st) for st, (v, _) in layer.items() if st[0] == n]
     if not finals:

@@ -7,7 +7,12 @@ from typing import Any, Literal
 
 from harvestbench.plan import Plan
 
-PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]  # unknown: no plan found in the time limit
+PlanStatus = Literal["optimal", "feasible", "infeasible", "unknown"]  # unknown: no plan found in the budget
+
+# The report fields that measure wall time: they vary from run to run (machine, load); every
+# other field of a call's report is the same for the same instance and budget, unless the
+# wall-clock safety stop fired (`stopped_by == "wall_limit"`).
+TIME_FIELDS = ("solve_time_s", "proof_time_s", "time_to_first_plan_s")
 
 
 @dataclass
@@ -32,6 +37,11 @@ class PlannerReport:
     distance_status: str = "feasible"
     proof_time_s: float | None = None
     bound_valid: bool = False  # True: bound_makespan_s is a proven lower bound, gap is meaningful
+    # what ended the call: "proved" (it ended on its own: the optimal planner's makespan proven, a
+    # baseline's plan complete), "work_limit" (its deterministic budget spent: reproducible) or
+    # "wall_limit" (the wall-clock safety stop: not reproducible); and the work it spent (units)
+    stopped_by: str = "proved"
+    work_units: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -50,6 +60,8 @@ class PlannerReport:
             "distance_status": self.distance_status,
             "proof_time_s": self.proof_time_s,
             "bound_valid": self.bound_valid,
+            "stopped_by": self.stopped_by,
+            "work_units": self.work_units,
             **self.extra,
         }
 

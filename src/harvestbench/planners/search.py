@@ -6,27 +6,32 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.relaxation import BlockOracle, staged_sequence
 from harvestbench.planners.upper import _Candidate, _evaluate
 
 
 class _Search:
-    """The incumbent, the proven bound, and when the makespan proof was obtained."""
+    """The incumbent, the proven bound, the call's budget, and when (wall seconds, which vary
+    from run to run, and work units, which do not) the first plan and the proof were obtained."""
 
-    def __init__(self, inst: Instance, threads: int, t0: float) -> None:
+    def __init__(self, inst: Instance, budget: Budget) -> None:
         self.inst = inst
-        self.threads = threads
-        self.t0 = t0
+        self.budget = budget
+        self.t0 = time.perf_counter()
         self.best: _Candidate | None = None
         self.bound_ticks = 0
         self.proof_time: float | None = None
+        self.proof_work: float | None = None
         self.first_plan_time: float | None = None
+        self.first_plan_work: float | None = None
         self.evaluated: set[tuple[tuple[int, ...], ...]] = set()
 
     def _check(self) -> None:
         if self.proof_time is None and self.proven():
             self.proof_time = time.perf_counter() - self.t0
+            self.proof_work = self.budget.total_spent
 
     def proven(self) -> bool:
         b = self.best
@@ -37,17 +42,20 @@ class _Search:
             self.bound_ticks = ticks
             self._check()
 
-    def evaluate(self, seqs: Sequences, time_left: float, hint: Sequences | None = None) -> _Candidate | None:
-        """Time `seqs` (from the start ticks `hint`, a schedule known to be feasible, if given)."""
+    def evaluate(self, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> _Candidate | None:
+        """Time `seqs` within `budget` (from the start ticks `hint`, a schedule known to be
+        feasible, if given); each candidate looked at is charged, timed or not."""
+        budget.count("candidate", 1)
         sig = tuple(tuple(s) for s in seqs)
         if sig in self.evaluated:
             return None
         self.evaluated.add(sig)
-        cand = _evaluate(self.inst, seqs, time_left, self.threads, hint)
+        cand = _evaluate(self.inst, seqs, budget, hint)
         if cand is not None and (self.best is None or cand.key(self.inst) < self.best.key(self.inst)):
             self.best = cand
             if self.first_plan_time is None:
                 self.first_plan_time = time.perf_counter() - self.t0
+                self.first_plan_work = self.budget.total_spent
             self._check()
         return cand
 
@@ -73,12 +81,15 @@ def _staged_plans(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, i
     return [[_staged_arm(inst, k, oracle.order[i:j], b) for k, (i, j) in enumerate(blocks)] for b in BORDER_M]
 
 
+EVAL_CAP = 2.0  # most work (units) one candidate's timing gets in a search
+
+
 def _local_search(
-    inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: _Search, deadline: float
+    inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: _Search, budget: Budget
 ) -> None:
     """Per-arm border choices and one-fruit boundary moves, each candidate timed (first
     improvement), from the relaxation's partition; when it stalls, again from a random
-    perturbation of the incumbent (seeded), until proven or the deadline."""
+    perturbation of the incumbent (seeded), until proven or the budget is spent."""
     import random
 
     if state.best is None:
@@ -93,9 +104,9 @@ def _local_search(
             start_border = [b0] * inst.m
             break
     best_blocks, best_border = start_blocks, start_border
-    while not state.proven() and time.perf_counter() < deadline:
+    while not state.proven() and not budget.done():
         before = state.best.key(inst)
-        best_blocks, best_border = _descend(inst, oracle, best_blocks, best_border, state, deadline, cache)
+        best_blocks, best_border = _descend(inst, oracle, best_blocks, best_border, state, budget, cache)
         if state.best.key(inst) < before:
             continue
         # stalled: perturb the incumbent's partition and border choices, then descend again
@@ -108,9 +119,9 @@ def _local_search(
                     bl[a], bl[a + 1] = (bl[a][0], cut), (cut, bl[a + 1][1])
         bd = [rng.choice([None, *BORDER_M]) if rng.random() < 0.3 else b for b in best_border]
         seqs = [_arm_cached(inst, oracle, cache, k, i, j, bd[k]) for k, (i, j) in enumerate(bl)]
-        cand = state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+        cand = state.evaluate(seqs, budget.part(EVAL_CAP))
         if cand is not None:
-            _descend(inst, oracle, bl, bd, state, deadline, cache, cand.key(inst))
+            _descend(inst, oracle, bl, bd, state, budget, cache, cand.key(inst))
 
 
 def _arm_cached(
@@ -125,7 +136,15 @@ def _arm_cached(
     key = (k, i, j, b)
     if key not in cache:
         cache[key] = _staged_arm(inst, k, oracle.order[i:j], b)
+        if oracle.budget is not None:
+            oracle.budget.count("hk", _staged_ops(j - i))
     return cache[key]
+
+
+def _staged_ops(size: int) -> int:
+    """Held-Karp steps of a staged order of `size` fruit (at most the stage limit of 13 exact)."""
+    t = min(size, 13)
+    return (1 << t) * t * t
 
 
 def _descend(
@@ -134,7 +153,7 @@ def _descend(
     blocks: list[tuple[int, int]],
     border: list[float | None],
     state: _Search,
-    deadline: float,
+    budget: Budget,
     cache: dict[tuple[int, int, int, float | None], list[int]],
     start_key: tuple[int, int, float] | None = None,
 ) -> tuple[list[tuple[int, int]], list[float | None]]:
@@ -149,7 +168,7 @@ def _descend(
 
     cur_key = start_key if start_key is not None else state.best.key(inst)
     improved = True
-    while improved and not state.proven() and time.perf_counter() < deadline:
+    while improved and not state.proven() and not budget.done():
         improved = False
         for k in _critical_arms(inst, state, cur_blocks, cur_border, seqs_of):
             moves: list[tuple[list[tuple[int, int]], list[float | None]]] = []
@@ -177,12 +196,13 @@ def _descend(
                                 bl[a], bl[c] = (ia, cut), (cut, jc)
                                 moves.append((bl, cur_border))
             for bl, bd in moves:
-                if state.proven() or time.perf_counter() >= deadline:
+                if state.proven() or budget.done():
                     return cur_blocks, cur_border
                 seqs = seqs_of(bl, bd)
+                budget.count("candidate", 1)
                 if max(inst.arm_ticks(q, s) for q, s in enumerate(seqs)) >= cur_key[1]:
                     continue  # cannot beat the incumbent even without waits
-                cand = state.evaluate(seqs, min(2.0, deadline - time.perf_counter()))
+                cand = state.evaluate(seqs, budget.part(EVAL_CAP))
                 if cand is not None and cand.key(inst) < cur_key:
                     cur_blocks, cur_border, cur_key = bl, bd, cand.key(inst)
                     improved = True

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks, circuit_sequences
 from harvestbench.planners.relaxation import _hk_tables
 from harvestbench.robot import AxisLimits
@@ -217,12 +218,11 @@ class InteractionOrders:
 
     def solve(
         self,
-        time_limit_s: float,
-        threads: int,
+        budget: Budget,
         hint: Sequences | None = None,
         hint_ends: dict[int, int] | None = None,
     ) -> tuple[bool, list[tuple[int, Sequences]]]:
-        """(exhausted: no order is left, new (relaxed value, orders), best first)."""
+        """(exhausted: no order is left, new (relaxed value, orders), best first), within `budget`."""
         cp_model = self.cp
         self.model.clear_hints()  # type: ignore[no-untyped-call]
         if hint is not None:
@@ -252,10 +252,7 @@ class InteractionOrders:
                 if self.objective_value <= floor:
                     self.stop_search()
 
-        solver = cp_model.CpSolver()
-        solver.parameters.max_time_in_seconds = max(0.05, time_limit_s)
-        solver.parameters.num_workers = max(1, threads)
-        status = solver.solve(self.model, _Collect())
+        status = budget.solve(cp_model.CpSolver(), self.model, _Collect())
         out: list[tuple[int, Sequences]] = []
         for value, seqs in sorted(found, key=lambda t: t[0]):
             if all(seqs != o for _, o in out):

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+from harvestbench.planners.budget import Budget, as_budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks
 from harvestbench.robot import AxisLimits
 
@@ -26,7 +27,7 @@ TimingStatus = Literal["optimal", "feasible", "infeasible", "unknown"]
 PIECE_S = 0.05
 
 
-FIRST_PLAN_S = 1.0  # least time a plan's first timing gets, past the planner's limit if need be
+FIRST_PLAN_S = 1.0  # least work (units) a plan's first timing gets, past the planner's budget if need be
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,11 @@ def _segments(inst: Instance, seqs: Sequences, piece_s: float) -> tuple[list[lis
     return segs, durations
 
 
+def _pair_checks(segs: list[list[_Seg]]) -> int:
+    """Segment pairs `conflicting_pairs` looks at (the work counted for it)."""
+    return sum(len(a) * len(b) for a, b in itertools.pairwise(segs))
+
+
 def conflicting_pairs(inst: Instance, segs: list[list[_Seg]]) -> list[tuple[_Seg, _Seg]]:
     gap = inst.robot.min_gap_m
     out = []
@@ -141,16 +147,18 @@ def conflicting_pairs(inst: Instance, segs: list[list[_Seg]]) -> list[tuple[_Seg
 def solve_timing(
     inst: Instance,
     seqs: Sequences,
-    time_limit_s: float = 5.0,
-    threads: int = 2,
+    budget: Budget | float = 5.0,
     piece_s: float = PIECE_S,
     hint: Sequence[Sequence[int]] | None = None,
 ) -> TimingResult:
-    """Start ticks that make the fixed sequences collision-free with the least makespan."""
+    """Start ticks that make the fixed sequences collision-free with the least makespan, within
+    `budget` (a `Budget`, or a fresh one-worker budget of that many units)."""
     from ortools.sat.python import cp_model
 
+    budget = as_budget(budget)
     segs, durations = _segments(inst, seqs, piece_s)
     pairs = conflicting_pairs(inst, segs)
+    budget.count("pair", _pair_checks(segs))
     total = sum(sum(d) for d in durations)
     n_vars = sum(len(d) for d in durations)
     if n_vars == 0:
@@ -193,10 +201,9 @@ def solve_timing(
         if len(flat) == n_vars:
             for v, h in zip(starts, flat, strict=True):
                 model.add_hint(v, h)
+    budget.charge_model(model)
     solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = max(0.01, time_limit_s)
-    solver.parameters.num_workers = max(1, threads)
-    status = solver.solve(model)
+    status = budget.solve(solver, model)
     if status not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         st: TimingStatus = "infeasible" if status == cp_model.INFEASIBLE else "unknown"
         return TimingResult(st, [], 0, lower_bound)

@@ -4,10 +4,10 @@ arm on the interaction-free objective, coupled to the lower level by logic-based
 from __future__ import annotations
 
 import itertools
-import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences, circuit_sequences
 from harvestbench.planners.partition import x_order
 from harvestbench.planners.timing import TimingResult, schedule_timing, solve_timing
@@ -29,10 +29,12 @@ class _Candidate:
         return (inst.n - picked, self.timing.makespan_ticks, round(dist * MM))
 
 
-def _evaluate(
-    inst: Instance, seqs: Sequences, time_left: float, threads: int, hint: Sequences | None = None
-) -> _Candidate | None:
-    t = solve_timing(inst, seqs, time_limit_s=max(0.05, time_left), threads=threads, hint=hint)
+EVAL_FLOOR = 0.05  # least work (units) a timing gets
+
+
+def _evaluate(inst: Instance, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> _Candidate | None:
+    """Time `seqs` within `budget` (at least EVAL_FLOOR units: a timing is never given nothing)."""
+    t = solve_timing(inst, seqs, budget.at_least(EVAL_FLOOR), hint=hint)
     own = schedule_timing(inst, seqs, hint) if hint is not None else None
     if own is not None and (t.status not in ("optimal", "feasible") or own.makespan_ticks < t.makespan_ticks):
         t = own  # the hinted schedule itself: feasible for the model, and CP-SAT returned worse in its time
@@ -158,12 +160,10 @@ class _UpperModel:
             for a, b, lit in arcs:
                 self.model.add_hint(lit, (k, a, b) in chosen)
 
-    def solve(self, time_limit: float, threads: int) -> tuple[str, Sequences | None, int]:
+    def solve(self, budget: Budget) -> tuple[str, Sequences | None, int]:
         cp = self.cp
         solver = cp.CpSolver()
-        solver.parameters.max_time_in_seconds = max(0.05, time_limit)
-        solver.parameters.num_workers = max(1, threads)
-        status = solver.solve(self.model)
+        status = budget.solve(solver, self.model)
         if status == cp.INFEASIBLE:
             return "infeasible", None, 0
         bound = int(solver.best_objective_bound) if status in (cp.OPTIMAL, cp.FEASIBLE) else 0
@@ -186,15 +186,12 @@ class _UpperModel:
         self.model.add_bool_or([lit.negated() for lit in lits] + [u.negated() for u in extra] or [self.unpicked[0]])
 
 
-def _benders(inst: Instance, state: _Search, end: float, threads: int, tie_break: bool) -> int:
+def _benders(inst: Instance, state: _Search, budget: Budget, tie_break: bool) -> int:
     """The CP-SAT upper level with Benders cuts until the makespan proof (or, with `tie_break`,
-    the distance proof among plans of the proven makespan) or `end`. Returns the number of
-    upper-level solves, negated when the distance was proven."""
-
-    def left() -> float:
-        return end - time.perf_counter()
-
+    the distance proof among plans of the proven makespan) or the end of `budget`. Returns the
+    number of upper-level solves, negated when the distance was proven."""
     upper = _UpperModel(inst, allow_unpicked=True)
+    budget.charge_model(upper.model)
     best = state.best
     if tie_break:
         assert best is not None
@@ -203,10 +200,10 @@ def _benders(inst: Instance, state: _Search, end: float, threads: int, tie_break
         # the relaxation bound holds for every plan that picks every fruit
         upper.model.add(upper.makespan >= state.bound_ticks).only_enforce_if([u.negated() for u in upper.unpicked])
     iterations = 0
-    while left() > 0.05:
+    while not budget.done(EVAL_FLOOR):
         if state.best is not None:
             upper.hint(state.best.seqs)
-        st, found, bound = upper.solve(left(), threads)
+        st, found, bound = upper.solve(budget)
         iterations += 1
         if st == "infeasible":
             # every remaining plan is cut: the incumbent is optimal (for the objective in force)
@@ -224,9 +221,9 @@ def _benders(inst: Instance, state: _Search, end: float, threads: int, tie_break
             if not tie_break:
                 state.raise_bound(b.timing.makespan_ticks)
             return -iterations if tie_break else iterations
-        cand = state.evaluate(found, left())
+        cand = state.evaluate(found, budget)
         if cand is None:
-            cand = _evaluate(inst, found, left(), threads)
+            cand = _evaluate(inst, found, budget)
         if cand is not None and st == "optimal" and upper.objective_of(cand.key(inst)) <= bound:
             if not tie_break:
                 state.raise_bound(cand.timing.makespan_ticks)
