@@ -81,8 +81,13 @@ def plan(
     planner: Annotated[str, typer.Option(help="optimal, zone, greedy or xzone-bottom-up.")] = "optimal",
     arms: ArmsOpt = 3,
     out: Annotated[Path, typer.Option(help="Where to write the plan JSON.")] = Path("plan.json"),
-    time_limit: Annotated[float, typer.Option("--time-limit", min=0.01, help="Solver time limit, s.")] = 10.0,
-    threads: Annotated[int, typer.Option(min=1, max=64, help="Solver threads.")] = 2,
+    time_limit: Annotated[
+        float, typer.Option("--time-limit", min=0.01, help="Deterministic work budget (units of about 1 s of a core).")
+    ] = 10.0,
+    wall_limit: Annotated[
+        float | None, typer.Option("--wall-limit", min=0.01, help="Wall-clock safety stop, s (default 10x the budget).")
+    ] = None,
+    threads: Annotated[int, typer.Option(min=1, max=64, help="CP-SAT workers (part of the budget).")] = 1,
     plot: Annotated[Path | None, typer.Option(help="Also draw the plan (PNG or PDF).")] = None,
     speed: SpeedOpt = 1.0,
     accel: AccelOpt = 2.0,
@@ -103,7 +108,7 @@ def plan(
         raise _fail(str(exc)) from None
     robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
     inst = Instance.from_scene(scene, robot)
-    result = run_planner(planner, inst, time_limit_s=time_limit, threads=threads)
+    result = run_planner(planner, inst, time_limit_s=time_limit, threads=threads, wall_limit_s=wall_limit)
     doc = result.plan.to_json()
     doc["solver"] = result.report.to_json()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -117,7 +122,7 @@ def plan(
     typer.echo(
         f"{planner}: {r.status}, makespan {s.makespan_s:.2f} s, distance {s.trajectory_distance_m:.2f} m, "
         f"picked {r.n_picked}/{r.n_fruit}, collision {s.kinematic_collision}{proof}, "
-        f"{r.solve_time_s:.2f} s -> {out}"
+        f"{r.solve_time_s:.2f} s, {r.work_units:.2f} work units, stopped by {r.stopped_by} -> {out}"
     )
     if r.note:
         typer.echo(f"note: {r.note}")

@@ -16,9 +16,14 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class PlanOptions:
+    """A planning call's limits: `time_limit_s` the deterministic work budget (units of about a
+    second of one core, `harvestbench.planners.budget`), `threads` the CP-SAT workers, and
+    `wall_limit_s` the wall-clock safety stop (None: 10 times the budget, in seconds)."""
+
     time_limit_s: float = 10.0
-    threads: int = 2
+    threads: int = 1
     perception: Any = None  # the Traditional pipeline's PerceptionConfig (None: the default)
+    wall_limit_s: float | None = None
 
 
 @dataclass
@@ -43,7 +48,8 @@ def _instance_planner(name: str) -> PlanFn:
     def plan(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
         from harvestbench.planners import Instance, run_planner
 
-        return Planned(run_planner(name, Instance.from_scene(scene, robot), opts.time_limit_s, opts.threads))
+        inst = Instance.from_scene(scene, robot)
+        return Planned(run_planner(name, inst, opts.time_limit_s, opts.threads, wall_limit_s=opts.wall_limit_s))
 
     return plan
 
@@ -51,7 +57,9 @@ def _instance_planner(name: str) -> PlanFn:
 def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
     from harvestbench.perception.traditional import perception_record, plan_traditional
 
-    result, perceived = plan_traditional(scene, robot, opts.time_limit_s, opts.perception, threads=opts.threads)
+    result, perceived = plan_traditional(
+        scene, robot, opts.time_limit_s, opts.perception, threads=opts.threads, wall_limit_s=opts.wall_limit_s
+    )
     return Planned(result, {"perception": perception_record(opts.perception, perceived, scene)})
 
 

@@ -23,7 +23,10 @@ GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_
 # A run directory is bound to the config it was started with: resuming it under a config that
 # differs in any field but these is refused. `limit` and `models` choose among the config's own
 # samples (a run may grow); the others only decide how calls are made, not what a record holds.
-FREE_FIELDS = ("description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts", "executor")
+# `wall_limit_s`, like `timeout_s`, is a wall-clock safety stop: a record it cut short says so.
+FREE_FIELDS = (
+    "description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts", "executor", "wall_limit_s",
+)  # fmt: skip
 
 
 class ConfigError(ValueError):
@@ -33,8 +36,9 @@ class ConfigError(ValueError):
 class ExecutorConfig(BaseModel):
     """Where samples run: `local` (this process, the default) or `ray` (a Ray cluster: `address`
     of a running one, `auto` for the one `ray start` made here, or none for a fresh local
-    instance). On Ray, each planning task asks for `cpus_per_task` CPUs and runs CP-SAT with as
-    many threads (default: the run's `threads`); `perception_actors` is the number of perception
+    instance). On Ray, each planning task asks for `cpus_per_task` CPUs (default: the run's
+    `threads`); CP-SAT runs with the run's `threads` workers whatever the request (the worker
+    count is part of the deterministic budget); `perception_actors` is the number of perception
     actors of the Traditional pipeline (default: one per GPU, else one)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -62,7 +66,12 @@ class RunConfig(BaseModel):
     arms: list[Annotated[int, Field(ge=1, le=64)]] = Field(default_factory=lambda: [3], min_length=1)
     repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
     lift_depth: bool = False
+    # the planners' deterministic work budget per sample, in units of about a second of one core
+    # (`harvestbench.planners.budget`): the same budget gives the same plans on any machine
     time_limit_s: float = Field(default=2.0, gt=0)
+    # the wall-clock safety stop of a planning call, s (None: 10 times the budget); a call it
+    # stops says `stopped_by: wall_limit` in its record and is not reproducible
+    wall_limit_s: float | None = Field(default=None, gt=0)
     seed: int = 0
     group_by: list[str] = Field(default_factory=lambda: ["method", "dataset"])
     figures: list[str] = Field(default_factory=lambda: ["harvested_vs_delta", "errors"])
@@ -74,7 +83,8 @@ class RunConfig(BaseModel):
     robot: RobotParams = Field(default_factory=RobotParams)  # SPEC 3 numbers; recorded in every record
     # The Traditional pipeline's parts; a list gives one Traditional row per pipeline.
     perception: list[PerceptionConfig] = Field(default_factory=lambda: [PerceptionConfig()], min_length=1)
-    threads: int = Field(default=2, ge=1, le=64)  # CP-SAT threads of each planning sample
+    # CP-SAT workers of each planning sample (part of the budget: 1, or interleaved search for more)
+    threads: int = Field(default=1, ge=1, le=64)
     executor: ExecutorConfig = Field(default_factory=ExecutorConfig)
 
     @field_validator("name")
@@ -171,11 +181,16 @@ def config_diff(cfg: RunConfig, run_dir: Path) -> list[str]:
     if not saved_path.is_file():
         return ["(no config.yaml beside the records)"]
     try:  # through the schema, so fields an older version did not write compare as their defaults
-        saved = RunConfig.model_validate(yaml.safe_load(saved_path.read_text(encoding="utf-8"))).model_dump(mode="json")
+        raw = yaml.safe_load(saved_path.read_text(encoding="utf-8"))
+        saved = RunConfig.model_validate(raw).model_dump(mode="json")
     except (yaml.YAMLError, ValidationError):
         return [f"(its config.yaml does not load: {saved_path})"]
     now = cfg.model_dump(mode="json")
-    return [f for f in now if f not in FREE_FIELDS and saved.get(f) != now[f]]
+    diff = [f for f in now if f not in FREE_FIELDS and saved.get(f) != now[f]]
+    if isinstance(raw, dict) and "wall_limit_s" not in raw and "time_limit_s" not in diff:
+        # written before the planners' budgets were deterministic: its time_limit_s was wall seconds
+        diff.append("time_limit_s (wall seconds then, deterministic work units now)")
+    return diff
 
 
 def check_resumable(cfg: RunConfig, run_dir: Path) -> None:

@@ -17,9 +17,12 @@ def plan_traditional(
     time_limit_s: float = 2.0,
     perception: PerceptionConfig | None = None,
     planner: str = "optimal",
-    threads: int = 2,
+    threads: int = 1,
+    wall_limit_s: float | None = None,
 ) -> tuple[PlannerResult, PerceptionResult]:
-    """Perceive the scene with `perception` (None: the default no-weights pipeline), then plan.
+    """Perceive the scene with `perception` (None: the default no-weights pipeline), then plan
+    within the deterministic work budget `time_limit_s` (`threads` CP-SAT workers, `wall_limit_s`
+    the wall-clock safety stop; `harvestbench.planners.budget`).
 
     Callers running many scenes should build the models once: `load_pipeline` caches loaded
     open-vocabulary and SAM2 models per configuration, so this is cheap after the first call.
@@ -28,7 +31,7 @@ def plan_traditional(
     detector, segmenter = load_pipeline(cfg, scene)
     result = perceive(scene, detector, segmenter)
     inst = Instance.from_scene(scene, robot, result.centers)
-    return run_planner(planner, inst, time_limit_s, threads), result
+    return run_planner(planner, inst, time_limit_s, threads, wall_limit_s=wall_limit_s), result
 
 
 _DETECTORS: dict[tuple[str, ...], Detector] = {}

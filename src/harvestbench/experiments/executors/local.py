@@ -39,7 +39,7 @@ def planner_sample(sample: Sample, ctx: RunContext, scenes: SceneCache | None = 
     try:
         scene = (scenes or SceneCache())(sample.scene_dir)
         perception = ctx.cfg.pipeline(sample.method) if sample.method.startswith("traditional") else None
-        opts = PlanOptions(ctx.cfg.time_limit_s, ctx.cfg.threads, perception)
+        opts = PlanOptions(ctx.cfg.time_limit_s, ctx.cfg.threads, perception, ctx.cfg.wall_limit_s)
         return planner_record(sample, scene, ctx.cfg.robot, opts)
     except Exception as exc:  # a broken scene file, a planner fault: this sample only
         return error_record(sample, exc, started)

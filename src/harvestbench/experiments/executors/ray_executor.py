@@ -1,8 +1,10 @@
 """The Ray executor: the same samples and records as the local executor, on a Ray cluster.
 
 Where the work runs (docs/scaling.md):
-- planner samples (optimal, baselines): one Ray task each, `num_cpus=cpus_per_task`, CP-SAT
-  with as many threads; the task plans and scores and returns the `Record`;
+- planner samples (optimal, baselines): one Ray task each, `num_cpus=cpus_per_task` (the
+  resource request only), CP-SAT with the config's `threads` workers (part of the deterministic
+  budget: never taken from `cpus_per_task`, so a plan does not depend on the cluster); the task
+  plans and scores and returns the `Record`;
 - the Traditional pipeline: perception in a pool of actors (`PerceptionWorker`, detector and
   segmenter built once per actor, `num_gpus=1` when the cluster has GPUs), then planning and
   scoring as a task like any planner sample;
@@ -137,7 +139,7 @@ def _node() -> str:
 
 @ray.remote
 def plan_task(sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles]) -> tuple[Record, str]:
-    """One planner sample on a worker (`cfg.threads` already matched to the task's CPUs)."""
+    """One planner sample on a worker (CP-SAT with the config's `threads` workers)."""
     scenes = ShippedScenes(sample.scene_dir, *shipped)
     return scenes.driver_paths(planner_sample(sample, RunContext(cfg), scenes)), _node()
 
@@ -206,9 +208,9 @@ def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: 
 
     t0 = time.perf_counter()
     rc = cfg.robot.config(sample.arms)
-    threads = cfg.executor.cpus_per_task or cfg.threads
-    result = run_planner("optimal", Instance.from_scene(scene, rc, perceived.centers), cfg.time_limit_s, threads)
-    opts = PlanOptions(cfg.time_limit_s, threads)
+    inst = Instance.from_scene(scene, rc, perceived.centers)
+    result = run_planner("optimal", inst, cfg.time_limit_s, cfg.threads, wall_limit_s=cfg.wall_limit_s)
+    opts = PlanOptions(cfg.time_limit_s, cfg.threads, wall_limit_s=cfg.wall_limit_s)
     rec = planner_record(sample, scene, cfg.robot, opts, Planned(result, {"perception": perceived.record}))
     return rec.model_copy(update={"latency_s": perceived.seconds + time.perf_counter() - t0})
 
@@ -319,8 +321,7 @@ class RayExecutor(Executor):
 
     async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
         cfg = ctx.cfg
-        cpus = self.cpus_per_task or cfg.threads
-        task_cfg = cfg.model_copy(update={"threads": cpus})  # planner threads = the task's CPUs
+        cpus = self.cpus_per_task or cfg.threads  # the Ray request; the workers stay cfg.threads
         opts = {"num_cpus": cpus, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
         _, total_cpus, gpus = self.resources()
         largest = max((n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")), default=0.0)  # type: ignore[no-untyped-call]
@@ -363,12 +364,12 @@ class RayExecutor(Executor):
                     def submit() -> Any:
                         shipped = scenes.get(s.scene_dir)
                         perceived = actor.perceive.remote(s, shipped, cfg.pipeline(s.method))
-                        return traditional_task.options(**opts).remote(s, task_cfg, shipped, perceived)
+                        return traditional_task.options(**opts).remote(s, cfg, shipped, perceived)
 
                 else:
 
                     def submit() -> Any:
-                        return plan_task.options(**opts).remote(s, task_cfg, scenes.get(s.scene_dir))
+                        return plan_task.options(**opts).remote(s, cfg, scenes.get(s.scene_dir))
 
                 await remote(s, _awaiting(submit), now())
             finally:
