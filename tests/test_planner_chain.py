@@ -11,6 +11,7 @@ import time
 import pytest
 
 from harvestbench.planners import optimal
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.chain import _arm_program, chain_plan, track
 from harvestbench.planners.instance import Instance, ceil_ticks
 from harvestbench.planners.optimal import plan_optimal
@@ -31,7 +32,7 @@ def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], i
 
     inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
     oracle, _ = _planner_state(inst, threads=2)
-    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    relax = relaxation(inst, oracle, Budget(10.0))
     blocks = [oracle.order[i:j] for i, j in relax.blocks]
     got = chain_plan(inst, blocks, relax.bound_ticks, 0) or chain_plan(inst, blocks, relax.bound_ticks, 1)
     assert got is not None
@@ -67,7 +68,7 @@ def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPa
 
     inst, got, bound = _seed1_chain()
     monkeypatch.setattr(upper, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
-    cand = upper._evaluate(inst, got[0], 1.0, 2, hint=got[1])
+    cand = upper._evaluate(inst, got[0], Budget(1.0), hint=got[1])
     assert cand is not None and cand.timing.makespan_ticks <= bound
     _assert_collision_free(inst, cand)
 
@@ -143,7 +144,7 @@ def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: 
     oracle, _ = _planner_state(inst, threads=2)
     from harvestbench.planners.relaxation import relaxation
 
-    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    relax = relaxation(inst, oracle, Budget(10.0))
     blocks = [oracle.order[i:j] for i, j in relax.blocks]
     found = 0
     for level in (relax.bound_ticks, relax.bound_ticks + 60):

@@ -2,12 +2,12 @@
 
 import itertools
 import random
-import time
 from typing import Any
 
 import pytest
 
 from harvestbench.planners import optimal
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.planners.partition import equal_count_plan, x_order
@@ -33,7 +33,7 @@ def _planner_state(inst: Instance, threads: int, limit: int | None = None) -> tu
     holding the interaction-free bound, as `plan_optimal` builds them."""
     quick = equal_count_plan(inst)
     oracle = BlockOracle(inst, limit or max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
-    state = _Search(inst, threads, time.perf_counter())
+    state = _Search(inst, Budget(1000.0, threads))
     state.raise_bound(relaxation(inst, oracle).bound_ticks)
     return oracle, state
 
@@ -62,7 +62,7 @@ def _enumerated_optimum(inst: Instance) -> int:
     for free, seqs in sorted(cands, key=lambda c: c[0]):
         if free >= best:
             break  # waits only add time: no later candidate can be faster
-        t = solve_timing(inst, seqs, time_limit_s=10)
+        t = solve_timing(inst, seqs, 10.0)
         assert t.status in ("optimal", "infeasible")
         if t.status == "optimal":
             best = min(best, t.makespan_ticks)
@@ -74,14 +74,14 @@ def test_orders_are_permutations_of_the_blocks_and_excluded_orders_do_not_return
     order = x_order(inst)
     blocks = [order[:5], order[5:]]
     model = InteractionOrders(inst, blocks, 10_000)
-    _, found = model.solve(5.0, 2)
+    _, found = model.solve(Budget(5.0))
     assert found
     values = [v for v, _ in found]
     assert values == sorted(values)
     for _, seqs in found:
         assert [sorted(s) for s in seqs] == [sorted(b) for b in blocks]
     model.exclude(found[0][1])
-    _, again = model.solve(5.0, 2)
+    _, again = model.solve(Budget(5.0))
     assert all(seqs != found[0][1] for _, seqs in again)
 
 
@@ -130,7 +130,7 @@ def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
     inst = _dense(40, 4, 1000 * 1 + 10 * 40 + 4)
     oracle, state = _planner_state(inst, threads=1)
     free = state.bound_ticks
-    _at_bound_search(inst, oracle, state, time.perf_counter() + 20.0, threads=1)
+    _at_bound_search(inst, oracle, state, Budget(20.0))
     assert state.proven() and state.best is not None
     assert state.best.timing.makespan_ticks == free
     _assert_collision_free(inst, state.best)
@@ -147,10 +147,10 @@ def test_the_climb_and_a_plan_at_its_bound_prove_a_dense_instance(monkeypatch: p
     inst = _dense(40, 4, 1000 * 6 + 10 * 40 + 4)
     oracle, state = _planner_state(inst, threads=2)
     assert state.bound_ticks == 3724
-    state.evaluate(equal_count_plan(inst), 5.0)
-    interaction._climb_bound(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
+    state.evaluate(equal_count_plan(inst), Budget(5.0))
+    interaction._climb_bound(inst, oracle, state, Budget(30.0))
     assert state.bound_ticks == 3731
-    interaction._at_bound_search(inst, oracle, state, time.perf_counter() + 30.0, threads=2)
+    interaction._at_bound_search(inst, oracle, state, Budget(30.0))
     assert state.proven() and state.best is not None and state.best.timing.makespan_ticks == 3731
     _assert_collision_free(inst, state.best)
 
@@ -181,7 +181,7 @@ def test_the_interaction_model_with_stays_is_a_relaxation_of_each_partition(seed
         for free, seqs in combos:
             if free >= best:
                 break
-            t = solve_timing(inst, seqs, time_limit_s=10)
+            t = solve_timing(inst, seqs, 10.0)
             if t.status == "optimal":
                 best = min(best, t.makespan_ticks)
         if best == 10**9:
@@ -231,12 +231,12 @@ def test_the_climb_raises_the_bound_but_never_above_the_optimum(
     1105)."""
     import harvestbench.planners.interaction as interaction
 
-    monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 10.0)  # every level settled, on a loaded machine too
+    monkeypatch.setattr(interaction, "CLIMB_SOLVE", 10.0)  # every level settled
     inst = _dense(6, 3, seed)
     opt = _enumerated_optimum(inst)
     oracle, state = _planner_state(inst, threads=1, limit=opt + 200 if limit == "above" else None)
     cap, free = oracle.limit, state.bound_ticks
-    interaction._climb_bound(inst, oracle, state, time.perf_counter() + 60.0, threads=1)
+    interaction._climb_bound(inst, oracle, state, Budget(60.0))
     assert state.bound_ticks <= opt
     if limit == "above":
         # measured: seed 0 820 -> 1165 (the optimum), seed 6 1072 -> 1339 (optimum 1414)

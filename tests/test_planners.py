@@ -6,6 +6,7 @@ import pytest
 
 from harvestbench.plan import Plan
 from harvestbench.planners.baselines import plan_greedy, plan_zone
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.robot import RobotConfig
@@ -199,10 +200,10 @@ def test_greedy_never_drops_fruit_because_the_timing_ran_out_of_time(monkeypatch
     from harvestbench.planners import baselines
     from harvestbench.planners.timing import TimingResult, solve_timing
 
-    def slow_machine(inst: Instance, seqs: object, time_limit_s: float = 5.0, **kw: object) -> TimingResult:
-        if time_limit_s < 0.5:  # a loaded machine: nothing found in a short budget
+    def slow_machine(inst: Instance, seqs: object, budget: Budget, **kw: object) -> TimingResult:
+        if budget.left() < 0.5:  # a hard timing: nothing found in a short budget
             return TimingResult("unknown", [], 0, 0)
-        return solve_timing(inst, seqs, time_limit_s=time_limit_s, **kw)  # type: ignore[arg-type]
+        return solve_timing(inst, seqs, budget, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(baselines, "solve_timing", slow_machine)
     inst = Instance.build(_points(random.Random(4), 8), RobotConfig.uniform(2))  # greedy picks all 8 here
