@@ -31,7 +31,7 @@ def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], i
     from harvestbench.planners.relaxation import relaxation
 
     inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
-    oracle, _ = _planner_state(inst, threads=2)
+    oracle, _ = _planner_state(inst, threads=1)
     relax = relaxation(inst, oracle, Budget(10.0))
     blocks = [oracle.order[i:j] for i, j in relax.blocks]
     got = chain_plan(inst, blocks, relax.bound_ticks, 0) or chain_plan(inst, blocks, relax.bound_ticks, 1)
@@ -141,7 +141,7 @@ def test_a_neighbour_resting_within_delta_for_ever_leaves_no_schedule_and_one_le
 @pytest.mark.parametrize("seed", [1, 3])
 def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: int) -> None:
     inst = _dense(60, 4, 1000 * seed + 10 * 60 + 4)
-    oracle, _ = _planner_state(inst, threads=2)
+    oracle, _ = _planner_state(inst, threads=1)
     from harvestbench.planners.relaxation import relaxation
 
     relax = relaxation(inst, oracle, Budget(10.0))

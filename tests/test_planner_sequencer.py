@@ -143,9 +143,9 @@ def test_the_climb_and_a_plan_at_its_bound_prove_a_dense_instance(monkeypatch: p
     plan timed at 37.31 s: a proof (the planner before the climb ended at 37.52 s, unproven)."""
     import harvestbench.planners.interaction as interaction
 
-    monkeypatch.setattr(interaction, "CLIMB_SOLVE_S", 1.0)  # levels settled on a loaded machine too
+    monkeypatch.setattr(interaction, "CLIMB_SOLVE", 1.0)  # every level settled
     inst = _dense(40, 4, 1000 * 6 + 10 * 40 + 4)
-    oracle, state = _planner_state(inst, threads=2)
+    oracle, state = _planner_state(inst, threads=1)
     assert state.bound_ticks == 3724
     state.evaluate(equal_count_plan(inst), Budget(5.0))
     interaction._climb_bound(inst, oracle, state, Budget(30.0))

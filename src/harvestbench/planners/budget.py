@@ -30,11 +30,15 @@ WALL_FACTOR = 10.0  # default wall-clock safety stop: this many times the allowa
 # (calibrated so that a unit is about one second of one core here: benchmarks/probe_budget.py,
 # docs/performance.md "Deterministic budgets").
 COST = {
-    "hk": 2.0e-8,  # one (subset, last, previous) step of a Held-Karp table
-    "label": 1.0e-6,  # one label of the chain programme or state of the partition programme
-    "tick": 4.0e-9,  # one tick of one occupancy window scanned by the chain programme
-    "constraint": 1.5e-5,  # one constraint of a CP-SAT model built
-    "dp": 1.0e-6,  # one (block start, block end, arm) of the partition DP of the first plans
+    "hk": 1.0e-8,  # one (subset, last, previous) step of a Held-Karp table
+    "label": 1.7e-6,  # one label of the chain programme or state of the partition programme
+    "tick": 7.0e-9,  # one tick of one occupancy window scanned by the chain programme
+    "constraint": 1.8e-5,  # one constraint of a CP-SAT model built
+    # one constraint of a model per CP-SAT solve: the work of a solve that its deterministic time
+    # leaves out (copying and presolving the model; measured: 0.8 CPU s against 0.07 units of
+    # deterministic time for a lower-level timing of 5506 constraints)
+    "solved": 6.0e-5,
+    "dp": 1.5e-6,  # one (block start, block end, arm) of the partition DP of the first plans
     "pair": 1.0e-6,  # one segment pair checked by a schedule check
     "candidate": 2.0e-4,  # one candidate plan looked at by a search (bookkeeping, sequencing)
 }
@@ -132,10 +136,12 @@ class Budget:
             p.interleave_search = True
 
     def solve(self, solver: Any, model: Any, callback: Any = None, floor: float = 0.0) -> Any:
-        """Solve `model` within this window (`configure`) and charge what the solver spent."""
+        """Solve `model` within this window (`configure`) and charge what the solver spent: its
+        deterministic time and the work it leaves out, counted by the model's size."""
         self.configure(solver, floor)
         status = solver.solve(model) if callback is None else solver.solve(model, callback)
         self.charge(float(solver.deterministic_time))
+        self.count("solved", len(model.proto.constraints))
         if time.perf_counter() >= self._wall_end:
             self._root._wall_hit = True  # the solve may have ended by the wall, not by its work
         return status
