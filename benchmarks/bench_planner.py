@@ -1,8 +1,9 @@
 """The optimal planner against its peers, on the same seeded instances in one run.
 
 Part 1 (`--part proofs`): per instance family and size, 10 seeded instances each:
-- ours: the optimal planner (2 CP-SAT threads), time of the final makespan proof
-  (`proof_time_s`; an unproven instance counts as the limit), its gap to its own proven bound,
+- ours: the optimal planner (1 CP-SAT worker, a deterministic work budget of `limit` units:
+  `planners.budget`), wall time of the final makespan proof (`proof_time_s`; an unproven
+  instance counts as the limit) and the work units it took, its gap to its own proven bound,
   the wall time of the call over the proof time, and the exact timed check of every plan;
 - peers on the interaction-free relaxation (same tick-rounded step times, no inter-arm
   timing, so their optimum is a lower bound on ours): a textbook MILP (arc variables, MTZ,
@@ -35,7 +36,8 @@ from harvestbench.planners.peers import cpsat_relaxation, milp_relaxation
 from harvestbench.robot import RobotConfig
 from harvestbench.verify import execute
 
-THREADS = 2
+THREADS = 1  # CP-SAT workers of ours (part of the deterministic budget)
+PEER_THREADS = 2  # the CP-SAT peer's threads (a wall-clock limit: peers are timed, not budgeted)
 
 
 def instance(family: str, n: int, m: int, seed: int) -> Instance:
@@ -43,6 +45,9 @@ def instance(family: str, n: int, m: int, seed: int) -> Instance:
     half = {"standard": 0.3 * m + 0.4, "dense": 0.125 * m, "orchard": 3.0}[family]
     pts = [(rng.uniform(-half, half), rng.uniform(2.5, 3.5), rng.uniform(-0.7, 0.7)) for _ in range(n)]
     return Instance.build(pts, RobotConfig.uniform(m))
+
+
+_UNITS: list[tuple[float, str]] = []  # ours per call: (proof work units or the budget, stopped_by)
 
 
 @dataclass
@@ -76,13 +81,15 @@ def run_one(family: str, n: int, m: int, seed: int, limit: float, peer_limit: fl
     free, _ = _check(inst, res.plan)
     proven = rep.makespan_status == "optimal"
     proof = rep.proof_time_s if proven and rep.proof_time_s is not None else limit
+    units = rep.extra.get("proof_work_units") if proven else None
+    _UNITS.append((units if units is not None else limit, rep.stopped_by))
     tick = inst.tick
     ours = (proof, proven, rep.gap, wall, rep.bound_makespan_s, rep.makespan_s, free and rep.n_picked == n)
     if ours_only:
         none = (False, 0.0, None)
         return Row(*ours, none, none, 0.0, False, 0.0, False)
     mi = milp_relaxation(inst, peer_limit)
-    cp = cpsat_relaxation(inst, peer_limit, THREADS)
+    cp = cpsat_relaxation(inst, peer_limit, PEER_THREADS)
     zone = run_planner("zone", inst)
     z_free, z_mk = _check(inst, zone.plan)
     greedy = run_planner("greedy", inst, time_limit_s=limit, threads=THREADS)
@@ -175,17 +182,23 @@ def proofs(quick: bool, rows: list[str] | None = None) -> None:
 
 
 def _ours_only(sizes: list[tuple[str, int, int, float]], seeds: int) -> None:
-    print(f"## Part 1, ours only ({seeds} seeds per row, {THREADS} threads)\n")
-    print("| family | fruit x arms | limit s | proven | proof s, median / worst | gap, median / worst | ok |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"## Part 1, ours only ({seeds} seeds per row, {THREADS} CP-SAT worker)\n")
+    print(
+        "| family | fruit x arms | budget units | proven | proof units, median / worst | proof s, median / worst "
+        "| gap, median / worst | ok | wall stops |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for family, n, m, limit in sizes:
+        _UNITS.clear()
         rows = [run_one(family, n, m, s, limit, limit, ours_only=True) for s in range(seeds)]
         proof = [r.proof for r in rows]
+        units = [u for u, _ in _UNITS]
         gaps = [r.gap for r in rows]
         print(
             f"| {family} | {n} x {m} | {limit:.0f} | {sum(r.proven for r in rows)}/{seeds} | "
+            f"{statistics.median(units):.2f} / {max(units):.2f} | "
             f"{statistics.median(proof):.2f} / {max(proof):.2f} | {statistics.median(gaps):.2%} / {max(gaps):.2%} | "
-            f"{sum(r.ok for r in rows)}/{seeds} |",
+            f"{sum(r.ok for r in rows)}/{seeds} | {sum(b == 'wall_limit' for _, b in _UNITS)} |",
             flush=True,
         )
         for s, r in enumerate(rows):

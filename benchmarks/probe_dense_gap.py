@@ -1,7 +1,8 @@
 """Where the gap of the `dense` planner instances lies (issue 13): measurements, not a target.
 
 Per seeded instance (`bench_planner.instance("dense", n, m, seed)`), after a 10 s call of the
-optimal planner (2 CP-SAT threads; its makespan is the incumbent U, its bound B):
+optimal planner (a budget of 10 work units, 1 CP-SAT worker; its makespan is the incumbent U, its
+bound B; the pair models below keep a wall limit and 2 threads):
 - partitions: how many contiguous X-partitions have every block's valid lower bound (the
   relaxation's block oracle, exact Held-Karp values where computed) below U. Every plan better
   than U uses one of them, so when there are few the gap is a question of orders and timing
@@ -23,7 +24,7 @@ import argparse
 
 import numpy as np
 
-from bench_planner import THREADS, instance
+from bench_planner import PEER_THREADS, THREADS, instance
 from harvestbench.planners import Instance
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.planners.relaxation import BlockOracle, _hk_tables, partitions_below
@@ -67,7 +68,7 @@ def pair_relaxation(inst: Instance, blocks: list[list[int]], k: int, upper: int,
     model = InteractionOrders(inst, only, upper, floor, stays=False, room_rest=1)  # the picks-only model
     solver = cp_model.CpSolver()
     solver.parameters.max_time_in_seconds = PAIR_S
-    solver.parameters.num_workers = THREADS
+    solver.parameters.num_workers = PEER_THREADS
     status = solver.solve(model.model)
     found = status in (cp_model.OPTIMAL, cp_model.FEASIBLE)
     best = int(solver.objective_value) if found else "-"
