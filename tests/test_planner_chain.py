@@ -41,7 +41,7 @@ def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], i
 
 def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes() -> None:
     inst, (seqs, _), _bound = _seed1_chain()
-    solved = solve_timing(inst, seqs, 5.0, 2)  # CP-SAT's own schedule of these orders
+    solved = solve_timing(inst, seqs, 5.0)  # CP-SAT's own schedule of these orders
     assert solved.status in ("optimal", "feasible")
     own = schedule_timing(inst, seqs, solved.starts)
     assert own is not None and own.makespan_ticks == solved.makespan_ticks
@@ -52,7 +52,7 @@ def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes(
     orders = [[0, 1], [2, 3]]
     together = [[0, pair.step_ticks(-1, 0, 0)], [0, pair.step_ticks(-1, 2, 1)]]
     assert schedule_timing(pair, orders, together) is None
-    timed = solve_timing(pair, orders, 5.0, 2)
+    timed = solve_timing(pair, orders, 5.0)
     kept = schedule_timing(pair, orders, timed.starts)
     assert kept is not None and kept.makespan_ticks == timed.makespan_ticks
     # a step that starts before the previous one ends
@@ -157,7 +157,7 @@ def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: 
             assert max(ends) <= level
             assert sorted(f for s in seqs for f in s) == list(range(inst.n))
             assert not _lower_level_clash(inst, seqs, starts)
-            timed = solve_timing(inst, seqs, 5.0, 2, hint=starts)
+            timed = solve_timing(inst, seqs, 5.0, hint=starts)
             assert timed.status in ("optimal", "feasible") and timed.makespan_ticks <= max(ends)
             _assert_plan_collision_free(inst, inst.to_plan(seqs, timed.starts, {}))
             found += 1

@@ -148,6 +148,7 @@ def solve_timing(
     inst: Instance,
     seqs: Sequences,
     budget: Budget | float = 5.0,
+    *,
     piece_s: float = PIECE_S,
     hint: Sequence[Sequence[int]] | None = None,
 ) -> TimingResult:
