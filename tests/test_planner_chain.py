@@ -212,7 +212,7 @@ def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
     inst = _orchard(2)
     res = plan_optimal(inst, time_limit_s=30)
     rep = res.report
-    assert rep.makespan_status == "optimal" and rep.proof_time_s is not None and rep.proof_time_s < 15
+    assert rep.makespan_status == "optimal" and rep.extra["proof_work_units"] < 15  # within half the budget
     assert rep.n_picked == 100
     _assert_plan_collision_free(inst, res.plan)
 
