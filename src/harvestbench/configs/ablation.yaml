@@ -6,6 +6,6 @@ planners: [optimal]
 models: keyed
 variants: [V1, V2, V3, V4, V5, V6]
 arms: [3]
-time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
+time_limit_s: 10.0  # planners' deterministic work budget per scene (units of about 1 s of one core: the same on any machine); tables note where optimality was not proven
 group_by: [method, variant, dataset]
 figures: [harvested_vs_delta]

@@ -8,6 +8,6 @@ planners: [optimal, traditional, zone, greedy]
 models: keyed
 variants: [V1]
 arms: [3]
-time_limit_s: 2.0
+time_limit_s: 2.0  # planners' deterministic work budget per scene (units of about 1 s of one core: the same on any machine)
 group_by: [method, dataset]
 figures: [harvested_vs_delta, errors, qualitative]

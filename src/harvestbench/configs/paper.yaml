@@ -28,6 +28,6 @@ perception:
 models: [gpt-4o, gpt-5.5-pro, gemini-3-flash, claude-sonnet-3.5, claude-opus-4.7, qwen2.5-vl-7b, glm-4.5v]
 variants: [V1]
 arms: [3]
-time_limit_s: 10.0
+time_limit_s: 10.0  # planners' deterministic work budget per scene (units of about 1 s of one core: the same on any machine)
 group_by: [method, dataset]
 figures: [harvested_vs_delta, errors]

@@ -7,6 +7,6 @@ planners: [optimal, traditional]
 models: keyed
 variants: [V1]
 arms: [3]
-time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
+time_limit_s: 10.0  # planners' deterministic work budget per scene (units of about 1 s of one core: the same on any machine); tables note where optimality was not proven
 group_by: [method, dataset]
 figures: [qualitative]

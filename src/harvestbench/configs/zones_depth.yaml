@@ -9,7 +9,7 @@ variants: [V1]
 zones: [none, x, z, grid]
 depth: [none, image]
 arms: [3]
-time_limit_s: 10.0  # optimal planner limit per scene; tables note where optimality was not proven
+time_limit_s: 10.0  # planners' deterministic work budget per scene (units of about 1 s of one core: the same on any machine); tables note where optimality was not proven
 lift_depth: true
 group_by: [method, zone, depth, dataset]
 figures: [harvested_vs_delta]
