@@ -11,6 +11,7 @@ import time
 import pytest
 
 from harvestbench.planners import optimal
+from harvestbench.planners.budget import Budget
 from harvestbench.planners.chain import _arm_program, chain_plan, track
 from harvestbench.planners.instance import Instance, ceil_ticks
 from harvestbench.planners.optimal import plan_optimal
@@ -30,8 +31,8 @@ def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], i
     from harvestbench.planners.relaxation import relaxation
 
     inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
-    oracle, _ = _planner_state(inst, threads=2)
-    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    oracle, _ = _planner_state(inst, threads=1)
+    relax = relaxation(inst, oracle, Budget(10.0))
     blocks = [oracle.order[i:j] for i, j in relax.blocks]
     got = chain_plan(inst, blocks, relax.bound_ticks, 0) or chain_plan(inst, blocks, relax.bound_ticks, 1)
     assert got is not None
@@ -40,7 +41,7 @@ def _seed1_chain() -> tuple[Instance, tuple[list[list[int]], list[list[int]]], i
 
 def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes() -> None:
     inst, (seqs, _), _bound = _seed1_chain()
-    solved = solve_timing(inst, seqs, 5.0, 2)  # CP-SAT's own schedule of these orders
+    solved = solve_timing(inst, seqs, 5.0)  # CP-SAT's own schedule of these orders
     assert solved.status in ("optimal", "feasible")
     own = schedule_timing(inst, seqs, solved.starts)
     assert own is not None and own.makespan_ticks == solved.makespan_ticks
@@ -51,7 +52,7 @@ def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes(
     orders = [[0, 1], [2, 3]]
     together = [[0, pair.step_ticks(-1, 0, 0)], [0, pair.step_ticks(-1, 2, 1)]]
     assert schedule_timing(pair, orders, together) is None
-    timed = solve_timing(pair, orders, 5.0, 2)
+    timed = solve_timing(pair, orders, 5.0)
     kept = schedule_timing(pair, orders, timed.starts)
     assert kept is not None and kept.makespan_ticks == timed.makespan_ticks
     # a step that starts before the previous one ends
@@ -67,7 +68,7 @@ def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPa
 
     inst, got, bound = _seed1_chain()
     monkeypatch.setattr(upper, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
-    cand = upper._evaluate(inst, got[0], 1.0, 2, hint=got[1])
+    cand = upper._evaluate(inst, got[0], Budget(1.0), hint=got[1])
     assert cand is not None and cand.timing.makespan_ticks <= bound
     _assert_collision_free(inst, cand)
 
@@ -140,10 +141,10 @@ def test_a_neighbour_resting_within_delta_for_ever_leaves_no_schedule_and_one_le
 @pytest.mark.parametrize("seed", [1, 3])
 def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: int) -> None:
     inst = _dense(60, 4, 1000 * seed + 10 * 60 + 4)
-    oracle, _ = _planner_state(inst, threads=2)
+    oracle, _ = _planner_state(inst, threads=1)
     from harvestbench.planners.relaxation import relaxation
 
-    relax = relaxation(inst, oracle, deadline=time.perf_counter() + 10)
+    relax = relaxation(inst, oracle, Budget(10.0))
     blocks = [oracle.order[i:j] for i, j in relax.blocks]
     found = 0
     for level in (relax.bound_ticks, relax.bound_ticks + 60):
@@ -156,7 +157,7 @@ def test_chains_are_feasible_for_the_lower_level_and_pass_the_exact_check(seed: 
             assert max(ends) <= level
             assert sorted(f for s in seqs for f in s) == list(range(inst.n))
             assert not _lower_level_clash(inst, seqs, starts)
-            timed = solve_timing(inst, seqs, 5.0, 2, hint=starts)
+            timed = solve_timing(inst, seqs, 5.0, hint=starts)
             assert timed.status in ("optimal", "feasible") and timed.makespan_ticks <= max(ends)
             _assert_plan_collision_free(inst, inst.to_plan(seqs, timed.starts, {}))
             found += 1
@@ -173,7 +174,7 @@ def test_the_chain_proves_dense_60_x_4_instances(monkeypatch: pytest.MonkeyPatch
     res = plan_optimal(inst, time_limit_s=10)
     rep = res.report
     assert calls and rep.makespan_status == "optimal" and rep.gap == 0.0
-    assert rep.proof_time_s is not None and rep.proof_time_s < 10
+    assert rep.proof_time_s is not None and rep.extra["proof_work_units"] < 10  # proven within the budget
     assert rep.makespan_s == pytest.approx(rep.bound_makespan_s)
     _assert_plan_collision_free(inst, res.plan)
     assert rep.n_picked == 60
@@ -211,7 +212,7 @@ def test_the_chain_proves_an_orchard_row_of_twelve_arms() -> None:
     inst = _orchard(2)
     res = plan_optimal(inst, time_limit_s=30)
     rep = res.report
-    assert rep.makespan_status == "optimal" and rep.proof_time_s is not None and rep.proof_time_s < 15
+    assert rep.makespan_status == "optimal" and rep.extra["proof_work_units"] < 15  # within half the budget
     assert rep.n_picked == 100
     _assert_plan_collision_free(inst, res.plan)
 
