@@ -3,6 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from harvestbench.cli import app
@@ -130,7 +131,8 @@ def test_console_script_runs_as_a_process(synth_dir: Path, tmp_path: Path) -> No
     }
 
 
-def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
+def test_demo_prints_the_baseline_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")  # the same width under pytest-xdist (a pipe, 80 columns) as in a terminal
     res = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
     assert res.exit_code == 0, res.output
     assert "Optimal planner" in res.stdout and "synthetic-citrus" in res.stdout and "report.html" in res.stdout
