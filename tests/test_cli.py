@@ -3,6 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from harvestbench.cli import app
@@ -130,6 +131,7 @@ def test_console_script_runs_as_a_process(synth_dir: Path, tmp_path: Path) -> No
     }
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_demo_prints_the_baseline_table(tmp_path: Path) -> None:
     res = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])
     assert res.exit_code == 0, res.output

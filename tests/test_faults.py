@@ -224,6 +224,7 @@ def test_dry_run_rejects_what_run_rejects_and_estimates_tokens_and_cost(
     assert lines["zone"][3] == "1" and "5 samples, 5 to run" in res.stdout
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_demo_dry_run_counts_every_scene_it_runs() -> None:
     res = _cli("demo", "--dry-run", "--scenes", "2")
     assert res.returncode == 0, res.stderr

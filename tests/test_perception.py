@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from harvestbench.cli import app
 from harvestbench.data.akfuji import import_ak_fuji
 from harvestbench.data.importers import import_coco, import_voc
-from harvestbench.data.suites import ensure_suite, shared_ak_fuji
+from harvestbench.data.suites import ak_fuji_source, ensure_suite
 from harvestbench.perception.lift import LiftParams, LiftStats, lift_mask, lift_masks
 from harvestbench.perception.pipeline import (
     Accuracy,
@@ -30,7 +30,6 @@ from harvestbench.perception.pipeline import (
 from harvestbench.perception.types import Detection, iou, nms
 from harvestbench.scene import Scene, load_scene
 
-AK = shared_ak_fuji()
 runner = CliRunner()
 
 
@@ -132,10 +131,10 @@ def test_color_baseline_precision_recall_synthetic(suite: str) -> None:
 
 @pytest.fixture(scope="module")
 def ak_scenes(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
-    assert AK is not None, "the shared ak-fuji-rgbd data must sit at ../shared/data beside the checkout"
-    return import_ak_fuji(AK, tmp_path_factory.mktemp("ak"))
+    return import_ak_fuji(ak_fuji_source(), tmp_path_factory.mktemp("ak"))
 
 
+@pytest.mark.real_data
 def test_ak_fuji_import_counts_and_centres(ak_scenes: list[Path]) -> None:
     assert len(ak_scenes) == 4
     for folder in ak_scenes:
@@ -164,6 +163,7 @@ def test_ak_fuji_import_counts_and_centres(ak_scenes: list[Path]) -> None:
         assert np.median(errs) < 0.025 and max(errs) < 0.10, errs
 
 
+@pytest.mark.real_data
 def test_color_baseline_precision_recall_real(ak_scenes: list[Path]) -> None:
     accs = []
     for folder in ak_scenes:
@@ -173,6 +173,50 @@ def test_color_baseline_precision_recall_real(ak_scenes: list[Path]) -> None:
     # Only 26 apples per scene are labelled, so precision is a lower bound (docs/perception.md).
     assert pooled.recall >= 0.40 and pooled.precision >= 0.11, pooled.to_json()
     assert float(np.median(pooled.errors_m)) < 0.03
+
+
+@pytest.mark.real_data
+def test_packaged_ak_fuji_depth_png_is_the_documented_uint16_mm_and_reads_as_metres() -> None:
+    import cv2
+
+    from harvestbench.data.importers import read_any_depth
+
+    pre = ak_fuji_source() / "preprocessed_data"
+    stems = (pre / "sets_all.txt").read_text(encoding="utf-8").split()
+    assert len(stems) == 4 and not list((pre / "images").glob("*.mat"))  # the packaged copy holds PNG depth only
+    for stem in stems:
+        path = pre / "images" / f"{stem.removesuffix('_C')}_D.png"
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert raw.dtype == np.uint16 and raw.shape == (1080, 1920)  # as the data README says
+        depth = read_any_depth(path)
+        hole = raw == 0
+        assert depth.dtype == np.float32 and np.array_equal(np.isnan(depth), hole)
+        assert np.array_equal(depth[~hole], raw[~hole].astype(np.float32) / 1000.0)  # mm -> m, nothing else
+        assert 0.25 <= 1 - hole.mean() <= 0.45 and 1.0 <= float(np.median(depth[~hole])) <= 1.7
+
+
+@pytest.mark.real_data
+def test_ak_fuji_importer_still_reads_the_original_mat_depth(tmp_path: Path) -> None:
+    """A copy of one packaged scene with its depth as the original download's MATLAB file
+    (`transformed_depth`, uint16 mm) imports to exactly the scene the packaged PNG gives."""
+    import shutil
+
+    import cv2
+    from scipy.io import savemat
+
+    one = tmp_path / "one"
+    shutil.copytree(ak_fuji_source(), one)
+    pre = one / "preprocessed_data"
+    stem = (pre / "sets_all.txt").read_text(encoding="utf-8").split()[0]
+    (pre / "sets_all.txt").write_text(stem + "\n", encoding="utf-8")
+    (from_png,) = import_ak_fuji(one, tmp_path / "from-png")
+    png = pre / "images" / f"{stem.removesuffix('_C')}_D.png"
+    savemat(png.with_suffix(".mat"), {"transformed_depth": cv2.imread(str(png), cv2.IMREAD_UNCHANGED)})
+    png.unlink()
+    (from_mat,) = import_ak_fuji(one, tmp_path / "from-mat")
+    assert json.loads((from_mat / "scene.json").read_text())["id"] == f"ak-fuji-{stem.split('_')[1]}"
+    for name in ("scene.json", "depth.png", "rgb.png"):
+        assert (from_mat / name).read_bytes() == (from_png / name).read_bytes(), name
 
 
 def _write_voc_dataset(scene: Scene, root: Path) -> None:
@@ -336,6 +380,7 @@ def test_shape_detector_refines_a_disc_inside_the_fruit_to_its_rim() -> None:
     assert _refine([(5.0, 41.0, 39.0, radii[1])], radii, lab, size, p)[0][0] == 5.0
 
 
+@pytest.mark.real_data
 def test_shape_detector_on_real_scenes_beats_colour(ak_scenes: list[Path]) -> None:
     accs, regions, colour = [], [], []
     for folder in ak_scenes:

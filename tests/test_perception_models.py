@@ -12,7 +12,7 @@ import pytest
 import torch  # the perception extra; `make test` installs it (torch 2.13.0, CPU)
 
 from harvestbench.data.akfuji import import_ak_fuji
-from harvestbench.data.suites import shared_ak_fuji
+from harvestbench.data.suites import ak_fuji_source
 from harvestbench.perception.pipeline import make_detector, make_segmenter, perceive
 from harvestbench.perception.types import iou
 from harvestbench.scene import load_scene
@@ -104,10 +104,9 @@ def build_sam2(root: Path) -> Path:
     return root
 
 
+@pytest.mark.real_data
 def test_grounding_dino_and_sam2_on_a_real_scene(gdino_dir: Path, sam2_dir: Path, tmp_path: Path) -> None:
-    ak = shared_ak_fuji()
-    assert ak is not None
-    (folder, *_rest) = import_ak_fuji(ak, tmp_path)
+    (folder, *_rest) = import_ak_fuji(ak_fuji_source(), tmp_path)
     scene = load_scene(folder)
     detector = make_detector("grounding-dino", scene, str(gdino_dir), box_threshold=0.05)
     assert detector.query("apple") == "ripe apple."  # type: ignore[attr-defined]
@@ -176,12 +175,11 @@ def _owl_dir(root: Path, kind: str) -> Path:
     return out
 
 
+@pytest.mark.real_data
 @pytest.mark.parametrize("kind", ["owlv2", "owlvit"])
 def test_owl_checkpoints_load_and_detect_on_a_real_scene(kind: str, tmp_path: Path) -> None:
     weights = _owl_dir(tmp_path, kind)
-    ak = shared_ak_fuji()
-    assert ak is not None
-    (folder, *_rest) = import_ak_fuji(ak, tmp_path / "ak")
+    (folder, *_rest) = import_ak_fuji(ak_fuji_source(), tmp_path / "ak")
     scene = load_scene(folder)
     detector = make_detector(kind, scene, str(weights), box_threshold=0.05, nms_iou=0.5)
     assert type(detector.model).__name__.lower().startswith(kind)  # type: ignore[attr-defined]
@@ -197,14 +195,13 @@ def test_owl_checkpoints_load_and_detect_on_a_real_scene(kind: str, tmp_path: Pa
     assert type(generic.model) is type(detector.model)  # type: ignore[attr-defined]
 
 
+@pytest.mark.real_data
 def test_traditional_row_with_grounding_dino_and_sam2(gdino_dir: Path, sam2_dir: Path, tmp_path: Path) -> None:
     from harvestbench.perception.config import PerceptionConfig
     from harvestbench.perception.traditional import plan_traditional
     from harvestbench.robot import RobotConfig
 
-    ak = shared_ak_fuji()
-    assert ak is not None
-    (folder, *_rest) = import_ak_fuji(ak, tmp_path)
+    (folder, *_rest) = import_ak_fuji(ak_fuji_source(), tmp_path)
     scene = load_scene(folder)
     cfg = PerceptionConfig.model_validate(
         {"detector": "grounding-dino", "segmenter": "sam2", "weights": str(gdino_dir),

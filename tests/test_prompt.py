@@ -136,6 +136,7 @@ def test_prompt_command_prints_text_and_saves_images(synth_dir: Path, tmp_path: 
     assert bad.exit_code == 2
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_prompt_states_each_ak_fuji_scenes_depth_range_and_the_depth_image_spans_it(tmp_path: Path) -> None:
     import cv2
 

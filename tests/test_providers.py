@@ -305,6 +305,7 @@ def test_registry_has_the_papers_seven_models_and_unknown_prices_stay_unknown() 
     assert resolve_model("openai-compatible:llava", reg, "http://x/v1").base_url == "http://x/v1"
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_demo_adds_a_row_for_a_model_whose_key_is_set(
     tmp_path: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -20,14 +20,15 @@ DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
 
 
 def demo_config(n_scenes: int | None, arms: int | None) -> RunConfig:
-    from harvestbench.data.suites import AK_FUJI, ak_fuji_available
+    from harvestbench.data.suites import AK_FUJI, ak_fuji_available, ak_fuji_source
 
     cfg = load_config(DEMO_CONFIG)
     update: dict[str, object] = {}
     if AK_FUJI in cfg.datasets and not ak_fuji_available():
         Console(stderr=True).print(
-            "ak-fuji-rgbd not found (set HARVESTBENCH_AK_FUJI to the dataset folder): the demo runs without "
-            "the real scenes",
+            f"ak-fuji-rgbd not found at {ak_fuji_source()} (HARVESTBENCH_AK_FUJI, when set, must name the "
+            "dataset folder; unset, the copy packaged with harvestbench is used): the demo runs without the "
+            "real scenes",
             highlight=False,
         )
         update["datasets"] = [d for d in cfg.datasets if d != AK_FUJI]

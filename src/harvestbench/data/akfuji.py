@@ -1,10 +1,13 @@
-"""The shared real data `ak-fuji-rgbd` (Azure Kinect, Fuji apples; GRAP-UdL-AT, MIT) as scenes.
+"""The real data `ak-fuji-rgbd` (Azure Kinect, Fuji apples; GRAP-UdL-AT, MIT) as scenes.
 
-Per scene: the colour image, the registered depth (MATLAB, uint16 mm) written as a 16-bit mm
-PNG, the factory intrinsics from the dataset README, every labelled apple as a fruit with its
-caliper diameter and a centre lifted from the depth inside its box (the labelled-object mask
-within the box) by the perception route's lifting code, and the two white reference spheres
-as distractors.
+Reads the original download or the copy packaged with harvestbench (`ak-fuji-rgbd/` beside
+this module; its README says what was kept): the registered depth is `<stem>_D.png` (16-bit mm,
+the packaged copy) where present, else the original `<stem>_D.mat` (MATLAB, uint16 mm).
+
+Per scene: the colour image, the registered depth written as a 16-bit mm PNG, the factory
+intrinsics from the dataset README, every labelled apple as a fruit with its caliper diameter
+and a centre lifted from the depth inside its box (the labelled-object mask within the box) by
+the perception route's lifting code, and the two white reference spheres as distractors.
 """
 
 from __future__ import annotations
@@ -12,12 +15,20 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from harvestbench.data.importers import BoxLabel, _binary_mask, build_scene, read_mat_depth, read_voc_boxes
+from harvestbench.data.importers import (
+    BoxLabel,
+    _binary_mask,
+    build_scene,
+    find_with_suffix,
+    read_any_depth,
+    read_voc_boxes,
+)
 from harvestbench.scene import SceneError, read_rgb
 
 INTRINSICS = {"fx": 917.122986, "fy": 916.965271, "cx": 957.721497, "cy": 550.789368}
 DISTRACTORS = {"BALL_060": 0.060, "BALL_120": 0.120}
 LICENSE = "MIT (copyright 2022 GRAP-UdL-AT)"
+DEPTH_SUFFIXES = (".png", ".mat")  # the packaged copy first, then the original download
 ORIGIN = "GRAP-UdL-AT/ak_sw_benchmarker, data/AK_Story_RGB_IR_DEPTH_hour_5f_mask"
 
 
@@ -36,6 +47,14 @@ def read_calipers(src: Path) -> dict[str, float]:
     return out
 
 
+def _depth_file(images: Path, base: str) -> Path:
+    """`<base>_D.png` (the packaged copy) where present, else the original `<base>_D.mat`."""
+    found = find_with_suffix(images, f"{base}_D", DEPTH_SUFFIXES)
+    if found is None:
+        raise SceneError(f"{images}: no depth file {base}_D.png or {base}_D.mat")
+    return found
+
+
 def import_ak_fuji(src: Path, out: Path) -> list[Path]:
     """Import every scene of `sets_all.txt`; returns the scene folders written."""
     pre = src / "preprocessed_data"
@@ -47,7 +66,7 @@ def import_ak_fuji(src: Path, out: Path) -> list[Path]:
     for stem in [s.strip() for s in sets.read_text(encoding="utf-8").splitlines() if s.strip()]:
         base = stem.removesuffix("_C")
         rgb = read_rgb(pre / "images" / f"{base}_C.png")
-        depth = read_mat_depth(pre / "images" / f"{base}_D.mat")
+        depth = read_any_depth(_depth_file(pre / "images", base))
         mask = _binary_mask(pre / "masks" / f"{base}_C.png", rgb.shape[:2])
         labels = []
         for name, box in read_voc_boxes(pre / "square_annotations1" / f"{base}_C.xml"):

@@ -135,15 +135,14 @@ def load_suite(name: str, limit: int | None = None) -> list[Scene]:
 
 AK_FUJI = "ak-fuji"
 AK_FUJI_VERSION = "akfuji-1"
+PACKAGED_AK_FUJI = Path(__file__).resolve().parent / "ak-fuji-rgbd"  # package data (its README.md)
 
 
-def shared_ak_fuji() -> Path | None:
-    """The shared ak-fuji-rgbd folder: `$HARVESTBENCH_AK_FUJI`, else `../shared/data/ak-fuji-rgbd`
-    beside the checkout; None when neither exists."""
+def ak_fuji_source() -> Path:
+    """The ak-fuji-rgbd folder to import: `$HARVESTBENCH_AK_FUJI` when set (e.g. the original
+    download), else the copy packaged with harvestbench."""
     env = os.environ.get("HARVESTBENCH_AK_FUJI")
-    candidates = [Path(env)] if env else []
-    candidates.append(Path(__file__).resolve().parents[3].parent / "shared" / "data" / "ak-fuji-rgbd")
-    return next((c for c in candidates if (c / "preprocessed_data" / "sets_all.txt").is_file()), None)
+    return Path(env) if env else PACKAGED_AK_FUJI
 
 
 def _ak_fuji_dest() -> Path:
@@ -151,8 +150,11 @@ def _ak_fuji_dest() -> Path:
 
 
 def ak_fuji_available() -> bool:
-    """Whether the ak-fuji scenes can be had: imported already, or the dataset folder found."""
-    return (_ak_fuji_dest() / "COMPLETE").is_file() or shared_ak_fuji() is not None
+    """Whether the ak-fuji scenes can be had: imported already, or `ak_fuji_source()` holds the
+    dataset (False only when `$HARVESTBENCH_AK_FUJI` names a folder without it, or an install
+    lost its package data)."""
+    sets = ak_fuji_source() / "preprocessed_data" / "sets_all.txt"
+    return (_ak_fuji_dest() / "COMPLETE").is_file() or sets.is_file()
 
 
 def ensure_ak_fuji(src: Path | None = None) -> list[Path]:
@@ -162,9 +164,7 @@ def ensure_ak_fuji(src: Path | None = None) -> list[Path]:
     dest = _ak_fuji_dest()
     if (dest / "COMPLETE").is_file():
         return sorted(p for p in dest.iterdir() if p.is_dir())
-    source = src or shared_ak_fuji()
-    if source is None:
-        raise SceneError("ak-fuji-rgbd not found: set HARVESTBENCH_AK_FUJI to the dataset folder")
+    source = src or ak_fuji_source()
 
     def fill(tmp: Path) -> None:
         import_ak_fuji(source, tmp)
