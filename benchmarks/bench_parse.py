@@ -2,7 +2,7 @@
 
 Target: every reply up to the 2,000,000-character cap parses and scores in under 1 s, with no
 exception, finite metrics, strict JSON (json.dumps(..., allow_nan=False)) for the record, the
-SPEC 6 object and the parsed plan, and harvested@0.25 <= @0.5 <= @1.0.
+docs/spec.md section 6 object and the parsed plan, and harvested@0.25 <= @0.5 <= @1.0.
 
 Generated replies are plans in the paper's schema with bad numbers (1e308, NaN, strings,
 booleans, 310- and 5000-digit integers), bad arm keys, nested junk, schedules, broken syntax

@@ -1,4 +1,4 @@
-"""An independent, deliberately naive implementation of SPEC 5, used only to cross-check the scorer.
+"""An independent, deliberately naive implementation of docs/spec.md section 5, used only to cross-check the scorer.
 
 It shares no code with `harvestbench.metrics` or `harvestbench.verify`: matchings by exhaustive
 search, the order check over all pairs, and the timed check by evaluating closed-form carriage

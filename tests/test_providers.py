@@ -240,7 +240,7 @@ def test_ask_cli_against_openai_compatible_server(
     (tmp_path / "reply.txt").write_text(rec["reply"])
     scored = runner.invoke(app, ["score", str(scene_dir), str(tmp_path / "reply.txt"), "--arms", "2", "--json"])
     spec6 = json.loads(scored.stdout)
-    assert spec6 == {k: rec["metrics"][k] for k in spec6}  # the record holds the SPEC 6 keys and more
+    assert spec6 == {k: rec["metrics"][k] for k in spec6}  # the record holds the docs/spec.md section 6 keys and more
     again = json.loads(runner.invoke(app, args).stdout)
     assert again["cached"] is True and server.state.calls == 1
     assert "HBSECRET" not in res.stdout

@@ -5,7 +5,7 @@ The public API (documented in README.md, "Python API"):
     from harvestbench import load_scene, parse_reply, score_reply, RobotConfig
     scene = load_scene("path/to/scene")
     score = score_reply(scene, reply_text, RobotConfig.uniform(3))
-    score.to_score_json()   # the SPEC 6 object
+    score.to_score_json()   # the docs/spec.md section 6 object
 
 Names are imported on first use, so `import harvestbench` stays light.
 """

@@ -35,7 +35,7 @@ def score(
     scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
     reply_file: Annotated[Path, typer.Argument(help="Raw model reply (any text), or - for stdin.")],
     arms: ArmsOpt,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the SPEC 6 JSON object.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the docs/spec.md section 6 JSON object.")] = False,
     speed: SpeedOpt = 1.0,
     accel: AccelOpt = 2.0,
     detach_time: DetachOpt = 1.0,
@@ -61,7 +61,7 @@ def score(
     result = score_reply(scene, text, robot)
     out = result.to_score_json()
     if as_json:
-        typer.echo(json.dumps(out, allow_nan=False))  # strict JSON (SPEC 6): every metric is finite
+        typer.echo(json.dumps(out, allow_nan=False))  # strict JSON (docs/spec.md section 6): every metric is finite
         return
     from rich.console import Console
     from rich.table import Table

@@ -27,7 +27,8 @@ class ColorRule:
 @dataclass(frozen=True)
 class CropProfile:
     name: str
-    diameter_range_m: tuple[float, float]  # of a ripe fruit: the prompt's size prior (SPEC 7), perception's
+    # of a ripe fruit: the prompt's size prior (docs/spec.md section 7), perception's
+    diameter_range_m: tuple[float, float]
     query: str  # the open-vocabulary detector's text query
     color: ColorRule
     colors: Callable[[np.random.Generator], Colors]  # synthetic appearance of one fruit

@@ -62,7 +62,8 @@ def harvested_spec(delta: float) -> MetricSpec:
         True,
         "pooled",
         _harvested(delta),
-        f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {delta} m away (SPEC 5). "
+        f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {delta} m away "
+        "(docs/spec.md section 5). "
         "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
         "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
         group="Harvested %",
@@ -74,7 +75,8 @@ METRICS: list[MetricSpec] = [
     MetricSpec(
         "detection", "Detection %", "Det %", "%", True, "pooled", lambda m: (float(m["n_detected"]), float(m["n_gt"])),
         "Share of ground-truth fruit matched one-to-one by a waypoint whose image projection falls inside the "
-        "fruit's (grown) box: the paper's 'identified the fruit', independent of metric depth (SPEC 5).",
+        "fruit's (grown) box: the paper's 'identified the fruit', independent of metric depth "
+        "(docs/spec.md section 5).",
         group="Detection", sub="%",
     ),
     *(harvested_spec(d) for d in DELTAS),
@@ -88,7 +90,7 @@ METRICS: list[MetricSpec] = [
         "kinematic_collision", "Kinematic collision %", "KinColl %", "%", False, "mean",
         _flag("kinematic_collision"),
         "Share of scenes whose plan, executed literally with the robot's motion model, brings two adjacent "
-        "carriages closer than the minimum gap (SPEC 5, beyond the paper).",
+        "carriages closer than the minimum gap (docs/spec.md section 5, beyond the paper).",
         group="Collision %", sub="kinematic",
     ),
     MetricSpec(

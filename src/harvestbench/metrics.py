@@ -1,4 +1,4 @@
-"""Metrics of SPEC 5: per-scene scores and dataset aggregates with bootstrap intervals."""
+"""Metrics of docs/spec.md section 5: per-scene scores and dataset aggregates with bootstrap intervals."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ class SceneScore:
         return float(np.mean(self.depth_errors_m)) if self.depth_errors_m else None
 
     def to_score_json(self) -> dict[str, Any]:
-        """Exactly the keys of SPEC 6."""
+        """Exactly the keys of docs/spec.md section 6."""
         return {
             "scene": self.scene,
             "parse_status": self.parse_status,
@@ -72,7 +72,7 @@ class SceneScore:
         }
 
     def to_record(self) -> dict[str, Any]:
-        """The SPEC 6 keys plus the extended metrics, for run records."""
+        """The docs/spec.md section 6 keys plus the extended metrics, for run records."""
         out = self.to_score_json()
         out.update(
             n_detected=self.n_detected,
@@ -220,7 +220,7 @@ def score_plan(
     robot: RobotConfig,
     deltas: Sequence[float] = DEFAULT_DELTAS,
 ) -> SceneScore:
-    """All SPEC 5 metrics of one plan on one scene."""
+    """All docs/spec.md section 5 metrics of one plan on one scene."""
     if isinstance(parsed, Plan):
         parsed = ParseResult(parsed, "ok")
     plan = parsed.plan

@@ -1,4 +1,4 @@
-"""Plans in the paper's JSON schema (SPEC 4) and the parsing of any reply text into one.
+"""Plans in the paper's JSON schema (docs/spec.md section 4) and the parsing of any reply text into one.
 
 `parse_reply` never raises: text with no usable plan gives a `failed` parse, which
 scores as an empty plan.
@@ -34,7 +34,7 @@ MAX_REPAIR_CHARS = 50_000
 MAX_REPAIR_DEPTH = 32
 """... and is cut where bracket nesting would exceed this depth (a plan needs 4)."""
 MAX_COORD_M = 1000.0
-"""A waypoint coordinate must be a finite number of magnitude at most this (SPEC 4)."""
+"""A waypoint coordinate must be a finite number of magnitude at most this (docs/spec.md section 4)."""
 MAX_SCHEDULE_S = 1e6
 """A schedule start beyond this many seconds is unusable (the arm runs as soon as it can)."""
 MAX_PLAN_WAYPOINTS = 10_000
@@ -113,7 +113,7 @@ def arm_index(key: str) -> int | None:
     """1-based arm index of a key such as `Arm_2`, `arm 2`, `ARM-2`, `arm2`; None if not an arm key.
 
     What follows the word must be one plain positive integer (ASCII digits) after at most one
-    separator: `Arm_-2`, `Arm_1.5`, `arm 1 2` are not arm keys (SPEC 4)."""
+    separator: `Arm_-2`, `Arm_1.5`, `arm 1 2` are not arm keys (docs/spec.md section 4)."""
     if not isinstance(key, str):
         return None
     m = _ARM_KEY.fullmatch(key.strip())

@@ -1,4 +1,4 @@
-"""Run records (SPEC 8): the typed `Record`, its writer (append, fsync, torn-line repair) and reader.
+"""Run records (docs/spec.md section 8): the typed `Record`, its writer (append, fsync, torn-line repair) and reader.
 
 One record per sample. `done`: the sample produced output (a planner's plan, or a model's reply
 whatever it says; its parsed plan and metrics are kept). `error`: no output was obtained; the
@@ -24,7 +24,7 @@ Status = Literal["done", "error"]
 
 
 class RobotParams(BaseModel):
-    """The robot numbers of SPEC 3 that a run may set (the arm count is the sample's)."""
+    """The robot numbers of docs/spec.md section 3 that a run may set (the arm count is the sample's)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     speed: float = Field(default=1.0, gt=0, allow_inf_nan=False)  # per axis, m/s

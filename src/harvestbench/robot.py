@@ -1,4 +1,4 @@
-"""The Cartesian multi-arm harvester of SPEC section 3: configuration, workspace, homes, move times.
+"""The Cartesian multi-arm harvester of docs/spec.md section 3: configuration, workspace, homes, move times.
 
 Pure functions on plain floats; nothing here imports anything heavy.
 """
@@ -24,7 +24,7 @@ class AxisLimits:
             raise ValueError(f"axis speed and acceleration must be positive, got {self}")
 
     def move_time(self, distance: float) -> float:
-        """Trapezoidal move time over `distance` metres (SPEC 3)."""
+        """Trapezoidal move time over `distance` metres (docs/spec.md section 3)."""
         d = abs(distance)
         v, a = self.speed, self.accel
         if d <= v * v / a:
@@ -34,7 +34,7 @@ class AxisLimits:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Every number of the robot model; defaults are SPEC 3's."""
+    """Every number of the robot model; defaults are docs/spec.md section 3's."""
 
     num_arms: int = 3
     x_axis: AxisLimits = AxisLimits()

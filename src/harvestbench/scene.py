@@ -1,4 +1,4 @@
-"""Scenes (SPEC 2): types, loading, saving and validation of the scene folder."""
+"""Scenes (docs/spec.md section 2): types, loading, saving and validation of the scene folder."""
 
 from __future__ import annotations
 
@@ -52,14 +52,14 @@ class Camera(_Strict):
     height: SInt = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
 
     def project(self, point: Point) -> tuple[float, float] | None:
-        """Pixel (u, v) of a benchmark-frame point, or None when Y <= 0.05 m (SPEC 1)."""
+        """Pixel (u, v) of a benchmark-frame point, or None when Y <= 0.05 m (docs/spec.md section 1)."""
         x, y, z = point
         if not y > MIN_PROJECT_DEPTH_M:
             return None
         return (self.fx * x / y + self.cx, -self.fy * z / y + self.cy)
 
     def back_project(self, u: float, v: float, depth_m: float) -> Point:
-        """Benchmark-frame point of pixel (u, v) seen at depth `depth_m` (SPEC 1)."""
+        """Benchmark-frame point of pixel (u, v) seen at depth `depth_m` (docs/spec.md section 1)."""
         x_c = (u - self.cx) * depth_m / self.fx
         y_c = (v - self.cy) * depth_m / self.fy
         return (x_c, depth_m, -y_c)
@@ -115,7 +115,7 @@ class Scene(_Strict):
         return [f.center for f in self.fruits]
 
     def workspace(self, padding_m: float = 0.10) -> Workspace:
-        """The scene's workspace from its ground truth (SPEC 3)."""
+        """The scene's workspace from its ground truth (docs/spec.md section 3)."""
         return workspace_from_points(self.centers, padding_m)
 
     def path(self, name: str) -> Path:

@@ -1,4 +1,4 @@
-"""The files of a scene folder (SPEC 2): header checks at load, full structure checks and decoding
+"""The files of a scene folder (docs/spec.md section 2): header checks at load, full structure checks and decoding
 on use; every problem a `SceneError` naming the file and its scene.json field."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The verifier of SPEC 5: the order-violation check and the timed kinematic check.
+"""The verifier of docs/spec.md section 5: the order-violation check and the timed kinematic check.
 
 The timed check executes a plan literally (every arm from its home at t = 0, each pick as
 soon as it can, or at its scheduled start) and tracks every carriage's X position as a
@@ -139,7 +139,7 @@ def execute(
     y_retract: float,
     detach_times: Sequence[Sequence[float]] | None = None,
 ) -> Execution:
-    """Run the plan literally and check carriage clearance exactly (SPEC 5, kinematic collision).
+    """Run the plan literally and check carriage clearance exactly (docs/spec.md section 5, kinematic collision).
 
     `detach_times[k][j]` is the detach time of arm k's j-th pick (robot default if omitted).
     """

@@ -1,4 +1,4 @@
-"""Real RGB-D datasets -> scene folders (SPEC 2).
+"""Real RGB-D datasets -> scene folders (docs/spec.md section 2).
 
 Every importer reduces its dataset to the same thing: an image, registered metric depth,
 intrinsics and labelled boxes (optionally with masks and measured diameters). `build_scene`

@@ -1,5 +1,5 @@
 """The work of one sample, the same for every executor: plan it, or turn a model's outcome into
-a record. Scoring happens here and only here (SPEC 5 on the plan that is kept in the record)."""
+a record. Scoring happens here and only here (docs/spec.md section 5 on the plan that is kept in the record)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def info(sample: Sample) -> SampleInfo:
 
 
 def metrics_record(score: SceneScore) -> dict[str, Any]:
-    """SPEC 6 keys, the extended metrics, the per-fruit errors that aggregation needs, and the
+    """docs/spec.md section 6 keys, the extended metrics, the per-fruit errors that aggregation needs, and the
     values of the metric table's computed metrics."""
     from harvestbench.metric_table import computed
 
@@ -108,7 +108,7 @@ def outcome_record(
     lift_depth: bool = False,
     started: str | None = None,
 ) -> Record:
-    """The record of one model call (SPEC 8). A call that got a reply is `done`, whatever the
+    """The record of one model call (docs/spec.md section 8). A call that got a reply is `done`, whatever the
     reply says (one that does not parse is a model failure, counted in the parse-failure rate);
     one that got no usable reply is `error`, with no metrics, its kind and a one-line reason.
     With `lift_depth`, `metrics_depth_lifted` scores the same plan with depth-lifted waypoints."""

@@ -1,6 +1,6 @@
 """Stage 2 of the oracle route: masked depth pixels -> one 3D fruit centre per mask.
 
-Pinhole back-projection (SPEC 1), depth outside [d_min, d_max] dropped, DBSCAN with the
+Pinhole back-projection (docs/spec.md section 1), depth outside [d_min, d_max] dropped, DBSCAN with the
 paper's eps 0.04 m and min 10 points, the largest cluster kept. The camera sees the fruit's
 front surface: the surface point on the cluster's mean viewing ray is estimated from the
 cluster's mean depth (for a sphere seen as a disc, the mean depth of the visible surface lies
@@ -126,7 +126,7 @@ def lift_masks(
         if d.size < params.min_points:
             out.append("too_few_depth_pixels")
             continue
-        # Pinhole back-projection into the benchmark frame (SPEC 1): X right, Y depth, Z up.
+        # Pinhole back-projection into the benchmark frame (docs/spec.md section 1): X right, Y depth, Z up.
         pts = np.column_stack([(u - cam.cx) * d / cam.fx, d, -(v - cam.cy) * d / cam.fy])
         todo.append((len(out), pts, u, v))
         out.append(None)

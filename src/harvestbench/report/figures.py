@@ -199,7 +199,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
         fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; squares = arm homes; "
-                     "distance = SPEC trajectory distance",
+                     "distance = trajectory distance of docs/spec.md section 5",
                      fontsize=9)  # fmt: skip
         fig.tight_layout()
         paths += _save(fig, out, f"qualitative_{sid}")

@@ -1,6 +1,6 @@
 """The response cache (SQLite): a hit makes no call.
 
-The key covers everything that decides a reply (SPEC 8): provider, model id, base URL, the
+The key covers everything that decides a reply (docs/spec.md section 8): provider, model id, base URL, the
 rendered message (text and the hashes of the exact image bytes), generation parameters, the
 template version, the package version and the repeat index (so N repeats are N calls). Only
 replies that passed the provider's body checks are stored; a row that cannot be read back is

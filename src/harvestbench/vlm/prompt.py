@@ -67,7 +67,7 @@ BLOCKS: tuple[tuple[str, str], ...] = (
     ),
 )
 
-# Which blocks each ablation variant removes (SPEC 7).
+# Which blocks each ablation variant removes (docs/spec.md section 7).
 REMOVED: dict[Variant, frozenset[str]] = {
     "V1": frozenset(),
     "V2": frozenset({"scale"}),

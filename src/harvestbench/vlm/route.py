@@ -27,7 +27,7 @@ def _range(value: Any) -> tuple[float, float] | None:
 
 
 def scene_priors(scene: Scene) -> Priors:
-    """The template's numeric priors from the scene's dataset (SPEC 7): `source.depth_prior_m`
+    """The template's numeric priors from the scene's dataset (docs/spec.md section 7): `source.depth_prior_m`
     and the crop's diameter range (`source.diameter_prior_m` where the dataset states its own);
     the paper's numbers only where the scene gives none."""
     default = Priors()
