@@ -34,7 +34,7 @@ class AxisLimits:
 
 @dataclass(frozen=True)
 class RobotConfig:
-    """Every number of the robot model; defaults are docs/spec.md section 3's."""
+    """Every number of the robot model; defaults are those of docs/spec.md section 3."""
 
     num_arms: int = 3
     x_axis: AxisLimits = AxisLimits()
