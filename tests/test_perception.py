@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from harvestbench.cli import app
 from harvestbench.data.akfuji import import_ak_fuji
 from harvestbench.data.importers import import_coco, import_voc
-from harvestbench.data.suites import ak_fuji_source, ensure_suite
+from harvestbench.data.suites import PACKAGED_AK_FUJI, ak_fuji_source, ensure_suite
 from harvestbench.perception.lift import LiftParams, LiftStats, lift_mask, lift_masks
 from harvestbench.perception.pipeline import (
     Accuracy,
@@ -175,13 +175,31 @@ def test_color_baseline_precision_recall_real(ak_scenes: list[Path]) -> None:
     assert float(np.median(pooled.errors_m)) < 0.03
 
 
+def test_ak_fuji_source_is_the_packaged_copy_unless_the_environment_names_another(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import harvestbench
+    from harvestbench.data.suites import ak_fuji_available
+    from harvestbench.demo import demo_config
+
+    monkeypatch.delenv("HARVESTBENCH_AK_FUJI", raising=False)
+    monkeypatch.setenv("HARVESTBENCH_CACHE", str(tmp_path / "cache"))  # nothing imported yet
+    assert ak_fuji_source() == Path(harvestbench.__file__).parent / "data" / "ak-fuji-rgbd" == PACKAGED_AK_FUJI
+    assert ak_fuji_available() and "ak-fuji" in demo_config(None, None).datasets
+    monkeypatch.setenv("HARVESTBENCH_AK_FUJI", str(tmp_path / "elsewhere"))
+    assert ak_fuji_source() == tmp_path / "elsewhere" and not ak_fuji_available()
+    assert "ak-fuji" not in demo_config(None, None).datasets  # a wrong folder: the demo says so, runs without
+    said = "".join(capsys.readouterr().err.split())  # rich may wrap the line anywhere
+    assert "ak-fuji-rgbdnotfoundat" + "".join(str(tmp_path / "elsewhere").split()) in said
+
+
 @pytest.mark.real_data
 def test_packaged_ak_fuji_depth_png_is_the_documented_uint16_mm_and_reads_as_metres() -> None:
     import cv2
 
     from harvestbench.data.importers import read_any_depth
 
-    pre = ak_fuji_source() / "preprocessed_data"
+    pre = PACKAGED_AK_FUJI / "preprocessed_data"  # the copy in the repository, whatever $HARVESTBENCH_AK_FUJI says
     stems = (pre / "sets_all.txt").read_text(encoding="utf-8").split()
     assert len(stems) == 4 and not list((pre / "images").glob("*.mat"))  # the packaged copy holds PNG depth only
     for stem in stems:
@@ -205,7 +223,7 @@ def test_ak_fuji_importer_still_reads_the_original_mat_depth(tmp_path: Path) -> 
     from scipy.io import savemat
 
     one = tmp_path / "one"
-    shutil.copytree(ak_fuji_source(), one)
+    shutil.copytree(PACKAGED_AK_FUJI, one)
     pre = one / "preprocessed_data"
     stem = (pre / "sets_all.txt").read_text(encoding="utf-8").split()[0]
     (pre / "sets_all.txt").write_text(stem + "\n", encoding="utf-8")
