@@ -131,6 +131,7 @@ def test_console_script_runs_as_a_process(synth_dir: Path, tmp_path: Path) -> No
     }
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_demo_prints_the_baseline_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("COLUMNS", "200")  # the same width under pytest-xdist (a pipe, 80 columns) as in a terminal
     res = runner.invoke(app, ["demo", "--scenes", "2", "--out", str(tmp_path / "demo")])

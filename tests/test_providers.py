@@ -240,7 +240,7 @@ def test_ask_cli_against_openai_compatible_server(
     (tmp_path / "reply.txt").write_text(rec["reply"])
     scored = runner.invoke(app, ["score", str(scene_dir), str(tmp_path / "reply.txt"), "--arms", "2", "--json"])
     spec6 = json.loads(scored.stdout)
-    assert spec6 == {k: rec["metrics"][k] for k in spec6}  # the record holds the SPEC 6 keys and more
+    assert spec6 == {k: rec["metrics"][k] for k in spec6}  # the record holds the docs/spec.md section 6 keys and more
     again = json.loads(runner.invoke(app, args).stdout)
     assert again["cached"] is True and server.state.calls == 1
     assert "HBSECRET" not in res.stdout
@@ -305,6 +305,7 @@ def test_registry_has_the_papers_seven_models_and_unknown_prices_stay_unknown() 
     assert resolve_model("openai-compatible:llava", reg, "http://x/v1").base_url == "http://x/v1"
 
 
+@pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
 def test_demo_adds_a_row_for_a_model_whose_key_is_set(
     tmp_path: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -80,7 +80,7 @@ class RunConfig(BaseModel):
     retry_base_s: float = Field(default=1.0, gt=0)
     timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
     base_url: str | None = None  # for openai-compatible models that have none in the registry
-    robot: RobotParams = Field(default_factory=RobotParams)  # SPEC 3 numbers; recorded in every record
+    robot: RobotParams = Field(default_factory=RobotParams)  # docs/spec.md section 3 numbers; recorded in every record
     # The Traditional pipeline's parts; a list gives one Traditional row per pipeline.
     perception: list[PerceptionConfig] = Field(default_factory=lambda: [PerceptionConfig()], min_length=1)
     # CP-SAT workers of each planning sample (part of the budget: 1, or interleaved search for more)

@@ -1,4 +1,4 @@
-"""A planning instance: fruit positions and detach times on the SPEC 3 robot, in integer ticks.
+"""A planning instance: fruit positions and detach times on the docs/spec.md section 3 robot, in integer ticks.
 
 Every planner works on integer time (10 ms ticks by default): each step's duration (lateral
 move + extension + detach + retraction) is rounded up to whole ticks, so a schedule of tick
@@ -176,7 +176,7 @@ class Instance:
         return total
 
     def to_plan(self, seqs: Sequences, starts_ticks: Sequence[Sequence[int]] | None, extra: dict[str, object]) -> Plan:
-        """A plan in the SPEC 4 schema (with a schedule in seconds when starts are given)."""
+        """A plan in the docs/spec.md section 4 schema (with a schedule in seconds when starts are given)."""
         waypoints = tuple(tuple(tuple(float(c) for c in self.points[f]) for f in seq) for seq in seqs)
         schedule = None
         if starts_ticks is not None:

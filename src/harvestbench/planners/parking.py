@@ -33,7 +33,7 @@ def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, 
             parks.append((x, inst.workspace.y_retract, inst.homes[k][2]))
             owners.append(k)
         pts = [tuple(map(float, p)) for p in inst.points] + parks
-        # SPEC 5: a waypoint's detach time is that of the nearest ground-truth fruit
+        # docs/spec.md section 5: a waypoint's detach time is that of the nearest ground-truth fruit
         near = [int(np.argmin(np.linalg.norm(inst.points - np.asarray(p), axis=1))) for p in parks]
         detach = [float(d) for d in inst.detach] + [float(inst.detach[j]) for j in near]
         ext = Instance.build(pts, inst.robot, detach, inst.workspace, inst.tick)
