@@ -42,8 +42,11 @@ typecheck: $(VENV)/.installed-test
 chromium:
 	@command -v chromium >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; }
 
+# The suite runs on PYTEST_WORKERS processes (pytest-xdist), a test file to a worker (module
+# fixtures such as a Ray instance stay in one process).
+PYTEST_WORKERS ?= 2
 test: lint typecheck chromium
-	HARVESTBENCH_LOCK=$(LOCK_TEST) $(BIN)/python -m pytest
+	HARVESTBENCH_LOCK=$(LOCK_TEST) $(BIN)/python -m pytest -n $(PYTEST_WORKERS) --dist loadfile
 
 # The newest releases of everything (torch stays at the CPU build), in a venv of its own: an
 # upstream change shows up here as a named failure. Not part of CI, which must not depend on the day.
@@ -59,7 +62,8 @@ test-latest: chromium
 	$(LATEST)/bin/ruff check src tests benchmarks
 	$(LATEST)/bin/ruff format --check src tests benchmarks
 	$(LATEST)/bin/mypy src
-	$(LATEST)/bin/python -m pytest --deselect tests/test_environment.py::test_installed_set_is_the_lock
+	$(LATEST)/bin/python -m pytest -n $(PYTEST_WORKERS) --dist loadfile \
+	  --deselect tests/test_environment.py::test_installed_set_is_the_lock
 
 # Refresh the lock from pyproject.toml (newest releases that fit its ranges, torch at the CPU build).
 LOCKENV := .venv-lock
