@@ -4,9 +4,11 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
 import platform
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -39,6 +41,14 @@ def test_lock_pins_every_requirement_of_the_project_exactly() -> None:
     requires = metadata.requires("harvestbench") or []
     names = {normalise(Requirement(r).name) for r in requires}
     assert names <= set(test), f"not locked: {sorted(names - set(test))}"
+
+
+def test_vendored_copies_on_the_path_are_not_installed_distributions() -> None:
+    importlib.import_module("ray")  # puts ray/thirdparty_files (psutil, colorama) on sys.path
+    assert any(p.endswith("thirdparty_files") for p in sys.path)
+    have = installed()
+    assert "ray" in have and "psutil" not in have and "colorama" not in have
+    assert not differences(read_lock(ROOT / "requirements/test.txt"), have)
 
 
 def test_differences_name_each_kind_of_mismatch() -> None:

@@ -10,8 +10,10 @@ removes what the lock does not name (what an older lock left in a reused `.venv`
 from __future__ import annotations
 
 import hashlib
+import os
 import platform
 import re
+import site
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -32,10 +34,23 @@ def normalise(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
+def _search_path() -> list[str]:
+    """`sys.path` less the folders inside a site-packages folder: a package that puts its vendored
+    copies on the path (Ray adds `ray/thirdparty_files`, with psutil and colorama, on import) has
+    not installed them."""
+    sites = [os.path.realpath(p) for p in (*site.getsitepackages(), site.getusersitepackages())]
+    out = []
+    for entry in sys.path:
+        real = os.path.realpath(entry or ".")
+        if not any(real != s and real.startswith(s + os.sep) for s in sites):
+            out.append(entry)
+    return out
+
+
 def installed() -> dict[str, str]:
-    """name -> version of every distribution importable in this interpreter (first on the path wins)."""
+    """name -> version of every installed distribution this interpreter sees (first on the path wins)."""
     out: dict[str, str] = {}
-    for dist in metadata.distributions():
+    for dist in metadata.distributions(path=_search_path()):
         name = dist.metadata["Name"]
         if name and normalise(name) not in out:
             out[normalise(name)] = dist.version
