@@ -2,14 +2,42 @@
 
 from __future__ import annotations
 
+import errno
 from typing import Annotated
 
 import typer
 
+EXIT_FAULT = 4  # a fault of the machine (no space, no permission, not a directory, a name the file
+# system cannot encode, the folder held by another run) or a report that cannot be built;
+# nothing finished is lost, and the same command resumes once the cause is gone
+
+_HINTS = {
+    errno.ENOSPC: "free some space, then rerun the same command to resume",
+    errno.EDQUOT: "free some space, then rerun the same command to resume",
+    errno.EACCES: "the folder or a file in it cannot be written (permissions, or chattr +i)",
+    errno.EPERM: "the folder or a file in it cannot be written (permissions, or chattr +i)",
+    errno.EROFS: "the file system is read-only",
+}
+
 
 def _fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(f"error: {message}", err=True)
+    typer.echo(_echo_safe(f"error: {message}"), err=True)
     return typer.Exit(code)
+
+
+def fault_line(exc: OSError | UnicodeError, where: object = None) -> str:
+    """One line for a fault of the machine: the path and the cause."""
+    if isinstance(exc, UnicodeError):
+        return f"{where}: the file system cannot encode this name ({exc})"
+    path = exc.filename if exc.filename is not None else where
+    cause = exc.strerror or str(exc)
+    hint = _HINTS.get(exc.errno or 0)
+    return f"{path}: {cause}" + (f" ({hint})" if hint else "")
+
+
+def _echo_safe(text: str) -> str:
+    """`text` with a path name that is not UTF-8 escaped, so printing it never fails."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 ArmsOpt = Annotated[int, typer.Option("--arms", min=1, max=64, help="Number of arms M.")]

@@ -8,10 +8,11 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from harvestbench.cli_common import _fail
+from harvestbench.cli_common import EXIT_FAULT, _echo_safe, _fail, fault_line
 from harvestbench.scene import SceneError
 
 if TYPE_CHECKING:
+    from harvestbench.experiments.config import RunConfig
     from harvestbench.experiments.run import RunSummary
 
 
@@ -41,86 +42,111 @@ def run_cmd(
     address: Annotated[
         str | None, typer.Option("--address", help="Ray cluster address, or 'auto' (overrides the config).")
     ] = None,
+    wait: Annotated[bool, typer.Option("--wait", help="Wait for another run that holds the folder.")] = False,
+    no_lock: Annotated[
+        bool, typer.Option("--no-lock", help="Run without the folder lock (a file system that cannot lock).")
+    ] = False,
 ) -> None:
     """Run an experiment; resumes a run directory where it stopped (error samples are retried).
 
     Exit status: 0 every sample done; 2 a usage or config error (nothing run); 3 some samples got
-    no usable reply (their records say why; rerun to retry them); 130 interrupted."""
+    no usable reply (their records say why; rerun to retry them); 4 a fault of the machine (no
+    space, no permission, not a directory, a name the file system cannot encode, the folder held
+    by another run) or a report that cannot be built: nothing finished is lost, the same command
+    resumes once the cause is gone; 130 interrupted."""
     from harvestbench.experiments import config as xcfg
     from harvestbench.experiments import models as xmodels
-    from harvestbench.experiments.run import run_experiment
+    from harvestbench.experiments.folder_lock import holding, holding_fresh
+    from harvestbench.experiments.run import check_run, run_experiment
     from harvestbench.records import RECORDS
 
     run_dir = out or Path("runs") / config.stem
     try:
-        cfg = xcfg.load_config(xcfg.shipped_config(config))
-        update: dict[str, object] = {}
-        if limit is not None:
-            update["limit"] = limit
-        if timeout is not None:
-            update["timeout_s"] = timeout
-        if executor is not None or address is not None:
-            where = {"kind": executor or cfg.executor.kind, "address": address or cfg.executor.address}
-            update["executor"] = xcfg.ExecutorConfig.model_validate({**cfg.executor.model_dump(), **where})
-        cfg = cfg.model_copy(update=update)
+        cfg = _run_config(config, limit, timeout, executor, address)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
         choice = xmodels.select_models(cfg, override, registry, base_url)
         if skipped := xmodels.skipped_line(choice.skipped):
             typer.echo(skipped, err=True)
         run_dir = out or Path("runs") / cfg.name
-        if new:
-            run_dir = xcfg.fresh_dir(run_dir)
-            typer.echo(f"run folder: {run_dir}", err=True)
         if dry_run:
             from harvestbench.experiments.dryrun import dry_run as plan_dry
             from harvestbench.experiments.dryrun import dry_run_lines
 
+            run_dir = xcfg.fresh_dir(run_dir) if new else run_dir
             for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
                 typer.echo(line)
             return
-        summary = run_experiment(
-            cfg,
-            run_dir,
-            choice.names,
-            registry,
-            use_cache=not no_cache,
-            argv=sys.argv,
-            base_url=base_url,
-            skipped=choice.skipped,
-        )
+        check_run(cfg, None if new else run_dir, choice.names, registry, base_url)  # nothing written yet
+        held = holding_fresh(run_dir, lock=not no_lock) if new else holding(run_dir, wait, lock=not no_lock)
+        with held as run_dir:
+            if new:
+                typer.echo(_echo_safe(f"run folder: {run_dir}"), err=True)
+            summary = run_experiment(cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv,
+                                     base_url=base_url, skipped=choice.skipped)  # fmt: skip
+            _after_run(run_dir, cfg.name, summary, report)
     except KeyboardInterrupt:
-        typer.echo(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume", err=True)
+        typer.echo(
+            _echo_safe(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume"), err=True
+        )
         raise typer.Exit(130) from None
+    except (OSError, UnicodeError) as exc:  # before ValueError: a UnicodeError is one
+        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
         raise _fail(str(exc).strip("'\"")) from None
-    _after_run(run_dir, cfg.name, summary, report)
+
+
+def _run_config(
+    config: Path, limit: int | None, timeout: float | None, executor: str | None, address: str | None
+) -> RunConfig:
+    """The config file with the command line's overrides."""
+    from harvestbench.experiments import config as xcfg
+
+    cfg = xcfg.load_config(xcfg.shipped_config(config))
+    update: dict[str, object] = {}
+    if limit is not None:
+        update["limit"] = limit
+    if timeout is not None:
+        update["timeout_s"] = timeout
+    if executor is not None or address is not None:
+        where = {"kind": executor or cfg.executor.kind, "address": address or cfg.executor.address}
+        update["executor"] = xcfg.ExecutorConfig.model_validate({**cfg.executor.model_dump(), **where})
+    return cfg.model_copy(update=update)
 
 
 def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> None:
-    """The run's summary line, its report and table, and the error summary with exit status 3."""
+    """The run's summary line, its report and table, and the error summary with exit status 3
+    (4 when the report cannot be built: the reason is said, the old report is left whole)."""
     from harvestbench.experiments.config import EXIT_ERRORS
     from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
 
-    typer.echo(
+    typer.echo(_echo_safe(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
         f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
-    )
+    ))  # fmt: skip
+    report_failed = False
     if report:
         from harvestbench.report.build import build_report_shown as build_report
 
         try:
             path = build_report(run_dir)
-        except (ValueError, SceneError, OSError) as exc:
-            typer.echo(f"error: the report could not be built: {exc}", err=True)
+        except (OSError, UnicodeError) as exc:
+            report_failed = True
+            typer.echo(_echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
+        except (ValueError, SceneError) as exc:
+            report_failed = True
+            typer.echo(_echo_safe(f"error: the report could not be built: {exc}"), err=True)
         else:
             _print_table(run_dir, title)
-            typer.echo(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}")
+            typer.echo(_echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}"))
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
         for line in error_summary(latest):
             typer.echo(f"  {line}", err=True)
         typer.echo("rerun the same command to retry exactly these samples", err=True)
+    if report_failed:
+        raise typer.Exit(EXIT_FAULT)
+    if summary.failed:
         raise typer.Exit(EXIT_ERRORS)
 
 
@@ -145,21 +171,32 @@ def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]
         raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")
     try:
         path = build_report(run_dir)
-    except (ValueError, SceneError, OSError) as exc:
+    except (OSError, UnicodeError) as exc:
+        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
+    except (ValueError, SceneError) as exc:
         raise _fail(str(exc)) from None
-    typer.echo(f"report: {path}")
+    typer.echo(_echo_safe(f"report: {path}"))
 
 
-def rescore_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
-    """Re-score saved replies and plans with the current scorer, offline (no model call)."""
+def rescore_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
+    wait: Annotated[bool, typer.Option("--wait", help="Wait for a run that holds the folder.")] = False,
+    no_lock: Annotated[bool, typer.Option("--no-lock", help="Rescore without the folder lock.")] = False,
+) -> None:
+    """Re-score saved replies and plans with the current scorer, offline (no model call); refused
+    (exit 4) while a run holds the folder, unless --wait."""
+    from harvestbench.experiments.folder_lock import holding
     from harvestbench.experiments.rescore import rescore_run
     from harvestbench.records import RECORDS
 
     if not (run_dir / RECORDS).is_file():
         raise _fail(f"{run_dir}: not a run folder (no {RECORDS})")
     try:
-        n, changed = rescore_run(run_dir)
-    except (SceneError, OSError, ValueError) as exc:
+        with holding(run_dir, wait, lock=not no_lock):
+            n, changed = rescore_run(run_dir)
+    except (OSError, UnicodeError) as exc:
+        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
+    except (SceneError, ValueError) as exc:
         raise _fail(str(exc)) from None
     if n == 0:
         raise _fail(f"{run_dir / RECORDS}: no records to rescore")
@@ -193,6 +230,8 @@ def demo(
 
     try:
         _, errors = run_demo(scenes, arms, fresh_dir(out) if new else out, registry=registry)
+    except (OSError, UnicodeError) as exc:
+        raise _fail(fault_line(exc, out), EXIT_FAULT) from None
     except (ValueError, SceneError) as exc:
         raise _fail(str(exc)) from None
     if errors:

@@ -10,6 +10,7 @@ from pathlib import Path
 from rich.console import Console
 
 from harvestbench.experiments.config import RunConfig, load_config
+from harvestbench.experiments.folder_lock import holding
 from harvestbench.experiments.models import select_models, skipped_line
 from harvestbench.experiments.run import run_experiment
 from harvestbench.records import error_summary
@@ -69,8 +70,9 @@ def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path |
         console.print(f"models with a key set: {', '.join(models)}")
     if skipped := skipped_line(choice.skipped):
         console.print(skipped, highlight=False)
-    summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
-    report = build_report(out)
+    with holding(out):  # the run and its report, one writer
+        summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
+        report = build_report(out)
     latest = load_run(out)
     groups = group_records(latest, ["method", "dataset"])
     title = f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset"

@@ -10,7 +10,6 @@ parameters) are read and upgraded in memory; `harvestbench rescore` rewrites the
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Literal
 
@@ -173,12 +172,13 @@ def finished_keys(run_dir: Path) -> set[str]:
 
 
 class RecordWriter:
-    """Appends one JSON line per record and flushes it to disk at once (the driver is the only writer)."""
+    """Appends one JSON line per record and flushes it to disk at once (the driver is the only
+    writer); a line that cannot be written whole (no space) is cut back off and the error raised."""
 
     def __init__(self, path: Path) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self._repair(path)
-        self.fh = path.open("a", encoding="utf-8")
+        self.path = path
 
     @staticmethod
     def _repair(path: Path) -> None:
@@ -193,20 +193,16 @@ class RecordWriter:
             fh.truncate(cut)
 
     def write(self, record: Record) -> None:
-        self.fh.write(record.to_line() + "\n")
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        from harvestbench.atomic import append_line
+
+        append_line(self.path, record.to_line())
 
     def close(self) -> None:
-        self.fh.close()
+        pass
 
 
 def rewrite_records(run_dir: Path, records: list[Record]) -> None:
     """Replace the records file whole (rescore), atomically."""
-    tmp = run_dir / (RECORDS + ".tmp")
-    with tmp.open("w", encoding="utf-8") as fh:
-        for rec in records:
-            fh.write(rec.to_line() + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, run_dir / RECORDS)
+    from harvestbench.atomic import write_text_atomic
+
+    write_text_atomic(run_dir / RECORDS, "".join(rec.to_line() + "\n" for rec in records))

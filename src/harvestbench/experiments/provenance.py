@@ -3,26 +3,19 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from harvestbench.atomic import append_line, write_text_atomic
 from harvestbench.experiments.config import RunConfig
 from harvestbench.records import RECORDS
 
 
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write a file whole or not at all (a temporary file beside it, then renamed over it)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def write_run_files(
@@ -43,8 +36,7 @@ def write_run_files(
             "package_version": prov["package_version"], "git_revision": prov["git_revision"],
             "git_dirty": prov["git_dirty"], "python": prov["python"], "lock_sha256": lock.get("sha256"),
             "lock_matches": lock.get("matches")}  # fmt: skip
-    with (run_dir / "invocations.jsonl").open("a", encoding="utf-8") as fh:
-        fh.write(json.dumps(line, sort_keys=True) + "\n")
+    append_line(run_dir / "invocations.jsonl", json.dumps(line, sort_keys=True))
 
 
 def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:

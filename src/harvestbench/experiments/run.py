@@ -17,6 +17,7 @@ from typing import Any
 from harvestbench.data.samples import samples_of
 from harvestbench.experiments.config import RunConfig, check_resumable
 from harvestbench.experiments.executors import Executor, RunContext, make_executor
+from harvestbench.experiments.folder_lock import holding
 from harvestbench.experiments.models import resolve_entries
 from harvestbench.experiments.provenance import write_run_files
 from harvestbench.records import RECORDS, Record, RecordWriter, finished_keys
@@ -76,7 +77,36 @@ def run_experiment(
     skipped: list[tuple[str, str]] | None = None,
 ) -> RunSummary:
     """Run every sample not yet done in `run_dir`; append a record as each finishes. `skipped`
-    (models `keyed` left out, with the reason) is written to the run's invocation log."""
+    (models `keyed` left out, with the reason) is written to the run's invocation log. The folder
+    is held (`folder_lock`) for the run, unless the caller holds it already."""
+    check_run(cfg, run_dir, models, registry, base_url)  # a config error creates nothing
+    with holding(run_dir):
+        return _run_held(cfg, run_dir, models, registry, use_cache, argv, base_url, executor, skipped)
+
+
+def check_run(
+    cfg: RunConfig, run_dir: Path | None, models: list[str], registry: Path | None, base_url: str | None
+) -> None:
+    """The config errors `run_experiment` would raise, raised before anything is written
+    (`run_dir` None: a fresh folder, nothing to resume)."""
+    if run_dir is not None:
+        check_resumable(cfg, run_dir)
+    cfg.check_pipelines()
+    resolve_entries(cfg, models, registry, base_url)
+    samples_of(cfg, models)
+
+
+def _run_held(
+    cfg: RunConfig,
+    run_dir: Path,
+    models: list[str],
+    registry: Path | None,
+    use_cache: bool,
+    argv: list[str] | None,
+    base_url: str | None,
+    executor: Executor | None,
+    skipped: list[tuple[str, str]] | None,
+) -> RunSummary:
     check_resumable(cfg, run_dir)
     cfg.check_pipelines()
     entries = resolve_entries(cfg, models, registry, base_url)

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from harvestbench.atomic import Staged, recover
 from harvestbench.metric_table import METRICS
 from harvestbench.records import Record, latest_by_key, read_records
 from harvestbench.report.rows import (
@@ -159,29 +160,39 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
     records = load_run(run_dir)
     if not records:
         raise ValueError(f"{run_dir}: no records to report")
-    tables = run_dir / "tables"
-    tables.mkdir(exist_ok=True)
+    recover(run_dir, "tables", "figures")
+    with Staged(run_dir) as stage:
+        _stage_outputs(stage, run_dir, records, by, figs, cfg)
+        stage.commit(last="report.html")
+    return run_dir / "report.html"
+
+
+def _stage_outputs(
+    stage: Staged, run_dir: Path, records: list[Record], by: list[str], figs: list[str], cfg: dict[str, Any]
+) -> None:
+    """Every output of the report, written into `stage` (renamed into place by its commit)."""
     groups = group_records(records, by)
-    md = markdown(groups, by)
-    (tables / "main.md").write_text(md, encoding="utf-8")
-    (tables / "main.tex").write_text(latex(groups, by), encoding="utf-8")
-    (tables / "main.csv").write_text(csv_text(groups, by), encoding="utf-8")
+    stage.write_text("tables/main.md", markdown(groups, by))
+    stage.write_text("tables/main.tex", latex(groups, by))
+    stage.write_text("tables/main.csv", csv_text(groups, by))
     summary = variant_summary(records)
     if summary:
-        (tables / "variants.md").write_text(summary, encoding="utf-8")
+        stage.write_text("tables/variants.md", summary)
     from harvestbench.report.failure_table import failure_figure, failure_markdown, failure_rows
     from harvestbench.report.figures import make_figures
-    from harvestbench.report.html import ReportData, write_html
+    from harvestbench.report.html import ReportData, html_page
     from harvestbench.report.paired import paired_markdown, paired_rows
 
     paired = paired_rows([r for r in records if not r.method.endswith(LIFTED)])
     if paired:
-        (tables / "paired.md").write_text(paired_markdown(paired), encoding="utf-8")
+        stage.write_text("tables/paired.md", paired_markdown(paired))
     failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], label)
     if failures:
-        (tables / "failures.md").write_text(failure_markdown(failures), encoding="utf-8")
-    fig_paths = make_figures([r for r in records if r.ok], run_dir / "figures", figs)
-    fig_paths += failure_figure(failures, run_dir / "figures")
+        stage.write_text("tables/failures.md", failure_markdown(failures))
+    fig_dir = stage.folder("figures")
+    fig_paths = make_figures([r for r in records if r.ok], fig_dir, figs)
+    fig_paths += failure_figure(failures, fig_dir)
+    stage.adopt(fig_paths)
     _, variant_rows = variant_table(records)
     data = ReportData(run_dir, records, groups, by, fig_paths, cfg, variant_rows, paired, failures)
-    return write_html(data)
+    stage.write_text("report.html", html_page(data))

@@ -333,7 +333,7 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
 # ---------------------------------------------------------------- page
 
 
-def write_html(data: ReportData) -> Path:
+def html_page(data: ReportData) -> str:
     title = _e(data.cfg.get("name", data.run_dir.name))
     n_err = sum(not r.ok for r in data.records)
     sections = {
@@ -359,9 +359,7 @@ def write_html(data: ReportData) -> Path:
         + f'<script id="scene-data" type="application/json">{data_json}</script>'
         + _SCRIPT
     )
-    out = data.run_dir / "report.html"
-    out.write_text(page, encoding="utf-8")
-    return out
+    return page
 
 
 _HEAD = """<!doctype html>
