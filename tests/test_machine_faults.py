@@ -47,7 +47,7 @@ def _cmd(*args: str | bytes) -> list[str | bytes]:
 
 def _cli(*args: str | bytes, **kw: object) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, **ENV}
-    return subprocess.run(_cmd(*args), capture_output=True, text=True, timeout=240, env=env, **kw)  # type: ignore[call-overload,no-any-return]
+    return subprocess.run(_cmd(*args), capture_output=True, text=True, errors="replace", timeout=240, env=env, **kw)  # type: ignore[call-overload,no-any-return]
 
 
 def _start(*args: str | bytes) -> subprocess.Popen[str]:
