@@ -15,6 +15,8 @@ from harvestbench.scene_files import (
     MAX_SCENE_RANGE_M,
     SceneError,
     check_file,
+    max_fruit,
+    pixel_problem,
     read_depth,
     read_masks,
     read_rgb,
@@ -183,9 +185,11 @@ def load_scene(folder: str | Path, check_files: bool = True) -> Scene:
     Every problem found gets its own line of the message (and `SceneError.problems`). Paths in
     scene.json must stay inside the folder (always checked). With `check_files` (the default)
     every file's header is read: present, the type its field needs, the camera's size
-    (`check_file(full=False)`, well under a millisecond a file). Each file's full structure is
-    checked and its pixels decoded on use (`rgb()`, `depth_m()`, `instance_masks()`), which
-    fail as SceneError too; `Scene.check_images` does all of that at once."""
+    (`check_file(full=False)`, well under a millisecond a file). The budgets hold always: at
+    most `max_fruit()` fruits (and distractors), a camera and files of at most
+    `max_megapixels()` each (docs/spec.md section 2), so no command decodes or plans past
+    them. Each file's full structure is checked and its pixels decoded on use (`rgb()`,
+    `depth_m()`, `instance_masks()`), which fail as SceneError too; `Scene.check_images` does all of that at once."""
     root = Path(folder)
     if root.is_file():
         root = root.parent
@@ -208,7 +212,9 @@ def load_scene(folder: str | Path, check_files: bool = True) -> Scene:
     if schema != SCENE_SCHEMA:
         shown = repr(schema) if isinstance(schema, str | None) else f"a {type(schema).__name__}"
         raise SceneError(f"{meta_path}: schema: unknown schema {shown} (expected {SCENE_SCHEMA!r})")
-    problems: list[str] = []
+    problems = _count_problems(meta_path, data)
+    if problems:  # before validating thousands of fruits
+        raise SceneError("\n".join(problems), problems)
     for field in ("image", "depth", "masks"):
         name = data.get(field)
         if isinstance(name, str):
@@ -235,6 +241,19 @@ def load_scene(folder: str | Path, check_files: bool = True) -> Scene:
     return scene
 
 
+def _count_problems(meta_path: Path, data: dict[str, Any]) -> list[str]:
+    """Lists of fruits past the fruit budget (`max_fruit`: $HARVESTBENCH_MAX_FRUIT, else 2,000)."""
+    budget, problems = max_fruit(), []
+    for group in ("fruits", "distractors"):
+        items = data.get(group)
+        if isinstance(items, list) and len(items) > budget:
+            problems.append(
+                f"{meta_path}: {group}: {len(items)} entries are past the fruit budget of {budget} "
+                "a scene (set $HARVESTBENCH_MAX_FRUIT for larger scenes)"
+            )
+    return problems
+
+
 def _path_problems(root: Path, meta_path: Path, field: str, name: str) -> list[str]:
     """A file name of scene.json must be a relative path that stays inside the scene folder."""
     suffixes = {"image": IMAGE_SUFFIXES, "depth": DEPTH_SUFFIXES, "masks": MASK_SUFFIXES}[field]
@@ -258,6 +277,8 @@ def _path_problems(root: Path, meta_path: Path, field: str, name: str) -> list[s
 def _consistency_problems(scene: Scene, meta_path: Path) -> list[str]:
     problems: list[str] = []
     cam = scene.camera
+    if (too_big := pixel_problem(cam.width, cam.height)) is not None:
+        problems.append(f"{meta_path}: camera.width/height: {too_big}")
     if not (0 <= cam.cx <= cam.width and 0 <= cam.cy <= cam.height):
         problems.append(
             f"{meta_path}: camera.cx/cy: principal point ({cam.cx}, {cam.cy}) lies outside the "

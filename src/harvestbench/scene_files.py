@@ -3,6 +3,8 @@ on use; every problem a `SceneError` naming the file and its scene.json field.""
 
 from __future__ import annotations
 
+import math
+import os
 import zlib
 from pathlib import Path
 from typing import Any, Protocol
@@ -12,6 +14,52 @@ import numpy as np
 MAX_SCENE_RANGE_M = 100.0
 """Plausible scene numbers: fruit centres within 100 m of the camera on every axis, in front of
 it (Y > 0.05 m, so they project); depth readings of a .npy file likewise in metres."""
+
+
+DEFAULT_MAX_MEGAPIXELS = 50.0
+"""The pixel budget of one image (docs/spec.md section 2), megapixels; `$HARVESTBENCH_MAX_MEGAPIXELS` sets another."""
+DEFAULT_MAX_FRUIT = 2000
+"""The fruit budget of one scene (fruits, and distractors, each); `$HARVESTBENCH_MAX_FRUIT` sets another."""
+
+
+def _budget(name: str, default: float) -> float:
+    text = os.environ.get(name)
+    if text is None or not text.strip():
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"${name} must be a positive number, got {text!r}")
+    return value
+
+
+def max_megapixels() -> float:
+    """The pixel budget of one image in megapixels: `$HARVESTBENCH_MAX_MEGAPIXELS`, else 50."""
+    return _budget("HARVESTBENCH_MAX_MEGAPIXELS", DEFAULT_MAX_MEGAPIXELS)
+
+
+def max_fruit() -> int:
+    """The fruit budget of one scene: `$HARVESTBENCH_MAX_FRUIT`, else 2,000."""
+    return int(_budget("HARVESTBENCH_MAX_FRUIT", DEFAULT_MAX_FRUIT))
+
+
+def pixel_problem(w: int, h: int) -> str | None:
+    """Why a w x h image is past the pixel budget, or None within it."""
+    budget = max_megapixels()
+    if w * h <= budget * 1e6:
+        return None
+    return (
+        f"{w}x{h} = {w * h / 1e6:.1f} megapixels is past the pixel budget of {budget:g} megapixels "
+        "(set $HARVESTBENCH_MAX_MEGAPIXELS for larger images)"
+    )
+
+
+def _check_pixels(w: int, h: int, path: Path, field: str | None) -> None:
+    problem = pixel_problem(w, h)
+    if problem is not None:
+        raise _file_error(path, field, f"image of {problem}")
 
 
 class _Size(Protocol):
@@ -168,14 +216,16 @@ def check_file(
 ) -> None:
     """One scene file without decoding pixels: its header gives the type each field needs
     (image 8-bit RGB, depth 16-bit single-channel PNG or float .npy, masks single-channel) and
-    its size; with `full`, also its structure: PNG chunks and CRCs up to IEND, a JPEG's end
-    marker, a .npy's data length (so truncation fails here, before decoding). `kind` (image,
-    depth, masks) gives the rules when `field` is None (a file that is not a scene's)."""
+    its size, within the pixel budget (`max_megapixels`); with `full`, also its structure: PNG
+    chunks and CRCs up to IEND, a JPEG's end marker, a .npy's data length (so truncation fails
+    here, before decoding). `kind` (image, depth, masks) gives the rules when `field` is None (a
+    file that is not a scene's)."""
     kind = kind or field or "image"
     data = _read_bytes(path, field, -1 if full else 4096)  # without `full`, the header only
     if kind == "depth" and path.suffix.lower() == ".npy":
         shape, dtype = _npy_structure(data, path, field, full)
         _check_npy_depth(shape, dtype, path, field)
+        _check_pixels(shape[1], shape[0], path, field)
         _check_size(shape[1], shape[0], camera, path, field)
         return
     if data.startswith(_PNG_SIGNATURE):
@@ -192,6 +242,7 @@ def check_file(
             raise _file_error(path, field, f"must be {_RULE_TEXT[kind]}, got a JPEG of mode {mode}")
     else:
         raise _file_error(path, field, f"not a PNG or JPEG file (must be {_RULE_TEXT[kind]})")
+    _check_pixels(w, h, path, field)
     _check_size(w, h, camera, path, field)
 
 
@@ -208,6 +259,23 @@ def _decode(data: bytes, path: Path, field: str | None) -> np.ndarray:
     return out
 
 
+def _header_size(data: bytes, path: Path) -> tuple[int, int]:
+    """(width, height) from an image file's header (no pixels read); (0, 0) when unknown."""
+    if data.startswith(_PNG_SIGNATURE) and len(data) >= 24:
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    import io
+
+    from PIL import Image
+
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            return im.size[0], im.size[1]
+    except Image.DecompressionBombError as exc:  # Pillow's own limit, far above ours
+        raise _file_error(path, None, f"image past the pixel budget ({exc})") from None
+    except Exception:  # not an image Pillow knows: OpenCV decides below
+        return 0, 0
+
+
 def read_rgb(path: Path, field: str | None = None, camera: _Size | None = None) -> np.ndarray:
     """A scene's image (`field` given): 8-bit RGB, H x W x 3 uint8 in RGB order, SceneError
     naming the file and field otherwise. Without `field` (an importer's source image) any image
@@ -215,8 +283,10 @@ def read_rgb(path: Path, field: str | None = None, camera: _Size | None = None) 
     if field is None:
         import cv2
 
+        data = _read_bytes(path, None)
+        _check_pixels(*_header_size(data, path), path, None)
         try:
-            img = cv2.imdecode(np.frombuffer(_read_bytes(path, None), np.uint8), cv2.IMREAD_COLOR)
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         except Exception:  # cv2.error on some broken streams
             img = None
         if img is None:
