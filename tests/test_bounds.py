@@ -78,12 +78,6 @@ def no_decoder(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(Image.Image, "load", refuse)
 
 
-def test_the_big_png_is_a_real_png(tmp_path: Path) -> None:
-    _black_png(tmp_path / "small.png", 2000, 700)  # the same writer, small enough to decode here
-    img = cv2.imread(str(tmp_path / "small.png"), cv2.IMREAD_UNCHANGED)
-    assert img is not None and img.shape == (700, 2000, 3) and not img.any()
-
-
 def test_a_30000_square_image_is_refused_from_its_header(big_scene: Path, no_decoder: None) -> None:
     assert 2e6 < (big_scene / "rgb.png").stat().st_size < 4e6
     with pytest.raises(SceneError, match=r"900\.0 megapixels is past the pixel budget of 50 megapixels"):
@@ -106,7 +100,8 @@ def test_the_pixel_budget_is_configurable(tmp_path: Path, monkeypatch: pytest.Mo
     with pytest.raises(SceneError, match=r"1\.2 megapixels is past the pixel budget of 1 megapixels"):
         load_scene(folder)
     monkeypatch.setenv("HARVESTBENCH_MAX_MEGAPIXELS", "1.2")
-    assert load_scene(folder).rgb().shape == (1000, 1200, 3)
+    rgb = load_scene(folder).rgb()  # also shows the test's PNG writer (as for the 30000 x 30000 file) is a real PNG
+    assert rgb.shape == (1000, 1200, 3) and not rgb.any()
     monkeypatch.setenv("HARVESTBENCH_MAX_MEGAPIXELS", "lots")
     with pytest.raises(ValueError, match="HARVESTBENCH_MAX_MEGAPIXELS must be a positive number"):
         load_scene(folder)
@@ -142,6 +137,7 @@ def test_plan_and_prompt_refuse_both_past_the_budget_within_300_mb(big_scene: Pa
         code, mb, err = _peak(*args)
         assert code == 2 and "budget" in err, (args, code, err)
         assert mb < 300, (args, mb)
+        print(args[0], Path(args[1]).name, f"{mb} MB")
 
 
 def test_a_run_records_a_scene_past_a_budget_as_an_input_error(tmp_path: Path, synth_dir: Path) -> None:
