@@ -55,7 +55,7 @@ def measure(scene: Path, planner: str, arms: int, budget: float, out: Path) -> d
     wall = time.perf_counter() - t0
     code, rss_kb, stdout, stderr = json.loads(res.stdout)
     return {"planner": planner, "wall_s": wall, "peak_mb": rss_kb / 1024, "rc": code,
-            "summary": (stdout or stderr).strip().splitlines()[-1:] }  # fmt: skip
+            "summary": [ln for ln in (stdout + stderr).splitlines() if ln.startswith(f"{planner}:")][-1:]}  # fmt: skip
 
 
 def main() -> None:
