@@ -184,10 +184,11 @@ def test_executor_ray_without_an_address_starts_a_local_instance(tmp_path: Path,
     assert [r.status for r in read_records(tmp_path / "r")] == ["done", "done"]
 
 
-def _run_cli(cfg: Path, out: Path, reg: Path, address: str) -> subprocess.Popen[bytes]:
+def _run_cli(cfg: Path, out: Path, reg: Path, address: str | None) -> subprocess.Popen[bytes]:
+    """`harvestbench run` on Ray in its own process group (no address: a fresh local instance)."""
     env = {**os.environ, "HB_TEST_FAKE_KEY": FAKE_KEY}
     cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(out), "--registry", str(reg),
-           "--no-report", "--executor", "ray", "--address", address]  # fmt: skip
+           "--no-report", "--executor", "ray", *(["--address", address] if address else [])]  # fmt: skip
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
 
 
@@ -289,3 +290,74 @@ def test_progress_shows_running_tasks_and_per_node_counts(cluster: Cluster, tmp_
     assert (
         set(counts) <= workers and sum(d for d, _ in counts.values()) == 2 and all(f == 0 for _, f in counts.values())
     )
+
+
+def _descendants(pid: int) -> dict[int, str]:
+    """Every process below `pid` (from /proc), with its command line."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found: dict[int, str] = {}
+    todo = list(children.get(pid, []))
+    while todo:
+        p = todo.pop()
+        try:
+            found[p] = (Path("/proc") / str(p) / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        todo.extend(children.get(p, []))
+    return found
+
+
+def _wait_for_records(run_dir: Path, proc: subprocess.Popen[bytes], n: int, timeout_s: float = 60) -> None:
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None and len(read_records(run_dir)) < n:
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("victim", ["raylet", "dashboard agent"])
+def test_the_local_raylet_killed_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
+    victim: str, tmp_path: Path, synth_dir: Path, server: FakeProviderServer
+) -> None:
+    """Issue 23: the driver's own raylet dies (killed, or fate-sharing with its dashboard agent)
+    while planner tasks and model calls are in flight."""
+    server.state.reply = _reply(2)
+    server.state.delay_s = 0.2
+    cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1"], lift_depth=False)
+    reg, run_dir = _registry(tmp_path, server.url), tmp_path / "run"
+    n_all = 6 * 2 + 6
+    proc = _run_cli(cfg, run_dir, reg, None)
+    try:
+        _wait_for_records(run_dir, proc, 3)
+        pattern = "/raylet/raylet " if victim == "raylet" else "dashboard/agent.py"
+        pids = [p for p, cmd in _descendants(proc.pid).items() if pattern in cmd]
+        assert len(pids) == 1 and proc.poll() is None, (victim, _descendants(proc.pid))
+        os.kill(pids[0], signal.SIGKILL)
+        t0 = time.monotonic()
+        out = proc.communicate(timeout=60)[0].decode()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    seconds = time.monotonic() - t0
+    records = read_records(run_dir)
+    print(f"{victim}: exit {proc.returncode} after {seconds:.1f} s;", Counter((r.status, r.error_kind) for r in records))
+    assert proc.returncode == 3, out
+    assert "Traceback" not in out, out
+    keys = [r.key for r in records]
+    assert len(keys) == len(set(keys)) == n_all, "every sample has one record"
+    done = {r.key: r for r in records if r.status == "done"}
+    lost = [r for r in records if r.status == "error"]
+    assert lost and all(r.error_kind == "worker" and r.error and "\n" not in r.error for r in lost)
+    assert re.search(rf"{n_all} samples: 0 already done, {len(done)} done now, {len(lost)} errors", out), out
+    resumed = _run_cli(cfg, run_dir, reg, None)
+    out = resumed.communicate(timeout=120)[0].decode()
+    assert resumed.returncode == 0, out
+    assert re.search(rf"{n_all} samples: {len(done)} already done, {len(lost)} done now, 0 errors", out), out
+    again = read_records(run_dir)
+    assert len(again) == n_all + len(lost), "no done sample ran again"
+    assert all(r.status == "done" for r in again[n_all:]) and {r.key for r in again[n_all:]} == {r.key for r in lost}
