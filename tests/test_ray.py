@@ -345,7 +345,9 @@ def test_the_local_raylet_killed_mid_run_gives_every_sample_a_record_exit_3_and_
             os.killpg(proc.pid, signal.SIGKILL)
     seconds = time.monotonic() - t0
     records = read_records(run_dir)
-    print(f"{victim}: exit {proc.returncode} after {seconds:.1f} s;", Counter((r.status, r.error_kind) for r in records))
+    print(
+        f"{victim}: exit {proc.returncode} after {seconds:.1f} s;", Counter((r.status, r.error_kind) for r in records)
+    )
     assert proc.returncode == 3, out
     assert "Traceback" not in out, out
     keys = [r.key for r in records]

@@ -16,7 +16,10 @@ Scene data reaches the workers through the object store: each scene folder is re
 driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
 uses it, so no shared file system is assumed. The driver alone calls `emit` (the only writer of
 records). A task that still fails after `max_retries` (its worker or node died) becomes an
-`error` record of kind `worker`, retried when the run is resumed.
+`error` record of kind `worker`, retried when the run is resumed. When the driver's own raylet
+(its node) or the GCS (the head) stops answering, Ray ends the driver's process within seconds,
+so the executor stops submitting at once and gives every sample not yet finished the same
+`worker` record: the run ends with its summary and exit status 3, and a rerun finishes it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import dataclasses
 import hashlib
 import os
 import shutil
+import socket
 import sys
 import tempfile
 import time
@@ -54,6 +58,22 @@ if TYPE_CHECKING:
 TRADITIONAL = "traditional"
 SceneFiles = dict[str, bytes]  # path inside the scene folder -> contents
 PROGRESS_EVERY_S = 10.0
+WATCH_EVERY_S = 0.25  # how often the driver checks that its raylet and the GCS still answer
+
+
+class ClusterLost(Exception):
+    """The driver's raylet or the GCS stopped answering: nothing more can run on this cluster."""
+
+
+def _answers(address: tuple[str, int]) -> bool:
+    """Whether something accepts a TCP connection at `address` (a dead process: refused at once)."""
+    try:
+        with socket.create_connection(address, timeout=2.0):
+            return True
+    except TimeoutError:  # a slow or loaded machine, not a dead process
+        return True
+    except OSError:
+        return False
 
 
 # ---------------------------------------------------------------- scenes through the object store
@@ -268,6 +288,8 @@ class RayExecutor(Executor):
         self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
         self.running = 0
         self._last_progress = 0.0
+        self._vital: dict[str, tuple[str, int]] = {}  # what must answer: the driver's raylet, the GCS
+        self.lost: ClusterLost | None = None
 
     def connect(self) -> None:
         if not ray.is_initialized():
@@ -275,6 +297,18 @@ class RayExecutor(Executor):
             if self.address is None:  # a fresh local instance on loopback, not a running cluster
                 kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             ray.init(address=self.address or "local", **kwargs)
+        if not self._vital and not (self.address or "").startswith("ray://"):  # Ray Client: the server's
+            self._vital = _vital_addresses()
+
+    def check(self) -> None:
+        """Raise `ClusterLost` (and remember it) once the driver's raylet or the GCS is gone:
+        touching Ray after that would end this process (the object store is in the raylet)."""
+        if self.lost is None:
+            dead = [f"{name} {host}:{port}" for name, (host, port) in self._vital.items() if not _answers((host, port))]
+            if dead:
+                self.lost = ClusterLost(f"ray: the {' and the '.join(dead)} stopped answering; rerun to retry")
+        if self.lost is not None:
+            raise self.lost
 
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
@@ -315,9 +349,38 @@ class RayExecutor(Executor):
         if not samples:
             return
         self.connect()
-        asyncio.run(self._run(samples, ctx, emit))
+        emitted: set[str] = set()
+
+        def once(rec: Record) -> None:
+            emitted.add(rec.key)
+            emit(rec)
+
+        try:
+            asyncio.run(self._watched(samples, ctx, once))
+        except ClusterLost as exc:  # every sample not finished: a `worker` record, retried on a rerun
+            for s in samples:
+                if s.key not in emitted:
+                    rec = error_record(s, exc, kind="worker")
+                    self._count("lost", rec)
+                    once(rec)
         if self.by_node:
             print(self.progress_line(), file=sys.stderr)
+
+    async def _watched(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+        """`_run`, stopped (`ClusterLost`) as soon as the driver's raylet or the GCS is gone."""
+
+        async def watch() -> None:
+            while True:
+                self.check()
+                await asyncio.sleep(WATCH_EVERY_S)
+
+        work, watcher = asyncio.create_task(self._run(samples, ctx, emit)), asyncio.create_task(watch())
+        await asyncio.wait({work, watcher}, return_when=asyncio.FIRST_COMPLETED)
+        for task in (work, watcher):
+            task.cancel()
+        if self.lost is not None:
+            raise self.lost
+        await work  # its result, or the exception it raised
 
     async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
         cfg = ctx.cfg
@@ -343,6 +406,7 @@ class RayExecutor(Executor):
 
         async def remote(s: Sample, submit: Any, started: str) -> None:
             """Await one task; a task that failed after its retries is the sample's error record."""
+            self.check()  # the cluster is still there: submitting to a dead raylet ends the process
             self.running += 1
             try:
                 rec, node = await submit()
@@ -352,7 +416,8 @@ class RayExecutor(Executor):
                 rec, node = error_record(s, exc, started), "driver"
             finally:
                 self.running -= 1
-            finish(s, rec, node)
+            if self.lost is None:  # a task lost with the cluster is recorded by `run`
+                finish(s, rec, node)
 
         async def planner(s: Sample) -> None:
             nonlocal turn, traditional_left
@@ -376,7 +441,7 @@ class RayExecutor(Executor):
                 window.release()
                 if _is_traditional(s):
                     traditional_left -= 1
-                    if traditional_left == 0:  # the actors' CPUs or GPUs go back to the cluster
+                    if traditional_left == 0 and self.lost is None:  # the actors' resources go back
                         for actor in actors:
                             ray.kill(actor)
 
@@ -433,6 +498,19 @@ class RayExecutor(Executor):
             finish(by_key[rec.key], rec, "driver")
 
         await model_samples(samples, ctx, emit, SceneCache(), after_call)
+
+
+def _vital_addresses() -> dict[str, tuple[str, int]]:
+    """The driver's raylet and the GCS, as (host, port): if either goes, the run cannot go on."""
+    vital: dict[str, tuple[str, int]] = {}
+    me = ray.get_runtime_context().get_node_id()
+    for node in ray.nodes():  # type: ignore[no-untyped-call]
+        if node.get("NodeID") == me and node.get("NodeManagerPort"):
+            vital["raylet"] = (str(node["NodeManagerAddress"]), int(node["NodeManagerPort"]))
+    host, _, port = ray.get_runtime_context().gcs_address.rpartition(":")
+    if port.isdigit():
+        vital["GCS"] = (host, int(port))
+    return vital
 
 
 def _awaiting(submit: Any) -> Any:
