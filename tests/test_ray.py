@@ -320,12 +320,15 @@ def _wait_for_records(run_dir: Path, proc: subprocess.Popen[bytes], n: int, time
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("victim", ["raylet", "dashboard agent"])
+VICTIMS = {"raylet": "/raylet/raylet ", "dashboard agent": "dashboard/agent.py", "GCS": "/gcs/gcs_server "}
+
+
+@pytest.mark.parametrize("victim", sorted(VICTIMS))
 def test_the_local_raylet_killed_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
     victim: str, tmp_path: Path, synth_dir: Path, server: FakeProviderServer
 ) -> None:
-    """Issue 23: the driver's own raylet dies (killed, or fate-sharing with its dashboard agent)
-    while planner tasks and model calls are in flight."""
+    """Issue 23: the driver's own raylet dies (killed, or fate-sharing with its dashboard agent),
+    or the GCS (the head), while planner tasks and model calls are in flight."""
     server.state.reply = _reply(2)
     server.state.delay_s = 0.2
     cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1"], lift_depth=False)
@@ -334,7 +337,7 @@ def test_the_local_raylet_killed_mid_run_gives_every_sample_a_record_exit_3_and_
     proc = _run_cli(cfg, run_dir, reg, None)
     try:
         _wait_for_records(run_dir, proc, 3)
-        pattern = "/raylet/raylet " if victim == "raylet" else "dashboard/agent.py"
+        pattern = VICTIMS[victim]
         pids = [p for p, cmd in _descendants(proc.pid).items() if pattern in cmd]
         assert len(pids) == 1 and proc.poll() is None, (victim, _descendants(proc.pid))
         os.kill(pids[0], signal.SIGKILL)

@@ -29,7 +29,6 @@ import dataclasses
 import hashlib
 import os
 import shutil
-import socket
 import sys
 import tempfile
 import time
@@ -44,6 +43,7 @@ import ray.exceptions
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
 from harvestbench.experiments.executors.local import SceneCache, model_samples, planner_sample
+from harvestbench.experiments.executors.ray_watch import FRESH_S, WATCH_EVERY_S, ClusterLost, Watch
 from harvestbench.experiments.work import error_record, now, outcome_record, planner_record
 from harvestbench.records import Record, RobotParams
 from harvestbench.scene import Scene
@@ -58,22 +58,6 @@ if TYPE_CHECKING:
 TRADITIONAL = "traditional"
 SceneFiles = dict[str, bytes]  # path inside the scene folder -> contents
 PROGRESS_EVERY_S = 10.0
-WATCH_EVERY_S = 0.25  # how often the driver checks that its raylet and the GCS still answer
-
-
-class ClusterLost(Exception):
-    """The driver's raylet or the GCS stopped answering: nothing more can run on this cluster."""
-
-
-def _answers(address: tuple[str, int]) -> bool:
-    """Whether something accepts a TCP connection at `address` (a dead process: refused at once)."""
-    try:
-        with socket.create_connection(address, timeout=2.0):
-            return True
-    except TimeoutError:  # a slow or loaded machine, not a dead process
-        return True
-    except OSError:
-        return False
 
 
 # ---------------------------------------------------------------- scenes through the object store
@@ -288,8 +272,7 @@ class RayExecutor(Executor):
         self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
         self.running = 0
         self._last_progress = 0.0
-        self._vital: dict[str, tuple[str, int]] = {}  # what must answer: the driver's raylet, the GCS
-        self.lost: ClusterLost | None = None
+        self.watch = Watch({})  # the driver's raylet and the GCS, checked while samples run
 
     def connect(self) -> None:
         if not ray.is_initialized():
@@ -297,18 +280,8 @@ class RayExecutor(Executor):
             if self.address is None:  # a fresh local instance on loopback, not a running cluster
                 kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             ray.init(address=self.address or "local", **kwargs)
-        if not self._vital and not (self.address or "").startswith("ray://"):  # Ray Client: the server's
-            self._vital = _vital_addresses()
-
-    def check(self) -> None:
-        """Raise `ClusterLost` (and remember it) once the driver's raylet or the GCS is gone:
-        touching Ray after that would end this process (the object store is in the raylet)."""
-        if self.lost is None:
-            dead = [f"{name} {host}:{port}" for name, (host, port) in self._vital.items() if not _answers((host, port))]
-            if dead:
-                self.lost = ClusterLost(f"ray: the {' and the '.join(dead)} stopped answering; rerun to retry")
-        if self.lost is not None:
-            raise self.lost
+        if not self.watch.vital:  # Ray Client (ray://): the driver's process is the server's, not watched
+            self.watch = Watch.of_driver(watched=not (self.address or "").startswith("ray://"))
 
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
@@ -371,15 +344,15 @@ class RayExecutor(Executor):
 
         async def watch() -> None:
             while True:
-                self.check()
+                self.watch.check()
                 await asyncio.sleep(WATCH_EVERY_S)
 
         work, watcher = asyncio.create_task(self._run(samples, ctx, emit)), asyncio.create_task(watch())
         await asyncio.wait({work, watcher}, return_when=asyncio.FIRST_COMPLETED)
         for task in (work, watcher):
             task.cancel()
-        if self.lost is not None:
-            raise self.lost
+        if self.watch.lost is not None:
+            raise self.watch.lost
         await work  # its result, or the exception it raised
 
     async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
@@ -406,7 +379,8 @@ class RayExecutor(Executor):
 
         async def remote(s: Sample, submit: Any, started: str) -> None:
             """Await one task; a task that failed after its retries is the sample's error record."""
-            self.check()  # the cluster is still there: submitting to a dead raylet ends the process
+            if self.watch.gone(FRESH_S):  # submitting to a dead raylet ends the process; `run` records it
+                return
             self.running += 1
             try:
                 rec, node = await submit()
@@ -416,7 +390,7 @@ class RayExecutor(Executor):
                 rec, node = error_record(s, exc, started), "driver"
             finally:
                 self.running -= 1
-            if self.lost is None:  # a task lost with the cluster is recorded by `run`
+            if self.watch.lost is None:  # a task lost with the cluster is recorded by `run`
                 finish(s, rec, node)
 
         async def planner(s: Sample) -> None:
@@ -441,7 +415,7 @@ class RayExecutor(Executor):
                 window.release()
                 if _is_traditional(s):
                     traditional_left -= 1
-                    if traditional_left == 0 and self.lost is None:  # the actors' resources go back
+                    if traditional_left == 0 and self.watch.lost is None:  # the actors' resources go back
                         for actor in actors:
                             ray.kill(actor)
 
@@ -498,19 +472,6 @@ class RayExecutor(Executor):
             finish(by_key[rec.key], rec, "driver")
 
         await model_samples(samples, ctx, emit, SceneCache(), after_call)
-
-
-def _vital_addresses() -> dict[str, tuple[str, int]]:
-    """The driver's raylet and the GCS, as (host, port): if either goes, the run cannot go on."""
-    vital: dict[str, tuple[str, int]] = {}
-    me = ray.get_runtime_context().get_node_id()
-    for node in ray.nodes():  # type: ignore[no-untyped-call]
-        if node.get("NodeID") == me and node.get("NodeManagerPort"):
-            vital["raylet"] = (str(node["NodeManagerAddress"]), int(node["NodeManagerPort"]))
-    host, _, port = ray.get_runtime_context().gcs_address.rpartition(":")
-    if port.isdigit():
-        vital["GCS"] = (host, int(port))
-    return vital
 
 
 def _awaiting(submit: Any) -> Any:
