@@ -17,7 +17,7 @@ driver, `ray.put` as its files' bytes, and written into a temporary folder on th
 uses it, so no shared file system is assumed. The driver alone calls `emit` (the only writer of
 records). A task that still fails after `max_retries` (its worker or node died) becomes an
 `error` record of kind `worker`, retried when the run is resumed. When the driver's own raylet
-(its node) or the GCS (the head) stops answering, Ray ends the driver's process within seconds,
+(its node, or the head it runs on) stops answering, Ray ends the driver's process within seconds,
 so the executor stops submitting at once and gives every sample not yet finished the same
 `worker` record: the run ends with its summary and exit status 3, and a rerun finishes it.
 """
@@ -272,7 +272,7 @@ class RayExecutor(Executor):
         self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
         self.running = 0
         self._last_progress = 0.0
-        self.watch = Watch({})  # the driver's raylet and the GCS, checked while samples run
+        self.watch = Watch({})  # the driver's raylet, checked while samples run
 
     def connect(self) -> None:
         if not ray.is_initialized():
@@ -340,7 +340,7 @@ class RayExecutor(Executor):
             print(self.progress_line(), file=sys.stderr)
 
     async def _watched(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
-        """`_run`, stopped (`ClusterLost`) as soon as the driver's raylet or the GCS is gone."""
+        """`_run`, stopped (`ClusterLost`) as soon as the driver's raylet is gone."""
 
         async def watch() -> None:
             while True:

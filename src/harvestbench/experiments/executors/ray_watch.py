@@ -1,8 +1,9 @@
 """What the Ray driver cannot run without: its own raylet (the node it runs on, which holds the
-object store) and the GCS (the head). When either is gone, Ray ends the driver's process within
-seconds (at the next use of the object store, or when the GCS declares the node dead), so the
-executor checks both before each submission and every `WATCH_EVERY_S` while samples run, and
-stops at once (`ClusterLost`) rather than touch Ray again."""
+object store). When it is gone, Ray ends the driver's process within seconds (at the next use of
+the object store, or when the GCS declares the node dead), so the executor checks it before each
+submission and every `WATCH_EVERY_S` while samples run, and stops at once (`ClusterLost`) rather
+than touch Ray again. The GCS is not watched: a run whose GCS was killed went on to finish here
+(its leased workers kept working), and a GCS with fault tolerance comes back."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ FRESH_S = 0.02  # a submission reuses a check this recent (a TCP connection per 
 
 
 class ClusterLost(Exception):
-    """The driver's raylet or the GCS stopped answering: nothing more can run on this cluster."""
+    """The driver's raylet stopped answering: nothing more can run on this cluster."""
 
 
 def answers(address: tuple[str, int]) -> bool:
@@ -41,7 +42,7 @@ class Watch:
 
     @classmethod
     def of_driver(cls, watched: bool = True) -> Watch:
-        """The connected driver's raylet and GCS (nothing when not `watched`: Ray Client)."""
+        """The connected driver's raylet (nothing when not `watched`: Ray Client)."""
         vital: dict[str, tuple[str, int]] = {}
         if not watched:
             return cls(vital)
@@ -50,9 +51,6 @@ class Watch:
         for node in ray.nodes():  # type: ignore[no-untyped-call]
             if node.get("NodeID") == me and node.get("NodeManagerPort"):
                 vital["raylet"] = (str(node["NodeManagerAddress"]), int(node["NodeManagerPort"]))
-        host, _, port = context.gcs_address.rpartition(":")
-        if port.isdigit():
-            vital["GCS"] = (host, int(port))
         return cls(vital)
 
     def check(self, fresh_s: float = 0.0) -> None:
