@@ -16,7 +16,10 @@ Scene data reaches the workers through the object store: each scene folder is re
 driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
 uses it, so no shared file system is assumed. The driver alone calls `emit` (the only writer of
 records). A task that still fails after `max_retries` (its worker or node died) becomes an
-`error` record of kind `worker`, retried when the run is resumed.
+`error` record of kind `worker`, retried when the run is resumed. When the driver's own raylet
+(its node, or the head it runs on) stops answering, Ray ends the driver's process within seconds,
+so the executor stops submitting at once and gives every sample not yet finished the same
+`worker` record: the run ends with its summary and exit status 3, and a rerun finishes it.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import ray.exceptions
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
 from harvestbench.experiments.executors.local import SceneCache, model_samples, planner_sample
+from harvestbench.experiments.executors.ray_watch import FRESH_S, WATCH_EVERY_S, ClusterLost, Watch
 from harvestbench.experiments.work import error_record, now, outcome_record, planner_record
 from harvestbench.records import Record, RobotParams
 from harvestbench.scene import Scene
@@ -268,6 +272,7 @@ class RayExecutor(Executor):
         self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
         self.running = 0
         self._last_progress = 0.0
+        self.watch = Watch({})  # the driver's raylet, checked while samples run
 
     def connect(self) -> None:
         if not ray.is_initialized():
@@ -275,6 +280,8 @@ class RayExecutor(Executor):
             if self.address is None:  # a fresh local instance on loopback, not a running cluster
                 kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
             ray.init(address=self.address or "local", **kwargs)
+        if not self.watch.vital:  # Ray Client (ray://): the driver's process is the server's, not watched
+            self.watch = Watch.of_driver(watched=not (self.address or "").startswith("ray://"))
 
     def resources(self) -> tuple[int, float, int]:
         """(alive nodes, CPUs, GPUs) of the cluster."""
@@ -315,9 +322,38 @@ class RayExecutor(Executor):
         if not samples:
             return
         self.connect()
-        asyncio.run(self._run(samples, ctx, emit))
+        emitted: set[str] = set()
+
+        def once(rec: Record) -> None:
+            emitted.add(rec.key)
+            emit(rec)
+
+        try:
+            asyncio.run(self._watched(samples, ctx, once))
+        except ClusterLost as exc:  # every sample not finished: a `worker` record, retried on a rerun
+            for s in samples:
+                if s.key not in emitted:
+                    rec = error_record(s, exc, kind="worker")
+                    self._count("lost", rec)
+                    once(rec)
         if self.by_node:
             print(self.progress_line(), file=sys.stderr)
+
+    async def _watched(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+        """`_run`, stopped (`ClusterLost`) as soon as the driver's raylet is gone."""
+
+        async def watch() -> None:
+            while True:
+                self.watch.check()
+                await asyncio.sleep(WATCH_EVERY_S)
+
+        work, watcher = asyncio.create_task(self._run(samples, ctx, emit)), asyncio.create_task(watch())
+        await asyncio.wait({work, watcher}, return_when=asyncio.FIRST_COMPLETED)
+        for task in (work, watcher):
+            task.cancel()
+        if self.watch.lost is not None:
+            raise self.watch.lost
+        await work  # its result, or the exception it raised
 
     async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
         cfg = ctx.cfg
@@ -343,6 +379,8 @@ class RayExecutor(Executor):
 
         async def remote(s: Sample, submit: Any, started: str) -> None:
             """Await one task; a task that failed after its retries is the sample's error record."""
+            if self.watch.gone(FRESH_S):  # submitting to a dead raylet ends the process; `run` records it
+                return
             self.running += 1
             try:
                 rec, node = await submit()
@@ -352,7 +390,8 @@ class RayExecutor(Executor):
                 rec, node = error_record(s, exc, started), "driver"
             finally:
                 self.running -= 1
-            finish(s, rec, node)
+            if self.watch.lost is None:  # a task lost with the cluster is recorded by `run`
+                finish(s, rec, node)
 
         async def planner(s: Sample) -> None:
             nonlocal turn, traditional_left
@@ -376,7 +415,7 @@ class RayExecutor(Executor):
                 window.release()
                 if _is_traditional(s):
                     traditional_left -= 1
-                    if traditional_left == 0:  # the actors' CPUs or GPUs go back to the cluster
+                    if traditional_left == 0 and self.watch.lost is None:  # the actors' resources go back
                         for actor in actors:
                             ray.kill(actor)
 
