@@ -29,7 +29,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from harvestbench.planners.budget import Budget
+from harvestbench.planners.budget import COST, Budget
 from harvestbench.planners.chain import _chain_search
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.interaction import _at_bound_search, _climb_bound, _interaction_search, _meets_often
@@ -45,6 +45,8 @@ __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
 
 CHAIN_SHARE = 0.3  # the chained plans end by this share of the budget
 RELAX_SHARE = 0.5  # the relaxation ends by this share of the budget
+STAGED_2OPT = 25  # "hk" steps per (fruit^3) of a staged order's 2-opt over a block above 13 fruit
+DP_STEP = 1.0e-7  # work units of one nearest-neighbour step of the partition DP's block orders
 
 
 def plan_optimal(
@@ -100,7 +102,8 @@ def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, A
     limit = max(inst.arm_ticks(k, s) for k, s in enumerate(quick))
     oracle = BlockOracle(inst, limit, budget)
     relax = relaxation(inst, oracle, budget.part(RELAX_SHARE * budget.work))
-    state.raise_bound(relax.bound_ticks)
+    # not one run of the partition programme fitted its window (large instances): the simple bound
+    state.raise_bound(relax.bound_ticks if relax.blocks or relax.exact else _simple_bound(inst))
     # chained plans at (or just above) the bound (`chain`): first where neighbours meet on many
     # border fruit (the timing of the other first plans is slow there), else after the
     # relaxation's own plan; the chain ends by CHAIN_SHARE of the budget
@@ -109,12 +112,8 @@ def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, A
     if dense:
         _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
-    if relax.blocks:
-        firsts += _staged_plans(inst, oracle, relax.blocks)
-        budget.count("hk", sum(hk_ops(min(j - i, 13)) for i, j in relax.blocks) * len(BORDER_M))
-    sep = partition_dp(inst, separated=True)
-    budget.count("dp", inst.n * inst.n * inst.m)
-    firsts += [s for s in (sep, quick) if s is not None]
+    firsts += _costly_firsts(inst, oracle, relax.blocks, budget)
+    firsts.append(quick)
     for n, seqs in enumerate(firsts):
         if state.proven() or (budget.done(0.02) and state.best is not None):
             break
@@ -125,6 +124,33 @@ def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, A
         if n == 0 and not dense and relax.blocks and not state.proven():
             _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     return oracle, relax
+
+
+def _costly_firsts(inst: Instance, oracle: Any, blocks: list[tuple[int, int]], budget: Budget) -> list[Sequences]:
+    """The border-staged plans and the separated partition's plan, each charged before it is
+    built and left out when it would overrun what is left (at least `FIRST_PLAN_S` for the
+    partition: a first plan); both grow faster than n^2 in Python loops at large sizes."""
+    out: list[Sequences] = []
+    if blocks:
+        staged = sum(hk_ops(min(j - i, 13)) for i, j in blocks) * len(BORDER_M)
+        longer = sum((j - i) ** 3 for i, j in blocks if j - i > 13) * len(BORDER_M) * STAGED_2OPT
+        if (staged + longer) * COST["hk"] <= budget.left():
+            budget.count("hk", staged + longer)
+            out += _staged_plans(inst, oracle, blocks)
+    if dp_estimate(inst) <= max(budget.left(), FIRST_PLAN_S):
+        sep = partition_dp(inst, separated=True)
+        budget.count("dp", inst.n * inst.n * inst.m)
+        if sep is not None:
+            out.append(sep)
+    return out
+
+
+def dp_estimate(inst: Instance) -> float:
+    """Work units of `partition_dp` (bounded above): every (arm, start, length) block ordered by
+    nearest neighbour, about length^2 steps each, and the programme's n^2 m states."""
+    n, m = inst.n, inst.m
+    longest = n if n <= 24 else max(2, 3 * n // m + 2)
+    return n * m * longest**3 / 3 * DP_STEP + n * n * m * COST["dp"]
 
 
 def _close_gap(
@@ -169,7 +195,9 @@ def _result(
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
         report = PlannerReport(
             "optimal", "unknown", 0.0, 0.0, inst.n, 0, _simple_bound(inst) * inst.tick, 1.0, elapsed, iterations,
-            f"no collision-free plan found in {budget.total_spent:.2f} work units", makespan_status="unknown",
+            f"no collision-free plan found in {budget.total_spent:.2f} work units (the first plans' timing, "
+            "given at least the first-plan allowance, found none; at this size the lower level's model "
+            "may not fit it)", makespan_status="unknown",
             distance_status="unknown", proof_time_s=None, bound_valid=True, extra={"distance_proven": False},
             stopped_by=budget.stopped_by(False), work_units=budget.total_spent,
         )  # fmt: skip

@@ -12,6 +12,8 @@ from harvestbench.planners.report import PlannerReport, PlannerResult
 from harvestbench.planners.timing import TimingResult, solve_timing
 from harvestbench.planners.upper import _simple_bound
 
+PARK_STEP = 1.0e-7  # work units per n^3 of the one-arm order of a parking plan (its 2-opt)
+
 
 def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, TimingResult] | None:
     """When idle arms at home leave no room (a narrow scene with many arms): one arm picks every
@@ -20,6 +22,8 @@ def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, 
     equal part of `budget`."""
     from harvestbench.planners.partition import best_sequence
 
+    if PARK_STEP * inst.n**3 > budget.left():
+        return None  # one arm's 2-opt order over every fruit grows like n^3: not within the window
     gap = inst.robot.min_gap_m + 0.02
     lo, hi = float(inst.points[:, 0].min()), float(inst.points[:, 0].max())
     centre = (lo + hi) / 2.0

@@ -31,10 +31,12 @@ import numpy as np
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.partition import best_sequence, x_order
+from harvestbench.planners.partition import _nearest_neighbour, best_sequence, x_order
 
 HK_MAX = 12  # Held-Karp length computed up front for every block start
 HK_LAZY_MAX = 17  # longest block made exact on demand
+LONG_BLOCK = 40  # a block longer than this (known by a bound only) is ordered by nearest neighbour
+RELAX_FLOOR = 1.0  # least work (units) the partition programme gets, past the budget if need be
 _W = 10**9  # combined cost: ticks * _W + distance in micrometres (both additive along a path)
 
 PerLast = dict[int, tuple[int, list[int]]]  # last fruit -> (ticks, sequence)
@@ -215,6 +217,7 @@ class BlockOracle:
         key = (k, i, j)
         if key not in self._inarc_cache:
             idx = np.asarray(self.order[i:j])
+            self.count("hk", len(idx) ** 2)
             sub = self.inst.fruit_ticks[np.ix_(idx, idx)].astype(np.int64)
             np.fill_diagonal(sub, np.iinfo(np.int64).max // 4)
             entry = (
@@ -232,6 +235,7 @@ class BlockOracle:
         key = (k, i, j)
         if key not in self._lower_cache:
             lb = self._inarc(k, i, j)
+            self.count("label", j - i)
             for s in range(i, j):
                 self._row(k, s)
                 end = min(j, s + self.length[k][s])
@@ -268,8 +272,18 @@ def relaxation(inst: Instance, oracle: BlockOracle, budget: Budget | None = None
     """
     refinements = 0
     unrefinable: set[tuple[int, int, int]] = set()
+    # the programme itself stops when its window (at least RELAX_FLOOR units: a first bound is
+    # given room even under a tiny budget) is spent; a stopped run leaves the last finished one
+    hard = None if budget is None else budget.at_least(RELAX_FLOOR)
+    last: tuple[int, list[tuple[int, int, int]], int] | None = None
     while True:
-        value, path = _partition_programme(inst, oracle)
+        try:
+            value, path = _partition_programme(inst, oracle, hard)
+        except _Stopped:
+            if last is not None:
+                return _as_relaxation(inst, oracle, *last, exact=False)
+            # not one run finished: no partition bound (the caller falls back to a simpler one)
+            return Relaxation(0, [], False, [], refinements)
         if path is None:
             # every plan exceeds the limit (the quick plan's makespan): the limit itself is
             # attained by the quick plan, so limit + 1 is never returned for a feasible instance
@@ -278,21 +292,36 @@ def relaxation(inst: Instance, oracle: BlockOracle, budget: Budget | None = None
         todo = [b for b in pending if b not in unrefinable]
         timed_out = budget is not None and budget.done()
         if not pending or not todo or timed_out:
-            seqs: Sequences = []
-            for k, (i, j, last) in enumerate(path):
-                if j == i:
-                    seqs.append([])
-                elif oracle.is_exact(k, i, j):
-                    seqs.append(oracle.ends[k][i][j][last][1])
-                else:
-                    seqs.append(best_sequence(inst, k, oracle.order[i:j]))
-            blocks = [(i, j) for i, j, _ in path]
-            return Relaxation(min(int(value), oracle.limit + 1), seqs, not pending, blocks, refinements)
+            return _as_relaxation(inst, oracle, value, path, refinements, exact=not pending)
+        last = (value, path, refinements)
         for b in todo:
             if not oracle.refine(*b):
                 unrefinable.add(b)
             else:
                 refinements += 1
+
+
+def _as_relaxation(
+    inst: Instance, oracle: BlockOracle, value: int, path: list[tuple[int, int, int]], refinements: int, exact: bool
+) -> Relaxation:
+    """The programme's partition as a relaxation: its value (a valid bound) and block orders."""
+    seqs: Sequences = []
+    for k, (i, j, last) in enumerate(path):
+        if j == i:
+            seqs.append([])
+        elif oracle.is_exact(k, i, j):
+            seqs.append(oracle.ends[k][i][j][last][1])
+        elif j - i <= LONG_BLOCK:
+            seqs.append(best_sequence(inst, k, oracle.order[i:j]))
+        else:  # 2-opt grows like the cube of the block: nearest neighbour only (counted)
+            oracle.count("label", (j - i) ** 2)
+            seqs.append(_nearest_neighbour(inst, k, oracle.order[i:j]))
+    blocks = [(i, j) for i, j, _ in path]
+    return Relaxation(min(int(value), oracle.limit + 1), seqs, exact, blocks, refinements)
+
+
+class _Stopped(Exception):
+    """The partition programme's window is spent."""
 
 
 def partitions_below(
@@ -329,9 +358,12 @@ def partitions_below(
     return sorted(out)
 
 
-def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list[tuple[int, int, int]] | None]:
+def _partition_programme(
+    inst: Instance, oracle: BlockOracle, stop: Budget | None = None
+) -> tuple[int, list[tuple[int, int, int]] | None]:
     """Min over partitions of the slowest block (exact values or bounds), with the resting
-    conditions; per arm (i, j, last fruit or -1)."""
+    conditions; per arm (i, j, last fruit or -1). Raises `_Stopped` once `stop` is spent (checked
+    at every state: the block tables grown on the way are charged as they are grown)."""
     n, m = inst.n, inst.m
     xs = oracle.xs
     homes = [h[0] for h in inst.homes]
@@ -350,6 +382,8 @@ def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list
                 nxt[state] = (val, back)
 
         for state, (val, _) in layer.items():
+            if stop is not None and stop.done():
+                raise _Stopped
             j0, f_prev, idle_prev = state
             # arm k idle at home for ever
             if homes[k] - f_prev >= gap and (idle_prev or j0 == 0 or xs[j0 - 1] <= homes[k] - gap):
@@ -364,6 +398,8 @@ def _partition_programme(inst: Instance, oracle: BlockOracle) -> tuple[int, list
                             continue
                         offer((j, x_last, False), max(val, ticks), (state, (j0, j, last)))
                 else:
+                    if stop is not None and stop.done():
+                        raise _Stopped
                     lb = oracle.lower(k, j0, j)
                     if lb > limit:
                         break  # longer blocks are slower still

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from harvestbench.planners.budget import Budget, as_budget
+from harvestbench.planners.budget import COST, Budget, as_budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks
 from harvestbench.robot import AxisLimits
 
@@ -158,10 +158,17 @@ def solve_timing(
 
     budget = as_budget(budget)
     segs, durations = _segments(inst, seqs, piece_s)
-    pairs = conflicting_pairs(inst, segs)
-    budget.count("pair", _pair_checks(segs))
-    total = sum(sum(d) for d in durations)
     n_vars = sum(len(d) for d in durations)
+    # charged before it is done, and not done when it would overrun the window (large plans:
+    # the pair scan and the model grow with the square of the steps)
+    checks = _pair_checks(segs)
+    if n_vars and checks * COST["pair"] > budget.left():
+        return TimingResult("unknown", [], 0, 0)
+    budget.count("pair", checks)
+    pairs = conflicting_pairs(inst, segs)
+    if n_vars and (n_vars + 3 * len(pairs)) * COST["constraint"] > budget.left():
+        return TimingResult("unknown", [], 0, 0)  # the model alone would overrun the window
+    total = sum(sum(d) for d in durations)
     if n_vars == 0:
         ok = not pairs
         return TimingResult("optimal" if ok else "infeasible", [[] for _ in seqs], 0, 0)
