@@ -8,7 +8,8 @@ from typing import Any
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.relaxation import BlockOracle, staged_sequence
+from harvestbench.planners.relaxation import BlockOracle
+from harvestbench.planners.staged import staged_sequence
 from harvestbench.planners.upper import _Candidate, _evaluate
 
 

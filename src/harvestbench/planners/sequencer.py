@@ -37,7 +37,7 @@ import numpy as np
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks, circuit_sequences
-from harvestbench.planners.relaxation import _hk_tables
+from harvestbench.planners.staged import _hk_tables
 from harvestbench.robot import AxisLimits
 
 

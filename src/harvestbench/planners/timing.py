@@ -144,6 +144,21 @@ def conflicting_pairs(inst: Instance, segs: list[list[_Seg]]) -> list[tuple[_Seg
     return out
 
 
+def _fitting_pairs(
+    inst: Instance, segs: list[list[_Seg]], n_vars: int, budget: Budget, fit: bool
+) -> list[tuple[_Seg, _Seg]] | None:
+    """The conflicting pairs, the scan charged before it is done; None (with `fit`) when the scan
+    or the model (about three constraints a pair) would overrun the window."""
+    checks = _pair_checks(segs)
+    if fit and n_vars and checks * COST["pair"] > budget.left():
+        return None
+    budget.count("pair", checks)
+    pairs = conflicting_pairs(inst, segs)
+    if fit and n_vars and (n_vars + 3 * len(pairs)) * COST["constraint"] > budget.left():
+        return None
+    return pairs
+
+
 def solve_timing(
     inst: Instance,
     seqs: Sequences,
@@ -151,9 +166,10 @@ def solve_timing(
     *,
     piece_s: float = PIECE_S,
     hint: Sequence[Sequence[int]] | None = None,
+    fit: bool = False,
 ) -> TimingResult:
     """Start ticks that make the fixed sequences collision-free with the least makespan, within
-    `budget` (a `Budget`, or a fresh one-worker budget of that many units)."""
+    `budget` (a `Budget`, or units); `fit`: `unknown` untried when it would overrun the window."""
     from ortools.sat.python import cp_model
 
     budget = as_budget(budget)
@@ -161,13 +177,9 @@ def solve_timing(
     n_vars = sum(len(d) for d in durations)
     # charged before it is done, and not done when it would overrun the window (large plans:
     # the pair scan and the model grow with the square of the steps)
-    checks = _pair_checks(segs)
-    if n_vars and checks * COST["pair"] > budget.left():
+    pairs = _fitting_pairs(inst, segs, n_vars, budget, fit)
+    if pairs is None:
         return TimingResult("unknown", [], 0, 0)
-    budget.count("pair", checks)
-    pairs = conflicting_pairs(inst, segs)
-    if n_vars and (n_vars + 3 * len(pairs)) * COST["constraint"] > budget.left():
-        return TimingResult("unknown", [], 0, 0)  # the model alone would overrun the window
     total = sum(sum(d) for d in durations)
     if n_vars == 0:
         ok = not pairs

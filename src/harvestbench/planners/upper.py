@@ -34,7 +34,7 @@ EVAL_FLOOR = 0.05  # least work (units) a timing gets
 
 def _evaluate(inst: Instance, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> _Candidate | None:
     """Time `seqs` within `budget` (at least EVAL_FLOOR units: a timing is never given nothing)."""
-    t = solve_timing(inst, seqs, budget.at_least(EVAL_FLOOR), hint=hint)
+    t = solve_timing(inst, seqs, budget.at_least(EVAL_FLOOR), hint=hint, fit=True)
     own = schedule_timing(inst, seqs, hint) if hint is not None else None
     if own is not None and (t.status not in ("optimal", "feasible") or own.makespan_ticks < t.makespan_ticks):
         t = own  # the hinted schedule itself: feasible for the model, and CP-SAT returned worse in its time
