@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from harvestbench.planners.budget import Budget, as_budget
+from harvestbench.planners.budget import COST, Budget, as_budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks
 from harvestbench.robot import AxisLimits
 
@@ -144,6 +144,21 @@ def conflicting_pairs(inst: Instance, segs: list[list[_Seg]]) -> list[tuple[_Seg
     return out
 
 
+def _fitting_pairs(
+    inst: Instance, segs: list[list[_Seg]], n_vars: int, budget: Budget, fit: bool
+) -> list[tuple[_Seg, _Seg]] | None:
+    """The conflicting pairs, the scan charged before it is done; None (with `fit`) when the scan
+    or the model (about three constraints a pair) would overrun the window."""
+    checks = _pair_checks(segs)
+    if fit and n_vars and checks * COST["pair"] > budget.left():
+        return None
+    budget.count("pair", checks)
+    pairs = conflicting_pairs(inst, segs)
+    if fit and n_vars and (n_vars + 3 * len(pairs)) * COST["constraint"] > budget.left():
+        return None
+    return pairs
+
+
 def solve_timing(
     inst: Instance,
     seqs: Sequences,
@@ -151,17 +166,21 @@ def solve_timing(
     *,
     piece_s: float = PIECE_S,
     hint: Sequence[Sequence[int]] | None = None,
+    fit: bool = False,
 ) -> TimingResult:
     """Start ticks that make the fixed sequences collision-free with the least makespan, within
-    `budget` (a `Budget`, or a fresh one-worker budget of that many units)."""
+    `budget` (a `Budget`, or units); `fit`: `unknown` untried when it would overrun the window."""
     from ortools.sat.python import cp_model
 
     budget = as_budget(budget)
     segs, durations = _segments(inst, seqs, piece_s)
-    pairs = conflicting_pairs(inst, segs)
-    budget.count("pair", _pair_checks(segs))
-    total = sum(sum(d) for d in durations)
     n_vars = sum(len(d) for d in durations)
+    # charged before it is done, and not done when it would overrun the window (large plans:
+    # the pair scan and the model grow with the square of the steps)
+    pairs = _fitting_pairs(inst, segs, n_vars, budget, fit)
+    if pairs is None:
+        return TimingResult("unknown", [], 0, 0)
+    total = sum(sum(d) for d in durations)
     if n_vars == 0:
         ok = not pairs
         return TimingResult("optimal" if ok else "infeasible", [[] for _ in seqs], 0, 0)
