@@ -118,7 +118,9 @@ def test_two_new_runs_started_at_once_get_different_folders(
     reg = loopback_registry(tmp_path, server.url)
     cfg = _config(tmp_path, synth_dir, ["local-fake"])
     base = tmp_path / "run"
-    args = ("run", str(cfg), "--out", str(base), "--registry", str(reg), "--no-report", "--new")
+    # --no-cache: the two runs share one response cache, so with it the second could take some of
+    # the first's replies from it and the call count would depend on timing
+    args = ("run", str(cfg), "--out", str(base), "--registry", str(reg), "--no-report", "--new", "--no-cache")
     procs = [_start(*args) for _ in range(2)]
     outs = [p.communicate(timeout=240) for p in procs]
     assert [p.returncode for p in procs] == [0, 0], outs
@@ -126,7 +128,7 @@ def test_two_new_runs_started_at_once_get_different_folders(
     assert folders == [str(base), str(base) + "-2"], outs
     for f in folders:
         _keys_once(Path(f), 12)
-    assert server.state.calls == 12
+    assert server.state.calls == 12  # each run's 6 model samples called once
 
 
 def test_a_file_system_that_cannot_lock_is_refused_unless_no_lock(

@@ -292,79 +292,62 @@ def test_progress_shows_running_tasks_and_per_node_counts(cluster: Cluster, tmp_
     )
 
 
-def _descendants(pid: int) -> dict[int, str]:
-    """Every process below `pid` (from /proc), with its command line."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, IndexError, ValueError):
-                continue
-            children.setdefault(ppid, []).append(int(entry.name))
-    found: dict[int, str] = {}
-    todo = list(children.get(pid, []))
-    while todo:
-        p = todo.pop()
-        try:
-            found[p] = (Path("/proc") / str(p) / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        todo.extend(children.get(p, []))
-    return found
+# The raylet itself killed (SIGKILL) is not tested here: Ray's C++ core worker ends the driver's
+# process when it loses its raylet, sometimes within 0.1 s, before the watch (0.25 s) sees the
+# loss, so such a test passes or fails by a race (docs/scaling.md). The test below makes the
+# watch see the raylet refuse (the one fault the executor can act on) at a chosen moment, on a
+# real cluster, and checks what the executor does then.
 
 
-def _wait_for_records(run_dir: Path, proc: subprocess.Popen[bytes], n: int, timeout_s: float = 60) -> None:
-    deadline = time.time() + timeout_s
-    while time.time() < deadline and proc.poll() is None and len(read_records(run_dir)) < n:
-        time.sleep(0.05)
-
-
-# the dashboard agent (the raylet fate-shares with it) is left out: there Ray can end the driver
-# 0.1 s after the kill, before the watch sees it (1 run of 4 here; docs/scaling.md); the GCS too:
-# killed, the run finished on the old code
-VICTIMS = {"raylet": "/raylet/raylet "}
-
-
-@pytest.mark.parametrize("victim", sorted(VICTIMS))
-def test_the_local_raylet_killed_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
-    victim: str, tmp_path: Path, synth_dir: Path, server: FakeProviderServer
+def test_a_raylet_that_stops_answering_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
+    cluster: Cluster, tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Issue 23: the driver's own raylet dies while planner tasks and model calls are in flight."""
+    """Issue 23: the driver's raylet stops answering while planner tasks and model calls are in
+    flight: every unfinished sample gets a one-line `worker` error record, the summary is
+    printed, exit 3, and a rerun finishes exactly those samples."""
+    import threading
+
+    from harvestbench.experiments.executors import ray_watch
+
     server.state.reply = _reply(2)
     server.state.delay_s = 0.2
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
     cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1"], lift_depth=False)
     reg, run_dir = _registry(tmp_path, server.url), tmp_path / "run"
     n_all = 6 * 2 + 6
-    proc = _run_cli(cfg, run_dir, reg, None)
-    try:
-        _wait_for_records(run_dir, proc, 3)
-        pattern = VICTIMS[victim]
-        pids = [p for p, cmd in _descendants(proc.pid).items() if pattern in cmd]
-        assert len(pids) == 1 and proc.poll() is None, (victim, _descendants(proc.pid))
-        os.kill(pids[0], signal.SIGKILL)
-        t0 = time.monotonic()
-        out = proc.communicate(timeout=60)[0].decode()
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    seconds = time.monotonic() - t0
+    lost, checked = threading.Event(), []
+    real_answers = ray_watch.answers
+
+    def answers(address: tuple[str, int]) -> bool:
+        checked.append(address)
+        return not lost.is_set() and real_answers(address)
+
+    def lose_after(n: int) -> None:
+        deadline = time.time() + 120
+        while time.time() < deadline and len(read_records(run_dir)) < n:
+            time.sleep(0.02)
+        lost.set()
+
+    monkeypatch.setattr(ray_watch, "answers", answers)
+    threading.Thread(target=lose_after, args=(3,), daemon=True).start()
+    args = ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-report", "--no-cache",
+            "--executor", "ray", "--address", cluster.address]  # fmt: skip
+    res = runner.invoke(app, args)
+    assert res.exit_code == 3, res.output
+    assert checked and all(port > 0 for _, port in checked), "the driver's raylet was the address watched"
     records = read_records(run_dir)
-    print(
-        f"{victim}: exit {proc.returncode} after {seconds:.1f} s;", Counter((r.status, r.error_kind) for r in records)
-    )
-    assert proc.returncode == 3, out
-    assert "Traceback" not in out, out
     keys = [r.key for r in records]
     assert len(keys) == len(set(keys)) == n_all, "every sample has one record"
-    done = {r.key: r for r in records if r.status == "done"}
-    lost = [r for r in records if r.status == "error"]
-    assert lost and all(r.error_kind == "worker" and r.error and "\n" not in r.error for r in lost)
-    assert re.search(rf"{n_all} samples: 0 already done, {len(done)} done now, {len(lost)} errors", out), out
-    resumed = _run_cli(cfg, run_dir, reg, None)
-    out = resumed.communicate(timeout=120)[0].decode()
-    assert resumed.returncode == 0, out
-    assert re.search(rf"{n_all} samples: {len(done)} already done, {len(lost)} done now, 0 errors", out), out
-    again = read_records(run_dir)
-    assert len(again) == n_all + len(lost), "no done sample ran again"
-    assert all(r.status == "done" for r in again[n_all:]) and {r.key for r in again[n_all:]} == {r.key for r in lost}
+    done = {r.key for r in records if r.status == "done"}
+    errors = [r for r in records if r.status == "error"]
+    assert 3 <= len(done) < n_all and errors
+    assert all(r.error_kind == "worker" and r.error and "\n" not in r.error and "stopped answering" in r.error
+               for r in errors)  # fmt: skip
+    assert re.search(rf"{n_all} samples: 0 already done, {len(done)} done now, {len(errors)} errors", res.output)
+    lost.clear()
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert re.search(rf"{n_all} samples: {len(done)} already done, {len(errors)} done now, 0 errors", again.output)
+    final = read_records(run_dir)
+    assert len(final) == n_all + len(errors), "no done sample ran again"
+    assert {r.key for r in final[n_all:]} == {r.key for r in errors} and all(r.status == "done" for r in final[n_all:])
