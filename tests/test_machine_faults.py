@@ -286,6 +286,98 @@ def test_sigkill_during_report_leaves_the_old_report_or_the_new_never_a_mix(tmp_
         assert not _leftovers(run_dir)
 
 
+def _report_lock_held(run_dir: Path) -> bool:
+    fd = os.open(run_dir / ".report.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # a lock this probe took goes with its descriptor
+    return False
+
+
+def test_two_reports_at_once_one_waits_and_the_folder_ends_with_the_newer_whole(
+    tmp_path: Path, synth_dir: Path
+) -> None:
+    cfg = _config(tmp_path, synth_dir, [], figures=["harvested_vs_delta", "errors"])
+    run_dir, new_dir = tmp_path / "run", tmp_path / "new"
+    assert _cli("run", str(cfg), "--out", str(run_dir), "--no-report").returncode == 0
+    lines = (run_dir / RECORDS).read_text().splitlines(keepends=True)
+    shutil.copytree(run_dir, new_dir)
+    assert _cli("report", str(new_dir)).returncode == 0
+    new = _outputs(new_dir)
+    (run_dir / RECORDS).write_text("".join(lines[:3]))
+    first = _start("report", str(run_dir))  # reads three records, once it holds the report lock
+    deadline = time.monotonic() + 60
+    while not _report_lock_held(run_dir) and first.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    (run_dir / RECORDS).write_text("".join(lines))  # the run went on: all six records
+    second = _start("report", str(run_dir))
+    outs = [first.communicate(timeout=120), second.communicate(timeout=120)]
+    assert [first.returncode, second.returncode] == [0, 0], outs
+    assert "another report of this folder is being built; waiting for it" in outs[1][1], outs[1][1]
+    assert _outputs(run_dir) == new  # the second built after the first, from every record
+    assert not _leftovers(run_dir)
+
+
+def test_a_run_that_takes_the_folder_completes_a_killed_reports_commit(tmp_path: Path, synth_dir: Path) -> None:
+    cfg = _config(tmp_path, synth_dir, [], scenes=["apple-0"])
+    run_dir = tmp_path / "run"
+    assert _cli("run", str(cfg), "--out", str(run_dir)).returncode == 0
+    old = (run_dir / "tables" / "main.md").read_text()
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    staging = run_dir / f".report-staging.{int(gone.stdout)}.0123abcd.hbtmp"  # a dead process's commit
+    (staging / "tables").mkdir(parents=True)
+    (staging / "tables" / "main.md").write_text(old + "new\n")
+    (staging / "report.html").write_text("<html>new</html>")
+    (staging / "commit.json").write_text(json.dumps(["tables/main.md", "report.html"]))
+    res = _cli("run", str(cfg), "--out", str(run_dir), "--no-report")  # nothing to run; takes the folder
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert (run_dir / "tables" / "main.md").read_text() == old + "new\n"
+    assert (run_dir / "report.html").read_text() == "<html>new</html>"
+    assert not staging.exists()
+
+
+def test_rescore_refuses_a_held_folder_naming_the_run_or_waits_for_it(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer
+) -> None:
+    cfg = _config(tmp_path, synth_dir, ["local-fake"], scenes=["apple-0"])
+    server.state.delay_s = 3.0  # the run's one model call: it holds the folder > 3 s
+    reg = loopback_registry(tmp_path, server.url)
+    run_dir = tmp_path / "run"
+    first = _start("run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-report")
+    deadline = time.monotonic() + 60
+    while not (run_dir / RECORDS).is_file():  # the planner's record: the model call is under way
+        assert first.poll() is None and time.monotonic() < deadline, first.communicate()
+        time.sleep(0.02)
+    refused = _cli("rescore", str(run_dir))
+    waited = _cli("rescore", str(run_dir), "--wait")
+    out, err = first.communicate(timeout=120)
+    assert first.returncode == 0, out + err
+    _one_fault_line(refused, str(run_dir), f"pid {first.pid}", "--wait")
+    assert waited.returncode == 0 and "rescored 2 records; 0 changed" in waited.stdout, waited.stdout + waited.stderr
+    assert "waiting for it to end" in waited.stderr
+    _keys_once(run_dir, 2)
+
+
+def test_two_new_demos_started_at_once_get_different_folders(tmp_path: Path) -> None:
+    base = tmp_path / "demo"
+    args = ("demo", "--scenes", "1", "--arms", "2", "--out", str(base), "--new")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_API_KEY")}  # the rows that need no key
+    procs = [subprocess.Popen(_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]  # fmt: skip
+    outs = [p.communicate(timeout=240) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    said = [ln for out, _ in outs for ln in out.splitlines() if "run folder: " in ln]
+    folders = sorted(ln.split("run folder: ")[1].strip() for ln in said)
+    assert folders == [str(base), str(base) + "-2"], outs
+    n = {len(read_records(Path(f))) for f in folders}
+    assert len(n) == 1 and n.pop() > 0
+    for f in folders:
+        assert (Path(f) / "report.html").is_file()
+
+
 def test_a_non_utf8_out_gets_a_whole_report(tmp_path: Path, synth_dir: Path) -> None:
     cfg = _config(tmp_path, synth_dir, [], scenes=["apple-0"])
     run_dir = os.fsencode(tmp_path) + b"/run-\xff"

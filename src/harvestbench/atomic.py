@@ -5,23 +5,31 @@ A report is a set of files (tables, figures, report.html) staged in one hidden f
 and renamed into place together by `Staged.commit`, report.html last. Before the renames a journal
 names them, so a process killed in the middle of renaming leaves a journal that the next report
 (`recover`) completes: the folder never keeps a mix of an old and a new report. A staging folder
-or temporary file of a process that no longer exists is removed by `recover`.
+or temporary file of a process that no longer exists is removed by `recover`. One report is
+built at a time per run folder (`report_lock`), so two concurrent reports cannot interleave their
+renames; a run that takes its folder (`folder_lock.holding`) recovers it first.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
 import re
 import secrets
 import shutil
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
 
 TMP_SUFFIX = ".hbtmp"
 _OWNED = re.compile(r"\.(\d+)\.[0-9a-f]{8}\.hbtmp$")  # .<name>.<pid>.<random>.hbtmp
 JOURNAL = "commit.json"
+REPORT_LOCK = ".report.lock"
+REPORT_DIRS = ("tables", "figures")  # the report's folders in a run (report.html beside them)
 
 
 def _tmp_name(path: Path) -> Path:
@@ -172,3 +180,29 @@ def recover(root: Path, *subdirs: str) -> None:
             else:
                 with contextlib.suppress(OSError):
                     p.unlink()
+
+
+@contextlib.contextmanager
+def report_lock(root: Path) -> Iterator[None]:
+    """Hold `root`'s report lock (an exclusive `flock` on `<root>/.report.lock`, released by the
+    kernel however the process ends), waiting for a report another process is building. Where the
+    file system cannot lock, reports go unlocked: each file is still whole."""
+    fd = os.open(root / REPORT_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"{root}: another report of this folder is being built; waiting for it", file=sys.stderr)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOLCK, errno.EOPNOTSUPP):
+                raise
+        yield
+    finally:
+        os.close(fd)
+
+
+def recover_report(root: Path) -> None:
+    """`recover` the report outputs of `root` (tables, figures, report.html) under its report lock."""
+    with report_lock(root):
+        recover(root, *REPORT_DIRS)

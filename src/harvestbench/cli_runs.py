@@ -226,10 +226,10 @@ def demo(
         except (ValueError, SceneError) as exc:
             raise _fail(str(exc)) from None
         return
-    from harvestbench.experiments.config import EXIT_ERRORS, fresh_dir
+    from harvestbench.experiments.config import EXIT_ERRORS
 
     try:
-        _, errors = run_demo(scenes, arms, fresh_dir(out) if new else out, registry=registry)
+        _, errors = run_demo(scenes, arms, out, registry=registry, new=new)
     except (OSError, UnicodeError) as exc:
         raise _fail(fault_line(exc, out), EXIT_FAULT) from None
     except (ValueError, SceneError) as exc:

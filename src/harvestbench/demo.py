@@ -10,7 +10,7 @@ from pathlib import Path
 from rich.console import Console
 
 from harvestbench.experiments.config import RunConfig, load_config
-from harvestbench.experiments.folder_lock import holding
+from harvestbench.experiments.folder_lock import holding, holding_fresh
 from harvestbench.experiments.models import select_models, skipped_line
 from harvestbench.experiments.run import run_experiment
 from harvestbench.records import error_summary
@@ -55,9 +55,12 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
         console.print(line, highlight=False, soft_wrap=True)
 
 
-def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None) -> tuple[Path, int]:
+def run_demo(
+    n_scenes: int | None, arms: int | None, out: Path, registry: Path | None = None, new: bool = False
+) -> tuple[Path, int]:
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
-    or renamed; a folder holding another config's run is refused)."""
+    or renamed; a folder holding another config's run is refused). `new`: into the first of
+    `out`, `<out>-2`, ... that holds no run and no other process holds."""
     from harvestbench.report.build import build_report_shown as build_report
     from harvestbench.report.build import load_run
     from harvestbench.report.rows import group_records
@@ -70,7 +73,9 @@ def run_demo(n_scenes: int | None, arms: int | None, out: Path, registry: Path |
         console.print(f"models with a key set: {', '.join(models)}")
     if skipped := skipped_line(choice.skipped):
         console.print(skipped, highlight=False)
-    with holding(out):  # the run and its report, one writer
+    with holding_fresh(out) if new else holding(out) as out:  # the run and its report, one writer
+        if new:
+            console.print(f"run folder: {out}", highlight=False, soft_wrap=True)
         summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
         report = build_report(out)
     latest = load_run(out)

@@ -2,8 +2,10 @@
 `rescore`, `demo`) for its whole life and released by the kernel when the process ends, however
 it ends. A second writer refuses, naming the holder's PID and start time, or waits (`--wait`).
 Where the file system cannot lock (ENOLCK, EOPNOTSUPP: some network file systems) the writer
-refuses with that reason unless locking is turned off (`--no-lock`). `report` takes no lock: it
-reads the records once (a torn last line is dropped), a consistent snapshot.
+refuses with that reason unless locking is turned off (`--no-lock`). A writer that takes a folder
+first completes or removes what a killed report left there (`atomic.recover_report`). `report`
+takes only the report lock (`atomic.report_lock`): it reads the records once (a torn last line is
+dropped), a consistent snapshot, while a run goes on.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
+from harvestbench.atomic import recover_report
 from harvestbench.records import RECORDS
 
 LOCK = ".lock"
@@ -83,6 +86,7 @@ def holding(run_dir: Path, wait: bool = False, lock: bool = True) -> Iterator[Pa
         fd = None
     _HELD[key] = fd
     try:
+        recover_report(run_dir)
         yield run_dir
     finally:
         del _HELD[key]

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.atomic import Staged, recover
+from harvestbench.atomic import REPORT_DIRS, Staged, recover, report_lock
 from harvestbench.metric_table import METRICS
 from harvestbench.records import Record, latest_by_key, read_records
 from harvestbench.report.rows import (
@@ -157,13 +157,14 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")) or {}
     by = list(group_by or cfg.get("group_by") or ["method", "dataset"])
     figs = list(figures if figures is not None else cfg.get("figures") or [])
-    records = load_run(run_dir)
-    if not records:
-        raise ValueError(f"{run_dir}: no records to report")
-    recover(run_dir, "tables", "figures")
-    with Staged(run_dir) as stage:
-        _stage_outputs(stage, run_dir, records, by, figs, cfg)
-        stage.commit(last="report.html")
+    with report_lock(run_dir):  # one report at a time; the records read once, inside it
+        records = load_run(run_dir)
+        if not records:
+            raise ValueError(f"{run_dir}: no records to report")
+        recover(run_dir, *REPORT_DIRS)
+        with Staged(run_dir) as stage:
+            _stage_outputs(stage, run_dir, records, by, figs, cfg)
+            stage.commit(last="report.html")
     return run_dir / "report.html"
 
 
