@@ -393,13 +393,15 @@ def test_records_of_the_previous_schema_are_read_and_rescore_upgrades_them(tmp_p
     ]  # fmt: skip
     (run_dir / RECORDS).write_text("".join(json.dumps(r) + "\n" for r in v1))
     recs = {r["key"]: r for r in read_records(run_dir)}
-    assert recs["k-done"]["schema"] == "harvestbench.record/2" and recs["k-done"]["plan"] is not None
+    assert recs["k-done"]["schema"] == "harvestbench.record/3"
+    assert recs["k-done"]["plan"] is None and recs["k-done"]["metrics"] is None  # reading never parses or scores
     assert recs["k-failed"]["status"] == "error" and recs["k-failed"]["metrics"] is None
     res = runner.invoke(app, ["rescore", str(run_dir)])
     assert res.exit_code == 0, res.output
     lines = [json.loads(x) for x in (run_dir / RECORDS).read_text().splitlines()]
-    assert all(x["schema"] == "harvestbench.record/2" for x in lines)
+    assert all(x["schema"] == "harvestbench.record/3" for x in lines)
     done = next(x for x in lines if x["key"] == "k-done")
+    assert done["plan"] is not None and done["breakdown"] is not None  # rescore parses and scores
     assert done["metrics"]["n_gt"] > 0 and done["robot"]["speed"] == 1.0  # scored again, with the default robot
     assert runner.invoke(app, ["report", str(run_dir)]).exit_code == 0
 

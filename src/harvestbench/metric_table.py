@@ -10,14 +10,22 @@ score and stores under the metric's name.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
 DELTAS = (1.0, 0.5, 0.25)
-Parts = Callable[[Mapping[str, Any]], tuple[float, float]]
+
+
+class Metrics(Protocol):
+    """One scene's metrics, read by name: a record's `SceneMetrics`, or a `SceneScore.to_record()`."""
+
+    def __getitem__(self, name: str, /) -> Any: ...
+
+
+Parts = Callable[[Metrics], tuple[float, float]]
 
 
 @dataclass(frozen=True)
@@ -151,7 +159,7 @@ def boot_index(n: int, n_boot: int = 1000, seed: int = 0) -> np.ndarray:
     return rng.integers(0, n, size=(n_boot, n)) if n_boot > 0 and n > 0 else np.empty((0, n), int)
 
 
-def estimate(spec: MetricSpec, metrics: Sequence[Mapping[str, Any]], idx: np.ndarray) -> Estimate:
+def estimate(spec: MetricSpec, metrics: Sequence[Metrics], idx: np.ndarray) -> Estimate:
     """One metric over scenes, with its bootstrap interval on the resamples `idx`."""
     parts = np.array([spec.parts(m) for m in metrics], float).reshape(-1, 2)
     num, den = parts[:, 0], parts[:, 1]
@@ -165,7 +173,7 @@ def estimate(spec: MetricSpec, metrics: Sequence[Mapping[str, Any]], idx: np.nda
     return _ci(per[idx].mean(axis=1) if len(idx) else np.empty(0), float(per.mean()))
 
 
-def table_aggregate(metrics: Sequence[Mapping[str, Any]], n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
+def table_aggregate(metrics: Sequence[Metrics], n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
     """Every metric of the table over a set of scenes (their records' metrics objects)."""
     if not metrics:
         raise ValueError("cannot aggregate zero scenes")
@@ -174,7 +182,7 @@ def table_aggregate(metrics: Sequence[Mapping[str, Any]], n_boot: int = 1000, se
 
 
 def paired_difference(
-    spec: MetricSpec, a: Sequence[Mapping[str, Any]], b: Sequence[Mapping[str, Any]], n_boot: int = 1000, seed: int = 0
+    spec: MetricSpec, a: Sequence[Metrics], b: Sequence[Metrics], n_boot: int = 1000, seed: int = 0
 ) -> Estimate:
     """Metric(b) - metric(a) over the same scenes in the same order, with a paired bootstrap interval
     (the same scene resamples for both)."""

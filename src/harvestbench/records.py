@@ -1,10 +1,12 @@
 """Run records (docs/spec.md section 8): the typed `Record`, its writer (append, fsync, torn-line repair) and reader.
 
 One record per sample. `done`: the sample produced output (a planner's plan, or a model's reply
-whatever it says; its parsed plan and metrics are kept). `error`: no output was obtained; the
-record names the kind and a one-line reason and has no metrics. Records of older versions
-(schema 1: no `schema` field, status `failed`, no parsed plan for model replies, no robot
-parameters) are read and upgraded in memory; `harvestbench rescore` rewrites them as schema 2.
+whatever it says; its parsed plan, metrics and failure breakdown are kept, computed once when it
+was scored). `error`: no output was obtained; the record names the kind and a one-line reason and
+has no metrics. The record's parts are typed (`record_parts`). Records of older versions are read
+and upgraded in memory with what needs no scene and no parser: schema 1 (no `schema` field,
+status `failed`, no parsed plan for model replies, no robot parameters) and schema 2 (no stored
+breakdown); `harvestbench rescore` re-parses and re-scores them and writes the current schema.
 """
 
 from __future__ import annotations
@@ -15,9 +17,18 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from harvestbench.record_parts import (
+    PerceptionRecord,
+    PlanJSON,
+    PlannerReportJSON,
+    SceneMetrics,
+    StoredBreakdown,
+    UsageJSON,
+)
 from harvestbench.robot import RobotConfig
 
-RECORD_SCHEMA = "harvestbench.record/2"
+RECORD_SCHEMA = "harvestbench.record/3"
+V2_SCHEMA = "harvestbench.record/2"
 RECORDS = "records.jsonl"
 Status = Literal["done", "error"]
 
@@ -55,7 +66,7 @@ class SampleInfo(BaseModel):
 class Record(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
-    schema_: Literal["harvestbench.record/2"] = Field(default="harvestbench.record/2", alias="schema")
+    schema_: Literal["harvestbench.record/3"] = Field(default="harvestbench.record/3", alias="schema")
     key: str
     sample: SampleInfo
     scene_dir: str | None = None
@@ -64,13 +75,14 @@ class Record(BaseModel):
     error: str | None = None  # one line
     robot: RobotParams = Field(default_factory=RobotParams)
     reply: str | None = None  # a model's raw reply
-    plan: dict[str, Any] | None = None  # the plan that was scored (a planner's, or the parsed reply)
+    plan: PlanJSON | None = None  # the plan that was scored (a planner's, or the parsed reply)
     parse_status: str | None = None
-    metrics: dict[str, Any] | None = None
-    metrics_depth_lifted: dict[str, Any] | None = None
-    solver: dict[str, Any] | None = None
-    perception: dict[str, Any] | None = None
-    usage: dict[str, int | None] | None = None
+    metrics: SceneMetrics | None = None
+    metrics_depth_lifted: SceneMetrics | None = None
+    breakdown: StoredBreakdown | None = None  # None: written before schema 3 (`rescore` adds it)
+    solver: PlannerReportJSON | None = None
+    perception: PerceptionRecord | None = None
+    usage: UsageJSON | None = None
     latency_s: float = 0.0
     cost_usd: float | None = None  # None: unknown
     cached: bool = False
@@ -105,8 +117,9 @@ class Record(BaseModel):
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Record:
         """A record of any schema version, upgraded to this one."""
-        if data.get("schema") != RECORD_SCHEMA:
-            data = _upgrade_v1(data)
+        schema = data.get("schema")
+        if schema != RECORD_SCHEMA:
+            data = {**(data if schema == V2_SCHEMA else _upgrade_v1(data)), "schema": RECORD_SCHEMA}
         return cls.model_validate(data)
 
 
@@ -114,19 +127,23 @@ _V1_DROP = ("model", "scene")  # fields of the `ask` record that schema 1 copied
 
 
 def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """A schema-1 record as schema 2 (a model's reply stays unparsed: `rescore` parses it)."""
     out = {k: v for k, v in data.items() if k not in _V1_DROP}
-    out["schema"] = RECORD_SCHEMA
     if out.get("status") != "done" or out.get("metrics") is None:
         out["status"] = "error"
         out["metrics"] = None
         out.setdefault("error", "no output (schema-1 record)")
         out["error_kind"] = out.get("error_kind") or "unknown"
-    sample = out.get("sample") or {}
-    if out.get("plan") is None and out["status"] == "done" and sample.get("kind") == "model":
-        from harvestbench.plan import parse_reply
-
-        out["plan"] = parse_reply(out.get("reply") or "", int(sample.get("arms", 1))).plan.to_json()
+    try:  # schema-1 metrics that lack fields of today's: none until `rescore` scores the output again
+        SceneMetrics.model_validate(out["metrics"]) if out["metrics"] is not None else None
+    except ValidationError:
+        out["metrics"] = None
     return out
+
+
+def unscored(records: list[Record]) -> int:
+    """How many scored records have no stored breakdown (written before schema 3)."""
+    return sum(rec.ok and rec.breakdown is None for rec in records)
 
 
 def error_summary(records: list[Record]) -> list[str]:

@@ -48,7 +48,7 @@ class _Tally:
     def add(self, rec: Record) -> None:
         if rec.sample.kind != "model" or rec.status != "done":
             return
-        total = (rec.usage or {}).get("total_tokens")
+        total = rec.usage.total_tokens if rec.usage else None
         if total is None:
             self.tokens_unknown = True
         else:

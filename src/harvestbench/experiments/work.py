@@ -48,6 +48,20 @@ def score_parsed(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[
     return metrics_record(score_plan(scene, parsed, robot))
 
 
+def scored_fields(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any]:
+    """A scored plan's record fields, computed once here: its metrics, parse status and failure
+    breakdown (`harvestbench.failures`), which the report reads without the scene."""
+    from harvestbench.failures import breakdown
+
+    metrics = score_parsed(scene, parsed, robot)
+    b = breakdown(scene, parsed.plan, robot)
+    return {
+        "metrics": metrics,
+        "parse_status": metrics["parse_status"],
+        "breakdown": {"fruit": list(b.fruit), "waypoints": [c for _, c in b.waypoints]},
+    }
+
+
 def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dict[str, Any] | None:
     """The plan's metrics with every waypoint lifted onto the depth image (None without depth)."""
     from harvestbench.vlm.waypoint_lift import lift_plan
@@ -69,7 +83,7 @@ def planner_record(
     """Plan one scene with a planner of the table (or take `planned`, planned elsewhere) and score
     the plan."""
     from harvestbench.methods import planner_spec
-    from harvestbench.plan import plan_from_object
+    from harvestbench.plan import ParseResult
 
     started = now()
     t0 = time.perf_counter()
@@ -77,19 +91,16 @@ def planner_record(
     planned = planned or planner_spec(sample.method).plan(scene, rc, opts)
     if planned.result.report.status == "unknown":  # no plan in the time: the run's fault, retried
         raise TimeoutError(f"{sample.method}: {planned.result.report.note}")
-    plan = planned.result.plan.to_json()
-    parsed = plan_from_object(plan, sample.arms)
-    metrics = score_parsed(scene, parsed, rc)
+    plan = planned.result.plan
     return Record(
         key=sample.key,
         sample=info(sample),
         scene_dir=sample.scene_dir,
         status="done",
         robot=robot,
-        plan=plan,
+        plan=plan.to_json(),
         solver=planned.result.report.to_json(),
-        parse_status=metrics["parse_status"],
-        metrics=metrics,
+        **scored_fields(scene, ParseResult(plan, "ok"), rc),  # the planner's own plan, not re-parsed
         latency_s=time.perf_counter() - t0,
         cost_usd=0.0,
         started_at=started,
@@ -138,14 +149,12 @@ def outcome_record(
         return Record(**common, status="error", error_kind=kind, error=reason)
     rc = robot.config(sample.arms)
     parsed = parse_reply(outcome.reply.text, sample.arms)
-    metrics = score_parsed(scene, parsed, rc)
     return Record(
         **common,
         status="done",
         reply=outcome.reply.text,
         plan=parsed.plan.to_json(),
-        parse_status=metrics["parse_status"],
-        metrics=metrics,
+        **scored_fields(scene, parsed, rc),
         metrics_depth_lifted=lifted_metrics(scene, parsed, rc) if lift_depth else None,
         finish_reason=outcome.reply.finish_reason,
         request_id=outcome.reply.request_id,

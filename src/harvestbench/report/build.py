@@ -31,6 +31,7 @@ from harvestbench.report.rows import (
     metric_cells,
     solver_notes,
 )
+from harvestbench.report.scenes import one_load_each
 
 # ---------------------------------------------------------------- tables
 
@@ -162,7 +163,7 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
         if not records:
             raise ValueError(f"{run_dir}: no records to report")
         recover(run_dir, *REPORT_DIRS)
-        with Staged(run_dir) as stage:
+        with Staged(run_dir) as stage, one_load_each():
             _stage_outputs(stage, run_dir, records, by, figs, cfg)
             stage.commit(last="report.html")
     return run_dir / "report.html"

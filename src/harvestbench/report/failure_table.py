@@ -1,5 +1,6 @@
 """The failure analysis of a run: per method and dataset, how its plans' fruit and waypoints fall
-into the categories of `harvestbench.failures`, as a table and a stacked bar figure."""
+into the categories of `harvestbench.failures` (stored in each record when it was scored), as a
+table and a stacked bar figure."""
 
 from __future__ import annotations
 
@@ -8,9 +9,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES, Breakdown, breakdown
+from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES
 from harvestbench.records import Record
-from harvestbench.scene import Scene, SceneError, load_scene
 
 
 @dataclass
@@ -21,36 +21,18 @@ class FailureRow:
     waypoints: Counter[str] = field(default_factory=Counter)
 
 
-def record_breakdown(rec: Record, scenes: dict[str, Scene | None]) -> Breakdown | None:
-    """The breakdown of a done record's plan (None when its scene folder cannot be read)."""
-    from harvestbench.plan import plan_from_object
-
-    if not rec.ok or rec.scene_dir is None or rec.plan is None:
-        return None
-    if rec.scene_dir not in scenes:
-        try:
-            scenes[rec.scene_dir] = load_scene(rec.scene_dir, check_files=False)
-        except SceneError:
-            scenes[rec.scene_dir] = None
-    scene = scenes[rec.scene_dir]
-    if scene is None:
-        return None
-    plan = plan_from_object(rec.plan, rec.sample.arms).plan
-    return breakdown(scene, plan, rec.robot_config())
-
-
 def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> list[FailureRow]:
-    """Summed categories per (row label, dataset), model rows first, in record order."""
-    scenes: dict[str, Scene | None] = {}
+    """Summed categories per (row label, dataset), model rows first, in record order, from the
+    breakdowns the records store (a record written before schema 3 has none: see `unscored`)."""
     rows: dict[tuple[str, str], FailureRow] = {}
     for rec in sorted(records, key=lambda r: r.sample.kind != "model"):
-        b = record_breakdown(rec, scenes)
+        b = rec.breakdown if rec.ok else None
         if b is None:
             continue
         name = label(rec)
         row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
-        row.fruit.update(b.fruit_counts())
-        row.waypoints.update(b.waypoint_counts())
+        row.fruit.update(b.fruit)
+        row.waypoints.update(b.waypoints)
     order = {v: i for i, v in enumerate(dict.fromkeys(r.method for r in rows.values()))}
     return sorted(rows.values(), key=lambda r: (order[r.method], r.dataset))
 

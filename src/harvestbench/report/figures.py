@@ -114,8 +114,8 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
     for ax, ds in zip(axes[0], datasets, strict=True):
         seen: dict[tuple[float, float], int] = {}
         for k, g in enumerate(group_records([r for r in records if r.sample.dataset == ds], ["method"])):
-            lat = [e for r in g.records for e in (r.metrics or {}).get("lateral_errors_m", [])]
-            dep = [e for r in g.records for e in (r.metrics or {}).get("depth_errors_m", [])]
+            lat = [e for r in g.records if r.metrics for e in r.metrics.lateral_errors_m]
+            dep = [e for r in g.records if r.metrics for e in r.metrics.depth_errors_m]
             if not lat:
                 continue
             x, y = float(np.median(lat)), float(np.median(dep))
@@ -133,27 +133,24 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
 
 def plan_points(rec: Record) -> list[list[list[float]]]:
     """Each arm's waypoints of the plan a record scored (a planner's, or the parsed reply)."""
-    arms = (rec.plan or {}).get("trajectory_steps_meters", {})
+    arms = rec.plan.trajectory_steps_meters if rec.plan else {}
     return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
 
 
 def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
     from harvestbench.report.rows import label
+    from harvestbench.report.scenes import shown_scene
     from harvestbench.robot import home_positions
-    from harvestbench.scene import SceneError, load_scene
+    from harvestbench.scene import SceneError
 
     plt = _plt()
     paths: list[Path] = []
     scenes = sorted({(r.sample.dataset, r.sample.scene) for r in records})
     for ds, sid in scenes[:4]:
         recs = [r for r in records if r.sample.scene == sid and r.sample.dataset == ds]
-        scene_dir = recs[0].scene_dir
-        if scene_dir is None:
-            continue
-        try:
-            scene = load_scene(scene_dir)
-        except SceneError:
+        scene = shown_scene(recs[0].scene_dir)
+        if scene is None:
             continue
         others = [r for r in recs if r.method != "optimal"]
         opt = next((r for r in recs if r.method == "optimal"), None)
@@ -194,7 +191,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
                 if pts:
                     p = np.array(([list(home)] if home is not None else []) + [q for q in pts if len(q) == 3], float)
                     ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
-            dist = (rec.metrics or {})["trajectory_distance_m"]
+            dist = rec.metrics.trajectory_distance_m if rec.metrics else float("nan")
             ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")

@@ -16,7 +16,7 @@ from typing import Any
 
 from harvestbench.metric_table import METRICS
 from harvestbench.records import Record
-from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table, record_breakdown
+from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table
 from harvestbench.report.figures import plan_points
 from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.report.rows import (
@@ -145,10 +145,16 @@ def comparisons_html(data: ReportData) -> str:
 
 
 def failures_html(data: ReportData) -> str:
+    from harvestbench.records import unscored
+
+    missing = unscored(list(data.records))
+    older = (f"<p class=note>{missing} scored records were written before failure breakdowns were stored "
+             f"(record schema 2 or older) and are not in this analysis; run <code>harvestbench rescore "
+             f"{_e(data.run_dir)}</code> to add them.</p>") if missing else ""  # fmt: skip
     if not data.failures:
-        return "<p>No plans to analyse.</p>"
+        return older + "<p>No plans to analyse.</p>"
     head, rows = failure_table(data.failures)
-    return _simple_table(head, rows) + f"<p class=note>{_e(FAILURE_NOTE)}</p>"
+    return older + _simple_table(head, rows) + f"<p class=note>{_e(FAILURE_NOTE)}</p>"
 
 
 def errors_html(data: ReportData) -> str:
@@ -287,20 +293,22 @@ def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
     }
 
 
+SHOWN_METRICS = ("detection_ratio", "harvested_ratio", "order_violation", "kinematic_collision",
+                 "trajectory_distance_m", "makespan_s")  # fmt: skip
+
+
 def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
-    from harvestbench.scene import SceneError, load_scene
+    """The scene browser's data: per scene its image and fruit (where its folder can be read) and
+    per sample the metrics, paths and stored failure categories."""
+    from harvestbench.report.scenes import shown_scene
+    from harvestbench.scene import SceneError
 
     by_scene: dict[tuple[str, str], list[Record]] = {}
     for r in records:
         by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
-    scenes: dict[str, Scene | None] = {}
     out = []
     for (ds, sid), recs in sorted(by_scene.items()):
-        folder = recs[0].scene_dir
-        try:
-            scene = load_scene(folder) if folder else None
-        except SceneError:
-            scene = None
+        scene = shown_scene(recs[0].scene_dir)
         item: dict[str, Any] = {"dataset": ds, "scene": sid, "samples": []}
         try:
             thumb = _thumb(scene) if scene is not None else None
@@ -312,18 +320,17 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
         if thumb is not None and scene is not None:
             item.update(image=thumb[0], w=round(scene.camera.width * scale), h=round(scene.camera.height * scale))
         for r in recs:
-            m = r.metrics or {}
-            b = record_breakdown(r, scenes)
+            m = r.metrics
+            b = r.breakdown if r.ok else None
             item["samples"].append(
                 {
                     "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
                     "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
                     "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
-                    "metrics": {k: m.get(k) for k in ("detection_ratio", "harvested_ratio", "order_violation",
-                                                       "kinematic_collision", "trajectory_distance_m", "makespan_s")},
+                    "metrics": {k: m.get(k) if m else None for k in SHOWN_METRICS},
                     "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in plan_points(r)],
-                    "fruit_cat": list(b.fruit) if b else None,
-                    "wp_cat": [c for _, c in b.waypoints] if b else None,
+                    "fruit_cat": b.fruit if b else None,
+                    "wp_cat": b.waypoints if b else None,
                 }
             )  # fmt: skip
         out.append(item)

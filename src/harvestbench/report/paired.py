@@ -51,8 +51,8 @@ def paired_rows(records: Sequence[Record], compared: Sequence[str] = COMPARED) -
         keys = sorted(set(recs) & set(base))
         if not keys:
             continue
-        a = [base[k].metrics or {} for k in keys]
-        b = [recs[k].metrics or {} for k in keys]
+        a = [m for k in keys if (m := base[k].metrics) is not None]  # every record here is ok
+        b = [m for k in keys if (m := recs[k].metrics) is not None]
         out.append(PairedRow(method, dataset, cond, len(keys), {s.name: paired_difference(s, a, b) for s in specs}))
     return out
 

@@ -29,7 +29,7 @@ class RowStats:
 
 
 def row_stats(records: Sequence[Record]) -> RowStats:
-    ms = [r.metrics or {} for r in records]
+    ms = [r.metrics for r in records if r.metrics is not None]
     return RowStats(len(ms), sum(int(m["n_gt"]) for m in ms), table_aggregate(ms))
 
 
@@ -37,7 +37,7 @@ def label(rec: Record) -> str:
     """The row name: a model's name, a planner's label, or a Traditional pipeline's own label."""
     if rec.sample.kind != "planner":
         return rec.method
-    pipeline = (rec.perception or {}).get("pipeline")
+    pipeline = rec.perception.pipeline if rec.perception is not None else None
     return str(pipeline["label"]) if isinstance(pipeline, dict) and "label" in pipeline else planner_label(rec.method)
 
 
@@ -68,7 +68,7 @@ class Group:
         return sum(t is None for t in self._tokens())
 
     def _tokens(self) -> list[int | None]:
-        return [(r.usage or {}).get("total_tokens") for r in self.records if r.sample.kind == "model"]
+        return [r.usage.total_tokens if r.usage else None for r in self.records if r.sample.kind == "model"]
 
     @property
     def cost_usd(self) -> float | None:
