@@ -51,6 +51,15 @@ def _move_times(axis: AxisLimits, d: np.ndarray) -> np.ndarray:
     return times
 
 
+CHUNK_CELLS = 1 << 18  # cells of a step table computed at once: its temporaries stay a few MB
+
+
+def _rows_per_chunk(n: int) -> int:
+    """Rows of an n-column step table computed at once (the full table would make about six
+    temporaries of its own size: 200 MB at 2,000 fruit)."""
+    return max(1, CHUNK_CELLS // max(n, 1))
+
+
 def ceil_ticks(seconds: float, tick: float = TICK_S) -> int:
     return max(0, math.ceil(seconds / tick - 1e-9))
 
@@ -124,11 +133,14 @@ class Instance:
         return int(self.home_ticks[arm, f]) if prev < 0 else int(self.fruit_ticks[prev, f])
 
     def _ticks_matrix(self, src_xz: np.ndarray) -> np.ndarray:
-        dx = np.abs(src_xz[:, None, 0] - self.points[None, :, 0])
-        dz = np.abs(src_xz[:, None, 1] - self.points[None, :, 2])
-        lateral = np.maximum(_move_times(self.robot.x_axis, dx), _move_times(self.robot.z_axis, dz))
         pick = np.array([self.pick_s(f) for f in range(self.n)])
-        out: np.ndarray = np.maximum(0, np.ceil((lateral + pick[None, :]) / self.tick - 1e-9)).astype(np.int64)
+        out = np.empty((len(src_xz), self.n), np.int64)
+        for r0 in range(0, len(src_xz), _rows_per_chunk(self.n)):
+            src = src_xz[r0 : r0 + _rows_per_chunk(self.n)]
+            dx = np.abs(src[:, None, 0] - self.points[None, :, 0])
+            dz = np.abs(src[:, None, 1] - self.points[None, :, 2])
+            lateral = np.maximum(_move_times(self.robot.x_axis, dx), _move_times(self.robot.z_axis, dz))
+            out[r0 : r0 + len(src)] = np.maximum(0, np.ceil((lateral + pick[None, :]) / self.tick - 1e-9))
         return out
 
     @functools.cached_property
@@ -145,10 +157,13 @@ class Instance:
         return float(self.home_dist[arm, f]) if prev < 0 else float(self.fruit_dist[prev, f])
 
     def _dist_matrix(self, src_xz: np.ndarray) -> np.ndarray:
-        dx = np.abs(src_xz[:, None, 0] - self.points[None, :, 0])
-        dz = np.abs(src_xz[:, None, 1] - self.points[None, :, 2])
         reach = 2.0 * np.abs(self.points[:, 1] - self.workspace.y_retract)
-        out: np.ndarray = dx + dz + reach[None, :]
+        out = np.empty((len(src_xz), self.n), float)
+        for r0 in range(0, len(src_xz), _rows_per_chunk(self.n)):
+            src = src_xz[r0 : r0 + _rows_per_chunk(self.n)]
+            dx = np.abs(src[:, None, 0] - self.points[None, :, 0])
+            dz = np.abs(src[:, None, 1] - self.points[None, :, 2])
+            out[r0 : r0 + len(src)] = dx + dz + reach[None, :]
         return out
 
     @functools.cached_property

@@ -12,6 +12,8 @@ import itertools
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from harvestbench.planners.instance import Instance, Sequences
 
 EXACT_BLOCK = 6
@@ -35,19 +37,51 @@ def _nearest_neighbour(inst: Instance, arm: int, block: Sequence[int]) -> list[i
 
 
 def _two_opt(inst: Instance, arm: int, seq: list[int], max_rounds: int = 20) -> list[int]:
+    """First-improvement 2-opt on (ticks, distance), at most `max_rounds` passes.
+
+    A reversal changes the ticks of the step into it, of its inner steps (then walked
+    backwards) and of the step out of it; their integer sums give the candidate's ticks exactly,
+    in constant time. Only a candidate whose ticks tie with the best's has its distance summed
+    (by `Instance.arm_distance`, as `_cost` does), so the same candidates win, in the same order,
+    as when each is evaluated in full (O(L) each: O(L^3) a pass, minutes at 2,000 fruit)."""
     best = seq
     best_cost = _cost(inst, arm, best)
+    n = len(best)
+    tables = _position_ticks(inst, arm, best)
     for _ in range(max_rounds):
         improved = False
-        for i in range(len(best) - 1):
-            for j in range(i + 1, len(best)):
+        for i in range(n - 1):
+            for j in range(i + 1, n):
+                home, steps, fwd, bwd = tables
+                before = home if i == 0 else steps[i - 1]
+                delta = before[j] - before[i] + (bwd[j] - bwd[i]) - (fwd[j] - fwd[i])
+                if j + 1 < n:
+                    delta += steps[i][j + 1] - steps[j][j + 1]
+                if delta > 0:
+                    continue
                 cand = best[:i] + best[i : j + 1][::-1] + best[j + 1 :]
-                c = _cost(inst, arm, cand)
+                c = (best_cost[0], inst.arm_distance(arm, cand)) if delta == 0 else _cost(inst, arm, cand)
                 if c < best_cost:
                     best, best_cost, improved = cand, c, True
+                    tables = _position_ticks(inst, arm, best)
         if not improved:
             break
     return best
+
+
+def _position_ticks(
+    inst: Instance, arm: int, seq: list[int]
+) -> tuple[list[int], list[list[int]], list[int], list[int]]:
+    """By position in `seq`: the ticks from the arm's home to each fruit, between each pair
+    (steps[a][b]: seq[a] -> seq[b]), and the prefix sums of the steps walked forwards (fwd[t]:
+    seq[0] -> ... -> seq[t]) and backwards (bwd[t]: seq[t] -> ... -> seq[0])."""
+    home: list[int] = inst.home_ticks[arm, seq].tolist()
+    steps: list[list[int]] = inst.fruit_ticks[np.ix_(seq, seq)].tolist()
+    fwd, bwd = [0], [0]
+    for t in range(len(seq) - 1):
+        fwd.append(fwd[-1] + steps[t][t + 1])
+        bwd.append(bwd[-1] + steps[t + 1][t])
+    return home, steps, fwd, bwd
 
 
 def best_sequence(inst: Instance, arm: int, block: Sequence[int], exact_limit: int = EXACT_BLOCK) -> list[int]:
