@@ -124,10 +124,10 @@ def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np
         rows_kept = np.unique(nearest.ravel())
         rows_kept = rows_kept[allowed[rows_kept].any(axis=1)]
     sub_allowed = allowed[rows_kept]
-    sub_cost = cost[rows_kept]
+    c = cost[rows_kept]  # the one float copy: filled in place (waypoints x fruit: 32 MB at 2,000)
     k = min(sub_allowed.shape)
-    big = k * (float(sub_cost[sub_allowed].max()) + 1.0) + 1.0
-    c = np.where(sub_allowed, sub_cost, big)
+    big = k * (float(c[sub_allowed].max()) + 1.0) + 1.0
+    c[~sub_allowed] = big
     rows, cols = _lsa()(c)
     keep = sub_allowed[rows, cols]
     return rows_kept[rows[keep]], cols[keep]
@@ -136,9 +136,12 @@ def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np
 def _distances(waypoints: np.ndarray, centers: np.ndarray) -> np.ndarray:
     """Euclidean distances, waypoints x fruit (no n x m x 3 temporary)."""
     d2 = np.zeros((len(waypoints), len(centers)))
+    diff = np.empty_like(d2)
     for k in range(3):
-        d2 += (waypoints[:, k, None] - centers[None, :, k]) ** 2
-    out: np.ndarray = np.sqrt(d2)
+        np.subtract(waypoints[:, k, None], centers[None, :, k], out=diff)
+        d2 += np.square(diff, out=diff)
+    del diff
+    out: np.ndarray = np.sqrt(d2, out=d2)
     return out
 
 
@@ -180,7 +183,7 @@ def detection_matching(points: Sequence[Point], scene: Scene) -> int:
         & (np.abs(u[:, None] - boxes[None, :, 0]) <= boxes[None, :, 2])
         & (np.abs(v[:, None] - boxes[None, :, 1]) <= boxes[None, :, 3])
     )
-    rows, _ = _max_matching(allowed, np.zeros(allowed.shape))
+    rows, _ = _max_matching(allowed, np.broadcast_to(0.0, allowed.shape))
     return len(rows)
 
 
