@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from harvestbench import cli_runs
+from harvestbench import robot as robot_defaults
 from harvestbench.cli_common import AccelOpt, ArmsOpt, DetachOpt, GapOpt, PadOpt, SpeedOpt, _fail
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, SceneError, load_scene
@@ -36,11 +37,11 @@ def score(
     reply_file: Annotated[Path, typer.Argument(help="Raw model reply (any text), or - for stdin.")],
     arms: ArmsOpt,
     as_json: Annotated[bool, typer.Option("--json", help="Print the docs/spec.md section 6 JSON object.")] = False,
-    speed: SpeedOpt = 1.0,
-    accel: AccelOpt = 2.0,
-    detach_time: DetachOpt = 1.0,
-    min_gap: GapOpt = 0.10,
-    padding: PadOpt = 0.10,
+    speed: SpeedOpt = robot_defaults.SPEED,
+    accel: AccelOpt = robot_defaults.ACCEL,
+    detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
+    min_gap: GapOpt = robot_defaults.MIN_GAP_M,
+    padding: PadOpt = robot_defaults.PADDING_M,
 ) -> None:
     """Score one reply on one scene (exit 0 for any reply content)."""
     from harvestbench.metrics import score_reply
@@ -89,11 +90,11 @@ def plan(
     ] = None,
     threads: Annotated[int, typer.Option(min=1, max=64, help="CP-SAT workers (part of the budget).")] = 1,
     plot: Annotated[Path | None, typer.Option(help="Also draw the plan (PNG or PDF).")] = None,
-    speed: SpeedOpt = 1.0,
-    accel: AccelOpt = 2.0,
-    detach_time: DetachOpt = 1.0,
-    min_gap: GapOpt = 0.10,
-    padding: PadOpt = 0.10,
+    speed: SpeedOpt = robot_defaults.SPEED,
+    accel: AccelOpt = robot_defaults.ACCEL,
+    detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
+    min_gap: GapOpt = robot_defaults.MIN_GAP_M,
+    padding: PadOpt = robot_defaults.PADDING_M,
 ) -> None:
     """Plan a scene's ground-truth fruit with a planner that needs no model; write the plan JSON."""
     from harvestbench.metrics import detach_times_for, score_plan
@@ -221,11 +222,11 @@ def ask(
     lift_depth: Annotated[
         bool, typer.Option("--lift-depth", help="Also score the plan with waypoints lifted onto the depth image.")
     ] = False,
-    speed: SpeedOpt = 1.0,
-    accel: AccelOpt = 2.0,
-    detach_time: DetachOpt = 1.0,
-    min_gap: GapOpt = 0.10,
-    padding: PadOpt = 0.10,
+    speed: SpeedOpt = robot_defaults.SPEED,
+    accel: AccelOpt = robot_defaults.ACCEL,
+    detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
+    min_gap: GapOpt = robot_defaults.MIN_GAP_M,
+    padding: PadOpt = robot_defaults.PADDING_M,
 ) -> None:
     """One model call (or cache hit) for one scene, through the run's executor; prints its record.
 

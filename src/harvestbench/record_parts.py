@@ -83,6 +83,11 @@ class PlanJSON(OpenPart):
     schedule: dict[str, list[float]] | None = None
     reasoning: JsonValue = None
 
+    def arm_waypoints(self) -> list[list[list[float]]]:
+        """Each arm's waypoints, in arm order (`Arm_1`, `Arm_2`, ...)."""
+        arms = self.trajectory_steps_meters
+        return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
+
     def to_json(self) -> dict[str, JsonValue]:
         out = self.model_dump(mode="json", by_alias=True)
         if self.schedule is None:

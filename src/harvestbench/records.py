@@ -17,6 +17,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from harvestbench import robot as robot_defaults
 from harvestbench.record_parts import (
     PerceptionRecord,
     PlanJSON,
@@ -37,11 +38,11 @@ class RobotParams(BaseModel):
     """The robot numbers of docs/spec.md section 3 that a run may set (the arm count is the sample's)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    speed: float = Field(default=1.0, gt=0, allow_inf_nan=False)  # per axis, m/s
-    accel: float = Field(default=2.0, gt=0, allow_inf_nan=False)  # per axis, m/s^2
-    detach_time_s: float = Field(default=1.0, ge=0, allow_inf_nan=False)
-    min_gap_m: float = Field(default=0.10, ge=0, allow_inf_nan=False)  # Delta
-    padding_m: float = Field(default=0.10, ge=0, allow_inf_nan=False)  # gamma
+    speed: float = Field(default=robot_defaults.SPEED, gt=0, allow_inf_nan=False)  # per axis, m/s
+    accel: float = Field(default=robot_defaults.ACCEL, gt=0, allow_inf_nan=False)  # per axis, m/s^2
+    detach_time_s: float = Field(default=robot_defaults.DETACH_TIME_S, ge=0, allow_inf_nan=False)
+    min_gap_m: float = Field(default=robot_defaults.MIN_GAP_M, ge=0, allow_inf_nan=False)  # Delta
+    padding_m: float = Field(default=robot_defaults.PADDING_M, ge=0, allow_inf_nan=False)  # gamma
 
     def config(self, arms: int) -> RobotConfig:
         return RobotConfig.uniform(arms, self.speed, self.accel, self.detach_time_s, self.min_gap_m, self.padding_m)

@@ -11,13 +11,21 @@ from dataclasses import dataclass
 
 Point = tuple[float, float, float]
 
+# docs/spec.md section 3's robot numbers: the one source of every default (AxisLimits, RobotConfig,
+# `records.RobotParams` and so run configs, and the CLI's robot options).
+SPEED = 1.0  # per axis, m/s
+ACCEL = 2.0  # per axis, m/s^2
+DETACH_TIME_S = 1.0
+MIN_GAP_M = 0.10  # Delta
+PADDING_M = 0.10  # gamma
+
 
 @dataclass(frozen=True)
 class AxisLimits:
     """Speed (m/s) and acceleration (m/s^2) of one axis."""
 
-    speed: float = 1.0
-    accel: float = 2.0
+    speed: float = SPEED
+    accel: float = ACCEL
 
     def __post_init__(self) -> None:
         if not (self.speed > 0 and self.accel > 0 and math.isfinite(self.speed + self.accel)):
@@ -40,9 +48,9 @@ class RobotConfig:
     x_axis: AxisLimits = AxisLimits()
     y_axis: AxisLimits = AxisLimits()
     z_axis: AxisLimits = AxisLimits()
-    detach_time_s: float = 1.0
-    min_gap_m: float = 0.10  # Delta
-    padding_m: float = 0.10  # gamma
+    detach_time_s: float = DETACH_TIME_S
+    min_gap_m: float = MIN_GAP_M  # Delta
+    padding_m: float = PADDING_M  # gamma
 
     def __post_init__(self) -> None:
         if self.num_arms < 1:
@@ -54,11 +62,11 @@ class RobotConfig:
     def uniform(
         cls,
         num_arms: int,
-        speed: float = 1.0,
-        accel: float = 2.0,
-        detach_time_s: float = 1.0,
-        min_gap_m: float = 0.10,
-        padding_m: float = 0.10,
+        speed: float = SPEED,
+        accel: float = ACCEL,
+        detach_time_s: float = DETACH_TIME_S,
+        min_gap_m: float = MIN_GAP_M,
+        padding_m: float = PADDING_M,
     ) -> RobotConfig:
         """A robot whose three axes share one speed and acceleration."""
         axis = AxisLimits(speed, accel)
@@ -102,7 +110,7 @@ class Workspace:
         )
 
 
-def workspace_from_points(points: Iterable[Sequence[float]], padding_m: float = 0.10) -> Workspace:
+def workspace_from_points(points: Iterable[Sequence[float]], padding_m: float = PADDING_M) -> Workspace:
     """The extent of the (ground-truth) fruit centres padded by gamma on every side."""
     pts = [tuple(float(c) for c in p) for p in points]
     if not pts:

@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator
 
-from harvestbench.robot import Point, Workspace, workspace_from_points
+from harvestbench.robot import PADDING_M, Point, Workspace, workspace_from_points
 from harvestbench.scene_files import (
     MAX_SCENE_RANGE_M,
     SceneError,
@@ -25,6 +25,7 @@ from harvestbench.scene_files import (
 SCENE_SCHEMA = "harvestbench.scene/1"
 SCENE_FILE = "scene.json"
 MIN_PROJECT_DEPTH_M = 0.05
+DEPTH_PRIOR_M = (2.5, 3.5)  # the paper's camera-to-fruit depth range, where a dataset states none
 MAX_FRUIT_DIAMETER_M = 1.0
 MAX_DETACH_TIME_S = 600.0
 MAX_FOCAL_PX = 1e6
@@ -97,6 +98,19 @@ class Fruit(_Strict):
         return v
 
 
+def metres_range(value: object, upper: float = math.inf) -> tuple[float, float] | None:
+    """A range prior `[near, far]` (0 < near < far <= upper, finite numbers) as floats, else None:
+    the one parser of a scene's `depth_prior_m` and `diameter_prior_m`."""
+    if (
+        isinstance(value, list | tuple)
+        and len(value) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        and 0 < value[0] < value[1] <= upper
+    ):
+        return float(value[0]), float(value[1])
+    return None
+
+
 class Scene(_Strict):
     """Metadata and ground truth of one scene; `root` is the folder it was loaded from."""
 
@@ -116,7 +130,11 @@ class Scene(_Strict):
     def centers(self) -> list[Point]:
         return [f.center for f in self.fruits]
 
-    def workspace(self, padding_m: float = 0.10) -> Workspace:
+    def depth_prior(self) -> tuple[float, float]:
+        """The dataset's depth prior (`source.depth_prior_m`), else the paper's `DEPTH_PRIOR_M`."""
+        return metres_range(self.source.get("depth_prior_m"), MAX_SCENE_RANGE_M) or DEPTH_PRIOR_M
+
+    def workspace(self, padding_m: float = PADDING_M) -> Workspace:
         """The scene's workspace from its ground truth (docs/spec.md section 3)."""
         return workspace_from_points(self.centers, padding_m)
 
@@ -300,12 +318,7 @@ def _consistency_problems(scene: Scene, meta_path: Path) -> list[str]:
                         f"{cam.width}x{cam.height} image"
                     )
     prior = scene.source.get("depth_prior_m")
-    if "depth_prior_m" in scene.source and not (
-        isinstance(prior, list)
-        and len(prior) == 2
-        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in prior)
-        and 0 < prior[0] < prior[1] <= MAX_SCENE_RANGE_M
-    ):
+    if "depth_prior_m" in scene.source and metres_range(prior, MAX_SCENE_RANGE_M) is None:
         problems.append(
             f"{meta_path}: source.depth_prior_m: must be [near, far] in metres with "
             f"0 < near < far <= {MAX_SCENE_RANGE_M:g} (got {prior!r})"

@@ -31,7 +31,7 @@ from harvestbench.data.synth_paint import (
     _noise,
     _tof_depth,
 )
-from harvestbench.scene import Camera, Fruit, Scene
+from harvestbench.scene import DEPTH_PRIOR_M, Camera, Fruit, Scene
 
 GENERATOR_VERSION = "synth/1"
 Crop = str  # a name of the crop table (crops.py)
@@ -47,7 +47,7 @@ class SynthConfig:
     width: int = 640
     height: int = 480
     fruits: tuple[int, int] = (5, 10)
-    depth_range_m: tuple[float, float] = (2.5, 3.5)
+    depth_range_m: tuple[float, float] = DEPTH_PRIOR_M  # the depths fruit are drawn in
     diameter_m: tuple[float, float] = (0.06, 0.10)
     leaf_density: float = 1.0
     min_visible_px: int = 12

@@ -19,11 +19,12 @@ import numpy as np
 
 from harvestbench.crops import crop_profile
 from harvestbench.perception.types import Detection
+from harvestbench.scene import DEPTH_PRIOR_M
 
 
 @dataclass(frozen=True)
 class ColorParams:
-    depth_prior_m: tuple[float, float] = (2.5, 3.5)
+    depth_prior_m: tuple[float, float] = DEPTH_PRIOR_M
     diameter_range_m: tuple[float, float] = (0.06, 0.10)
     min_area_fraction: float = 0.3  # of the smallest expected disc: fruit can be mostly hidden
     max_area_fraction: float = 1.6  # of the largest expected disc

@@ -41,11 +41,8 @@ class PerceptionResult:
 
 
 def depth_prior(scene: Scene) -> tuple[float, float]:
-    """The dataset's depth prior (scene source `depth_prior_m`, else the paper's 2.5-3.5 m)."""
-    prior = scene.source.get("depth_prior_m")
-    if isinstance(prior, list | tuple) and len(prior) == 2:
-        return float(prior[0]), float(prior[1])
-    return (2.5, 3.5)
+    """The dataset's depth prior (`Scene.depth_prior`)."""
+    return scene.depth_prior()
 
 
 def make_detector(name: str, scene: Scene, weights: str | None = None, **options: Any) -> Detector:

@@ -57,11 +57,12 @@ from harvestbench.perception.shape_parts import (
     visible_part,
 )
 from harvestbench.perception.types import Detection, box_slices, iou, nms
+from harvestbench.scene import DEPTH_PRIOR_M
 
 
 @dataclass(frozen=True)
 class ShapeParams:
-    depth_prior_m: tuple[float, float] = (2.5, 3.5)
+    depth_prior_m: tuple[float, float] = DEPTH_PRIOR_M
     diameter_range_m: tuple[float, float] = (0.06, 0.10)
     work_diameter_px: float = 14.0  # images are shrunk until the smallest expected fruit is about this wide
     scale_step: float = 1.15  # ratio of successive radii

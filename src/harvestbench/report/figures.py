@@ -133,8 +133,7 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
 
 def plan_points(rec: Record) -> list[list[list[float]]]:
     """Each arm's waypoints of the plan a record scored (a planner's, or the parsed reply)."""
-    arms = rec.plan.trajectory_steps_meters if rec.plan else {}
-    return [arms[k] for k in sorted(arms, key=lambda k: int("".join(c for c in k if c.isdigit()) or 0))]
+    return rec.plan.arm_waypoints() if rec.plan else []
 
 
 def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:

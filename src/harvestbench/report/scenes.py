@@ -1,14 +1,21 @@
-"""The scenes a report shows images of (the scene browser's thumbnails, the qualitative figure),
-each folder loaded at most once per report. Nothing else in a report reads a scene folder: the
-tables and the failure analysis come from the records alone (docs/architecture.md), so a run
-folder copied without its scenes reports everything but the images."""
+"""The report's scene browser (`scene_payload`) and the scenes a report shows images of (its
+thumbnails, the qualitative figure), each folder loaded at most once per report. Nothing else in
+a report reads a scene folder: the tables and the failure analysis come from the records alone,
+so a run folder copied without its scenes reports everything but the images."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import base64
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from typing import Any
 
+from harvestbench.records import Record
+from harvestbench.report.rows import label
 from harvestbench.scene import Scene, SceneError
+
+THUMB_W = 480
+REPLY_CHARS = 20000
 
 _OPEN: list[dict[str, Scene | None]] = []  # the scenes of the report being built (innermost last)
 
@@ -37,3 +44,66 @@ def shown_scene(folder: str | None) -> Scene | None:
         except SceneError:
             cache[folder] = None
     return cache[folder]
+
+
+def _thumb(scene: Scene) -> tuple[str, float]:
+    import cv2
+
+    rgb = scene.rgb()
+    scale = min(1.0, THUMB_W / rgb.shape[1])
+    small = cv2.resize(rgb, (round(rgb.shape[1] * scale), round(rgb.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+    _, buf = cv2.imencode(".jpg", small[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 80])
+    return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode(), scale
+
+
+def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
+    uv = cam.project(tuple(p)) if cam is not None else None
+    return {
+        "x": round(float(p[0]), 4),
+        "y": round(float(p[1]), 4),
+        "z": round(float(p[2]), 4),
+        "u": None if uv is None else round(uv[0] * scale, 1),
+        "v": None if uv is None else round(uv[1] * scale, 1),
+    }
+
+
+SHOWN_METRICS = ("detection_ratio", "harvested_ratio", "order_violation", "kinematic_collision",
+                 "trajectory_distance_m", "makespan_s")  # fmt: skip
+
+
+def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
+    """The scene browser's data: per scene its image and fruit (where its folder can be read) and
+    per sample the metrics, paths and stored failure categories."""
+    by_scene: dict[tuple[str, str], list[Record]] = {}
+    for r in records:
+        by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
+    out = []
+    for (ds, sid), recs in sorted(by_scene.items()):
+        scene = shown_scene(recs[0].scene_dir)
+        item: dict[str, Any] = {"dataset": ds, "scene": sid, "samples": []}
+        try:
+            thumb = _thumb(scene) if scene is not None else None
+        except SceneError:
+            thumb = None  # an unreadable image: the browser shows the top view only
+        cam, scale = (scene.camera, thumb[1]) if scene is not None and thumb is not None else (None, 1.0)
+        if scene is not None:
+            item["fruit"] = [_proj(cam, f.center, scale) for f in scene.fruits]
+        if thumb is not None and scene is not None:
+            item.update(image=thumb[0], w=round(scene.camera.width * scale), h=round(scene.camera.height * scale))
+        for r in recs:
+            m = r.metrics
+            b = r.breakdown if r.ok else None
+            arms = r.plan.arm_waypoints() if r.plan else []
+            item["samples"].append(
+                {
+                    "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
+                    "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
+                    "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
+                    "metrics": {k: m.get(k) if m else None for k in SHOWN_METRICS},
+                    "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in arms],
+                    "fruit_cat": b.fruit if b else None,
+                    "wp_cat": b.waypoints if b else None,
+                }
+            )  # fmt: skip
+        out.append(item)
+    return out

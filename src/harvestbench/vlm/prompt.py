@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from harvestbench.scene import DEPTH_PRIOR_M
+
 Zone = Literal["none", "x", "z", "grid"]
 DepthMode = Literal["none", "image"]
 Variant = Literal["V1", "V2", "V3", "V4", "V5", "V6"]
@@ -118,7 +120,7 @@ class Priors:
 
     fruit_width_cm: tuple[float, float] = (6.0, 10.0)
     workspace_m: tuple[float, float] = (1.0, 5.0)
-    depth_m: tuple[float, float] = (2.5, 3.5)
+    depth_m: tuple[float, float] = DEPTH_PRIOR_M
 
 
 @dataclass(frozen=True)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from typing import Any
 
 from harvestbench.crops import crop_profile
-from harvestbench.scene import Scene
+from harvestbench.scene import Scene, metres_range
 from harvestbench.vlm.cache import cache_key
 from harvestbench.vlm.images import ImageLimits, colorize_depth, encode_image
 from harvestbench.vlm.prompt import TEMPLATE_VERSION, Priors, PromptSpec, render_text
@@ -15,24 +14,13 @@ from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ImagePart, ModelRequest
 
 
-def _range(value: Any) -> tuple[float, float] | None:
-    if (
-        isinstance(value, list | tuple)
-        and len(value) == 2
-        and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in value)
-        and 0 < value[0] < value[1]
-    ):
-        return float(value[0]), float(value[1])
-    return None
-
-
 def scene_priors(scene: Scene) -> Priors:
     """The template's numeric priors from the scene's dataset (docs/spec.md section 7): `source.depth_prior_m`
     and the crop's diameter range (`source.diameter_prior_m` where the dataset states its own);
     the paper's numbers only where the scene gives none."""
     default = Priors()
-    depth = _range(scene.source.get("depth_prior_m")) or default.depth_m
-    diameter = _range(scene.source.get("diameter_prior_m")) or crop_profile(scene.crop).diameter_range_m
+    depth = scene.depth_prior()
+    diameter = metres_range(scene.source.get("diameter_prior_m")) or crop_profile(scene.crop).diameter_range_m
     width = (round(diameter[0] * 100, 1), round(diameter[1] * 100, 1))
     return Priors(fruit_width_cm=width, workspace_m=default.workspace_m, depth_m=depth)
 
