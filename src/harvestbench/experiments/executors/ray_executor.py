@@ -25,15 +25,20 @@ so the executor stops submitting at once and gives every sample not yet finished
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import hashlib
+import multiprocessing
 import os
+import pickle
 import shutil
 import sys
 import tempfile
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -58,6 +63,8 @@ if TYPE_CHECKING:
 TRADITIONAL = "traditional"
 SceneFiles = dict[str, bytes]  # path inside the scene folder -> contents
 PROGRESS_EVERY_S = 10.0
+STOP_S = 30.0  # how long the parent waits for the driver process to leave Ray and end
+Finished = Callable[[Record, str], None]  # a sample's record and the node that made it
 
 
 # ---------------------------------------------------------------- scenes through the object store
@@ -262,7 +269,9 @@ class _Scenes:
 
 
 class RayExecutor(Executor):
-    """Runs samples on a Ray cluster (see the module docstring)."""
+    """Runs samples on a Ray cluster (see the module docstring). The methods called by the run
+    (`describe`, `run`, `status`) are the parent's: they start the driver process and read its
+    messages; `drive` and what it calls run in the driver process."""
 
     name = "ray"
 
@@ -272,30 +281,112 @@ class RayExecutor(Executor):
         self.by_node: dict[str, Counter[str]] = {}  # node id -> done / failed counts
         self.running = 0
         self._last_progress = 0.0
-        self.watch = Watch({})  # the driver's raylet, checked while samples run
+        self.watch = Watch({})  # the driver's raylet, checked while samples run (in the driver process)
+        self._driver: tuple[BaseProcess, Connection] | None = None  # the driver process, from the parent
+        self._description = ""
 
-    def connect(self) -> None:
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
-            if self.address is None:  # a fresh local instance on loopback, not a running cluster
-                kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
-            ray.init(address=self.address or "local", **kwargs)
-        if not self.watch.vital:  # Ray Client (ray://): the driver's process is the server's, not watched
-            self.watch = Watch.of_driver(watched=not (self.address or "").startswith("ray://"))
+    # -- the driver process, from the parent
 
-    def resources(self) -> tuple[int, float, int]:
-        """(alive nodes, CPUs, GPUs) of the cluster."""
-        self.connect()
-        total: dict[str, float] = ray.cluster_resources()
-        nodes = len([n for n in ray.nodes() if n.get("Alive")])  # type: ignore[no-untyped-call]
-        return nodes, float(total.get("CPU", 0.0)), int(total.get("GPU", 0.0))
+    def _start(self) -> None:
+        """The driver process, started and connected to Ray (its `ready` message read)."""
+        if self._driver is not None:
+            return
+        spawn = multiprocessing.get_context("spawn")
+        mine, theirs = spawn.Pipe()
+        proc = spawn.Process(
+            target=_driver_main, args=(theirs, self.address, self.cpus_per_task), name="harvestbench-ray", daemon=True
+        )
+        proc.start()
+        theirs.close()
+        self._driver = (proc, mine)
+        msg = self._receive()
+        if msg is None or msg[0] != "ready":
+            self._stop()
+            if msg is not None and msg[0] == "raise":
+                raise msg[1]
+            raise ClusterLost(f"ray: the driver process ended before it connected ({self._ended(proc)})")
+        self._description = msg[1]
+
+    def _receive(self) -> tuple[Any, ...] | None:
+        """The driver's next message, or None once it has ended (what it sent before is read first)."""
+        assert self._driver is not None
+        proc, conn = self._driver
+        while not conn.poll(0.2):
+            if not proc.is_alive() and not conn.poll(0):
+                return None
+        try:
+            msg: tuple[Any, ...] = conn.recv()
+            return msg
+        except Exception:  # EOF, or a message torn by the end of the process
+            return None
+
+    def _stop(self) -> None:
+        """The driver process ended (it leaves Ray by itself once its pipe closes)."""
+        if self._driver is None:
+            return
+        proc, conn = self._driver
+        conn.close()
+        proc.join(STOP_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+        self._driver = None
+
+    @staticmethod
+    def _ended(proc: BaseProcess) -> str:
+        proc.join(STOP_S)
+        code = proc.exitcode
+        if code is None:
+            return "still running"
+        return f"killed by signal {-code}" if code < 0 else f"exit status {code}"
 
     def describe(self) -> str:
-        nodes, cpus, gpus = self.resources()
-        where = self.address or ray.get_runtime_context().gcs_address
-        return f"ray {where}: {nodes} nodes, {cpus:g} CPUs, {gpus} GPUs"
+        self._start()
+        return self._description
 
-    # -- progress
+    def run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+        """The samples sent to the driver process and its records emitted as they arrive; if it
+        ends without saying it is done, every sample not yet recorded gets a `worker` record."""
+        if not samples:
+            return
+        self._start()
+        assert self._driver is not None
+        proc, conn = self._driver
+        left = {s.key: s for s in samples}
+        ended: ClusterLost | None = None
+        try:
+            with contextlib.suppress(OSError):  # it has ended: `_receive` says so
+                conn.send(("run", list(samples), ctx))
+            while True:
+                msg = self._receive()
+                if msg is None:
+                    how = self._ended(proc)
+                    ended = ClusterLost(
+                        f"ray: the driver process ended ({how}) before the sample finished; rerun to retry"
+                    )
+                    break
+                if msg[0] == "done":
+                    break
+                if msg[0] == "raise":
+                    raise msg[1]
+                _, rec, node, self.running = msg
+                if left.pop(rec.key, None) is not None:
+                    self._count(node, rec)
+                    emit(rec)
+        finally:
+            self._stop()
+        if left and ended is None:  # not expected: the driver said it was done with samples unrecorded
+            ended = ClusterLost("ray: the driver process ended without the sample's record; rerun to retry")
+        if ended is not None:  # every sample not finished: a `worker` record, retried on a rerun
+            self.running = 0
+            for s in left.values():
+                rec = error_record(s, ended, kind="worker")
+                self._count("lost", rec)
+                emit(rec)
+        if self.by_node:
+            print(self.progress_line(), file=sys.stderr)
+
+    # -- progress (the parent)
 
     def _count(self, node: str, rec: Record) -> None:
         counts = self.by_node.setdefault(node, Counter())
@@ -316,30 +407,48 @@ class RayExecutor(Executor):
         failed = sum(c["failed"] for c in self.by_node.values())
         return f"ray: {done} done, {failed} failed, " + self.status()[2:]
 
-    # -- the run
+    # -- the driver process
 
-    def run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
-        if not samples:
-            return
+    def connect(self) -> None:
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+            if self.address is None:  # a fresh local instance on loopback, not a running cluster
+                kwargs |= {"include_dashboard": False, "_node_ip_address": "127.0.0.1"}
+            ray.init(address=self.address or "local", **kwargs)
+        if not self.watch.vital:  # Ray Client (ray://): the driver's process is the server's, not watched
+            self.watch = Watch.of_driver(watched=not (self.address or "").startswith("ray://"))
+
+    def resources(self) -> tuple[int, float, int]:
+        """(alive nodes, CPUs, GPUs) of the cluster."""
+        self.connect()
+        total: dict[str, float] = ray.cluster_resources()
+        nodes = len([n for n in ray.nodes() if n.get("Alive")])  # type: ignore[no-untyped-call]
+        return nodes, float(total.get("CPU", 0.0)), int(total.get("GPU", 0.0))
+
+    def where(self) -> str:
+        """The console's line on the cluster (`describe`)."""
+        nodes, cpus, gpus = self.resources()
+        where = self.address or ray.get_runtime_context().gcs_address
+        return f"ray {where}: {nodes} nodes, {cpus:g} CPUs, {gpus} GPUs"
+
+    def drive(self, samples: Sequence[Sample], ctx: RunContext, send: Finished) -> None:
+        """Every sample on the cluster, each record handed to `send` with its node, once."""
         self.connect()
         emitted: set[str] = set()
 
-        def once(rec: Record) -> None:
+        def once(rec: Record, node: str) -> None:
             emitted.add(rec.key)
-            emit(rec)
+            send(rec, node)
 
         try:
             asyncio.run(self._watched(samples, ctx, once))
         except ClusterLost as exc:  # every sample not finished: a `worker` record, retried on a rerun
+            self.running = 0
             for s in samples:
                 if s.key not in emitted:
-                    rec = error_record(s, exc, kind="worker")
-                    self._count("lost", rec)
-                    once(rec)
-        if self.by_node:
-            print(self.progress_line(), file=sys.stderr)
+                    once(error_record(s, exc, kind="worker"), "lost")
 
-    async def _watched(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+    async def _watched(self, samples: Sequence[Sample], ctx: RunContext, emit: Finished) -> None:
         """`_run`, stopped (`ClusterLost`) as soon as the driver's raylet is gone."""
 
         async def watch() -> None:
@@ -355,7 +464,7 @@ class RayExecutor(Executor):
             raise self.watch.lost
         await work  # its result, or the exception it raised
 
-    async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit) -> None:
+    async def _run(self, samples: Sequence[Sample], ctx: RunContext, emit: Finished) -> None:
         cfg = ctx.cfg
         cpus = self.cpus_per_task or cfg.threads  # the Ray request; the workers stay cfg.threads
         opts = {"num_cpus": cpus, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
@@ -374,12 +483,11 @@ class RayExecutor(Executor):
 
         def finish(s: Sample, rec: Record, node: str) -> None:
             scenes.release(s.scene_dir)
-            self._count(node, rec)
-            emit(rec)
+            emit(rec, node)
 
         async def remote(s: Sample, submit: Any, started: str) -> None:
             """Await one task; a task that failed after its retries is the sample's error record."""
-            if self.watch.gone(FRESH_S):  # submitting to a dead raylet ends the process; `run` records it
+            if self.watch.gone(FRESH_S):  # submitting to a dead raylet ends the process; `drive` records it
                 return
             self.running += 1
             try:
@@ -390,7 +498,9 @@ class RayExecutor(Executor):
                 rec, node = error_record(s, exc, started), "driver"
             finally:
                 self.running -= 1
-            if self.watch.lost is None:  # a task lost with the cluster is recorded by `run`
+            if rec.status == "error" and self.watch.gone():  # a fault of the lost cluster: `drive` records it
+                return
+            if self.watch.lost is None:  # a task lost with the cluster is recorded by `drive`
                 finish(s, rec, node)
 
         async def planner(s: Sample) -> None:
@@ -472,6 +582,31 @@ class RayExecutor(Executor):
             finish(by_key[rec.key], rec, "driver")
 
         await model_samples(samples, ctx, emit, SceneCache(), after_call)
+
+
+def _driver_main(conn: Connection, address: str | None, cpus_per_task: int | None) -> None:
+    """The driver process: connect (`ready`), run the samples the parent sends (a `record`
+    message per sample, then `done`), or say what it raised (`raise`); it leaves Ray at the end."""
+    driver = RayExecutor(address, cpus_per_task)
+    try:
+        driver.connect()
+        conn.send(("ready", driver.where()))
+        msg = conn.recv()
+        if msg[0] == "run":
+            _, samples, ctx = msg
+            driver.drive(samples, ctx, lambda rec, node: conn.send(("record", rec, node, driver.running)))
+        conn.send(("done",))
+    except (EOFError, BrokenPipeError):  # the parent has ended: nobody to record anything
+        pass
+    except Exception as exc:  # a config error (tasks larger than every node), a harness fault
+        try:
+            pickle.dumps(exc)
+            conn.send(("raise", exc))
+        except Exception:
+            conn.send(("raise", RuntimeError(f"{type(exc).__name__}: {exc}")))
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
 
 
 def _awaiting(submit: Any) -> Any:
