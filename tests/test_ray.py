@@ -4,6 +4,7 @@ the object store, a worker node killed mid-run, the driver killed and resumed.""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -184,11 +185,11 @@ def test_executor_ray_without_an_address_starts_a_local_instance(tmp_path: Path,
     assert [r.status for r in read_records(tmp_path / "r")] == ["done", "done"]
 
 
-def _run_cli(cfg: Path, out: Path, reg: Path, address: str | None) -> subprocess.Popen[bytes]:
+def _run_cli(cfg: Path, out: Path, reg: Path, address: str | None, *extra: str) -> subprocess.Popen[bytes]:
     """`harvestbench run` on Ray in its own process group (no address: a fresh local instance)."""
     env = {**os.environ, "HB_TEST_FAKE_KEY": FAKE_KEY}
     cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(out), "--registry", str(reg),
-           "--no-report", "--executor", "ray", *(["--address", address] if address else [])]  # fmt: skip
+           "--no-report", "--executor", "ray", *(["--address", address] if address else []), *extra]  # fmt: skip
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
 
 
@@ -292,62 +293,87 @@ def test_progress_shows_running_tasks_and_per_node_counts(cluster: Cluster, tmp_
     )
 
 
-# The raylet itself killed (SIGKILL) is not tested here: Ray's C++ core worker ends the driver's
-# process when it loses its raylet, sometimes within 0.1 s, before the watch (0.25 s) sees the
-# loss, so such a test passes or fails by a race (docs/scaling.md). The test below makes the
-# watch see the raylet refuse (the one fault the executor can act on) at a chosen moment, on a
-# real cluster, and checks what the executor does then.
+def _descendants(pid: int) -> list[int]:
+    """Every process below `pid`, from /proc (Linux)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):  # a process that ended meanwhile
+            continue
+        children.setdefault(parent, []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found += kids
+        todo += kids
+    return found
 
 
-def test_a_raylet_that_stops_answering_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
-    cluster: Cluster, tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+def _victim(pids: list[int], victim: str) -> list[int]:
+    """The raylet (by its name) or the Ray driver process (`multiprocessing` spawn) among `pids`."""
+    found = []
+    for pid in pids:
+        try:
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if (name == "raylet") if victim == "raylet" else (b"spawn_main" in cmdline):
+            found.append(pid)
+    return found
+
+
+@pytest.mark.parametrize("victim", ["raylet", "driver"])
+def test_the_raylet_or_the_driver_killed_mid_run_gives_every_sample_a_record_exit_3_and_a_rerun_finishes(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, victim: str
 ) -> None:
-    """Issue 23: the driver's raylet stops answering while planner tasks and model calls are in
-    flight: every unfinished sample gets a one-line `worker` error record, the summary is
-    printed, exit 3, and a rerun finishes exactly those samples."""
-    import threading
-
-    from harvestbench.experiments.executors import ray_watch
-
+    """Issue 23: the raylet of the run's own local instance, or the Ray driver process itself, is
+    SIGKILLed while planner tasks and model calls are in flight. Whoever notices first (the
+    driver's watch, or the run's process seeing the driver process end, as when Ray ends it),
+    every unfinished sample gets a one-line `worker` error record, the summary is printed, exit
+    3, and a rerun finishes exactly those samples."""
     server.state.reply = _reply(2)
-    server.state.delay_s = 0.2
-    monkeypatch.setenv("HB_TEST_FAKE_KEY", FAKE_KEY)
-    cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1"], lift_depth=False)
+    server.state.delay_s = 0.5  # 12 model calls one at a time: about 6 s of them
+    cfg = _config(tmp_path, synth_dir, planners=["optimal", "zone"], variants=["V1", "V3"], lift_depth=False)
     reg, run_dir = _registry(tmp_path, server.url), tmp_path / "run"
-    n_all = 6 * 2 + 6
-    lost, checked = threading.Event(), []
-    real_answers = ray_watch.answers
-
-    def answers(address: tuple[str, int]) -> bool:
-        checked.append(address)
-        return not lost.is_set() and real_answers(address)
-
-    def lose_after(n: int) -> None:
+    n_all = 12 + 12
+    proc = _run_cli(cfg, run_dir, reg, None, "--no-cache")  # no address: a local instance of its own
+    try:
         deadline = time.time() + 120
-        while time.time() < deadline and len(read_records(run_dir)) < n:
-            time.sleep(0.02)
-        lost.set()
-
-    monkeypatch.setattr(ray_watch, "answers", answers)
-    threading.Thread(target=lose_after, args=(3,), daemon=True).start()
-    args = ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-report", "--no-cache",
-            "--executor", "ray", "--address", cluster.address]  # fmt: skip
-    res = runner.invoke(app, args)
-    assert res.exit_code == 3, res.output
-    assert checked and all(port > 0 for _, port in checked), "the driver's raylet was the address watched"
+        while time.time() < deadline and proc.poll() is None:
+            if any(r.sample.kind == "model" for r in read_records(run_dir)):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the run must still be going"
+        victims = _victim(_descendants(proc.pid), victim)
+        assert len(victims) == 1, f"the run has one {victim} process"
+        os.kill(victims[0], signal.SIGKILL)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # what is left of that instance
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = out.decode()
+    assert proc.returncode == 3, text
     records = read_records(run_dir)
     keys = [r.key for r in records]
     assert len(keys) == len(set(keys)) == n_all, "every sample has one record"
     done = {r.key for r in records if r.status == "done"}
     errors = [r for r in records if r.status == "error"]
-    assert 3 <= len(done) < n_all and errors
-    assert all(r.error_kind == "worker" and r.error and "\n" not in r.error and "stopped answering" in r.error
-               for r in errors)  # fmt: skip
-    assert re.search(rf"{n_all} samples: 0 already done, {len(done)} done now, {len(errors)} errors", res.output)
-    lost.clear()
-    again = runner.invoke(app, args)
-    assert again.exit_code == 0, again.output
-    assert re.search(rf"{n_all} samples: {len(done)} already done, {len(errors)} done now, 0 errors", again.output)
+    assert done and errors and len(done) + len(errors) == n_all
+    assert all(r.error_kind == "worker" and r.error and "\n" not in r.error for r in errors), errors
+    said = {"raylet": ("stopped answering", "driver process ended"), "driver": ("ended (killed by signal 9)",)}
+    assert all(any(words in (r.error or "") for words in said[victim]) for r in errors), errors
+    assert re.search(rf"{n_all} samples: 0 already done, {len(done)} done now, {len(errors)} errors", text), text
+    again = _run_cli(cfg, run_dir, reg, None, "--no-cache")
+    try:
+        out, _ = again.communicate(timeout=180)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(again.pid, signal.SIGKILL)
+    text = out.decode()
+    assert again.returncode == 0, text
+    assert re.search(rf"{n_all} samples: {len(done)} already done, {len(errors)} done now, 0 errors", text), text
     final = read_records(run_dir)
     assert len(final) == n_all + len(errors), "no done sample ran again"
     assert {r.key for r in final[n_all:]} == {r.key for r in errors} and all(r.status == "done" for r in final[n_all:])
