@@ -13,13 +13,21 @@ Where the work runs (docs/scaling.md):
   depth-lifted) by a task.
 
 Scene data reaches the workers through the object store: each scene folder is read once by the
-driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
-uses it, so no shared file system is assumed. The driver alone calls `emit` (the only writer of
-records). A task that still fails after `max_retries` (its worker or node died) becomes an
-`error` record of kind `worker`, retried when the run is resumed. When the driver's own raylet
-(its node, or the head it runs on) stops answering, Ray ends the driver's process within seconds,
-so the executor stops submitting at once and gives every sample not yet finished the same
-`worker` record: the run ends with its summary and exit status 3, and a rerun finishes it.
+Ray driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
+uses it, so no shared file system is assumed.
+
+Two processes: the Ray driver is a child process (multiprocessing, "spawn"; `_driver_main`),
+apart from the run's process, which holds the folder lock and alone calls `emit` (the only
+writer of records). The child connects to Ray (or starts a local instance), makes the model
+calls from its event loop, submits the tasks and sends each finished `Record` with its node
+over a pipe (then `done`); the parent emits them as they arrive. A task that still fails after
+`max_retries` (its worker or node died) becomes an `error` record of kind `worker`, retried when
+the run is resumed. When the driver's own raylet (its node, or the head it runs on) is lost, one
+of two things comes first: the child's watch (`ray_watch`) sees the raylet refusing and the
+child records every unfinished sample as `worker` and stops; or Ray ends the child's process
+(it does, within seconds, when its raylet goes), and the parent, seeing the child end without
+`done`, records every sample it has no record of as `worker`. Either way every sample has one
+record, the run ends with its summary and exit status 3, and a rerun finishes it.
 """
 
 from __future__ import annotations
@@ -348,6 +356,7 @@ class RayExecutor(Executor):
         """The samples sent to the driver process and its records emitted as they arrive; if it
         ends without saying it is done, every sample not yet recorded gets a `worker` record."""
         if not samples:
+            self._stop()  # one `describe` started: it leaves Ray
             return
         self._start()
         assert self._driver is not None

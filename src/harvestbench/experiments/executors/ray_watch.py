@@ -2,7 +2,9 @@
 object store). When it is gone, Ray ends the driver's process within seconds (at the next use of
 the object store, or when the GCS declares the node dead), so the executor checks it before each
 submission and every `WATCH_EVERY_S` while samples run, and stops at once (`ClusterLost`) rather
-than touch Ray again. The GCS is not watched: a run whose GCS was killed went on to finish here
+than touch Ray again. It runs in the driver process (a child of the run's): when Ray wins the
+race and ends that process, the run's process records the same samples, so the watch only makes
+the common case a clean stop. The GCS is not watched: a run whose GCS was killed went on to finish here
 (its leased workers kept working), and a GCS with fault tolerance comes back."""
 
 from __future__ import annotations
