@@ -299,10 +299,13 @@ class RayExecutor(Executor):
         """The driver process, started and connected to Ray (its `ready` message read)."""
         if self._driver is not None:
             return
+        address = self.address
+        if address is None and ray.is_initialized():  # the caller's cluster (a benchmark's), as before
+            address = ray.get_runtime_context().gcs_address
         spawn = multiprocessing.get_context("spawn")
         mine, theirs = spawn.Pipe()
         proc = spawn.Process(
-            target=_driver_main, args=(theirs, self.address, self.cpus_per_task), name="harvestbench-ray", daemon=True
+            target=_driver_main, args=(theirs, address, self.cpus_per_task), name="harvestbench-ray", daemon=True
         )
         proc.start()
         theirs.close()
