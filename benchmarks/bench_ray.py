@@ -121,14 +121,15 @@ def _compare(local: list[Any], runs: dict[int, list[Any]]) -> None:
     by_key = {r.key: r for r in local}
 
     def settled(r: Any) -> bool:
-        solver = r.solver or {}
+        solver = r.solver.to_json() if r.solver else {}
         return bool(solver.get("status") == "optimal" and solver.get("distance_proven"))
 
     proven = {k for k, r in by_key.items() if settled(r)}
     differ: dict[str, set[str]] = {}
     for rs in runs.values():
         for r in rs:
-            mine, theirs = r.metrics or {}, by_key[r.key].metrics or {}
+            mine = r.metrics.to_json() if r.metrics else {}
+            theirs = by_key[r.key].metrics.to_json() if by_key[r.key].metrics else {}
             keys = {k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k)}
             if keys:
                 differ.setdefault(r.key, set()).update(keys)

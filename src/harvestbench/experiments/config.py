@@ -175,16 +175,18 @@ def load_config(path: Path) -> RunConfig:
 def config_diff(cfg: RunConfig, run_dir: Path) -> list[str]:
     """The fields in which `cfg` differs from the config `run_dir` was started with ([] when the
     folder holds no records yet, or the same config)."""
-    saved_path = run_dir / "config.yaml"
-    if not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0:
+    from harvestbench.run_folder import CONFIG, RunDir
+
+    folder = RunDir(run_dir)
+    if not folder.has_records():
         return []
-    if not saved_path.is_file():
-        return ["(no config.yaml beside the records)"]
     try:  # through the schema, so fields an older version did not write compare as their defaults
-        raw = yaml.safe_load(saved_path.read_text(encoding="utf-8"))
+        raw = folder.config()
+        if raw is None:
+            return [f"(no {CONFIG} beside the records)"]
         saved = RunConfig.model_validate(raw).model_dump(mode="json")
-    except (yaml.YAMLError, ValidationError):
-        return [f"(its config.yaml does not load: {saved_path})"]
+    except (ValueError, ValidationError):  # a ValidationError is a ValueError
+        return [f"(its config.yaml does not load: {folder.file(CONFIG)})"]
     now = cfg.model_dump(mode="json")
     diff = [f for f in now if f not in FREE_FIELDS and saved.get(f) != now[f]]
     if isinstance(raw, dict) and "wall_limit_s" not in raw and "time_limit_s" not in diff:

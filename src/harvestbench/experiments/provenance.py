@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
-from typing import Any
 
-import yaml
+from pydantic import JsonValue
 
-from harvestbench.atomic import append_line, write_text_atomic
 from harvestbench.experiments.config import RunConfig
-from harvestbench.records import RECORDS
+from harvestbench.run_folder import CONFIG, PROVENANCE, Invocation, Provenance, RunDir
 
 
 def _now() -> str:
@@ -24,22 +21,25 @@ def write_run_files(
     """`config.yaml` and `provenance.json` when the folder starts a run (never overwritten once
     records exist), and one line per invocation in `invocations.jsonl`."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    fresh = not (run_dir / RECORDS).is_file() or (run_dir / RECORDS).stat().st_size == 0
+    folder = RunDir(run_dir)
+    fresh = not folder.has_records()
     prov = provenance(cfg, argv)
-    if fresh or not (run_dir / "config.yaml").is_file():
-        write_text_atomic(run_dir / "config.yaml", yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
-    if fresh or not (run_dir / "provenance.json").is_file():
-        write_text_atomic(run_dir / "provenance.json", json.dumps(prov, indent=1))
+    if fresh or not folder.file(CONFIG).is_file():
+        folder.write_config(cfg.model_dump(mode="json"))
+    if fresh or not folder.file(PROVENANCE).is_file():
+        folder.write_provenance(prov)
     # each invocation says what it ran on too: a resumed run may continue on another machine
-    lock = prov["lock"] or {}
-    line = {"at": _now(), "command": argv, "models": models, "skipped": skipped or [], "limit": cfg.limit,
-            "package_version": prov["package_version"], "git_revision": prov["git_revision"],
-            "git_dirty": prov["git_dirty"], "python": prov["python"], "lock_sha256": lock.get("sha256"),
-            "lock_matches": lock.get("matches")}  # fmt: skip
-    append_line(run_dir / "invocations.jsonl", json.dumps(line, sort_keys=True))
+    lock = prov.lock or {}
+    sha, matches = lock.get("sha256"), lock.get("matches")
+    folder.append_invocation(Invocation(
+        at=_now(), command=argv, models=models, skipped=skipped or [], limit=cfg.limit,
+        package_version=prov.package_version, git_revision=prov.git_revision, git_dirty=prov.git_dirty,
+        python=prov.python, lock_sha256=sha if isinstance(sha, str) else None,
+        lock_matches=matches if isinstance(matches, bool) else None,
+    ))  # fmt: skip
 
 
-def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
+def provenance(cfg: RunConfig, argv: list[str]) -> Provenance:
     """What the run ran on (`harvestbench.environment`: every installed distribution, Python,
     platform, git revision and dirty flag, the lock and whether the installed set matches it),
     the datasets and the config. Unknown facts are None, never guessed."""
@@ -51,7 +51,7 @@ def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
     from harvestbench.data.suites import AK_FUJI, AK_FUJI_VERSION, SUITES
     from harvestbench.data.synth import GENERATOR_VERSION
 
-    datasets: dict[str, Any] = {}
+    datasets: dict[str, dict[str, JsonValue]] = {}
     for name in cfg.datasets:
         if name in SUITES:
             spec = SUITES[name]
@@ -60,19 +60,19 @@ def provenance(cfg: RunConfig, argv: list[str]) -> dict[str, Any]:
             datasets[name] = {"importer": AK_FUJI_VERSION, "source": "ak-fuji-rgbd (GRAP-UdL-AT, MIT)"}
         else:
             datasets[name] = {"folder": str(Path(name).resolve())}
-    return {
-        "package_version": package_version(),
-        "datasets": datasets,
-        "git_revision": env["git"]["revision"],
-        "git_dirty": env["git"]["dirty"],
-        "python": env["python"]["version"],
-        "python_build": f"{env['python']['implementation']} {env['python']['build']} ({env['python']['compiler']})",
-        "platform": env["platform"]["system"],
-        "machine": env["platform"]["machine"],
-        "lock": env["lock"],
-        "dependencies": env["distributions"],
-        "template_version": TEMPLATE_VERSION,
-        "seed": cfg.seed,
-        "command": argv,
-        "config": cfg.model_dump(mode="json"),
-    }
+    return Provenance(
+        package_version=package_version(),
+        datasets=datasets,
+        git_revision=env["git"]["revision"],
+        git_dirty=env["git"]["dirty"],
+        python=env["python"]["version"],
+        python_build=f"{env['python']['implementation']} {env['python']['build']} ({env['python']['compiler']})",
+        platform=env["platform"]["system"],
+        machine=env["platform"]["machine"],
+        lock=env["lock"],
+        dependencies=env["distributions"],
+        template_version=TEMPLATE_VERSION,
+        seed=cfg.seed,
+        command=argv,
+        config=cfg.model_dump(mode="json"),
+    )

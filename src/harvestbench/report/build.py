@@ -151,11 +151,9 @@ def build_report_shown(run_dir: Path) -> Path:
 
 def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Path:
     """Write tables/, figures/ and report.html from the records; returns report.html."""
-    import yaml
+    from harvestbench.run_folder import RunDir
 
-    cfg: dict[str, Any] = {}
-    if (run_dir / "config.yaml").is_file():
-        cfg = yaml.safe_load((run_dir / "config.yaml").read_text(encoding="utf-8")) or {}
+    cfg: dict[str, Any] = RunDir(run_dir).config() or {}
     by = list(group_by or cfg.get("group_by") or ["method", "dataset"])
     figs = list(figures if figures is not None else cfg.get("figures") or [])
     with report_lock(run_dir):  # one report at a time; the records read once, inside it

@@ -29,6 +29,7 @@ from harvestbench.report.rows import (
     solver_notes,
 )
 from harvestbench.report.scenes import scene_payload
+from harvestbench.run_folder import Provenance, RunDir
 
 SECTIONS = ("results", "comparisons", "failures", "errors", "definitions", "datasets", "provenance", "figures",
             "scenes")  # fmt: skip
@@ -174,16 +175,9 @@ def errors_html(data: ReportData) -> str:
 
 
 def _skipped(run_dir: Path) -> list[tuple[str, str]]:
-    path = run_dir / "invocations.jsonl"
-    if not path.is_file():
-        return []
-    last: list[tuple[str, str]] = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            last = [(str(x[0]), str(x[1])) for x in json.loads(line).get("skipped", [])]
-        except (ValueError, TypeError, IndexError):
-            continue
-    return last
+    """The models the last invocation skipped (model, why)."""
+    calls = RunDir(run_dir).invocations()
+    return list(calls[-1].skipped) if calls else []
 
 
 def definitions_html() -> str:
@@ -209,38 +203,42 @@ def datasets_html(data: ReportData) -> str:
     return "<ul>" + "".join(items) + "</ul>"
 
 
-def _revision(prov: dict[str, Any]) -> str:
-    rev = prov.get("git_revision")
+def _revision(prov: Provenance) -> str:
+    rev = prov.git_revision
     if not rev:
         return "unknown"
-    dirty = prov.get("git_dirty")
+    dirty = prov.git_dirty
     state = "unknown whether clean" if dirty is None else ("with uncommitted changes" if dirty else "clean")
     return f"{rev} ({state})"
 
 
-def _lock_fact(prov: dict[str, Any]) -> str:
-    lock = prov.get("lock")
-    if not isinstance(lock, dict):
-        return "unknown (no lock file beside the installation)" if "lock" in prov else "not recorded"
-    diff = lock.get("differences") or []
-    state = "the installed set matches it" if lock.get("matches") else f"{len(diff)} differences: " + "; ".join(diff)
+def _lock_fact(prov: Provenance) -> str:
+    lock = prov.lock
+    if lock is None:
+        return "unknown (no lock file beside the installation)" if "lock" in prov.model_fields_set else "not recorded"
+    diff = lock.get("differences")
+    diff = diff if isinstance(diff, list) else []
+    state = (
+        "the installed set matches it"
+        if lock.get("matches")
+        else f"{len(diff)} differences: " + "; ".join(map(str, diff))
+    )
     return f"{lock.get('file')} (sha256 {lock.get('sha256')}): {state}"
 
 
 def provenance_html(data: ReportData) -> str:
-    path = data.run_dir / "provenance.json"
-    prov: dict[str, Any] = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    prov = RunDir(data.run_dir).provenance() or Provenance()
     facts = [
-        ("package version", prov.get("package_version")),
-        ("prompt template version", prov.get("template_version")),
-        ("seed", prov.get("seed")),
+        ("package version", prov.package_version),
+        ("prompt template version", prov.template_version),
+        ("seed", prov.seed),
         ("git revision", _revision(prov)),
         ("lock", _lock_fact(prov)),
-        ("python", " ".join(str(prov[k]) for k in ("python", "python_build") if prov.get(k)) or None),
-        ("platform", " ".join(str(prov[k]) for k in ("platform", "machine") if prov.get(k)) or None),
-        ("command", " ".join(prov.get("command") or [])),
+        ("python", " ".join(x for x in (prov.python, prov.python_build) if x) or None),
+        ("platform", " ".join(x for x in (prov.platform, prov.machine) if x) or None),
+        ("command", " ".join(prov.command)),
     ]
-    deps = sorted((prov.get("dependencies") or {}).items())
+    deps = sorted(prov.dependencies.items())
     import yaml
 
     config = yaml.safe_dump(data.cfg, sort_keys=False) if data.cfg else "(no config.yaml)"
