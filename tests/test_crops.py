@@ -35,8 +35,12 @@ PEAR = crops.CropProfile(
 )
 
 
-def test_a_crop_through_its_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(crops.CROPS, "pear", PEAR)
+def test_a_crop_through_its_table(tmp_path: Path) -> None:
+    with crops.CROPS.registered("pear", PEAR):  # register_crop(PEAR), undone after the test
+        _pears(tmp_path)
+
+
+def _pears(tmp_path: Path) -> None:
     data = tmp_path / "pears"
     for i in range(2):
         write_synthetic_scene(SynthConfig(crop="pear", fruits=(3, 6)), 5, i, f"pear-{i}", data / f"pear-{i}")

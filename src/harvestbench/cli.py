@@ -78,7 +78,9 @@ def score(
 @app.command()
 def plan(
     scene_dir: Annotated[Path, typer.Argument(help="Scene folder (with scene.json).")],
-    planner: Annotated[str, typer.Option(help="optimal, zone, greedy or xzone-bottom-up.")] = "optimal",
+    planner: Annotated[
+        str, typer.Option(help="A planner of the planner table: optimal, zone, greedy, xzone-bottom-up, traditional.")
+    ] = "optimal",
     arms: ArmsOpt = 3,
     out: Annotated[Path, typer.Option(help="Where to write the plan JSON.")] = Path("plan.json"),
     time_limit: Annotated[
@@ -95,22 +97,27 @@ def plan(
     min_gap: GapOpt = 0.10,
     padding: PadOpt = 0.10,
 ) -> None:
-    """Plan a scene's ground-truth fruit with a planner that needs no model; write the plan JSON."""
+    """Plan a scene with a planner that needs no model (the planner table); write the plan JSON."""
+    from harvestbench.methods import PLANNERS, PlanOptions
     from harvestbench.metrics import detach_times_for, score_plan
-    from harvestbench.planners import PLANNER_NAMES, Instance, run_planner
 
-    if planner not in PLANNER_NAMES:
-        raise typer.BadParameter(f"expected one of {', '.join(PLANNER_NAMES)}", param_hint="--planner")
+    if planner not in PLANNERS:
+        raise typer.BadParameter(f"expected one of {', '.join(PLANNERS)}", param_hint="--planner")
     try:
         scene = load_scene(scene_dir)
         scene.check_images()
     except SceneError as exc:
         raise _fail(str(exc)) from None
     robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
-    inst = Instance.from_scene(scene, robot)
-    result = run_planner(planner, inst, time_limit_s=time_limit, threads=threads, wall_limit_s=wall_limit)
+    opts = PlanOptions(time_limit_s=time_limit, threads=threads, wall_limit_s=wall_limit)
+    try:
+        planned = PLANNERS[planner].plan(scene, robot, opts)
+    except SceneError as exc:  # e.g. a perceiving planner on a scene without depth
+        raise _fail(str(exc)) from None
+    result = planned.result
     doc = result.plan.to_json()
     doc["solver"] = result.report.to_json()
+    doc.update({k: v for k, v in planned.extra.items() if k not in doc})  # e.g. the Traditional perception
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     s = score_plan(scene, result.plan, robot)
@@ -127,8 +134,10 @@ def plan(
     if r.note:
         typer.echo(f"note: {r.note}")
     if plot is not None:
+        from harvestbench.planners import Instance
         from harvestbench.report.plan_plot import plot_plan
 
+        inst = Instance.from_scene(scene, robot)
         plot_plan(
             result.plan,
             scene.centers,
@@ -371,11 +380,11 @@ def perceive(
     detector: Annotated[
         str,
         typer.Option(
-            help="shape (no weights, shape + depth), color, or an open-vocabulary detector: "
-            "grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
+            help="A detector of the detector table: shape (no weights, shape + depth), color, or an "
+            "open-vocabulary detector: grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
         ),
     ] = "color",
-    segmenter: Annotated[str, typer.Option(help="box or sam2.")] = "box",
+    segmenter: Annotated[str, typer.Option(help="A segmenter of the segmenter table: box or sam2.")] = "box",
     weights: Annotated[
         str | None, typer.Option(help="Detector weights folder or cached model id (open-vocabulary detectors).")
     ] = None,

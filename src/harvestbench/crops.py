@@ -1,7 +1,7 @@
 """The crop table: one profile per crop, read by every consumer (the prompt's size prior, the
 open-vocabulary detector's query, the colour detector's rule, perception's size priors, and the
 synthetic renderer's appearance). An unknown crop is an error naming the known ones; adding a
-crop is one entry here (docs/extending.md)."""
+crop is one `register_crop` call (docs/extending.md)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
+from harvestbench.table import Table
 
 Colors = tuple[np.ndarray, np.ndarray, float, float, float]  # ground colour, blush, blush amount, stripes, gloss
 
@@ -50,22 +52,26 @@ def _citrus_colors(rng: np.random.Generator) -> Colors:
     return base * rng.uniform(0.9, 1.05), blush, float(ripeness * 0.3), 0.0, 0.45
 
 
-CROPS: dict[str, CropProfile] = {
-    # The paper's prompt prior ("6-10 cm") for both crops it studies.
-    "apple": CropProfile(
-        "apple", (0.06, 0.10), "ripe apple.", ColorRule(((0, 30), (165, 179)), 105.0, ((0, 10), (168, 179))),
-        _apple_colors, (0.88, 0.66, 0.62), "lenticels", 0.02,
-    ),
-    "citrus": CropProfile(
-        "citrus", (0.06, 0.10), "ripe citrus fruit.", ColorRule(((5, 32),), 150.0),
-        _citrus_colors, (0.92, 0.86, 0.52), "dimples", 0.035,
-    ),
-}  # fmt: skip
+CROPS: Table[CropProfile] = Table("crop")
+
+
+def register_crop(profile: CropProfile, *, replace: bool = False) -> CropProfile:
+    """Add a crop under its profile's name: scenes with `"crop": "<name>"` then work in every
+    command. A name taken is an error unless `replace`."""
+    return CROPS.register(profile.name, profile, replace=replace)
+
+
+# The paper's prompt prior ("6-10 cm") for both crops it studies.
+register_crop(CropProfile(
+    "apple", (0.06, 0.10), "ripe apple.", ColorRule(((0, 30), (165, 179)), 105.0, ((0, 10), (168, 179))),
+    _apple_colors, (0.88, 0.66, 0.62), "lenticels", 0.02,
+))  # fmt: skip
+register_crop(CropProfile(
+    "citrus", (0.06, 0.10), "ripe citrus fruit.", ColorRule(((5, 32),), 150.0),
+    _citrus_colors, (0.92, 0.86, 0.52), "dimples", 0.035,
+))  # fmt: skip
 
 
 def crop_profile(name: str) -> CropProfile:
-    """The profile of a crop; an unknown crop is an error naming the known ones."""
-    try:
-        return CROPS[name]
-    except KeyError:
-        raise ValueError(f"unknown crop {name!r}; known crops: {', '.join(CROPS)}") from None
+    """The profile of a crop; an unknown crop is an error (a ValueError) naming the known ones."""
+    return CROPS[name]

@@ -1,6 +1,6 @@
 """The planner table: every method that needs no model, by name, with its label and how it plans
 a scene. Run configs, `harvestbench plan`, the tables and the report read it; adding a planner
-is one entry here (docs/extending.md)."""
+is one `register_planner` call (here for the built-in ones, anywhere for a user's; docs/extending.md)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from harvestbench.table import Table
+
 if TYPE_CHECKING:
-    from harvestbench.planners import PlannerResult
+    from harvestbench.planners import Instance, PlannerResult
     from harvestbench.robot import RobotConfig
     from harvestbench.scene import Scene
 
@@ -45,11 +47,25 @@ class PlannerSpec:
 
 
 def _instance_planner(name: str) -> PlanFn:
+    """The plan function of an instance planner of `planners.INSTANCE_PLANNERS` (by name, looked up
+    when it plans)."""
+
     def plan(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
         from harvestbench.planners import Instance, run_planner
 
         inst = Instance.from_scene(scene, robot)
         return Planned(run_planner(name, inst, opts.time_limit_s, opts.threads, wall_limit_s=opts.wall_limit_s))
+
+    return plan
+
+
+def on_instance(fn: Callable[[Instance, PlanOptions], PlannerResult]) -> PlanFn:
+    """A plan function from one that plans the scene's ground-truth `planners.Instance`."""
+
+    def plan(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
+        from harvestbench.planners import Instance
+
+        return Planned(fn(Instance.from_scene(scene, robot), opts))
 
     return plan
 
@@ -63,13 +79,20 @@ def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned
     return Planned(result, {"perception": perception_record(opts.perception, perceived, scene)})
 
 
-PLANNERS: dict[str, PlannerSpec] = {
-    "optimal": PlannerSpec("Optimal planner", _instance_planner("optimal")),
-    "traditional": PlannerSpec("Traditional pipeline", _traditional, ground_truth=False),
-    "zone": PlannerSpec("Zone baseline", _instance_planner("zone")),
-    "greedy": PlannerSpec("Greedy baseline", _instance_planner("greedy")),
-    "xzone-bottom-up": PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")),
-}
+PLANNERS: Table[PlannerSpec] = Table("planner")
+
+
+def register_planner(name: str, spec: PlannerSpec, *, replace: bool = False) -> PlannerSpec:
+    """Add a planner to the planner table: run configs (`planners: [name]`), `harvestbench plan`,
+    the tables, the figures and the report pick it up by name. A name taken is an error unless `replace`."""
+    return PLANNERS.register(name, spec, replace=replace)
+
+
+register_planner("optimal", PlannerSpec("Optimal planner", _instance_planner("optimal")))
+register_planner("traditional", PlannerSpec("Traditional pipeline", _traditional, ground_truth=False))
+register_planner("zone", PlannerSpec("Zone baseline", _instance_planner("zone")))
+register_planner("greedy", PlannerSpec("Greedy baseline", _instance_planner("greedy")))
+register_planner("xzone-bottom-up", PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")))
 
 
 def planner_spec(method: str) -> PlannerSpec:

@@ -1,7 +1,7 @@
 """The metric table: every dataset-level metric, with its unit, better direction, how it is
 aggregated and its definition. Aggregation, the console table, the Markdown, LaTeX and CSV tables,
 the HTML report (results and definitions) and the variant summaries all read it; adding a metric
-is one entry here (docs/extending.md).
+is one `register_metric` call (docs/extending.md). `METRICS` is the table's entries, in order.
 
 A metric's per-scene parts come from a record's `metrics` object (what the scorer wrote); a
 metric the scorer does not write gives `compute`, which the scorer applies once to each scene
@@ -10,11 +10,13 @@ score and stores under the metric's name.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence, ValuesView
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+
+from harvestbench.table import Table
 
 DELTAS = (1.0, 0.5, 0.25)
 Parts = Callable[[Mapping[str, Any]], tuple[float, float]]
@@ -71,7 +73,17 @@ def harvested_spec(delta: float) -> MetricSpec:
     )
 
 
-METRICS: list[MetricSpec] = [
+METRIC_TABLE: Table[MetricSpec] = Table("metric")
+METRICS: ValuesView[MetricSpec] = METRIC_TABLE.values()  # the entries, in order (a live view)
+
+
+def register_metric(spec: MetricSpec, *, replace: bool = False) -> MetricSpec:
+    """Add a metric under its name: every table, the report and the paired comparisons show it;
+    one with `compute` is stored in the records when scored. A name taken is an error unless `replace`."""
+    return METRIC_TABLE.register(spec.name, spec, replace=replace)
+
+
+for _spec in (
     MetricSpec(
         "detection", "Detection %", "Det %", "%", True, "pooled", lambda m: (float(m["n_detected"]), float(m["n_gt"])),
         "Share of ground-truth fruit matched one-to-one by a waypoint whose image projection falls inside the "
@@ -111,14 +123,13 @@ METRICS: list[MetricSpec] = [
         "all are errors and are not in this or any metric.",
         group="Parse", sub="fail %",
     ),
-]  # fmt: skip
+):  # fmt: skip
+    register_metric(_spec)
 
 
 def metric(name: str) -> MetricSpec:
-    for m in METRICS:
-        if m.name == name:
-            return m
-    raise KeyError(f"unknown metric {name!r}; metrics: {', '.join(m.name for m in METRICS)}")
+    """A metric of the table by name (an unknown name is a KeyError listing the known ones)."""
+    return METRIC_TABLE[name]
 
 
 def computed(score: Any) -> dict[str, float]:

@@ -42,11 +42,20 @@ class ExecutorConfig(BaseModel):
     actors of the Traditional pipeline (default: one per GPU, else one)."""
 
     model_config = ConfigDict(extra="forbid")
-    kind: Literal["local", "ray"] = "local"
+    kind: str = "local"  # a name of the executor table (`executors.table.EXECUTORS`)
     address: str | None = None
     cpus_per_task: int | None = Field(default=None, ge=1)
     perception_actors: int | None = Field(default=None, ge=1)
     max_retries: int = Field(default=3, ge=0)  # per Ray task, for a worker or node that dies
+
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, v: str) -> str:
+        from harvestbench.experiments.executors.table import EXECUTORS
+
+        if v not in EXECUTORS:
+            raise EXECUTORS.unknown(v)
+        return v
 
 
 class RunConfig(BaseModel):

@@ -2,21 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from harvestbench.perception.pipeline import DEFAULT_DETECTOR, DETECTORS, OPEN_VOCAB_DETECTORS
-
-DETECTOR_LABELS = {
-    "shape": "shape + depth",
-    "color": "colour",
-    "grounding-dino": "GroundingDINO",
-    "owlv2": "OWLv2",
-    "owlvit": "OWL-ViT",
-    "open-vocab": "open-vocabulary",
-}
-SEGMENTER_LABELS = {"box": "box", "sam2": "SAM2"}
+from harvestbench.perception.pipeline import DEFAULT_DETECTOR, DETECTORS, OPEN_VOCAB_DETECTORS, SEGMENTERS
 
 
 class PerceptionConfig(BaseModel):
@@ -30,7 +20,7 @@ class PerceptionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     detector: str = DEFAULT_DETECTOR
-    segmenter: Literal["box", "sam2"] = "box"
+    segmenter: str = "box"
     weights: str | None = None
     sam2_weights: str | None = None
     box_threshold: float = Field(default=0.3, ge=0, le=1)
@@ -40,7 +30,9 @@ class PerceptionConfig(BaseModel):
     @model_validator(mode="after")
     def _known(self) -> PerceptionConfig:
         if self.detector not in DETECTORS:
-            raise ValueError(f"unknown detector {self.detector!r}; choose one of {', '.join(DETECTORS)}")
+            raise DETECTORS.unknown(self.detector)
+        if self.segmenter not in SEGMENTERS:
+            raise SEGMENTERS.unknown(self.segmenter)
         if self.weights is not None and self.detector not in OPEN_VOCAB_DETECTORS:
             raise ValueError(f"detector {self.detector!r} takes no weights (weights: {self.weights})")
         if self.sam2_weights is not None and self.segmenter != "sam2":
@@ -50,8 +42,8 @@ class PerceptionConfig(BaseModel):
     @property
     def label(self) -> str:
         """The table row name, e.g. "Traditional (GroundingDINO + SAM2)", "Traditional (colour + box)"."""
-        det = DETECTOR_LABELS.get(self.detector, self.detector)
-        return f"Traditional ({det} + {SEGMENTER_LABELS[self.segmenter]})"
+        det, seg = DETECTORS.get(self.detector), SEGMENTERS.get(self.segmenter)
+        return f"Traditional ({det.label if det else self.detector} + {seg.label if seg else self.segmenter})"
 
     @property
     def key(self) -> str:
@@ -71,7 +63,7 @@ class PerceptionConfig(BaseModel):
 
         needs = []
         if self.detector in OPEN_VOCAB_DETECTORS:
-            needs.append((self.weights or DEFAULT_MODELS[self.detector], "weights", DETECTOR_LABELS[self.detector]))
+            needs.append((self.weights or DEFAULT_MODELS[self.detector], "weights", DETECTORS[self.detector].label))
         if self.segmenter == "sam2":
             needs.append((self.sam2_weights or SAM2_DEFAULT, "sam2_weights", "SAM2"))
         for source, field, what in needs:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -11,13 +12,87 @@ from harvestbench.perception.lift import LiftParams, LiftStats, lift_masks
 from harvestbench.perception.types import Detection, Detector, Segmenter, box_slices, iou
 from harvestbench.robot import Point
 from harvestbench.scene import Scene, SceneError
+from harvestbench.table import Table
 
-# Detector names: the no-weights detectors, then the open-vocabulary ones (transformers checkpoints).
-WEIGHTLESS_DETECTORS = ("shape", "color")
+# The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
-DETECTORS = WEIGHTLESS_DETECTORS + OPEN_VOCAB_DETECTORS
-SEGMENTERS = ("box", "sam2")
 DEFAULT_DETECTOR = "color"  # the shape detector beats it on ak-fuji but not on the synthetic suites
+
+
+@dataclass(frozen=True)
+class DetectorSpec:
+    """A detector: its label in the Traditional row name, and how to build it for a scene from a
+    weights folder and options (the open-vocabulary detectors' `weights` and thresholds; None and
+    {} for every other detector, which builds itself from the scene)."""
+
+    label: str
+    make: Callable[[Scene, str | None, dict[str, Any]], Detector]
+
+
+@dataclass(frozen=True)
+class SegmenterSpec:
+    """A segmenter: its label in the Traditional row name, and how to build it from a weights
+    folder (SAM2's `sam2_weights`; None for every other segmenter)."""
+
+    label: str
+    make: Callable[[str | None], Segmenter]
+
+
+def _color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+    from harvestbench.perception.color import ColorDetector, ColorParams
+
+    return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=depth_prior(scene)))
+
+
+def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+    from harvestbench.perception.shape import ShapeDetector, ShapeParams
+
+    return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=depth_prior(scene)))
+
+
+def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:
+    def make(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+        from harvestbench.perception.open_vocab import OpenVocabDetector
+
+        return OpenVocabDetector.load(weights, name=name, **options)
+
+    return make
+
+
+def _box(weights: str | None) -> Segmenter:
+    from harvestbench.perception.box import BoxSegmenter
+
+    return BoxSegmenter()
+
+
+def _sam2(weights: str | None) -> Segmenter:
+    from harvestbench.perception.sam2 import Sam2Segmenter
+
+    return Sam2Segmenter.load(weights)
+
+
+DETECTORS: Table[DetectorSpec] = Table("detector")
+SEGMENTERS: Table[SegmenterSpec] = Table("segmenter")
+
+
+def register_detector(name: str, spec: DetectorSpec, *, replace: bool = False) -> DetectorSpec:
+    """Add a detector: a run config's `perception: {detector: name}` and `harvestbench perceive
+    --detector name` then use it. A name taken is an error unless `replace`."""
+    return DETECTORS.register(name, spec, replace=replace)
+
+
+def register_segmenter(name: str, spec: SegmenterSpec, *, replace: bool = False) -> SegmenterSpec:
+    """Add a segmenter (`perception: {segmenter: name}`). A name taken is an error unless `replace`."""
+    return SEGMENTERS.register(name, spec, replace=replace)
+
+
+register_detector("shape", DetectorSpec("shape + depth", _shape))
+register_detector("color", DetectorSpec("colour", _color))
+for _name, _label in (("grounding-dino", "GroundingDINO"), ("owlv2", "OWLv2"), ("owlvit", "OWL-ViT"),
+                      ("open-vocab", "open-vocabulary")):  # fmt: skip
+    register_detector(_name, DetectorSpec(_label, _open_vocab(_name)))
+register_segmenter("box", SegmenterSpec("box", _box))
+register_segmenter("sam2", SegmenterSpec("SAM2", _sam2))
 
 
 @dataclass
@@ -51,31 +126,11 @@ def depth_prior(scene: Scene) -> tuple[float, float]:
 def make_detector(name: str, scene: Scene, weights: str | None = None, **options: Any) -> Detector:
     """A detector by name; `weights` and `options` (box_threshold, text_threshold, nms_iou) apply to the
     open-vocabulary detectors."""
-    if name == "color":
-        from harvestbench.perception.color import ColorDetector, ColorParams
-
-        return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=depth_prior(scene)))
-    if name == "shape":
-        from harvestbench.perception.shape import ShapeDetector, ShapeParams
-
-        return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=depth_prior(scene)))
-    if name in OPEN_VOCAB_DETECTORS:
-        from harvestbench.perception.open_vocab import OpenVocabDetector
-
-        return OpenVocabDetector.load(weights, name=name, **options)
-    raise ValueError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
+    return DETECTORS[name].make(scene, weights, options)
 
 
 def make_segmenter(name: str, weights: str | None = None) -> Segmenter:
-    if name == "box":
-        from harvestbench.perception.box import BoxSegmenter
-
-        return BoxSegmenter()
-    if name == "sam2":
-        from harvestbench.perception.sam2 import Sam2Segmenter
-
-        return Sam2Segmenter.load(weights)
-    raise ValueError(f"unknown segmenter {name!r}; choose one of {', '.join(SEGMENTERS)}")
+    return SEGMENTERS[name].make(weights)
 
 
 def lift_detections(

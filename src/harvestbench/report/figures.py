@@ -1,20 +1,31 @@
 """Run figures (PNG and PDF): harvested ratio vs delta, metrics vs fruit count and vs arm count,
-lateral vs depth error, and the paper's qualitative figure."""
+lateral vs depth error, and the paper's qualitative figure. The figure table holds them by name
+(a run config's `figures:`); adding a figure is one function and one `register_figure` call."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from harvestbench.metric_table import DELTAS
+from harvestbench.table import Table
 
 if TYPE_CHECKING:
     from harvestbench.records import Record
 
-FIGURES = ("harvested_vs_delta", "fruit_count", "arm_count", "errors", "qualitative")
+# A figure: the run's records (those that did not error) and the figures folder -> the files written.
+FigureFn = Callable[[Sequence["Record"], Path], list[Path]]
+
+FIGURES: Table[FigureFn] = Table("figure")
+
+
+def register_figure(name: str, fn: FigureFn, *, replace: bool = False) -> FigureFn:
+    """Add a figure: a run config's `figures: [name]` then draws it into the report (files under
+    `figures/`, shown in report.html). A name taken is an error unless `replace`."""
+    return FIGURES.register(name, fn, replace=replace)
 
 
 def _plt() -> Any:
@@ -44,7 +55,7 @@ def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> 
         raise ValueError(f"unknown figures {unknown}; choose from {', '.join(FIGURES)}")
     paths: list[Path] = []
     for n in names:
-        paths += globals()[f"fig_{n}"](records, out)
+        paths += FIGURES[n](records, out)
     return paths
 
 
@@ -213,3 +224,10 @@ def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0
     d = np.linalg.norm(centers[:, None, :] - np.array(pts, float)[None], axis=2)
     out: np.ndarray = d.min(axis=1) <= delta
     return out
+
+
+register_figure("harvested_vs_delta", fig_harvested_vs_delta)
+register_figure("fruit_count", fig_fruit_count)
+register_figure("arm_count", fig_arm_count)
+register_figure("errors", fig_errors)
+register_figure("qualitative", fig_qualitative)

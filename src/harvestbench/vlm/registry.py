@@ -53,7 +53,7 @@ class ModelEntry(BaseModel):
         from harvestbench.vlm.providers.table import PROVIDERS
 
         if v not in PROVIDERS:
-            raise ValueError(f"unknown provider {v!r}; providers: {', '.join(PROVIDERS)}")
+            raise PROVIDERS.unknown(v)
         return v
 
     def key_envs(self) -> tuple[str, ...]:

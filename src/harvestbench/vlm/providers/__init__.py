@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING
 
-from harvestbench.vlm.providers.table import PROVIDERS, ProviderSpec, provider_spec
+from harvestbench.vlm.providers.table import PROVIDERS, ProviderSpec, provider_spec, register_provider
 
 if TYPE_CHECKING:
     from harvestbench.vlm.providers.base import Provider
@@ -20,4 +20,4 @@ def make_provider(entry: ModelEntry, **options: object) -> Provider:
     return provider
 
 
-__all__ = ["PROVIDERS", "ProviderSpec", "make_provider", "provider_spec"]
+__all__ = ["PROVIDERS", "ProviderSpec", "make_provider", "provider_spec", "register_provider"]
