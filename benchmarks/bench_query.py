@@ -102,7 +102,7 @@ def main() -> float:
         samples = []
         for i in range(N):
             f = folders[i % len(folders)]
-            samples.append(Sample("bench", str(f), f.name, "5-10", "load", "model", "V1", "none", "none", 3, i))
+            samples.append(Sample.of("bench", str(f), f.name, "5-10", "load", "model", "V1", "none", "none", 3, i))
         cfg = RunConfig(name="bench", datasets=["synthetic-apple"], concurrency=CONCURRENCY, timeout_s=60)
         ctx = RunContext(cfg, {"load": entry}, use_cache=False)
         memory: list[tuple[int, float]] = [(0, rss_mb())]

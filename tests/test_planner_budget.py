@@ -182,7 +182,7 @@ def test_executors_take_the_worker_count_from_threads_never_cpus_per_task(
         wall_limit_s=WALL, executor=ExecutorConfig(kind="ray", cpus_per_task=4),
     )  # fmt: skip
     folder = synth_dir / "apple-0"
-    sample = Sample("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
+    sample = Sample.of("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
     planner_sample(sample, RunContext(cfg))
     scene = load_scene(folder)
     centers = [(float(c[0]), float(c[1]), float(c[2])) for c in scene.centers]

@@ -190,7 +190,7 @@ def test_no_plan_in_the_time_is_unknown_and_an_error_record_never_a_zero(
     assert "no collision-free plan found" in res.report.note
     folder = synth_dir / "apple-0"
     cfg = RunConfig(name="t", datasets=[str(synth_dir)], planners=["optimal"], arms=[2], time_limit_s=0.5)
-    sample = Sample("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
+    sample = Sample.of("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
     rec = planner_sample(sample, RunContext(cfg))
     assert rec.status == "error" and rec.error_kind == "timeout" and rec.metrics is None
     assert "no collision-free plan found" in (rec.error or "")

@@ -191,7 +191,7 @@ def test_no_key_in_records_logs_or_errors(
         out = _ask(wire, server, scene, ["500", "500"], attempts=2)
         entry = _entry(wire, server)
         request = build_request(scene, entry, PromptSpec(scene.crop, 2), make_provider(entry, api_key=FAKE_KEY).limits)
-        sample = Sample("t", str(scene.root), scene.id, "5-10", entry.name, "model", "V1", "none", "none", 2, 0)
+        sample = Sample.of("t", str(scene.root), scene.id, "5-10", entry.name, "model", "V1", "none", "none", 2, 0)
         record = outcome_record(sample, scene, entry, out, request, RobotParams()).to_json()
         assert record["status"] == "error" and record["error_kind"] == "server"
         text = json.dumps(record) + (out.error or "")

@@ -260,7 +260,7 @@ def ask(
     robot = RobotParams(speed=speed, accel=accel, detach_time_s=detach_time, min_gap_m=min_gap, padding_m=padding)
     cfg = RunConfig(name="ask", datasets=[str(scene_dir)], max_attempts=max_attempts, timeout_s=timeout,
                     lift_depth=lift_depth, robot=robot)  # fmt: skip
-    sample = Sample("ask", str(scene_dir), scene.id, fruit_group(len(scene.fruits)), entry.name, "model",
+    sample = Sample.of("ask", str(scene_dir), scene.id, fruit_group(len(scene.fruits)), entry.name, "model",
                     variant, zone, depth, arms, 0)  # fmt: skip
     out: list[Record] = []
     ctx = RunContext(cfg, {entry.name: entry}, use_cache=not no_cache, cache_path=cache)

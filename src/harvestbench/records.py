@@ -18,6 +18,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from harvestbench import robot as robot_defaults
+from harvestbench.data.samples import Sample
 from harvestbench.record_parts import (
     PerceptionRecord,
     PlanJSON,
@@ -48,28 +49,12 @@ class RobotParams(BaseModel):
         return RobotConfig.uniform(arms, self.speed, self.accel, self.detach_time_s, self.min_gap_m, self.padding_m)
 
 
-class SampleInfo(BaseModel):
-    """What identifies a sample (its key is a hash of these fields but the fruit group)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    dataset: str
-    scene: str
-    fruit_group: str
-    method: str  # planner or model name
-    kind: Literal["planner", "model"]
-    variant: str
-    zone: str
-    depth: str
-    arms: int
-    repeat: int
-
-
 class Record(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
     schema_: Literal["harvestbench.record/3"] = Field(default="harvestbench.record/3", alias="schema")
     key: str
-    sample: SampleInfo
+    sample: Sample
     scene_dir: str | None = None
     status: Status
     error_kind: str | None = None

@@ -6,9 +6,10 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from harvestbench.scene import SceneError, load_scene
 
@@ -34,10 +35,13 @@ class DatasetError(ValueError):
     """A dataset or scene selection that cannot be expanded; the message says why."""
 
 
-@dataclass(frozen=True)
-class Sample:
+class Sample(BaseModel):
+    """One sample: what identifies it (its key is a hash of these fields but the fruit group; a
+    record's `sample`) and the scene folder it reads (`scene_dir`: not part of its identity, and
+    not written in the record's `sample`, which keeps it beside)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
     dataset: str
-    scene_dir: str
     scene: str
     fruit_group: str
     method: str  # planner name or model name
@@ -47,6 +51,16 @@ class Sample:
     depth: str
     arms: int
     repeat: int
+    scene_dir: str = Field(default="", exclude=True)  # "": not known (a sample read from a record)
+
+    @classmethod
+    def of(
+        cls, dataset: str, scene_dir: str, scene: str, fruit_group: str, method: str,
+        kind: Literal["planner", "model"], variant: str, zone: str, depth: str, arms: int, repeat: int,
+    ) -> Sample:  # fmt: skip
+        """A sample from its fields in this order."""
+        return cls(dataset=dataset, scene_dir=scene_dir, scene=scene, fruit_group=fruit_group, method=method,
+                   kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat)  # fmt: skip
 
     @property
     def key(self) -> str:
@@ -54,7 +68,7 @@ class Sample:
         return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
 
     def to_json(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "scene_dir"}
+        return self.model_dump(mode="json")
 
 
 def dataset_scenes(name: str, limit: int | None) -> list[Path]:
@@ -102,13 +116,13 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                 continue
             for arms in cfg.arms:
                 for planner in _planner_methods(cfg):
-                    yield Sample(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
+                    yield Sample.of(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
                 for model in models:
                     for variant in cfg.variants:
                         for zone in cfg.zones:
                             for depth in cfg.depth:
                                 for r in range(cfg.repeats):
-                                    yield Sample(
+                                    yield Sample.of(
                                         dataset, str(folder), scene_id, group, model, "model",
                                         variant, zone, depth, arms, r,
                                     )  # fmt: skip

@@ -8,7 +8,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from harvestbench.data.samples import Sample
-from harvestbench.records import Record, RobotParams, SampleInfo
+from harvestbench.records import Record, RobotParams
 
 if TYPE_CHECKING:
     from harvestbench.methods import Planned, PlanOptions
@@ -23,10 +23,6 @@ if TYPE_CHECKING:
 
 def now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-
-
-def info(sample: Sample) -> SampleInfo:
-    return SampleInfo.model_validate(sample.to_json())
 
 
 def metrics_record(score: SceneScore) -> dict[str, Any]:
@@ -94,7 +90,7 @@ def planner_record(
     plan = planned.result.plan
     return Record(
         key=sample.key,
-        sample=info(sample),
+        sample=sample,
         scene_dir=sample.scene_dir,
         status="done",
         robot=robot,
@@ -130,7 +126,7 @@ def outcome_record(
     cost = None if not u.known else entry.price_per_mtok.cost(u.input_tokens or 0, u.output_tokens or 0)
     common: dict[str, Any] = {
         "key": sample.key,
-        "sample": info(sample),
+        "sample": sample,
         "scene_dir": sample.scene_dir,
         "robot": robot,
         "usage": u.to_json(),
@@ -171,7 +167,7 @@ def error_record(sample: Sample, exc: BaseException, started: str | None = None,
         kind = "timeout" if timeout else "input" if unreadable else "internal"
     return Record(
         key=sample.key,
-        sample=info(sample),
+        sample=sample,
         scene_dir=sample.scene_dir,
         status="error",
         error_kind=kind,
