@@ -14,6 +14,7 @@ from harvestbench.scene import SceneError
 if TYPE_CHECKING:
     from harvestbench.experiments.config import RunConfig
     from harvestbench.experiments.run import RunSummary
+    from harvestbench.report.rows import Group
 
 
 def run_cmd(
@@ -125,10 +126,10 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
     ))  # fmt: skip
     report_failed = False
     if report:
-        from harvestbench.report.build import build_report_shown as build_report
+        from harvestbench.report.build import build_report_shown
 
         try:
-            path = build_report(run_dir)
+            built = build_report_shown(run_dir)
         except (OSError, UnicodeError) as exc:
             report_failed = True
             typer.echo(_echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
@@ -136,8 +137,8 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
             report_failed = True
             typer.echo(_echo_safe(f"error: the report could not be built: {exc}"), err=True)
         else:
-            _print_table(run_dir, title)
-            typer.echo(_echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {path}"))
+            _print_table(built.console_groups(run_dir), title)
+            typer.echo(_echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {built.path}"))
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
@@ -150,27 +151,24 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
         raise typer.Exit(EXIT_ERRORS)
 
 
-def _print_table(run_dir: Path, title: str) -> None:
-    """The run's main table on the terminal, fitted to its width."""
+def _print_table(groups: list[Group], title: str) -> None:
+    """The run's main table (the report's rows) on the terminal, fitted to its width."""
     from rich.console import Console
 
-    from harvestbench.report.build import load_run
-    from harvestbench.report.rows import group_records
     from harvestbench.report.tables import rich_table
 
     console = Console()
-    groups = group_records(load_run(run_dir), ["method", "dataset"])
     console.print(rich_table(groups, title=title, width=console.width))
 
 
 def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
     """Rebuild every table, figure and report.html from the run's records alone."""
-    from harvestbench.report.build import build_report_shown as build_report
+    from harvestbench.report.build import build_report_shown
 
     if not (run_dir / "records.jsonl").is_file():
         raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")
     try:
-        path = build_report(run_dir)
+        path = build_report_shown(run_dir).path
     except (OSError, UnicodeError) as exc:
         raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (ValueError, SceneError) as exc:

@@ -61,9 +61,7 @@ def run_demo(
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
     or renamed; a folder holding another config's run is refused). `new`: into the first of
     `out`, `<out>-2`, ... that holds no run and no other process holds."""
-    from harvestbench.report.build import build_report_shown as build_report
-    from harvestbench.report.build import load_run
-    from harvestbench.report.rows import group_records
+    from harvestbench.report.build import build_report_shown, load_run
 
     console = Console()
     cfg = demo_config(n_scenes, arms)
@@ -77,9 +75,10 @@ def run_demo(
         if new:
             console.print(f"run folder: {out}", highlight=False, soft_wrap=True)
         summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
-        report = build_report(out)
+        built = build_report_shown(out)
+    report = built.path
     latest = load_run(out)
-    groups = group_records(latest, ["method", "dataset"])
+    groups = built.console_groups(out)
     title = f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset"
     console.print(rich_table(groups, title=title, width=console.width))
     console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")

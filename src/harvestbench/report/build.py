@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -141,16 +142,38 @@ def load_run(run_dir: Path) -> list[Record]:
     return out
 
 
-def build_report_shown(run_dir: Path) -> Path:
-    """`build_report` with a spinner on stderr (it takes seconds on large runs)."""
+@dataclass(frozen=True)
+class Built:
+    """A report that was written: report.html, and the rows of its main table (grouped `by`), so
+    the console shows them without aggregating again."""
+
+    path: Path
+    groups: list[Group]
+    by: list[str]
+
+    def console_groups(self, run_dir: Path) -> list[Group]:
+        """The rows by method and dataset (the console's table)."""
+        return self.groups if self.by == CONSOLE_BY else group_records(load_run(run_dir), CONSOLE_BY)
+
+
+CONSOLE_BY = ["method", "dataset"]
+
+
+def build_report_shown(run_dir: Path) -> Built:
+    """`build` with a spinner on stderr (it takes seconds on large runs)."""
     from rich.console import Console
 
     with Console(stderr=True).status(f"building the report of {run_dir} (tables, figures, report.html)"):
-        return build_report(run_dir)
+        return build(run_dir)
 
 
 def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Path:
     """Write tables/, figures/ and report.html from the records; returns report.html."""
+    return build(run_dir, group_by, figures).path
+
+
+def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Built:
+    """`build_report`, returning the main table's rows as well."""
     from harvestbench.run_folder import RunDir
 
     cfg: dict[str, Any] = RunDir(run_dir).config() or {}
@@ -162,14 +185,14 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
             raise ValueError(f"{run_dir}: no records to report")
         recover(run_dir, *REPORT_DIRS)
         with Staged(run_dir) as stage, one_load_each():
-            _stage_outputs(stage, run_dir, records, by, figs, cfg)
+            groups = _stage_outputs(stage, run_dir, records, by, figs, cfg)
             stage.commit(last="report.html")
-    return run_dir / "report.html"
+    return Built(run_dir / "report.html", groups, by)
 
 
 def _stage_outputs(
     stage: Staged, run_dir: Path, records: list[Record], by: list[str], figs: list[str], cfg: dict[str, Any]
-) -> None:
+) -> list[Group]:
     """Every output of the report, written into `stage` (renamed into place by its commit)."""
     groups = group_records(records, by)
     stage.write_text("tables/main.md", markdown(groups, by))
@@ -196,3 +219,4 @@ def _stage_outputs(
     _, variant_rows = variant_table(records)
     data = ReportData(run_dir, records, groups, by, fig_paths, cfg, variant_rows, paired, failures)
     stage.write_text("report.html", html_page(data))
+    return groups
