@@ -13,6 +13,7 @@ from harvestbench.records import finished_keys
 from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.estimate import prompt_tokens
 from harvestbench.vlm.prompt import render_text
+from harvestbench.vlm.providers.table import provider_spec
 from harvestbench.vlm.registry import ModelEntry
 
 
@@ -69,7 +70,7 @@ def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int | N
     spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
     size = (scene.camera.width, scene.camera.height)
     images = [size, size] if s.depth == "image" else [size]
-    return prompt_tokens(entry.provider, render_text(spec), images)
+    return prompt_tokens(provider_spec(entry.provider).image_tokens, render_text(spec), images)
 
 
 def dry_run_lines(rows: list[DryRow]) -> list[str]:

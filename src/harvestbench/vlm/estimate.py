@@ -1,16 +1,18 @@
 """Rough prompt-token estimates for --dry-run (what a run would send, before sending it).
 
 Text: about 4 characters a token. Images, by each provider's published rule of thumb (the
-provider table in `vlm/providers/__init__.py` says which rule a provider uses): OpenAI high
+provider table, `vlm/providers/table.py`, says which rule a provider uses): OpenAI high
 detail (85 + 170 per 512 px tile after fitting 2048 and a 768 px short side), Anthropic
 (width x height / 750 after fitting 1568 px), Gemini (258 per 768 px tile), OpenAI-compatible
 servers as Qwen2.5-VL (one token per 28 x 28 px patch). These are estimates, labelled as such;
-the run records the tokens the provider reports.
+the run records the tokens the provider reports. The rules import nothing of the package: the
+table imports them, and a caller passes the rule of its provider (`ProviderSpec.image_tokens`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 
 def openai_image_tokens(width: int, height: int) -> int:
@@ -40,8 +42,6 @@ def no_image_tokens(width: int, height: int) -> int:
     return 0
 
 
-def prompt_tokens(provider: str, text: str, images: list[tuple[int, int]]) -> int:
-    from harvestbench.vlm.providers.table import provider_spec
-
-    rule = provider_spec(provider).image_tokens
-    return math.ceil(len(text) / 4) + sum(rule(w, h) for w, h in images)
+def prompt_tokens(image_tokens: Callable[[int, int], int], text: str, images: list[tuple[int, int]]) -> int:
+    """Text at 4 characters a token plus each (width, height) image by the provider's rule."""
+    return math.ceil(len(text) / 4) + sum(image_tokens(w, h) for w, h in images)
