@@ -41,7 +41,6 @@ PlanFn = Callable[["Scene", "RobotConfig", PlanOptions], Planned]
 class PlannerSpec:
     label: str  # the row name in tables and the report
     plan: PlanFn
-    ground_truth: bool = True  # plans the labelled fruit (else it perceives them from the image)
 
 
 def _instance_planner(name: str) -> PlanFn:
@@ -65,7 +64,7 @@ def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned
 
 PLANNERS: dict[str, PlannerSpec] = {
     "optimal": PlannerSpec("Optimal planner", _instance_planner("optimal")),
-    "traditional": PlannerSpec("Traditional pipeline", _traditional, ground_truth=False),
+    "traditional": PlannerSpec("Traditional pipeline", _traditional),
     "zone": PlannerSpec("Zone baseline", _instance_planner("zone")),
     "greedy": PlannerSpec("Greedy baseline", _instance_planner("greedy")),
     "xzone-bottom-up": PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")),

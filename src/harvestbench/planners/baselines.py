@@ -7,7 +7,7 @@ from typing import Literal
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.partition import best_sequence, x_order
+from harvestbench.planners.partition import best_sequence
 from harvestbench.planners.relaxation import HK_MAX, _blocks_for
 from harvestbench.planners.report import PlannerReport, PlannerResult
 from harvestbench.planners.timing import FIRST_PLAN_S, solve_timing
@@ -150,7 +150,3 @@ def plan_greedy(
     report.stopped_by, report.work_units = budget.stopped_by(timing.status == "optimal"), budget.total_spent
     plan = inst.to_plan(seqs, starts, {"reasoning": "greedy baseline", "solver": report.to_json()})
     return PlannerResult(plan, report)
-
-
-def order_of(inst: Instance) -> list[int]:
-    return x_order(inst)

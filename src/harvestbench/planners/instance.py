@@ -123,11 +123,6 @@ class Instance:
         """Extension, detach and retraction at fruit f."""
         return 2.0 * self.robot.reach_time(float(self.points[f, 1]) - self.workspace.y_retract) + float(self.detach[f])
 
-    def lateral_s(self, prev: int, f: int, arm: int) -> float:
-        x0, z0 = self.xz(prev, arm)
-        x1, z1 = self.xz(f, arm)
-        return self.robot.lateral_time(x1 - x0, z1 - z0)
-
     def step_ticks(self, prev: int, f: int, arm: int) -> int:
         """Ticks from the start of the lateral move towards f to the end of its retraction."""
         return int(self.home_ticks[arm, f]) if prev < 0 else int(self.fruit_ticks[prev, f])
