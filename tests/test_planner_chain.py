@@ -63,12 +63,12 @@ def test_schedule_timing_accepts_the_lower_levels_solutions_and_rejects_clashes(
 
 
 def test_a_chain_is_kept_where_cp_sat_returns_worse(monkeypatch: pytest.MonkeyPatch) -> None:
-    import harvestbench.planners.upper as upper
+    import harvestbench.planners.search as search
     from harvestbench.planners.timing import TimingResult
 
     inst, got, bound = _seed1_chain()
-    monkeypatch.setattr(upper, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
-    cand = upper._evaluate(inst, got[0], Budget(1.0), hint=got[1])
+    monkeypatch.setattr(search, "solve_timing", lambda *a, **k: TimingResult("unknown", [], 0, 0))
+    cand = search._evaluate(inst, got[0], Budget(1.0), hint=got[1])
     assert cand is not None and cand.timing.makespan_ticks <= bound
     _assert_collision_free(inst, cand)
 

@@ -12,10 +12,9 @@ from harvestbench.planners.instance import Instance
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.planners.partition import equal_count_plan, x_order
 from harvestbench.planners.relaxation import BlockOracle, relaxation
-from harvestbench.planners.search import _Search
+from harvestbench.planners.search import _Candidate, _Search
 from harvestbench.planners.sequencer import InteractionOrders
 from harvestbench.planners.timing import solve_timing
-from harvestbench.planners.upper import _Candidate
 from harvestbench.robot import RobotConfig
 from harvestbench.verify import execute, order_violation
 

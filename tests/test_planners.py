@@ -175,14 +175,14 @@ def test_no_plan_in_the_time_is_unknown_and_an_error_record_never_a_zero(
     from harvestbench.experiments.config import RunConfig
     from harvestbench.experiments.executors import RunContext
     from harvestbench.experiments.executors.local import planner_sample
-    from harvestbench.planners import parking, upper
+    from harvestbench.planners import parking, search
     from harvestbench.planners.timing import TimingResult
 
     def never(*args: object, **kwargs: object) -> TimingResult:  # the lower level finds nothing in time
         return TimingResult("unknown", [], 0, 0)
 
-    monkeypatch.setattr(upper, "solve_timing", never)
-    monkeypatch.setattr(upper, "schedule_timing", lambda *a: None)  # nor a chained schedule to keep
+    monkeypatch.setattr(search, "solve_timing", never)
+    monkeypatch.setattr(search, "schedule_timing", lambda *a: None)  # nor a chained schedule to keep
     monkeypatch.setattr(parking, "solve_timing", never)
     inst = Instance.build(_points(random.Random(3), 6), RobotConfig.uniform(2))
     res = plan_optimal(inst, time_limit_s=0.5)

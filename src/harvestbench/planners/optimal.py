@@ -37,9 +37,8 @@ from harvestbench.planners.parking import _parked_result, _parking_plan
 from harvestbench.planners.partition import equal_count_plan, partition_dp
 from harvestbench.planners.relaxation import BlockOracle, hk_ops, relaxation
 from harvestbench.planners.report import PlannerReport, PlannerResult, PlanStatus
-from harvestbench.planners.search import BORDER_M, _local_search, _Search, _staged_plans
+from harvestbench.planners.search import BORDER_M, MM, _benders, _local_search, _Search, _simple_bound, _staged_plans
 from harvestbench.planners.timing import FIRST_PLAN_S
-from harvestbench.planners.upper import MM, _benders, _simple_bound
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
 

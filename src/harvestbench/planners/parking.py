@@ -9,8 +9,8 @@ import numpy as np
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.report import PlannerReport, PlannerResult
+from harvestbench.planners.search import _simple_bound
 from harvestbench.planners.timing import TimingResult, solve_timing
-from harvestbench.planners.upper import _simple_bound
 
 PARK_STEP = 1.0e-7  # work units per n^3 of the one-arm order of a parking plan (its 2-opt)
 
