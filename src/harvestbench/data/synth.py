@@ -12,31 +12,17 @@ of range.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 
 from harvestbench.crops import crop_profile
-from harvestbench.data.synth_paint import (
-    _FRUIT,
-    _background,
-    _Canvas,
-    _draw_wood,
-    _fill_leaves,
-    _finish_rgb,
-    _leaf_polygons,
-    _Light,
-    _lighting,
-    _noise,
-    _tof_depth,
-)
+from harvestbench.data import synth_paint as paint
+from harvestbench.data.synth_paint import Lighting
 from harvestbench.scene import DEPTH_PRIOR_M, Camera, Fruit, Scene
 
 GENERATOR_VERSION = "synth/1"
 Crop = str  # a name of the crop table (crops.py)
-Lighting = Literal["sun", "overcast", "dusk", "night-flash"]
-# night-flash (opt-in, not in the built-in suites): night, a flash at the camera, pale bi-colour fruit.
 
 
 @dataclass(frozen=True)
@@ -125,10 +111,10 @@ def _place_fruit(
 
 
 def _draw_fruit(
-    canvas: _Canvas,
+    canvas: paint.Canvas,
     k: int,
     fr: _FruitSpec,
-    light: _Light,
+    light: paint.Light,
     crop: Crop,
     rng: np.random.Generator,
     shade: float,
@@ -182,7 +168,7 @@ def _draw_fruit(
     rgbp[draw] = out[draw]
     region[draw] = zpix[draw]
     canvas.ids[v_lo:v_hi, u_lo:u_hi][draw] = k
-    canvas.material[v_lo:v_hi, u_lo:u_hi][draw] = _FRUIT
+    canvas.material[v_lo:v_hi, u_lo:u_hi][draw] = paint.FRUIT
 
 
 def _wood_items(
@@ -230,10 +216,10 @@ def _wood_items(
 
 def _render(
     rng: np.random.Generator, cfg: SynthConfig, n_fruit: int
-) -> tuple[_Canvas, list[_FruitSpec], _Light, float]:
+) -> tuple[paint.Canvas, list[_FruitSpec], paint.Light, float]:
     cam_h = rng.uniform(1.2, 1.6)
-    light = _lighting(rng, cfg.lighting[int(rng.integers(len(cfg.lighting)))])
-    canvas = _background(rng, cfg, cam_h, light)
+    light = paint.lighting(rng, cfg.lighting[int(rng.integers(len(cfg.lighting)))])
+    canvas = paint.background(rng, cfg.width, cfg.height, cfg.focal_px, cam_h, light)
     fruits = _place_fruit(rng, cfg, n_fruit, cam_h, pale=light.mode == "night-flash")
     y0, y1 = cfg.depth_range_m
     centers = np.array([fr.center for fr in fruits]) if fruits else np.array([[0.0, 3.0, 0.0]])
@@ -260,8 +246,8 @@ def _render(
 
     greens = np.array([[0.10, 0.24, 0.06], [0.17, 0.36, 0.09], [0.30, 0.47, 0.12], [0.22, 0.30, 0.08]])
     greens = greens * rng.uniform(0.85, 1.15)
-    leaves = _leaf_polygons(rng, canvas, light, lx, ly, lz, y_front, y_back, len(greens))
-    dapple = _noise(rng, cfg.height, cfg.width, 24)
+    leaves = paint.leaf_polygons(rng, canvas, light, lx, ly, lz, y_front, y_back, len(greens))
+    dapple = paint.noise(rng, cfg.height, cfg.width, 24)
     n_bins = 20
     edges = np.linspace(y_front, max(y_back, y_trunk) + 0.01, n_bins + 1)
     leaf_bin = np.clip(np.searchsorted(edges, ly) - 1, 0, n_bins - 1)
@@ -271,7 +257,7 @@ def _render(
     for b in range(n_bins - 1, -1, -1):
         sel = np.nonzero(leaf_bin == b)[0]
         if sel.size:
-            _fill_leaves(canvas, leaves, sel, greens, light, float(ly[sel].mean()))
+            paint.fill_leaves(canvas, leaves, sel, greens, light, float(ly[sel].mean()))
         for i in order:
             if item_bin[i] != b:
                 continue
@@ -283,7 +269,7 @@ def _render(
                 shade = 1.0 - light.shadow * float(lit > 0.5)
                 _draw_fruit(canvas, k, fr, light, cfg.crop, rng, shade)
             else:
-                _draw_wood(canvas, payload, bark * (light.ambient + 0.5 * light.direct) * light.tint)
+                paint.draw_wood(canvas, payload, bark * (light.ambient + 0.5 * light.direct) * light.tint)
     return canvas, fruits, light, cam_h
 
 
@@ -295,8 +281,8 @@ def render_scene(
     lo, hi = cfg.fruits
     n = int(rng.integers(lo, hi + 1)) if n_fruit is None else n_fruit
     canvas, fruits, light, _ = _render(rng, cfg, n)
-    rgb = _finish_rgb(rng, canvas, light, cfg)
-    depth = _tof_depth(rng, canvas, rgb, cfg)
+    rgb = paint.finish_rgb(rng, canvas, light)
+    depth = paint.tof_depth(rng, canvas, rgb, cfg.max_range_m)
 
     # Ground truth = the fruit a camera can see: at least min_visibility of the disk and
     # min_visible_px pixels. The slivers of nearly hidden fruit stay in the image, unlabelled.
@@ -373,7 +359,3 @@ def generate_scene(
     if last is None:
         raise RuntimeError(f"could not place any visible fruit for scene {scene_id}")
     return last
-
-
-def with_size(cfg: SynthConfig, width: int, height: int) -> SynthConfig:
-    return replace(cfg, width=width, height=height)

@@ -1,27 +1,27 @@
 """The synthetic renderer's painting: lighting, sky, ground and background, leaves and wood, and
-the camera's finish (vignette, gamma, sensor noise) and time-of-flight depth."""
+the camera's finish (vignette, gamma, sensor noise) and time-of-flight depth. `synth.py` lays out
+a scene and calls these; they know nothing of its layout or config."""
 
 from __future__ import annotations
 
 import functools
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Literal
 
 import cv2
 import numpy as np
 
-if TYPE_CHECKING:
-    from harvestbench.data.synth import Lighting, SynthConfig
-
+Lighting = Literal["sun", "overcast", "dusk", "night-flash"]
+# night-flash (opt-in, not in the built-in suites): night, a flash at the camera, pale bi-colour fruit.
 FLASH_REF_M = 2.8  # the flash's brightness is 1 at this distance and falls off with 1 / d^2
 
 # Materials in the material buffer (drive texture and depth dropout).
-_SKY, _GROUND, _BACKGROUND, _WOOD, _LEAF, _FRUIT = range(6)
+SKY, GROUND, BACKGROUND, WOOD, LEAF, FRUIT = range(6)
 
 
 @dataclass
-class _Light:
+class Light:
     mode: Lighting
     sun: np.ndarray  # unit vector towards the light, benchmark frame
     ambient: float
@@ -34,7 +34,7 @@ class _Light:
 
 
 @dataclass
-class _Canvas:
+class Canvas:
     rgb: np.ndarray
     depth: np.ndarray
     ids: np.ndarray
@@ -63,18 +63,18 @@ def _white_noise(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     return big[y0 : y0 + h, x0 : x0 + w]
 
 
-def _noise(rng: np.random.Generator, h: int, w: int, cell: int) -> np.ndarray:
+def noise(rng: np.random.Generator, h: int, w: int, cell: int) -> np.ndarray:
     """Smooth value noise in [0, 1] with features about `cell` pixels wide."""
     small = rng.random((h // cell + 3, w // cell + 3)).astype(np.float32)
     big = cv2.resize(small, (w + 3 * cell, h + 3 * cell), interpolation=cv2.INTER_CUBIC)
     return np.clip(big[cell : cell + h, cell : cell + w], 0.0, 1.0)
 
 
-def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
+def lighting(rng: np.random.Generator, mode: Lighting) -> Light:
     az = rng.uniform(-1.0, 1.0)
     if mode == "sun":
         sun = np.array([az, -rng.uniform(0.3, 0.9), rng.uniform(0.5, 1.2)])
-        light = _Light(
+        light = Light(
             mode,
             sun,
             0.35,
@@ -87,7 +87,7 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
         )
     elif mode == "overcast":
         sun = np.array([az * 0.3, -0.6, 1.0])
-        light = _Light(
+        light = Light(
             mode,
             sun,
             0.62,
@@ -100,7 +100,7 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
         )
     elif mode == "night-flash":  # light from the camera; the sky is black
         sun = np.array([az * 0.08, -1.0, 0.05])
-        light = _Light(
+        light = Light(
             mode,
             sun,
             0.05,
@@ -113,7 +113,7 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
         )
     else:
         sun = np.array([az * 2.0, -0.4, rng.uniform(0.05, 0.3)])
-        light = _Light(
+        light = Light(
             mode,
             sun,
             0.32,
@@ -130,9 +130,11 @@ def _lighting(rng: np.random.Generator, mode: Lighting) -> _Light:
     return light
 
 
-def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light: _Light) -> _Canvas:
+def background(
+    rng: np.random.Generator, width: int, height: int, focal_px: float, cam_h: float, light: Light
+) -> Canvas:
     """Sky, ground plane and a blurred tree row behind; colour composed at half resolution."""
-    w, h, f = cfg.width, cfg.height, cfg.focal_px
+    w, h, f = width, height, focal_px
     cx, cy = w / 2.0, h / 2.0
     q = 2
     hq, wq = (h + q - 1) // q, (w + q - 1) // q
@@ -140,7 +142,7 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
     t = np.clip(rows_q / cy, 0.0, 1.0)[..., None]
     rgb = np.broadcast_to(light.sky_top * (1 - t) + light.sky_bottom * t, (hq, wq, 3)).copy()
     if light.mode not in ("overcast", "night-flash"):
-        clouds = _noise(rng, hq, wq, 24)[..., None]
+        clouds = noise(rng, hq, wq, 24)[..., None]
         rgb += np.float32(0.25) * np.clip(clouds - 0.55, 0, 1) * (1.0 - t)
     # Ground plane at Z = -cam_h: visible below the horizon row cy.
     below_q = rows_q[:, 0] > cy + 0.5
@@ -149,7 +151,7 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
         grass = np.array([0.25, 0.36, 0.12], np.float32) * np.float32(0.7 + 0.3 * rng.random())
         soil = np.array([0.36, 0.29, 0.20], np.float32)
         nb = int(below_q.sum())
-        mix = (_noise(rng, nb, wq, 5) * 0.6 + _noise(rng, nb, wq, 2) * 0.4)[..., None]
+        mix = (noise(rng, nb, wq, 5) * 0.6 + noise(rng, nb, wq, 2) * 0.4)[..., None]
         ground = np.where(mix > 0.35, grass * (0.6 + 0.6 * mix), soil * (0.7 + 0.5 * mix))
         fade = np.clip((yq[:, None, None] - 3.0) / 20.0, 0.0, 0.6).astype(np.float32)
         rgb[below_q] = ground * (1 - fade) + light.sky_bottom * np.float32(0.6) * fade
@@ -179,7 +181,7 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
         thick = max(1, int(fs * 0.12 / y_bg))
         cv2.line(layer, (u, v0), (u, v1), (0.20, 0.15, 0.10), thick)
         cv2.line(alpha, (u, v0), (u, v1), 1.0, thick)
-    sigma = 1.5 * cfg.width / 640
+    sigma = 1.5 * w / 640
     layer = cv2.GaussianBlur(layer, (0, 0), sigma)
     alpha = cv2.GaussianBlur(alpha, (0, 0), sigma)
     a_q: np.ndarray = cv2.resize(alpha, (wq, hq), interpolation=cv2.INTER_LINEAR)[..., None]
@@ -190,17 +192,17 @@ def _background(rng: np.random.Generator, cfg: SynthConfig, cam_h: float, light:
 
     # Exact depth and materials at full resolution.
     depth = np.full((h, w), np.inf, np.float32)
-    material = np.full((h, w), _SKY, np.uint8)
+    material = np.full((h, w), SKY, np.uint8)
     first = math.floor(cy + 0.5) + 1
     if first < h:
         depth[first:] = (cam_h * f / np.maximum(np.arange(first, h, dtype=np.float32) - cy, 0.5))[:, None]
-        material[first:] = _GROUND
+        material[first:] = GROUND
     alpha_full: np.ndarray = cv2.resize(alpha, (ws * qb, hs * qb), interpolation=cv2.INTER_LINEAR)[:h, :w]
     bg = (alpha_full > 0.5) & (depth > y_bg)
     depth[bg] = y_bg
-    material[bg] = _BACKGROUND
+    material[bg] = BACKGROUND
     ids = np.zeros((h, w), np.uint16)
-    return _Canvas(full, depth, ids, material, f, cx, cy)
+    return Canvas(full, depth, ids, material, f, cx, cy)
 
 
 _LEAF_SHAPE = np.array(
@@ -212,22 +214,22 @@ _LEAF_SHAPE = np.array(
 
 
 @dataclass
-class _Leaves:
+class Leaves:
     polys: np.ndarray  # (n, k, 2) int32 pixel outlines
     key: np.ndarray  # colour group: hue * 16 + brightness level
 
 
-def _leaf_polygons(
+def leaf_polygons(
     rng: np.random.Generator,
-    canvas: _Canvas,
-    light: _Light,
+    canvas: Canvas,
+    light: Light,
     lx: np.ndarray,
     ly: np.ndarray,
     lz: np.ndarray,
     y_front: float,
     y_back: float,
     n_hues: int,
-) -> _Leaves:
+) -> Leaves:
     n = lx.size
     u = canvas.fx * lx / ly + canvas.cx
     v = -canvas.fx * lz / ly + canvas.cy
@@ -247,15 +249,15 @@ def _leaf_polygons(
     px = sx * c - sy * s + u[:, None]
     py = sx * s + sy * c + v[:, None]
     polys = np.stack([px, py], axis=2).astype(np.int32)
-    return _Leaves(polys, hue * 16 + level)
+    return Leaves(polys, hue * 16 + level)
 
 
-def _fill_leaves(
-    canvas: _Canvas,
-    leaves: _Leaves,
+def fill_leaves(
+    canvas: Canvas,
+    leaves: Leaves,
     sel: np.ndarray,
     greens: np.ndarray,
-    light: _Light,
+    light: Light,
     depth: float,
 ) -> None:
     keys = leaves.key[sel]
@@ -266,10 +268,10 @@ def _fill_leaves(
         cv2.polylines(canvas.rgb, polys, True, (col * 0.7).tolist(), 1, cv2.LINE_8)
         cv2.fillPoly(canvas.depth, polys, depth)
         cv2.fillPoly(canvas.ids, polys, 0)
-        cv2.fillPoly(canvas.material, polys, _LEAF)
+        cv2.fillPoly(canvas.material, polys, LEAF)
 
 
-def _draw_wood(canvas: _Canvas, payload: object, color: np.ndarray) -> None:
+def draw_wood(canvas: Canvas, payload: object, color: np.ndarray) -> None:
     assert isinstance(payload, tuple)
     kind = payload[0]
     h, w = canvas.depth.shape
@@ -293,7 +295,7 @@ def _draw_wood(canvas: _Canvas, payload: object, color: np.ndarray) -> None:
         canvas.rgb[sl][m] = color[None, :] * stripe[m][:, None]
         canvas.depth[sl][m] = y
         canvas.ids[sl][m] = 0
-        canvas.material[sl][m] = _WOOD
+        canvas.material[sl][m] = WOOD
         return
     if kind == "branch":
         _, xa, za, xb, zb, y, th = payload
@@ -303,7 +305,7 @@ def _draw_wood(canvas: _Canvas, payload: object, color: np.ndarray) -> None:
         cv2.line(canvas.rgb, pa, pb, (color * 0.9).tolist(), t, cv2.LINE_AA)
         cv2.line(canvas.depth, pa, pb, float(y), t)
         cv2.line(canvas.ids, pa, pb, 0, t)
-        cv2.line(canvas.material, pa, pb, _WOOD, t)
+        cv2.line(canvas.material, pa, pb, WOOD, t)
         return
     _, zw, y = payload
     v = int(-canvas.fx * zw / y + canvas.cy)
@@ -320,14 +322,14 @@ def _vignette(h: int, w: int) -> np.ndarray:
     return out
 
 
-def _finish_rgb(rng: np.random.Generator, canvas: _Canvas, light: _Light, cfg: SynthConfig) -> np.ndarray:
+def finish_rgb(rng: np.random.Generator, canvas: Canvas, light: Light) -> np.ndarray:
     rgb = canvas.rgb
     h, w = canvas.depth.shape
-    leaf = canvas.material == _LEAF
-    gain = np.where(leaf, np.float32(0.88) + np.float32(0.24) * _noise(rng, h, w, 2), np.float32(1.0))
+    leaf = canvas.material == LEAF
+    gain = np.where(leaf, np.float32(0.88) + np.float32(0.24) * noise(rng, h, w, 2), np.float32(1.0))
     if light.shadow > 0.1:
-        dapple = _noise(rng, h, w, 18)
-        shadowed = (canvas.material >= _WOOD) & (dapple < 0.45)
+        dapple = noise(rng, h, w, 18)
+        shadowed = (canvas.material >= WOOD) & (dapple < 0.45)
         gain = np.where(shadowed, gain * np.float32(1.0 - light.shadow * 0.6), gain)
     if light.mode == "night-flash":  # the flash falls off with distance; nothing lights the sky
         gain = gain * np.clip((np.float32(FLASH_REF_M) / canvas.depth) ** 2, 0.0, 1.6)
@@ -338,11 +340,13 @@ def _finish_rgb(rng: np.random.Generator, canvas: _Canvas, light: _Light, cfg: S
     return cv2.LUT((rgb * 255.0 + 0.5).astype(np.uint8), _GAMMA_LUT)
 
 
-def _tof_depth(rng: np.random.Generator, canvas: _Canvas, rgb: np.ndarray, cfg: SynthConfig) -> np.ndarray:
+def tof_depth(
+    rng: np.random.Generator, canvas: Canvas, rgb: np.ndarray, max_range_m: tuple[float, float]
+) -> np.ndarray:
     """True depth plus ToF-like noise and holes; NaN = no reading."""
     d = canvas.depth.copy()
     valid = np.isfinite(d)
-    max_range = rng.uniform(*cfg.max_range_m)
+    max_range = rng.uniform(*max_range_m)
     valid &= d < max_range
     dz = np.where(np.isfinite(d), d, 50.0)
     edge = np.zeros_like(valid)
