@@ -8,18 +8,56 @@ visible part; when they are a fraction (`part_share`) of the disc and enough of 
 pixels stand in front of them (`part_front` x the radius nearer, on at least `part_occluded` of
 those with readings), the detection's box and mask become the part's (its largest connected
 piece), as the ground truth of a partly hidden fruit is the box of what can be seen.
+
+The thresholds each function reads are named by `PartParams` and `PieceParams`, which the shape
+detector's `ShapeParams` satisfies; this file imports nothing of the detector.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from harvestbench.perception.shape import ShapeParams
-
 _BINS = 32
+
+
+class PartParams(Protocol):
+    """What `visible_part` reads (the fields of `shape.ShapeParams` of the same names)."""
+
+    @property
+    def part_rare(self) -> float: ...
+    @property
+    def part_share(self) -> tuple[float, float]: ...
+    @property
+    def part_front(self) -> float: ...
+    @property
+    def part_occluded(self) -> float: ...
+
+
+class PieceParams(Protocol):
+    """What `rare_pieces` reads (the fields of `shape.ShapeParams` of the same names)."""
+
+    @property
+    def nms_iou(self) -> float: ...
+    @property
+    def piece_rare(self) -> float: ...
+    @property
+    def piece_dens(self) -> float: ...
+    @property
+    def piece_contrast(self) -> float: ...
+    @property
+    def piece_fill(self) -> float: ...
+    @property
+    def piece_area(self) -> int: ...
+    @property
+    def piece_depth_share(self) -> float: ...
+    @property
+    def piece_size_m(self) -> tuple[float, float]: ...
+    @property
+    def piece_pair_dz(self) -> float: ...
+    @property
+    def piece_pair_size(self) -> float: ...
 
 
 def _colour_bins(lab: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,7 +86,7 @@ def lookup(dens: np.ndarray, lab: np.ndarray) -> np.ndarray:
 
 
 def visible_part(
-    parts: tuple[np.ndarray, np.ndarray, np.ndarray], x: float, y: float, r: float, f: float, p: ShapeParams
+    parts: tuple[np.ndarray, np.ndarray, np.ndarray], x: float, y: float, r: float, f: float, p: PartParams
 ) -> tuple[tuple[float, float, float, float], np.ndarray] | None:
     """(box, mask) in the image of the visible part of the disc (x, y, r at work scale), or None to keep
     the disc. `parts` = (per-pixel colour density, depth with NaN holes, metres per work pixel)."""
@@ -87,7 +125,7 @@ def visible_part(
 
 
 def rare_pieces(
-    dens_px: np.ndarray, lab: np.ndarray, dep: np.ndarray, fxw: float, z_default: float, p: ShapeParams
+    dens_px: np.ndarray, lab: np.ndarray, dep: np.ndarray, fxw: float, z_default: float, p: PieceParams
 ) -> list[tuple[float, tuple[int, int, int, int], np.ndarray]]:
     """Fruit-sized pieces of rare colour at work scale: (contrast, box x0 y0 x1 y1, mask over the box).
 
@@ -138,7 +176,7 @@ def _depth_pairs(
     zs: np.ndarray,
     fxw: float,
     z_default: float,
-    p: ShapeParams,
+    p: PieceParams,
 ) -> list[tuple[int, int]]:
     """Pairs of pieces (labels) that may be one fruit split by an occluder: depths within
     `piece_pair_dz`, union at most `piece_pair_size` wide, rare and compact enough together."""
@@ -180,7 +218,7 @@ def _gated_piece(
     dep: np.ndarray,
     lab: np.ndarray,
     fxw: float,
-    p: ShapeParams,
+    p: PieceParams,
 ) -> tuple[float, float, tuple[int, int, int, int], np.ndarray] | None:
     """(rank, contrast, box, mask) of a piece or pair that passes the gates of `rare_pieces`."""
     hh, ww = lbl.shape
