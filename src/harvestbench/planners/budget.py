@@ -151,10 +151,6 @@ class Budget:
         self.count("constraint", len(model.proto.constraints))
 
     # -- the report ----------------------------------------------------------------------
-    @property
-    def wall_hit(self) -> bool:
-        return self._root._wall_hit
-
     def stopped_by(self, proven: bool) -> StoppedBy:
         """Why the call ended: `proved`, else the wall stop if it fired, else the work limit."""
         if proven:
