@@ -43,7 +43,6 @@ PlanFn = Callable[["Scene", "RobotConfig", PlanOptions], Planned]
 class PlannerSpec:
     label: str  # the row name in tables and the report
     plan: PlanFn
-    ground_truth: bool = True  # plans the labelled fruit (else it perceives them from the image)
 
 
 def _instance_planner(name: str) -> PlanFn:
@@ -89,7 +88,7 @@ def register_planner(name: str, spec: PlannerSpec, *, replace: bool = False) -> 
 
 
 register_planner("optimal", PlannerSpec("Optimal planner", _instance_planner("optimal")))
-register_planner("traditional", PlannerSpec("Traditional pipeline", _traditional, ground_truth=False))
+register_planner("traditional", PlannerSpec("Traditional pipeline", _traditional))
 register_planner("zone", PlannerSpec("Zone baseline", _instance_planner("zone")))
 register_planner("greedy", PlannerSpec("Greedy baseline", _instance_planner("greedy")))
 register_planner("xzone-bottom-up", PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")))
