@@ -1,6 +1,6 @@
 """The shape docs/architecture.md promises: no import cycle of any length among the modules of
-`harvestbench`, `report/` never imports `experiments/`, and no source file or function grows
-past its limit.
+`harvestbench`, `report/` never imports `experiments/`, no module imports another's private
+(`_name`) names, and no source file or function grows past its limit.
 
 The import graph is read from the source with `ast`, one node per module (a package is its
 `__init__.py`). Its edges are the imports that run:
@@ -231,6 +231,28 @@ def test_no_import_cycle_and_report_never_imports_experiments() -> None:
     assert not cycles, "\n".join(" -> ".join(loop) + f"  (component: {', '.join(comp)})" for comp, loop in cycles)
     report = {d for name, deps in graph.items() if name.startswith("harvestbench.report") for d in deps}
     assert not {d for d in report if d.startswith("harvestbench.experiments")}
+
+
+def private_imports(root: Path, package: str) -> list[str]:
+    """Every `from <package module> import _name` (a private name of another module), as
+    "importer: module._name"; imports under TYPE_CHECKING count too (they still couple the two)."""
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == package:
+                out += [f"{path.relative_to(root)}: {node.module}.{a.name}" for a in node.names
+                        if a.name.startswith("_") and not a.name.startswith("__")]  # fmt: skip
+    return out
+
+
+def test_the_private_name_check_finds_one(tmp_path: Path) -> None:
+    _write(tmp_path / "pkg", {"__init__.py": "", "a.py": "def _helper():\n    pass\n",
+                              "b.py": "def f():\n    from pkg.a import _helper\n    return _helper\n"})  # fmt: skip
+    assert private_imports(tmp_path / "pkg", "pkg") == ["b.py: pkg.a._helper"]
+
+
+def test_no_module_imports_a_private_name_of_another() -> None:
+    assert not private_imports(SRC, "harvestbench"), private_imports(SRC, "harvestbench")
 
 
 def test_no_file_or_function_is_too_long() -> None:

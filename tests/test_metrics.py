@@ -264,13 +264,13 @@ def test_default_deltas_are_the_papers() -> None:
 def test_matching_on_candidate_rows_equals_the_full_assignment(m: int, seed: int, delta: float) -> None:
     from scipy.optimize import linear_sum_assignment
 
-    from harvestbench.metrics import _max_matching
+    from harvestbench.metrics import max_matching
 
     rng = np.random.default_rng(seed)
     n = m * m + int(rng.integers(1, 40))  # more rows than m^2: the reduction applies
     cost = np.round(rng.uniform(0, 1.5, size=(n, m)), 2)  # rounded: ties happen
     allowed = cost <= delta
-    rows, cols = _max_matching(allowed, cost)
+    rows, cols = max_matching(allowed, cost)
     big = min(n, m) * (cost.max() + 1.0) + 1.0
     fr, fc = linear_sum_assignment(np.where(allowed, cost, big))
     keep = allowed[fr, fc]

@@ -169,8 +169,8 @@ def test_the_chain_proves_dense_60_x_4_instances(monkeypatch: pytest.MonkeyPatch
     that makespan, so a proof (before the chain this row was proven on 0 of 10 instances)."""
     inst = _dense(60, 4, 1000 * 1 + 10 * 60 + 4)
     calls: list[int] = []
-    chain = optimal._chain_search
-    monkeypatch.setattr(optimal, "_chain_search", lambda *a: calls.append(1) or chain(*a))
+    chain = optimal.chain_search
+    monkeypatch.setattr(optimal, "chain_search", lambda *a: calls.append(1) or chain(*a))
     res = plan_optimal(inst, time_limit_s=10)
     rep = res.report
     assert calls and rep.makespan_status == "optimal" and rep.gap == 0.0

@@ -12,7 +12,7 @@ from harvestbench.planners.instance import Instance
 from harvestbench.planners.optimal import plan_optimal
 from harvestbench.planners.partition import equal_count_plan, x_order
 from harvestbench.planners.relaxation import BlockOracle, relaxation
-from harvestbench.planners.search import _Candidate, _Search
+from harvestbench.planners.search import Candidate, Search
 from harvestbench.planners.sequencer import InteractionOrders
 from harvestbench.planners.timing import solve_timing
 from harvestbench.robot import RobotConfig
@@ -27,17 +27,17 @@ def _dense(n: int, m: int, seed: int) -> Instance:
     return Instance.build(pts, RobotConfig.uniform(m))
 
 
-def _planner_state(inst: Instance, threads: int, limit: int | None = None) -> tuple[BlockOracle, _Search]:
+def _planner_state(inst: Instance, threads: int, limit: int | None = None) -> tuple[BlockOracle, Search]:
     """The planner's block tables (limit: the quick plan's value unless given) and a search state
     holding the interaction-free bound, as `plan_optimal` builds them."""
     quick = equal_count_plan(inst)
     oracle = BlockOracle(inst, limit or max(inst.arm_ticks(k, s) for k, s in enumerate(quick)))
-    state = _Search(inst, Budget(1000.0, threads))
+    state = Search(inst, Budget(1000.0, threads))
     state.raise_bound(relaxation(inst, oracle).bound_ticks)
     return oracle, state
 
 
-def _assert_collision_free(inst: Instance, cand: _Candidate) -> None:
+def _assert_collision_free(inst: Instance, cand: Candidate) -> None:
     _assert_plan_collision_free(inst, inst.to_plan(cand.seqs, cand.timing.starts, {}))
 
 
@@ -88,7 +88,7 @@ def test_orders_are_permutations_of_the_blocks_and_excluded_orders_do_not_return
 def test_proofs_with_the_interaction_search_match_enumeration(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
     # dense 7 x 2 instances whose collision-free optimum lies above the interaction-free bound
     inst = _dense(7, 2, seed)
-    monkeypatch.setattr(optimal, "_meets_often", lambda *_: True)
+    monkeypatch.setattr(optimal, "meets_often", lambda *_: True)
     res = plan_optimal(inst, time_limit_s=20)
     rep = res.report
     best = _enumerated_optimum(inst)
@@ -104,10 +104,10 @@ def test_proofs_with_the_interaction_search_match_enumeration(seed: int, monkeyp
 def test_dense_instances_take_the_interaction_search_and_stay_collision_free(monkeypatch: pytest.MonkeyPatch) -> None:
     inst = _dense(16, 4, 2)
     calls: list[int] = []
-    search = optimal._interaction_search
-    monkeypatch.setattr(optimal, "_meets_often", lambda *_: True)
-    monkeypatch.setattr(optimal, "_interaction_search", lambda *a: calls.append(1) or search(*a))
-    monkeypatch.setattr(optimal, "_chain_search", lambda *a: None)  # it may prove the instance first
+    search = optimal.interaction_search
+    monkeypatch.setattr(optimal, "meets_often", lambda *_: True)
+    monkeypatch.setattr(optimal, "interaction_search", lambda *a: calls.append(1) or search(*a))
+    monkeypatch.setattr(optimal, "chain_search", lambda *a: None)  # it may prove the instance first
     res = plan_optimal(inst, time_limit_s=4)
     assert calls
     rep = res.report
@@ -124,12 +124,12 @@ def test_a_plan_at_the_bound_proves_a_dense_instance() -> None:
     sets it keeps its fastest order without a wait, the others' orders come from the interaction
     model capped at the bound, and the plan timed at the bound is a proof (the search before this
     step ended at gaps of 0.9-2.2 % on this instance)."""
-    from harvestbench.planners.interaction import _at_bound_search
+    from harvestbench.planners.interaction import at_bound_search
 
     inst = _dense(40, 4, 1000 * 1 + 10 * 40 + 4)
     oracle, state = _planner_state(inst, threads=1)
     free = state.bound_ticks
-    _at_bound_search(inst, oracle, state, Budget(20.0))
+    at_bound_search(inst, oracle, state, Budget(20.0))
     assert state.proven() and state.best is not None
     assert state.best.timing.makespan_ticks == free
     _assert_collision_free(inst, state.best)
@@ -147,9 +147,9 @@ def test_the_climb_and_a_plan_at_its_bound_prove_a_dense_instance(monkeypatch: p
     oracle, state = _planner_state(inst, threads=1)
     assert state.bound_ticks == 3724
     state.evaluate(equal_count_plan(inst), Budget(5.0))
-    interaction._climb_bound(inst, oracle, state, Budget(30.0))
+    interaction.climb_bound(inst, oracle, state, Budget(30.0))
     assert state.bound_ticks == 3731
-    interaction._at_bound_search(inst, oracle, state, Budget(30.0))
+    interaction.at_bound_search(inst, oracle, state, Budget(30.0))
     assert state.proven() and state.best is not None and state.best.timing.makespan_ticks == 3731
     _assert_collision_free(inst, state.best)
 
@@ -235,7 +235,7 @@ def test_the_climb_raises_the_bound_but_never_above_the_optimum(
     opt = _enumerated_optimum(inst)
     oracle, state = _planner_state(inst, threads=1, limit=opt + 200 if limit == "above" else None)
     cap, free = oracle.limit, state.bound_ticks
-    interaction._climb_bound(inst, oracle, state, Budget(60.0))
+    interaction.climb_bound(inst, oracle, state, Budget(60.0))
     assert state.bound_ticks <= opt
     if limit == "above":
         # measured: seed 0 820 -> 1165 (the optimum), seed 6 1072 -> 1339 (optimum 1414)

@@ -12,7 +12,7 @@ import typer
 
 from harvestbench import cli_runs
 from harvestbench import robot as robot_defaults
-from harvestbench.cli_common import AccelOpt, ArmsOpt, DetachOpt, GapOpt, PadOpt, SpeedOpt, _fail
+from harvestbench.cli_common import AccelOpt, ArmsOpt, DetachOpt, GapOpt, PadOpt, SpeedOpt, fail
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, SceneError, load_scene
 
@@ -50,14 +50,14 @@ def score(
         scene = load_scene(scene_dir)
         scene.check_images()  # every file of the scene, decoded: a broken one is exit 2, never a traceback
     except SceneError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if str(reply_file) == "-":
         text = sys.stdin.buffer.read().decode("utf-8", errors="replace")
     else:
         try:
             text = reply_file.read_bytes().decode("utf-8", errors="replace")
         except OSError as exc:
-            raise _fail(f"{reply_file}: cannot read reply file ({exc.strerror})") from None
+            raise fail(f"{reply_file}: cannot read reply file ({exc.strerror})") from None
     robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
     result = score_reply(scene, text, robot)
     out = result.to_score_json()
@@ -108,13 +108,13 @@ def plan(
         scene = load_scene(scene_dir)
         scene.check_images()
     except SceneError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
     opts = PlanOptions(time_limit_s=time_limit, threads=threads, wall_limit_s=wall_limit)
     try:
         planned = PLANNERS[planner].plan(scene, robot, opts)
     except SceneError as exc:  # e.g. a perceiving planner on a scene without depth
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     result = planned.result
     doc = result.plan.to_json()
     doc["solver"] = result.report.to_json()
@@ -168,7 +168,7 @@ def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: 
         if depth == "image" and scene.depth is None:
             raise SceneError(f"{scene.path('scene.json')}: depth: the scene has no depth file for --depth image")
     except SceneError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if variant not in VARIANTS:
         raise typer.BadParameter(f"expected one of {', '.join(VARIANTS)}", param_hint="--variant")
     if zone not in ZONES:
@@ -178,7 +178,7 @@ def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: 
     try:
         return scene, prompt_spec(scene, arms, variant, zone, depth)
     except ValueError as exc:  # an unknown crop
-        raise _fail(f"{scene_dir / 'scene.json'}: crop: {exc}") from None
+        raise fail(f"{scene_dir / 'scene.json'}: crop: {exc}") from None
 
 
 @app.command()
@@ -199,7 +199,7 @@ def prompt(
     try:  # the images are built before anything is printed
         images = scene_images(scene, spec, ImageLimits()) if save_images is not None else ()
     except SceneError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     typer.echo(render_text(spec))
     if save_images is not None:
         save_images.mkdir(parents=True, exist_ok=True)
@@ -254,9 +254,9 @@ def ask(
     try:
         entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
     except (KeyError, ValueError) as exc:
-        raise _fail(str(exc).strip('"')) from None
+        raise fail(str(exc).strip('"')) from None
     if (why := entry.unavailable()) is not None:
-        raise _fail(f"{model}: {why}")
+        raise fail(f"{model}: {why}")
     robot = RobotParams(speed=speed, accel=accel, detach_time_s=detach_time, min_gap_m=min_gap, padding_m=padding)
     cfg = RunConfig(name="ask", datasets=[str(scene_dir)], max_attempts=max_attempts, timeout_s=timeout,
                     lift_depth=lift_depth, robot=robot)  # fmt: skip
@@ -336,7 +336,7 @@ def data_suite(
     from harvestbench.data.suites import SUITES, ensure_suite, suite_dir
 
     if name not in SUITES:
-        raise _fail(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
+        raise fail(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
     paths = ensure_suite(name, limit)
     typer.echo(f"{len(paths)} scenes in {suite_dir(name)}")
 
@@ -364,9 +364,9 @@ def data_import(
         elif kind == "coco":
             paths = importers.import_coco(src, out, crop, labels)
         else:
-            raise _fail(f"unknown dataset kind {kind!r}; choose ak-fuji, voc or coco")
+            raise fail(f"unknown dataset kind {kind!r}; choose ak-fuji, voc or coco")
     except SceneError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     for p in paths:
         scene = load_scene(p)
         typer.echo(f"{p}: {len(scene.fruits)} fruit, {len(scene.distractors)} distractors")
@@ -412,7 +412,7 @@ def perceive(
     single = (scene_dir / "scene.json").is_file() or not scene_dir.is_dir()
     folders = [scene_dir] if single else sorted(p.parent for p in scene_dir.glob("*/scene.json"))
     if not folders:
-        raise _fail(f"{scene_dir}: no scene.json here, and no scene folders (*/scene.json) inside")
+        raise fail(f"{scene_dir}: no scene.json here, and no scene folders (*/scene.json) inside")
     outs, accs, regions = [], [], []
     try:
         cfg = PerceptionConfig(
@@ -431,9 +431,9 @@ def perceive(
             regions.append(region)
             outs.append((scene, result, acc, region))
     except ValidationError as exc:
-        raise _fail("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
+        raise fail("; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())) from None
     except (SceneError, WeightsError, ValueError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if plot is not None and single:
         from harvestbench.report.perception_plot import plot_perception
 

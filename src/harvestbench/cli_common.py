@@ -20,8 +20,8 @@ _HINTS = {
 }
 
 
-def _fail(message: str, code: int = 2) -> typer.Exit:
-    typer.echo(_echo_safe(f"error: {message}"), err=True)
+def fail(message: str, code: int = 2) -> typer.Exit:
+    typer.echo(echo_safe(f"error: {message}"), err=True)
     return typer.Exit(code)
 
 
@@ -35,7 +35,7 @@ def fault_line(exc: OSError | UnicodeError, where: object = None) -> str:
     return f"{path}: {cause}" + (f" ({hint})" if hint else "")
 
 
-def _echo_safe(text: str) -> str:
+def echo_safe(text: str) -> str:
     """`text` with a path name that is not UTF-8 escaped, so printing it never fails."""
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 

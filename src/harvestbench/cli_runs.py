@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from harvestbench.cli_common import EXIT_FAULT, _echo_safe, _fail, fault_line
+from harvestbench.cli_common import EXIT_FAULT, echo_safe, fail, fault_line
 from harvestbench.scene import SceneError
 
 if TYPE_CHECKING:
@@ -81,19 +81,19 @@ def run_cmd(
         held = holding_fresh(run_dir, lock=not no_lock) if new else holding(run_dir, wait, lock=not no_lock)
         with held as run_dir:
             if new:
-                typer.echo(_echo_safe(f"run folder: {run_dir}"), err=True)
+                typer.echo(echo_safe(f"run folder: {run_dir}"), err=True)
             summary = run_experiment(cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv,
                                      base_url=base_url, skipped=choice.skipped)  # fmt: skip
             _after_run(run_dir, cfg.name, summary, report)
     except KeyboardInterrupt:
         typer.echo(
-            _echo_safe(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume"), err=True
+            echo_safe(f"interrupted: finished samples are kept in {run_dir / RECORDS}; rerun to resume"), err=True
         )
         raise typer.Exit(130) from None
     except (OSError, UnicodeError) as exc:  # before ValueError: a UnicodeError is one
-        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
+        raise fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
-        raise _fail(str(exc).strip("'\"")) from None
+        raise fail(str(exc).strip("'\"")) from None
 
 
 def _run_config(
@@ -120,7 +120,7 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
     from harvestbench.experiments.config import EXIT_ERRORS
     from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
 
-    typer.echo(_echo_safe(
+    typer.echo(echo_safe(
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
         f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
     ))  # fmt: skip
@@ -132,13 +132,13 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
             built = build_report_shown(run_dir)
         except (OSError, UnicodeError) as exc:
             report_failed = True
-            typer.echo(_echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
+            typer.echo(echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
         except (ValueError, SceneError) as exc:
             report_failed = True
-            typer.echo(_echo_safe(f"error: the report could not be built: {exc}"), err=True)
+            typer.echo(echo_safe(f"error: the report could not be built: {exc}"), err=True)
         else:
             _print_table(built.console_groups(run_dir), title)
-            typer.echo(_echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {built.path}"))
+            typer.echo(echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {built.path}"))
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
@@ -166,14 +166,14 @@ def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]
     from harvestbench.report.build import build_report_shown
 
     if not (run_dir / "records.jsonl").is_file():
-        raise _fail(f"{run_dir}: not a run folder (no records.jsonl)")
+        raise fail(f"{run_dir}: not a run folder (no records.jsonl)")
     try:
         path = build_report_shown(run_dir).path
     except (OSError, UnicodeError) as exc:
-        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
+        raise fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (ValueError, SceneError) as exc:
-        raise _fail(str(exc)) from None
-    typer.echo(_echo_safe(f"report: {path}"))
+        raise fail(str(exc)) from None
+    typer.echo(echo_safe(f"report: {path}"))
 
 
 def rescore_cmd(
@@ -188,16 +188,16 @@ def rescore_cmd(
     from harvestbench.records import RECORDS
 
     if not (run_dir / RECORDS).is_file():
-        raise _fail(f"{run_dir}: not a run folder (no {RECORDS})")
+        raise fail(f"{run_dir}: not a run folder (no {RECORDS})")
     try:
         with holding(run_dir, wait, lock=not no_lock):
             n, changed = rescore_run(run_dir)
     except (OSError, UnicodeError) as exc:
-        raise _fail(fault_line(exc, run_dir), EXIT_FAULT) from None
+        raise fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (SceneError, ValueError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if n == 0:
-        raise _fail(f"{run_dir / RECORDS}: no records to rescore")
+        raise fail(f"{run_dir / RECORDS}: no records to rescore")
     typer.echo(f"rescored {n} records; {changed} changed")
 
 
@@ -222,16 +222,16 @@ def demo(
         try:
             list_requests(scenes, arms, out, registry)
         except (ValueError, SceneError) as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
         return
     from harvestbench.experiments.config import EXIT_ERRORS
 
     try:
         _, errors = run_demo(scenes, arms, out, registry=registry, new=new)
     except (OSError, UnicodeError) as exc:
-        raise _fail(fault_line(exc, out), EXIT_FAULT) from None
+        raise fail(fault_line(exc, out), EXIT_FAULT) from None
     except (ValueError, SceneError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if errors:
         raise typer.Exit(EXIT_ERRORS)
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvestbench.metrics import _max_matching, grown_bbox
+from harvestbench.metrics import grown_bbox, max_matching
 from harvestbench.plan import Plan
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
@@ -78,14 +78,14 @@ def breakdown(scene: Scene, plan: Plan, robot: RobotConfig) -> Breakdown:
     if n_p:
         dist = np.linalg.norm(pts[:, None, :] - centers[None, :, :], axis=2)
         inside, near = _image_tests(pts, scene)
-        rows, cols = _max_matching(dist <= HARVEST_DELTA_M, dist)
+        rows, cols = max_matching(dist <= HARVEST_DELTA_M, dist)
         for p, g in zip(rows, cols, strict=True):
             fruit[g], wp[p] = "harvested", "harvested"
         for test, name in ((inside, "depth error"), (near, "lateral error")):
             free_p = np.array([wp[p] == "" for p in range(n_p)])
             free_g = np.array([fruit[g] == "missed" for g in range(n_g)])
             allowed = test & free_p[:, None] & free_g[None, :]
-            rows, cols = _max_matching(allowed, dist)
+            rows, cols = max_matching(allowed, dist)
             for p, g in zip(rows, cols, strict=True):
                 fruit[g], wp[p] = name, name
         ws = scene.workspace(robot.padding_m)

@@ -107,7 +107,7 @@ def _lsa() -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]:
     return linear_sum_assignment  # type: ignore[no-any-return]
 
 
-def _max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Largest one-to-one matching over allowed pairs, ties broken by least total cost.
 
     Rows (waypoints) may far outnumber columns (fruit). Some optimal matching uses, for each
@@ -183,7 +183,7 @@ def detection_matching(points: Sequence[Point], scene: Scene) -> int:
         & (np.abs(u[:, None] - boxes[None, :, 0]) <= boxes[None, :, 2])
         & (np.abs(v[:, None] - boxes[None, :, 1]) <= boxes[None, :, 3])
     )
-    rows, _ = _max_matching(allowed, np.broadcast_to(0.0, allowed.shape))
+    rows, _ = max_matching(allowed, np.broadcast_to(0.0, allowed.shape))
     return len(rows)
 
 
@@ -242,7 +242,7 @@ def score_plan(
         dist = _distances(wp, centers)
         loosest: tuple[np.ndarray, np.ndarray] | None = None
         for d in sorted(deltas, reverse=True):
-            pairs = _max_matching(dist <= d, dist)
+            pairs = max_matching(dist <= d, dist)
             n_harvested[float(d)] = len(pairs[0])
             loosest = loosest or pairs
         n_harvested = {float(d): n_harvested[float(d)] for d in deltas}

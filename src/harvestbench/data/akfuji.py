@@ -17,7 +17,7 @@ from pathlib import Path
 
 from harvestbench.data.importers import (
     BoxLabel,
-    _binary_mask,
+    binary_mask,
     build_scene,
     find_with_suffix,
     read_any_depth,
@@ -67,7 +67,7 @@ def import_ak_fuji(src: Path, out: Path) -> list[Path]:
         base = stem.removesuffix("_C")
         rgb = read_rgb(pre / "images" / f"{base}_C.png")
         depth = read_any_depth(_depth_file(pre / "images", base))
-        mask = _binary_mask(pre / "masks" / f"{base}_C.png", rgb.shape[:2])
+        mask = binary_mask(pre / "masks" / f"{base}_C.png", rgb.shape[:2])
         labels = []
         for name, box in read_voc_boxes(pre / "square_annotations1" / f"{base}_C.xml"):
             diameter = DISTRACTORS.get(name, calipers.get(name))

@@ -170,7 +170,7 @@ def read_voc_boxes(path: Path) -> list[tuple[str, BBox]]:
     return out  # type: ignore[return-value]
 
 
-def _binary_mask(path: Path | None, shape: tuple[int, int]) -> np.ndarray | None:
+def binary_mask(path: Path | None, shape: tuple[int, int]) -> np.ndarray | None:
     if path is None:
         return None
     import cv2
@@ -195,7 +195,7 @@ def import_voc(
         if img is None or dep is None:
             raise SceneError(f"{ann}: no {'image' if img is None else 'depth'} file for stem {stem!r}")
         rgb = read_rgb(img)
-        mask = _binary_mask(find_with_suffix(src / "masks", stem, (".png",)), rgb.shape[:2])
+        mask = binary_mask(find_with_suffix(src / "masks", stem, (".png",)), rgb.shape[:2])
         labels = [BoxLabel(n, b, (diameters or {}).get(n), mask) for n, b in read_voc_boxes(ann)]
         written.append(_write(src, out, stem, crop, rgb, img, dep, intr, labels, fruit_labels, lambda n: n))
     if not written:

@@ -8,7 +8,7 @@ from typing import Literal
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence
-from harvestbench.planners.relaxation import HK_MAX, _blocks_for
+from harvestbench.planners.relaxation import HK_MAX, blocks_for
 from harvestbench.planners.report import PlannerReport, PlannerResult
 from harvestbench.planners.timing import FIRST_PLAN_S, solve_timing
 
@@ -19,7 +19,7 @@ def _sequence_exact(inst: Instance, arm: int, fruits: list[int]) -> list[int]:
         return list(fruits)
     if len(fruits) <= HK_MAX:
         order = sorted(fruits, key=lambda f: (float(inst.points[f, 0]), f))
-        table, _ = _blocks_for(inst, arm, 0, order, 1 << 62)
+        table, _ = blocks_for(inst, arm, 0, order, 1 << 62)
         return table[len(order)][1]
     return best_sequence(inst, arm, fruits)
 

@@ -31,7 +31,7 @@ from harvestbench.planners.timing import FIRST_PLAN_S, step_segments
 
 if TYPE_CHECKING:
     from harvestbench.planners.relaxation import BlockOracle
-    from harvestbench.planners.search import _Search
+    from harvestbench.planners.search import Search
 
 _FAR = 1e9  # an X no carriage reaches
 _NEVER = np.iinfo(np.int32).max
@@ -255,8 +255,8 @@ def chain_plan(
     return seqs, starts
 
 
-def _chain_search(
-    inst: Instance, oracle: BlockOracle, hint_blocks: list[tuple[int, int]], state: _Search, budget: Budget
+def chain_search(
+    inst: Instance, oracle: BlockOracle, hint_blocks: list[tuple[int, int]], state: Search, budget: Budget
 ) -> None:
     """Chains at levels rising from the bound (`CHAIN_LEVELS` ticks above it), on the hinted
     partition (the relaxation's) and the least partitions within the level, anchored at their

@@ -1,7 +1,7 @@
 """Interaction-aware plan search for dense borders: where adjacent arms meet on many border fruit,
 every arm's order is chosen at once with the interactions in view (`sequencer`), each candidate
 timed by the lower level. It finds plans; it proves nothing (the bound is the relaxation's), but
-a plan it finds at the bound is optimal (`_at_bound_search`)."""
+a plan it finds at the bound is optimal (`at_bound_search`)."""
 
 from __future__ import annotations
 
@@ -12,10 +12,10 @@ from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.partition import best_sequence
 from harvestbench.planners.relaxation import BlockOracle, partitions_below
-from harvestbench.planners.search import EVAL_CAP, _Search
+from harvestbench.planners.search import EVAL_CAP, Search
 
 
-def _meets_often(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> bool:
+def meets_often(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> bool:
     """Neighbours meet on many border fruit: at least one pair of fruit of adjacent blocks
     closer than Delta per two fruit (the `dense` family; the standard one has a few)."""
     gap = inst.robot.min_gap_m - 1e-9
@@ -27,12 +27,12 @@ def _meets_often(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, in
     return 2 * pairs >= inst.n
 
 
-def _interaction_search(
+def interaction_search(
     inst: Instance,
     oracle: BlockOracle,
     blocks: list[tuple[int, int]],
     hint: Sequences,
-    state: _Search,
+    state: Search,
     budget: Budget,
 ) -> None:
     """Orders chosen for all arms at once with the interactions in view (`sequencer`), on the
@@ -101,7 +101,7 @@ def _interaction_search(
             idle = 0 if state.best.timing.makespan_ticks < before else idle + 1
 
 
-def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, budget: Budget) -> None:
+def at_bound_search(inst: Instance, oracle: BlockOracle, state: Search, budget: Budget) -> None:
     """A plan of the bound's makespan. Its partition has every block within the bound, and every
     arm whose block's exact value equals the bound (a critical arm) runs a fastest order of it
     without a wait. So, per such partition and per fastest order of its critical arms, those
@@ -144,7 +144,7 @@ def _at_bound_search(inst: Instance, oracle: BlockOracle, state: _Search, budget
         _time_solutions(model, state, budget.part(share), hint)
 
 
-def _climb_bound(inst: Instance, oracle: BlockOracle, state: _Search, budget: Budget) -> None:
+def climb_bound(inst: Instance, oracle: BlockOracle, state: Search, budget: Budget) -> None:
     """Raise the bound above the interaction-free one. The interaction model with stays and a
     stop-to-stop move to make room is a relaxation of every plan on its partition (`sequencer`),
     so where it has no solution capped at c on any partition whose blocks fit within c, no plan
@@ -221,7 +221,7 @@ def _fastest(oracle: BlockOracle, k: int, i: int, j: int) -> list[int]:
     return best_sequence(oracle.inst, k, oracle.order[i:j])
 
 
-def _time_solutions(model: Any, state: _Search, budget: Budget, hint: Sequences) -> None:
+def _time_solutions(model: Any, state: Search, budget: Budget, hint: Sequences) -> None:
     """Solve (from the hint), time the best two solutions and exclude them, until the model has
     none left, a solve finds none, the makespan is proven or `budget` is spent."""
     first: Sequences | None = hint

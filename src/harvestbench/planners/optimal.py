@@ -30,14 +30,14 @@ import time
 from typing import Any
 
 from harvestbench.planners.budget import COST, Budget
-from harvestbench.planners.chain import _chain_search
+from harvestbench.planners.chain import chain_search
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.interaction import _at_bound_search, _climb_bound, _interaction_search, _meets_often
-from harvestbench.planners.parking import _parked_result, _parking_plan
+from harvestbench.planners.interaction import at_bound_search, climb_bound, interaction_search, meets_often
+from harvestbench.planners.parking import parked_result, parking_plan
 from harvestbench.planners.partition import equal_count_plan, partition_dp
 from harvestbench.planners.relaxation import BlockOracle, hk_ops, relaxation
 from harvestbench.planners.report import PlannerReport, PlannerResult, PlanStatus
-from harvestbench.planners.search import BORDER_M, MM, _benders, _local_search, _Search, _simple_bound, _staged_plans
+from harvestbench.planners.search import BORDER_M, MM, Search, benders, local_search, simple_bound, staged_plans
 from harvestbench.planners.timing import FIRST_PLAN_S
 
 __all__ = ["PlanStatus", "PlannerReport", "PlannerResult", "plan_optimal"]
@@ -74,14 +74,14 @@ def plan_optimal(
     budget = Budget(time_limit_s, threads, wall_limit_s)
     if inst.n == 0:
         return _no_fruit_result(inst)
-    state = _Search(inst, budget)
+    state = Search(inst, budget)
     oracle, relax = _first_plans(inst, state, budget)
     iterations, note = _close_gap(inst, state, oracle, relax, budget, max_upper_fruit)
     makespan_proven = state.proven()
     distance_status = "feasible" if tie_break else "not_requested"
     if makespan_proven and tie_break and inst.n <= max_upper_fruit:
         distance = budget.part(max(0.0, distance_time_s))
-        distance_status = "optimal" if _benders(inst, state, distance, tie_break=True) < 0 else distance_status
+        distance_status = "optimal" if benders(inst, state, distance, tie_break=True) < 0 else distance_status
     return _result(inst, state, relax, iterations, note, distance_status)
 
 
@@ -94,7 +94,7 @@ def _no_fruit_result(inst: Instance) -> PlannerResult:
     return PlannerResult(plan, report)
 
 
-def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, Any]:
+def _first_plans(inst: Instance, state: Search, budget: Budget) -> tuple[Any, Any]:
     """Stage 1: a quick plan (the limit of the block tables), the relaxation (the bound, within
     RELAX_SHARE of the budget) and the plans built on its partition, each timed collision-free."""
     quick = equal_count_plan(inst)
@@ -102,14 +102,14 @@ def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, A
     oracle = BlockOracle(inst, limit, budget)
     relax = relaxation(inst, oracle, budget.part(RELAX_SHARE * budget.work))
     # not one run of the partition programme fitted its window (large instances): the simple bound
-    state.raise_bound(relax.bound_ticks if relax.blocks or relax.exact else _simple_bound(inst))
+    state.raise_bound(relax.bound_ticks if relax.blocks or relax.exact else simple_bound(inst))
     # chained plans at (or just above) the bound (`chain`): first where neighbours meet on many
     # border fruit (the timing of the other first plans is slow there), else after the
     # relaxation's own plan; the chain ends by CHAIN_SHARE of the budget
-    dense = bool(relax.blocks) and _meets_often(inst, oracle, relax.blocks)
+    dense = bool(relax.blocks) and meets_often(inst, oracle, relax.blocks)
     chain_work = CHAIN_SHARE * budget.work
     if dense:
-        _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
+        chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     firsts: list[Sequences] = [relax.seqs] if relax.seqs else []
     firsts += _costly_firsts(inst, oracle, relax.blocks, budget)
     firsts.append(quick)
@@ -121,7 +121,7 @@ def _first_plans(inst: Instance, state: _Search, budget: Budget) -> tuple[Any, A
         floor = FIRST_PLAN_S if state.best is None else 0.0
         state.evaluate(seqs, budget.part(max(0.5, budget.work / 4)).at_least(floor))
         if n == 0 and not dense and relax.blocks and not state.proven():
-            _chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
+            chain_search(inst, oracle, relax.blocks, state, budget.part(chain_work - budget.spent))
     return oracle, relax
 
 
@@ -135,7 +135,7 @@ def _costly_firsts(inst: Instance, oracle: Any, blocks: list[tuple[int, int]], b
         longer = sum((j - i) ** 3 for i, j in blocks if j - i > 13) * len(BORDER_M) * STAGED_2OPT
         if (staged + longer) * COST["hk"] <= budget.left():
             budget.count("hk", staged + longer)
-            out += _staged_plans(inst, oracle, blocks)
+            out += staged_plans(inst, oracle, blocks)
     if dp_estimate(inst) <= max(budget.left(), FIRST_PLAN_S):
         sep = partition_dp(inst, separated=True)
         budget.count("dp", inst.n * inst.n * inst.m)
@@ -153,33 +153,33 @@ def dp_estimate(inst: Instance) -> float:
 
 
 def _close_gap(
-    inst: Instance, state: _Search, oracle: Any, relax: Any, budget: Budget, max_upper_fruit: int
+    inst: Instance, state: Search, oracle: Any, relax: Any, budget: Budget, max_upper_fruit: int
 ) -> tuple[int, str]:
     """Stage 2: close the gap while it is open, with the whole budget; (Benders iterations, note)."""
     iterations = 0
     note = ""
-    if not state.proven() and relax.blocks and not budget.done(0.05) and _meets_often(inst, oracle, relax.blocks):
+    if not state.proven() and relax.blocks and not budget.done(0.05) and meets_often(inst, oracle, relax.blocks):
         # the bound raised where the interaction model has no plan, a plan at the bound (a proof
         # when found), then the search for better plans; up to max_upper_fruit the Benders loop,
         # the only other proof, keeps most of the budget
-        _climb_bound(inst, oracle, state, budget.share(0.25))
-        _at_bound_search(inst, oracle, state, budget.share(0.6))
-        _interaction_search(
+        climb_bound(inst, oracle, state, budget.share(0.25))
+        at_bound_search(inst, oracle, state, budget.share(0.6))
+        interaction_search(
             inst, oracle, relax.blocks, relax.seqs, state, budget.share(0.4 if inst.n <= max_upper_fruit else 0.75)
         )
     if not state.proven() and relax.blocks and not budget.done(0.05):
-        _local_search(inst, oracle, relax.blocks, state, budget.share(1.0 if inst.n > max_upper_fruit else 0.5))
+        local_search(inst, oracle, relax.blocks, state, budget.share(1.0 if inst.n > max_upper_fruit else 0.5))
     if not state.proven() and inst.n <= max_upper_fruit and not budget.done(0.05):
-        iterations = _benders(inst, state, budget, tie_break=False)
+        iterations = benders(inst, state, budget, tie_break=False)
         if not state.proven() and relax.blocks and not budget.done(0.1):
-            _local_search(inst, oracle, relax.blocks, state, budget)  # the upper level gave up early
+            local_search(inst, oracle, relax.blocks, state, budget)  # the upper level gave up early
     elif not state.proven() and inst.n > max_upper_fruit:
         note = f"more than {max_upper_fruit} fruit: relaxation bound and local search (no upper level)"
     return iterations, note
 
 
 def _result(
-    inst: Instance, state: _Search, relax: Any, iterations: int, note: str, distance_status: str
+    inst: Instance, state: Search, relax: Any, iterations: int, note: str, distance_status: str
 ) -> PlannerResult:
     """The plan and its report: statuses, bound, gap, what stopped the call, the work spent and
     the time (wall seconds and work units) of the first plan and of the final proof."""
@@ -187,13 +187,13 @@ def _result(
     budget = state.budget
     best = state.best
     if best is None:  # no first plan could be timed: parking, else no plan (not a result)
-        parked = _parking_plan(inst, budget.at_least(FIRST_PLAN_S))
+        parked = parking_plan(inst, budget.at_least(FIRST_PLAN_S))
         if parked is not None:
-            return _parked_result(inst, parked, state.t0, iterations, budget)
+            return parked_result(inst, parked, state.t0, iterations, budget)
         elapsed = time.perf_counter() - state.t0
         plan = inst.to_plan([[] for _ in range(inst.m)], [[] for _ in range(inst.m)], {})
         report = PlannerReport(
-            "optimal", "unknown", 0.0, 0.0, inst.n, 0, _simple_bound(inst) * inst.tick, 1.0, elapsed, iterations,
+            "optimal", "unknown", 0.0, 0.0, inst.n, 0, simple_bound(inst) * inst.tick, 1.0, elapsed, iterations,
             f"no collision-free plan found in {budget.total_spent:.2f} work units (the first plans' timing, "
             "given at least the first-plan allowance, found none; at this size the lower level's model "
             "may not fit it)", makespan_status="unknown",
@@ -204,12 +204,12 @@ def _result(
     key = best.key(inst)
     picked = inst.n - key[0]
     if picked < inst.n:
-        parked = _parking_plan(inst, budget.at_least(0.5))
+        parked = parking_plan(inst, budget.at_least(0.5))
         if parked is not None:
-            return _parked_result(inst, parked, state.t0, iterations, budget)
+            return parked_result(inst, parked, state.t0, iterations, budget)
         note = (note + "; " if note else "") + f"no collision-free plan picks every fruit: {picked} of {inst.n} picked"
     mk_ticks = key[1]
-    bound_ticks = min(state.bound_ticks, mk_ticks) if picked == inst.n else min(_simple_bound(inst), mk_ticks)
+    bound_ticks = min(state.bound_ticks, mk_ticks) if picked == inst.n else min(simple_bound(inst), mk_ticks)
     if makespan_proven:
         bound_ticks = mk_ticks
     mk = mk_ticks * inst.tick

@@ -9,13 +9,13 @@ import numpy as np
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
 from harvestbench.planners.report import PlannerReport, PlannerResult
-from harvestbench.planners.search import _simple_bound
+from harvestbench.planners.search import simple_bound
 from harvestbench.planners.timing import TimingResult, solve_timing
 
 PARK_STEP = 1.0e-7  # work units per n^3 of the one-arm order of a parking plan (its 2-opt)
 
 
-def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, TimingResult] | None:
+def parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, TimingResult] | None:
     """When idle arms at home leave no room (a narrow scene with many arms): one arm picks every
     fruit while each other arm first moves to a parking waypoint outside the fruit's X range
     (at the retracted plane), so that nobody stays in the way. Tried arm by arm, each try with an
@@ -51,7 +51,7 @@ def _parking_plan(inst: Instance, budget: Budget) -> tuple[Instance, Sequences, 
     return None
 
 
-def _parked_result(
+def parked_result(
     inst: Instance, parked: tuple[Instance, Sequences, TimingResult], t0: float, iterations: int, budget: Budget
 ) -> PlannerResult:
     ext, seqs, timing = parked
@@ -61,7 +61,7 @@ def _parked_result(
         "move to parking waypoints (not fruit) first; optimality not proven"
     )
     mk_ticks = timing.makespan_ticks
-    bound = min(_simple_bound(inst), mk_ticks)
+    bound = min(simple_bound(inst), mk_ticks)
     report = PlannerReport(
         "optimal",
         "feasible",

@@ -23,7 +23,7 @@ def _cost(inst: Instance, arm: int, seq: Sequence[int]) -> tuple[int, float]:
     return inst.arm_ticks(arm, seq), inst.arm_distance(arm, seq)
 
 
-def _nearest_neighbour(inst: Instance, arm: int, block: Sequence[int]) -> list[int]:
+def nearest_neighbour(inst: Instance, arm: int, block: Sequence[int]) -> list[int]:
     left = list(block)
     seq: list[int] = []
     prev = -1
@@ -91,7 +91,7 @@ def best_sequence(inst: Instance, arm: int, block: Sequence[int], exact_limit: i
         return block
     if len(block) <= exact_limit:
         return list(min(itertools.permutations(block), key=lambda p: _cost(inst, arm, list(p))))
-    return _two_opt(inst, arm, _nearest_neighbour(inst, arm, block))
+    return _two_opt(inst, arm, nearest_neighbour(inst, arm, block))
 
 
 def x_order(inst: Instance) -> list[int]:
@@ -101,9 +101,7 @@ def x_order(inst: Instance) -> list[int]:
 def equal_count_plan(inst: Instance) -> Sequences:
     """M blocks of (nearly) equal fruit count along X, each by nearest neighbour: a quick bound."""
     order = x_order(inst)
-    return [
-        _nearest_neighbour(inst, k, order[k * inst.n // inst.m : (k + 1) * inst.n // inst.m]) for k in range(inst.m)
-    ]
+    return [nearest_neighbour(inst, k, order[k * inst.n // inst.m : (k + 1) * inst.n // inst.m]) for k in range(inst.m)]
 
 
 def partition_dp(
@@ -136,7 +134,7 @@ def partition_dp(
             elif len(fruits) <= exact_limit:
                 seq = best_sequence(inst, k, fruits, exact_limit)
             else:
-                seq = _nearest_neighbour(inst, k, fruits)
+                seq = nearest_neighbour(inst, k, fruits)
             cache[key] = (_cost(inst, k, seq), seq)
         return cache[key]
 

@@ -30,8 +30,8 @@ import numpy as np
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences
-from harvestbench.planners.partition import _nearest_neighbour, best_sequence, x_order
-from harvestbench.planners.staged import _W, _costs, _hk_path, _hk_tables
+from harvestbench.planners.partition import best_sequence, nearest_neighbour, x_order
+from harvestbench.planners.staged import COST_SCALE, arm_costs, hk_path, hk_tables
 from harvestbench.planners.staged import staged_sequence as staged_sequence  # re-exported
 
 HK_MAX = 12  # Held-Karp length computed up front for every block start
@@ -57,21 +57,21 @@ def held_karp(inst: Instance, arm: int, nodes: list[int], limit: int | None = No
     t = len(nodes)
     if t == 0:
         return []
-    dp, parent = _hk_tables(*_costs(inst, arm, nodes))
+    dp, parent = hk_tables(*arm_costs(inst, arm, nodes))
     out: list[PerLast] = []
     for j in range(1, t + 1):
         full = (1 << j) - 1
         per_last: PerLast = {}
         for last in range(j):
-            seq = [nodes[i] for i in _hk_path(parent, full, last)]
-            per_last[nodes[last]] = (int(dp[full, last]) // _W, seq)
+            seq = [nodes[i] for i in hk_path(parent, full, last)]
+            per_last[nodes[last]] = (int(dp[full, last]) // COST_SCALE, seq)
         out.append(per_last)
         if limit is not None and min(v[0] for v in per_last.values()) > limit:
             break
     return out
 
 
-def _blocks_for(
+def blocks_for(
     inst: Instance,
     arm: int,
     start: int,
@@ -268,7 +268,7 @@ def _as_relaxation(
             seqs.append(best_sequence(inst, k, oracle.order[i:j]))
         else:  # 2-opt grows like the cube of the block: nearest neighbour only (counted)
             oracle.count("label", (j - i) ** 2)
-            seqs.append(_nearest_neighbour(inst, k, oracle.order[i:j]))
+            seqs.append(nearest_neighbour(inst, k, oracle.order[i:j]))
     blocks = [(i, j) for i, j, _ in path]
     return Relaxation(min(int(value), oracle.limit + 1), seqs, exact, blocks, refinements)
 

@@ -2,7 +2,7 @@
 
 The upper level: CP-SAT assignment with the rail order and one circuit per arm on the
 interaction-free objective, coupled to the lower level (the timing) by logic-based Benders cuts.
-While the gap is open: the incumbent and the bound (`_Search`), border-staged orders and the local
+While the gap is open: the incumbent and the bound (`Search`), border-staged orders and the local
 search over per-arm border choices and boundary moves."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ MM = 1000.0  # distance in millimetres inside the solver
 
 
 @dataclass
-class _Candidate:
+class Candidate:
     seqs: Sequences
     timing: TimingResult
 
@@ -36,14 +36,14 @@ class _Candidate:
 EVAL_FLOOR = 0.05  # least work (units) a timing gets
 
 
-def _evaluate(inst: Instance, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> _Candidate | None:
+def _evaluate(inst: Instance, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> Candidate | None:
     """Time `seqs` within `budget` (at least EVAL_FLOOR units: a timing is never given nothing)."""
     t = solve_timing(inst, seqs, budget.at_least(EVAL_FLOOR), hint=hint, fit=True)
     own = schedule_timing(inst, seqs, hint) if hint is not None else None
     if own is not None and (t.status not in ("optimal", "feasible") or own.makespan_ticks < t.makespan_ticks):
         t = own  # the hinted schedule itself: feasible for the model, and CP-SAT returned worse in its time
     if t.status in ("optimal", "feasible"):
-        return _Candidate([list(s) for s in seqs], t)
+        return Candidate([list(s) for s in seqs], t)
     return None
 
 
@@ -190,7 +190,7 @@ class _UpperModel:
         self.model.add_bool_or([lit.negated() for lit in lits] + [u.negated() for u in extra] or [self.unpicked[0]])
 
 
-def _benders(inst: Instance, state: _Search, budget: Budget, tie_break: bool) -> int:
+def benders(inst: Instance, state: Search, budget: Budget, tie_break: bool) -> int:
     """The CP-SAT upper level with Benders cuts until the makespan proof (or, with `tie_break`,
     the distance proof among plans of the proven makespan) or the end of `budget`. Returns the
     number of upper-level solves, negated when the distance was proven."""
@@ -238,7 +238,7 @@ def _benders(inst: Instance, state: _Search, budget: Budget, tie_break: bool) ->
     return iterations
 
 
-def _decode_ticks(upper: _UpperModel, bound: int, best: _Candidate | None, inst: Instance) -> int:
+def _decode_ticks(upper: _UpperModel, bound: int, best: Candidate | None, inst: Instance) -> int:
     """The makespan part of an upper-level objective bound (for plans picking every fruit)."""
     if best is not None and best.key(inst)[0] > 0:
         return 0
@@ -250,14 +250,14 @@ def _um(x: float) -> int:
     return round(x * 1e6)
 
 
-def _simple_bound(inst: Instance) -> int:
+def simple_bound(inst: Instance) -> int:
     """A makespan lower bound: the slowest single fruit from its best arm, and the work per arm."""
     single = int(max(inst.home_ticks[:, f].min() for f in range(inst.n)))
     work = int(sum(inst.fruit_ticks[:, f].min() if inst.n > 1 else inst.home_ticks[:, f].min() for f in range(inst.n)))
     return max(single, work // inst.m)
 
 
-class _Search:
+class Search:
     """The incumbent, the proven bound, the call's budget, and when (wall seconds, which vary
     from run to run, and work units, which do not) the first plan and the proof were obtained."""
 
@@ -265,7 +265,7 @@ class _Search:
         self.inst = inst
         self.budget = budget
         self.t0 = time.perf_counter()
-        self.best: _Candidate | None = None
+        self.best: Candidate | None = None
         self.bound_ticks = 0
         self.proof_time: float | None = None
         self.proof_work: float | None = None
@@ -287,7 +287,7 @@ class _Search:
             self.bound_ticks = ticks
             self._check()
 
-    def evaluate(self, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> _Candidate | None:
+    def evaluate(self, seqs: Sequences, budget: Budget, hint: Sequences | None = None) -> Candidate | None:
         """Time `seqs` within `budget` (from the start ticks `hint`, a schedule known to be
         feasible, if given); each candidate looked at is charged, timed or not."""
         budget.count("candidate", 1)
@@ -322,15 +322,15 @@ def _staged_arm(inst: Instance, k: int, block: list[int], border: float | None) 
     return staged_sequence(inst, k, [first, middle, last])
 
 
-def _staged_plans(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> list[Sequences]:
+def staged_plans(inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]]) -> list[Sequences]:
     return [[_staged_arm(inst, k, oracle.order[i:j], b) for k, (i, j) in enumerate(blocks)] for b in BORDER_M]
 
 
 EVAL_CAP = 2.0  # most work (units) one candidate's timing gets in a search
 
 
-def _local_search(
-    inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: _Search, budget: Budget
+def local_search(
+    inst: Instance, oracle: BlockOracle, blocks: list[tuple[int, int]], state: Search, budget: Budget
 ) -> None:
     """Per-arm border choices and one-fruit boundary moves, each candidate timed (first
     improvement), from the relaxation's partition; when it stalls, again from a random
@@ -397,7 +397,7 @@ def _descend(
     oracle: BlockOracle,
     blocks: list[tuple[int, int]],
     border: list[float | None],
-    state: _Search,
+    state: Search,
     budget: Budget,
     cache: dict[tuple[int, int, int, float | None], list[int]],
     start_key: tuple[int, int, float] | None = None,
@@ -459,7 +459,7 @@ def _descend(
 
 def _critical_arms(
     inst: Instance,
-    state: _Search,
+    state: Search,
     blocks: list[tuple[int, int]],
     border: list[float | None],
     seqs_of: Any,

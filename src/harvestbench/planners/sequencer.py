@@ -37,7 +37,7 @@ import numpy as np
 
 from harvestbench.planners.budget import Budget
 from harvestbench.planners.instance import Instance, Sequences, ceil_ticks, circuit_sequences
-from harvestbench.planners.staged import _hk_tables
+from harvestbench.planners.staged import hk_tables
 from harvestbench.robot import AxisLimits
 
 
@@ -54,8 +54,8 @@ def arc_floors(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, 
     idx = np.asarray(nodes)
     home = inst.home_ticks[arm, idx].astype(np.int64)
     step = inst.fruit_ticks[np.ix_(idx, idx)].astype(np.int64)
-    fwd, _ = _hk_tables(home, step)  # fwd[M, a]: home, then M, ending at a
-    rest, _ = _hk_tables(np.zeros(t, np.int64), step.T.copy())  # rest[M, b]: from b over M
+    fwd, _ = hk_tables(home, step)  # fwd[M, a]: home, then M, ending at a
+    rest, _ = hk_tables(np.zeros(t, np.int64), step.T.copy())  # rest[M, b]: from b over M
     full = (1 << t) - 1
     masks = np.arange(1 << t)
     first = rest[full, np.arange(t)] + home

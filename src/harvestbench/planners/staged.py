@@ -10,18 +10,20 @@ import numpy as np
 
 from harvestbench.planners.instance import Instance
 
-_W = 10**9  # combined cost: ticks * _W + distance in micrometres (both additive along a path)
+COST_SCALE = 10**9  # combined cost: ticks * COST_SCALE + distance in micrometres (both additive along a path)
 
 
-def _costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.ndarray]:
+def arm_costs(inst: Instance, arm: int, nodes: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Combined step costs: from the home to each node, and between nodes."""
     idx = np.asarray(nodes)
-    start = inst.home_ticks[arm, idx] * _W + np.round(inst.home_dist[arm, idx] * 1e6).astype(np.int64)
-    pair = inst.fruit_ticks[np.ix_(idx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(np.int64)
+    start = inst.home_ticks[arm, idx] * COST_SCALE + np.round(inst.home_dist[arm, idx] * 1e6).astype(np.int64)
+    pair = inst.fruit_ticks[np.ix_(idx, idx)] * COST_SCALE + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(
+        np.int64
+    )
     return start, pair
 
 
-def _hk_tables(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hk_tables(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Held-Karp over subsets of the nodes with per-node start costs: (least cost, parent node)
     per (subset mask, last node)."""
     t = len(c_start)
@@ -49,7 +51,7 @@ def _hk_tables(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, np.
     return dp, parent
 
 
-def _hk_path(parent: np.ndarray, mask: int, last: int) -> list[int]:
+def hk_path(parent: np.ndarray, mask: int, last: int) -> list[int]:
     """The node order of the least-cost path over `mask` ending at `last`."""
     seq, cur = [], last
     while mask:
@@ -63,9 +65,9 @@ def _hk_path(parent: np.ndarray, mask: int, last: int) -> list[int]:
 def _hk_chain_stage(c_start: np.ndarray, c_pair: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
     """Held-Karp over all nodes with per-node start costs: (cost per last node, path per last)."""
     t = len(c_start)
-    dp, parent = _hk_tables(c_start, c_pair)
+    dp, parent = hk_tables(c_start, c_pair)
     full = (1 << t) - 1
-    paths = [_hk_path(parent, full, last) for last in range(t)]
+    paths = [hk_path(parent, full, last) for last in range(t)]
     return dp[full].copy(), paths
 
 
@@ -76,7 +78,7 @@ def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max
     if not stages:
         return []
     first = stages[0]
-    c_start, _ = _costs(inst, arm, first)
+    c_start, _ = arm_costs(inst, arm, first)
     prev_nodes: list[int] = []
     prev_cost = np.zeros(0, np.int64)
     prev_paths: list[list[int]] = []
@@ -86,9 +88,9 @@ def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max
             start_cost = c_start
         else:
             pidx = np.asarray(prev_nodes)
-            link = inst.fruit_ticks[np.ix_(pidx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(pidx, idx)] * 1e6).astype(
-                np.int64
-            )
+            link = inst.fruit_ticks[np.ix_(pidx, idx)] * COST_SCALE + np.round(
+                inst.fruit_dist[np.ix_(pidx, idx)] * 1e6
+            ).astype(np.int64)
             tot = prev_cost[:, None] + link
             arg = np.argmin(tot, axis=0)
             start_cost = tot[arg, np.arange(len(nodes))]
@@ -106,13 +108,13 @@ def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max
                 path = seq
             else:
                 pidx = np.asarray(prev_nodes)
-                link = inst.fruit_ticks[pidx, seq[0]] * _W
+                link = inst.fruit_ticks[pidx, seq[0]] * COST_SCALE
                 path = prev_paths[int(np.argmin(prev_cost + link))] + seq
             prev_nodes, prev_cost, prev_paths = [seq[-1]], np.array([_path_cost(inst, arm, path)], np.int64), [path]
             continue
-        c_pair = inst.fruit_ticks[np.ix_(idx, idx)] * _W + np.round(inst.fruit_dist[np.ix_(idx, idx)] * 1e6).astype(
-            np.int64
-        )
+        c_pair = inst.fruit_ticks[np.ix_(idx, idx)] * COST_SCALE + np.round(
+            inst.fruit_dist[np.ix_(idx, idx)] * 1e6
+        ).astype(np.int64)
         cost, paths = _hk_chain_stage(start_cost, c_pair)
         new_paths = []
         for _last, p in enumerate(paths):
@@ -122,7 +124,7 @@ def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max
             else:
                 pidx = np.asarray(prev_nodes)
                 first_node = p[0]
-                link = inst.fruit_ticks[pidx, nodes[first_node]] * _W + np.round(
+                link = inst.fruit_ticks[pidx, nodes[first_node]] * COST_SCALE + np.round(
                     inst.fruit_dist[pidx, nodes[first_node]] * 1e6
                 ).astype(np.int64)
                 new_paths.append(prev_paths[int(np.argmin(prev_cost + link))] + stage_seq)
@@ -131,7 +133,7 @@ def staged_sequence(inst: Instance, arm: int, stages: list[list[int]], exact_max
 
 
 def _path_cost(inst: Instance, arm: int, seq: list[int]) -> int:
-    return inst.arm_ticks(arm, seq) * _W + round(inst.arm_distance(arm, seq) * 1e6)
+    return inst.arm_ticks(arm, seq) * COST_SCALE + round(inst.arm_distance(arm, seq) * 1e6)
 
 
 def _two_opt_stage(inst: Instance, seq: list[int]) -> list[int]:

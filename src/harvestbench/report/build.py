@@ -22,15 +22,15 @@ from harvestbench.records import Record, latest_by_key, read_records
 from harvestbench.report.rows import (
     NO_VALUE,
     Group,
-    _lead,
-    _tail,
     best_cells,
     error_notes,
     group_records,
     header,
     label,
+    lead_cells,
     metric_cells,
     solver_notes,
+    tail_cells,
 )
 from harvestbench.report.scenes import one_load_each
 
@@ -42,9 +42,9 @@ def markdown(groups: list[Group], by: Sequence[str]) -> str:
     cols = header(by)
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     for i, g in enumerate(groups):
-        cells = [v for _, v in g.keys] + _lead(g)
+        cells = [v for _, v in g.keys] + lead_cells(g)
         cells += [f"**{c}**" if (i, j) in best else c for j, c in enumerate(metric_cells(g))]
-        lines.append("| " + " | ".join(cells + _tail(g)) + " |")
+        lines.append("| " + " | ".join(cells + tail_cells(g)) + " |")
     note = (
         "Value [95 % bootstrap CI over scenes]; ratios pooled over fruit; **bold** = best per dataset "
         "(distance and makespan: best among the rows with the best harvested ratio at δ=0.25). Errors = "
@@ -63,9 +63,9 @@ def latex(groups: list[Group], by: Sequence[str]) -> str:
     out = [r"\begin{tabular}{" + spec + "}", r"\toprule", " & ".join(esc) + r" \\", r"\midrule"]
     for i, g in enumerate(groups):
         cells = [v.replace("%", r"\%").replace("_", r"\_").replace("<", r"$<$").replace(">", r"$>$") for _, v in g.keys]
-        cells += _lead(g)
+        cells += lead_cells(g)
         cells += [r"\textbf{" + c + "}" if (i, j) in best else c for j, c in enumerate(metric_cells(g, latex=True))]
-        out.append(" & ".join(cells + _tail(g)) + r" \\")
+        out.append(" & ".join(cells + tail_cells(g)) + r" \\")
     out += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(out) + "\n"
 

@@ -71,11 +71,11 @@ FAILURE_NOTE = (
 
 def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
     """Stacked bars per row: the fruit categories, then the waypoint categories."""
-    from harvestbench.report.figures import _plt, _save
+    from harvestbench.report.figures import pyplot, save_figure
 
     if not rows:
         return []
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 0.45 * len(rows) + 1.8), squeeze=False)
     names = [f"{r.method} / {r.dataset}" for r in rows]
     for ax, cats, attr, title in (
@@ -94,4 +94,4 @@ def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
         ax.legend(fontsize=7, loc="lower right")
     axes[0][1].set_yticklabels([])
     fig.tight_layout()
-    return _save(fig, out, "failures")
+    return save_figure(fig, out, "failures")

@@ -28,7 +28,7 @@ def register_figure(name: str, fn: FigureFn, *, replace: bool = False) -> Figure
     return FIGURES.register(name, fn, replace=replace)
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,14 +38,14 @@ def _plt() -> Any:
     return plt
 
 
-def _save(fig: Any, out: Path, name: str) -> list[Path]:
+def save_figure(fig: Any, out: Path, name: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for ext in ("png", "pdf"):
         p = out / f"{name}.{ext}"
         fig.savefig(p, dpi=110, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None})
         paths.append(p)
-    _plt().close(fig)
+    pyplot().close(fig)
     return paths
 
 
@@ -67,7 +67,7 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
     """Harvested ratio against delta, one panel per dataset (crop)."""
     from harvestbench.report.rows import scored_groups
 
-    plt = _plt()
+    plt = pyplot()
     datasets = _datasets(records)
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
@@ -80,14 +80,14 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
         ax.set_ylim(0, 105)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, "harvested_vs_delta")
+    return save_figure(fig, out, "harvested_vs_delta")
 
 
 def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
     """Three metrics against `field`, one row of panels per dataset (crop), never pooled."""
     from harvestbench.report.rows import group_records, scored_groups
 
-    plt = _plt()
+    plt = pyplot()
     datasets = _datasets(records)
     fig, axes = plt.subplots(len(datasets), 3, figsize=(15, 3.6 * len(datasets)), squeeze=False)
     for row, ds in zip(axes, datasets, strict=True):
@@ -103,7 +103,7 @@ def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel:
             ax.set_title(f"{yl} vs {xlabel}: {ds}", fontsize=9)
         row[0].legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, name)
+    return save_figure(fig, out, name)
 
 
 def fig_fruit_count(records: Sequence[Record], out: Path) -> list[Path]:
@@ -119,7 +119,7 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
     each point is labelled, and points that coincide are spread a little so that none hides."""
     from harvestbench.report.rows import group_records
 
-    plt = _plt()
+    plt = pyplot()
     datasets = _datasets(records)
     fig, axes = plt.subplots(1, len(datasets), figsize=(5.5 * len(datasets), 4.5), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
@@ -139,7 +139,7 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
         ax.set_title(f"Localisation error: {ds}")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return _save(fig, out, "errors")
+    return save_figure(fig, out, "errors")
 
 
 def plan_points(rec: Record) -> list[list[list[float]]]:
@@ -154,7 +154,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     from harvestbench.robot import home_positions
     from harvestbench.scene import SceneError
 
-    plt = _plt()
+    plt = pyplot()
     paths: list[Path] = []
     scenes = sorted({(r.sample.dataset, r.sample.scene) for r in records})
     for ds, sid in scenes[:4]:
@@ -209,7 +209,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
                      "distance = trajectory distance of docs/spec.md section 5",
                      fontsize=9)  # fmt: skip
         fig.tight_layout()
-        paths += _save(fig, out, f"qualitative_{sid}")
+        paths += save_figure(fig, out, f"qualitative_{sid}")
     return paths
 
 

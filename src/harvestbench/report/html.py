@@ -20,13 +20,13 @@ from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_
 from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.report.rows import (
     Group,
-    _lead,
-    _tail,
     best_cells,
     error_notes,
     header,
+    lead_cells,
     metric_cells,
     solver_notes,
+    tail_cells,
 )
 from harvestbench.report.scenes import scene_payload
 from harvestbench.run_folder import Provenance, RunDir
@@ -104,10 +104,10 @@ def results_html(groups: list[Group], by: Sequence[str]) -> str:
     body = []
     for i, g in enumerate(groups):
         lead = "".join(f'<td class="t">{_e(v)}</td>' for _, v in g.keys) + "".join(
-            f'<td class="n">{_e(c)}</td>' for c in _lead(g)
+            f'<td class="n">{_e(c)}</td>' for c in lead_cells(g)
         )
         cells = "".join(_metric_cell(c, (i, j) in best) for j, c in enumerate(metric_cells(g)))
-        tail = "".join(f'<td class="n">{_e(c)}</td>' for c in _tail(g))
+        tail = "".join(f'<td class="n">{_e(c)}</td>' for c in tail_cells(g))
         body.append(f"<tr>{lead}{cells}{tail}</tr>")
     notes = "".join(f"<li>{_e(n)}</li>" for n in solver_notes(groups) + error_notes(groups))
     table = (

@@ -159,7 +159,7 @@ def metric_cells(g: Group, latex: bool = False, ci: bool = True) -> list[str]:
     return [fmt(g.agg[spec.name], spec, latex, ci) for spec in METRICS]
 
 
-def _tail(g: Group) -> list[str]:
+def tail_cells(g: Group) -> list[str]:
     if not g.is_model:
         tok = "-"
     elif g.avg_tokens is None:
@@ -170,7 +170,7 @@ def _tail(g: Group) -> list[str]:
     return [tok, cost if g.records or not g.is_model else NO_VALUE]
 
 
-def _lead(g: Group) -> list[str]:
+def lead_cells(g: Group) -> list[str]:
     return [str(g.agg.n_scenes if g.agg is not None else 0), str(len(g.errors))]
 
 

@@ -28,7 +28,7 @@ def _interval(cell: str) -> tuple[str, str]:
 
 
 def _cells(g: Group, ci: bool) -> dict[str, str]:
-    from harvestbench.report.rows import _tail, metric_cells
+    from harvestbench.report.rows import metric_cells, tail_cells
 
     out = {"method": g.get("method"), "dataset": g.get("dataset")}
     out["n"] = f"{g.agg.n_scenes}/{g.agg.n_fruit}" if g.agg is not None else "0"
@@ -36,7 +36,7 @@ def _cells(g: Group, ci: bool) -> dict[str, str]:
         value, interval = _interval(cell)
         out[spec.name] = f"{value}\n{interval}" if ci and interval else value
     out["errors"] = str(len(g.errors))
-    out["tokens"], out["cost"] = (t.replace(" unknown)", "?)") for t in _tail(g))
+    out["tokens"], out["cost"] = (t.replace(" unknown)", "?)") for t in tail_cells(g))
     return out
 
 

@@ -23,9 +23,9 @@ from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
 
 def package_version() -> str:
-    from harvestbench import _version
+    import harvestbench
 
-    return _version()
+    return harvestbench.__version__
 
 
 def cache_key(provider: str, request: ModelRequest, template_version: str, repeat: int = 0) -> str:
