@@ -4,6 +4,7 @@ count is the budget's and never the Ray request's; a tiny budget still returns a
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import subprocess
 import sys
@@ -164,9 +165,8 @@ def test_executors_take_the_worker_count_from_threads_never_cpus_per_task(
     import harvestbench.planners as planners
     from harvestbench.data.samples import Sample
     from harvestbench.experiments.config import ExecutorConfig, RunConfig
-    from harvestbench.experiments.executors import RunContext
-    from harvestbench.experiments.executors.local import planner_sample
-    from harvestbench.experiments.executors.ray_executor import Perceived, traditional_record
+    from harvestbench.experiments.work import Perception, SceneCache, planner_sample
+    from harvestbench.methods import Perceived
     from harvestbench.scene import load_scene
 
     calls: list[tuple[float, int, float | None]] = []
@@ -183,10 +183,11 @@ def test_executors_take_the_worker_count_from_threads_never_cpus_per_task(
     )  # fmt: skip
     folder = synth_dir / "apple-0"
     sample = Sample("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
-    planner_sample(sample, RunContext(cfg))
+    planner_sample(sample, cfg)
     scene = load_scene(folder)
     centers = [(float(c[0]), float(c[1]), float(c[2])) for c in scene.centers]
-    traditional_record(sample, scene, cfg, Perceived(centers))
+    traditional = dataclasses.replace(sample, method="traditional")  # its plan stage, perceived elsewhere (Ray)
+    planner_sample(traditional, cfg, SceneCache(), Perception(Perceived(centers), 0.0, "now"))
     assert calls == [(0.5, 1, WALL), (0.5, 1, WALL)]
 
 

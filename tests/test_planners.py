@@ -173,8 +173,7 @@ def test_no_plan_in_the_time_is_unknown_and_an_error_record_never_a_zero(
 ) -> None:
     from harvestbench.data.samples import Sample
     from harvestbench.experiments.config import RunConfig
-    from harvestbench.experiments.executors import RunContext
-    from harvestbench.experiments.executors.local import planner_sample
+    from harvestbench.experiments.work import planner_sample
     from harvestbench.planners import parking, upper
     from harvestbench.planners.timing import TimingResult
 
@@ -191,7 +190,7 @@ def test_no_plan_in_the_time_is_unknown_and_an_error_record_never_a_zero(
     folder = synth_dir / "apple-0"
     cfg = RunConfig(name="t", datasets=[str(synth_dir)], planners=["optimal"], arms=[2], time_limit_s=0.5)
     sample = Sample("t", str(folder), "apple-0", "<5", "optimal", "planner", "V1", "none", "none", 2, 0)
-    rec = planner_sample(sample, RunContext(cfg))
+    rec = planner_sample(sample, cfg)
     assert rec.status == "error" and rec.error_kind == "timeout" and rec.metrics is None
     assert "no collision-free plan found" in (rec.error or "")
 

@@ -90,7 +90,7 @@ def _small(synth_dir: Path, tmp_path: Path, names: tuple[str, ...] = ("apple-0",
 
 def _plan(rec: Record) -> dict[str, Any]:
     """The plan without the solver's own timings."""
-    return {k: v for k, v in (rec.plan or {}).items() if k != "solver"}
+    return {k: v for k, v in (rec.plan.to_json() if rec.plan else {}).items() if k != "solver"}
 
 
 def _by_key(run_dir: Path) -> dict[str, Record]:

@@ -1,6 +1,7 @@
-"""The planner table: every method that needs no model, by name, with its label and how it plans
-a scene. Run configs, `harvestbench plan`, the tables and the report read it; adding a planner
-is one entry here (docs/extending.md)."""
+"""The planner table: every method that needs no model, by name, with its label and its stages:
+an optional perceive stage (what it sees of the scene's image) and the plan stage. Run configs,
+`harvestbench plan`, the tables and the report read it; every executor runs any entry the same
+way (`experiments/work.py`); adding a planner is one entry here (docs/extending.md)."""
 
 from __future__ import annotations
 
@@ -34,14 +35,42 @@ class Planned:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-PlanFn = Callable[["Scene", "RobotConfig", PlanOptions], Planned]
+@dataclass(frozen=True)
+class Perceived:
+    """What a perceive stage found in a scene: the fruit centres to plan (camera frame, metres)
+    and the fields the sample's record keeps of it. Small and picklable: it may cross processes."""
+
+    centers: list[tuple[float, float, float]]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Seen:
+    """A scene and what the perceive stage found in it: the plan stage's input after a perceive stage."""
+
+    scene: Scene
+    perceived: Perceived
+
+
+PerceiveFn = Callable[["Scene", PlanOptions], Perceived]
+PlanFn = Callable[[Any, "RobotConfig", PlanOptions], Planned]  # first argument: the Scene, or a `Seen`
 
 
 @dataclass(frozen=True)
 class PlannerSpec:
+    """A planner: with no `perceive` stage it plans the labelled fruit (`plan(scene, robot, opts)`);
+    with one, `plan(Seen(scene, perceive(scene, opts)), robot, opts)` plans what was perceived.
+    `perceive_gpus`: the GPUs a perceive stage's worker asks for where the cluster has GPUs (Ray)."""
+
     label: str  # the row name in tables and the report
     plan: PlanFn
-    ground_truth: bool = True  # plans the labelled fruit (else it perceives them from the image)
+    perceive: PerceiveFn | None = None
+    perceive_gpus: float = 0.0
+
+    @property
+    def ground_truth(self) -> bool:
+        """Whether it plans the labelled fruit (else what it perceives from the image)."""
+        return self.perceive is None
 
 
 def _instance_planner(name: str) -> PlanFn:
@@ -54,18 +83,27 @@ def _instance_planner(name: str) -> PlanFn:
     return plan
 
 
-def _traditional(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
-    from harvestbench.perception.traditional import perception_record, plan_traditional
+def _traditional_perceive(scene: Scene, opts: PlanOptions) -> Perceived:
+    """The Traditional pipeline's perception (`opts.perception`, the run's pipeline): detect -> segment -> lift."""
+    from harvestbench.perception.traditional import perceive_scene, perception_record
 
-    result, perceived = plan_traditional(
-        scene, robot, opts.time_limit_s, opts.perception, threads=opts.threads, wall_limit_s=opts.wall_limit_s
-    )
-    return Planned(result, {"perception": perception_record(opts.perception, perceived, scene)})
+    result = perceive_scene(scene, opts.perception)
+    centers = [(float(c[0]), float(c[1]), float(c[2])) for c in result.centers]
+    return Perceived(centers, {"perception": perception_record(opts.perception, result, scene)})
+
+
+def _traditional_plan(seen: Seen, robot: RobotConfig, opts: PlanOptions) -> Planned:
+    """The optimal planner on the perceived centres, on the scene's workspace."""
+    from harvestbench.perception.traditional import plan_perceived
+
+    result = plan_perceived(seen.scene, robot, seen.perceived.centers, opts.time_limit_s, opts.threads,
+                            wall_limit_s=opts.wall_limit_s)  # fmt: skip
+    return Planned(result, dict(seen.perceived.extra))
 
 
 PLANNERS: dict[str, PlannerSpec] = {
     "optimal": PlannerSpec("Optimal planner", _instance_planner("optimal")),
-    "traditional": PlannerSpec("Traditional pipeline", _traditional, ground_truth=False),
+    "traditional": PlannerSpec("Traditional pipeline", _traditional_plan, _traditional_perceive, perceive_gpus=1.0),
     "zone": PlannerSpec("Zone baseline", _instance_planner("zone")),
     "greedy": PlannerSpec("Greedy baseline", _instance_planner("greedy")),
     "xzone-bottom-up": PlannerSpec("X-zones bottom-up", _instance_planner("xzone-bottom-up")),

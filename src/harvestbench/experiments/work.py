@@ -1,24 +1,44 @@
-"""The work of one sample, the same for every executor: plan it, or turn a model's outcome into
-a record. Scoring happens here and only here (docs/spec.md section 5 on the plan that is kept in the record)."""
+"""One sample's pipeline, the same for every executor, which only decides where and when each
+stage runs (docs/scaling.md):
+
+- inputs: the scene (`SceneCache`); a planner's options (`plan_options`); a model's request
+  (`model_request`);
+- a planner's optional perceive stage (`perceive_sample`: the table entry's `perceive`), then its
+  plan stage on what was perceived and the record (`planner_sample`, which perceives first itself
+  when not given the perception);
+- a model's call (`call_models`: every model sample at once, each model with its connection limit;
+  the executor's `FinishCall` says where each reply is finished);
+- finish: parse and score once (`scored_fields`: metrics, parse status, failure breakdown) into
+  the `Record` (`planned_record`, `outcome_record`, `finish_call`); `error_record` for a fault.
+
+Scoring happens here and only here (docs/spec.md section 5 on the plan that is kept in the record)."""
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import time
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from harvestbench.data.samples import Sample
 from harvestbench.records import Record, RobotParams, SampleInfo
+from harvestbench.scene import Scene, load_scene
 
 if TYPE_CHECKING:
-    from harvestbench.methods import Planned, PlanOptions
+    from harvestbench.experiments.config import RunConfig
+    from harvestbench.experiments.executors.base import RunContext
+    from harvestbench.methods import Perceived, Planned, PlanOptions
     from harvestbench.metrics import SceneScore
     from harvestbench.plan import ParseResult
     from harvestbench.robot import RobotConfig
-    from harvestbench.scene import Scene
+    from harvestbench.vlm.images import ImageLimits
     from harvestbench.vlm.query import Outcome
     from harvestbench.vlm.registry import ModelEntry
     from harvestbench.vlm.types import ModelRequest
+
+Emit = Callable[[Record], None]
 
 
 def now() -> str:
@@ -77,20 +97,99 @@ def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dic
     return score_parsed(scene, lifted, robot)
 
 
-def planner_record(
-    sample: Sample, scene: Scene, robot: RobotParams, opts: PlanOptions, planned: Planned | None = None
-) -> Record:
-    """Plan one scene with a planner of the table (or take `planned`, planned elsewhere) and score
-    the plan."""
+# ---------------------------------------------------------------- inputs
+
+
+class SceneCache:
+    """Each scene folder loaded once (per run, or per worker process)."""
+
+    def __init__(self) -> None:
+        self._scenes: dict[str, Scene] = {}
+
+    def __call__(self, folder: str) -> Scene:
+        if folder not in self._scenes:
+            self._scenes[folder] = load_scene(folder)
+        return self._scenes[folder]
+
+
+def plan_options(sample: Sample, cfg: RunConfig) -> PlanOptions:
+    """A planner sample's limits, and for a planner with a perceive stage the run's perception
+    pipeline of its method (`RunConfig.pipeline`)."""
+    from harvestbench.methods import PlanOptions, planner_spec
+
+    perception = cfg.pipeline(sample.method) if planner_spec(sample.method).perceive is not None else None
+    return PlanOptions(cfg.time_limit_s, cfg.threads, perception, cfg.wall_limit_s)
+
+
+def model_request(sample: Sample, scene: Scene, entry: ModelEntry, limits: ImageLimits, cfg: RunConfig) -> ModelRequest:
+    """A model sample's request: the prompt with the scene's priors and the encoded images."""
+    from harvestbench.vlm.route import build_request, prompt_spec
+
+    spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth)
+    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat)
+
+
+# ---------------------------------------------------------------- a planner sample
+
+
+@dataclass(frozen=True)
+class Perception:
+    """A perceive stage's result on its way to the plan stage (it may cross processes)."""
+
+    perceived: Perceived
+    seconds: float  # counted in the sample's latency
+    started: str
+
+
+def perceive_sample(sample: Sample, cfg: RunConfig, scenes: SceneCache) -> Perception | Record:
+    """The perceive stage of a planner sample whose table entry has one; a fault of the sample
+    is its error record."""
     from harvestbench.methods import planner_spec
+
+    started, t0 = now(), time.perf_counter()
+    perceive = planner_spec(sample.method).perceive
+    assert perceive is not None, sample.method
+    try:
+        perceived = perceive(scenes(sample.scene_dir), plan_options(sample, cfg))
+    except Exception as exc:  # an unreadable scene, a model fault: this sample only
+        return error_record(sample, exc, started)
+    return Perception(perceived, time.perf_counter() - t0, started)
+
+
+def planner_sample(
+    sample: Sample, cfg: RunConfig, scenes: SceneCache | None = None, perception: Perception | Record | None = None
+) -> Record:
+    """One planner sample to its record: its perceive stage (unless `perception` is given: run
+    elsewhere), its plan stage and the finish; a fault of the sample is its error record."""
+    from harvestbench.methods import Seen, planner_spec
+
+    scenes = scenes or SceneCache()
+    spec = planner_spec(sample.method)
+    if spec.perceive is not None and perception is None:
+        perception = perceive_sample(sample, cfg, scenes)
+    if isinstance(perception, Record):  # the perceive stage's error record
+        return perception
+    started = perception.started if perception is not None else now()
+    try:
+        scene = scenes(sample.scene_dir)
+        t0 = time.perf_counter() - (perception.seconds if perception is not None else 0.0)
+        seen = scene if perception is None else Seen(scene, perception.perceived)
+        planned = spec.plan(seen, cfg.robot.config(sample.arms), plan_options(sample, cfg))
+        return planned_record(sample, scene, cfg.robot, planned, started, t0)
+    except Exception as exc:  # a broken scene file, a planner fault: this sample only
+        return error_record(sample, exc, started)
+
+
+def planned_record(
+    sample: Sample, scene: Scene, robot: RobotParams, planned: Planned, started: str, t0: float
+) -> Record:
+    """The finish stage of a planner sample: its plan scored (the planner's own plan, not
+    re-parsed); `t0` the `perf_counter` its latency counts from."""
     from harvestbench.plan import ParseResult
 
-    started = now()
-    t0 = time.perf_counter()
-    rc = robot.config(sample.arms)
-    planned = planned or planner_spec(sample.method).plan(scene, rc, opts)
     if planned.result.report.status == "unknown":  # no plan in the time: the run's fault, retried
         raise TimeoutError(f"{sample.method}: {planned.result.report.note}")
+    rc = robot.config(sample.arms)
     plan = planned.result.plan
     return Record(
         key=sample.key,
@@ -107,6 +206,85 @@ def planner_record(
         finished_at=now(),
         **planned.extra,
     )
+
+
+# ---------------------------------------------------------------- a model sample
+
+
+@dataclass(frozen=True)
+class Called:
+    """A model sample after its call: what `finish_call` turns into its record."""
+
+    sample: Sample
+    entry: ModelEntry
+    request: ModelRequest
+    outcome: Outcome
+    started: str
+
+
+FinishCall = Callable[[Called, Scene], Awaitable[None]]  # where a reply is finished: the executor's choice
+
+
+async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache,
+                      finish: FinishCall) -> None:  # fmt: skip
+    """Every model sample's call at once on this event loop, each model with its own connection
+    limit; a request (with its encoded images) is built only when its slot opens, and `finish`
+    is awaited once the slot is free. No exception of one sample reaches another: a fault before
+    or during the call is the sample's error record, handed to `emit`."""
+    from harvestbench.data.suites import cache_root
+    from harvestbench.vlm.cache import ResponseCache
+    from harvestbench.vlm.query import Querier, RetryPolicy
+
+    cfg = ctx.cfg
+    cache = ResponseCache(ctx.cache_path or cache_root() / "responses.sqlite") if ctx.use_cache else None
+    querier = Querier(cache, RetryPolicy(max_attempts=cfg.max_attempts, base_s=cfg.retry_base_s), seed=cfg.seed)
+    by_model: dict[str, list[Sample]] = {}
+    for s in samples:
+        by_model.setdefault(s.method, []).append(s)
+
+    async def one_model(name: str, group: list[Sample]) -> None:
+        from harvestbench.vlm.providers import make_provider
+
+        entry = ctx.entries[name]
+        try:
+            provider = make_provider(entry, timeout_s=cfg.timeout_s)
+        except Exception as exc:  # an SDK that cannot start: every sample of this model errs
+            for s in group:
+                emit(error_record(s, exc, kind="config"))
+            return
+        slots = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
+
+        async def one(s: Sample) -> None:
+            async with slots:
+                started = now()
+                try:
+                    scene = scenes(s.scene_dir)
+                    request = model_request(s, scene, entry, provider.limits, cfg)
+                    outcome = await querier.ask(provider, request)
+                except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
+                    emit(error_record(s, exc, started))
+                    return
+            await finish(Called(s, entry, request, outcome, started), scene)
+
+        try:
+            await asyncio.gather(*(one(s) for s in group))
+        finally:
+            await provider.aclose()
+
+    try:
+        await asyncio.gather(*(one_model(n, g) for n, g in by_model.items()))
+    finally:
+        if cache is not None:
+            cache.close()
+
+
+def finish_call(called: Called, scene: Scene, robot: RobotParams, lift_depth: bool) -> Record:
+    """The finish stage of a model sample (`outcome_record`); a fault is its error record."""
+    c = called
+    try:
+        return outcome_record(c.sample, scene, c.entry, c.outcome, c.request, robot, lift_depth, c.started)
+    except Exception as exc:
+        return error_record(c.sample, exc, c.started)
 
 
 def outcome_record(

@@ -3,11 +3,13 @@ perceived centres, on the scene's workspace. Scored against ground truth like ev
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.perception.pipeline import PerceptionResult, make_detector, make_segmenter, perceive
 from harvestbench.perception.types import Detector, Segmenter
-from harvestbench.planners import Instance, PlannerResult, run_planner
-from harvestbench.robot import RobotConfig
+from harvestbench.planners import Instance, PlannerResult
+from harvestbench.robot import Point, RobotConfig
 from harvestbench.scene import Scene
 
 
@@ -22,16 +24,36 @@ def plan_traditional(
 ) -> tuple[PlannerResult, PerceptionResult]:
     """Perceive the scene with `perception` (None: the default no-weights pipeline), then plan
     within the deterministic work budget `time_limit_s` (`threads` CP-SAT workers, `wall_limit_s`
-    the wall-clock safety stop; `harvestbench.planners.budget`).
+    the wall-clock safety stop; `harvestbench.planners.budget`): the two stages of the
+    `traditional` entry of `methods.PLANNERS`, in one call.
 
     Callers running many scenes should build the models once: `load_pipeline` caches loaded
     open-vocabulary and SAM2 models per configuration, so this is cheap after the first call.
     """
-    cfg = perception or PerceptionConfig()
-    detector, segmenter = load_pipeline(cfg, scene)
-    result = perceive(scene, detector, segmenter)
-    inst = Instance.from_scene(scene, robot, result.centers)
-    return run_planner(planner, inst, time_limit_s, threads, wall_limit_s=wall_limit_s), result
+    result = perceive_scene(scene, perception)
+    return plan_perceived(scene, robot, result.centers, time_limit_s, threads, planner, wall_limit_s), result
+
+
+def perceive_scene(scene: Scene, perception: PerceptionConfig | None = None) -> PerceptionResult:
+    """The perception stage: detect -> segment -> lift with `perception` (None: the default)."""
+    detector, segmenter = load_pipeline(perception or PerceptionConfig(), scene)
+    return perceive(scene, detector, segmenter)
+
+
+def plan_perceived(
+    scene: Scene,
+    robot: RobotConfig,
+    centers: Sequence[Point],
+    time_limit_s: float,
+    threads: int = 1,
+    planner: str = "optimal",
+    wall_limit_s: float | None = None,
+) -> PlannerResult:
+    """The planning stage: `planner` on the perceived centres, on the scene's workspace."""
+    from harvestbench import planners  # looked up at each call (a test may wrap `run_planner`)
+
+    inst = Instance.from_scene(scene, robot, centers)
+    return planners.run_planner(planner, inst, time_limit_s, threads, wall_limit_s=wall_limit_s)
 
 
 _DETECTORS: dict[tuple[str, ...], Detector] = {}

@@ -1,16 +1,17 @@
 """The Ray executor: the same samples and records as the local executor, on a Ray cluster.
 
-Where the work runs (docs/scaling.md):
-- planner samples (optimal, baselines): one Ray task each, `num_cpus=cpus_per_task` (the
-  resource request only), CP-SAT with the config's `threads` workers (part of the deterministic
-  budget: never taken from `cpus_per_task`, so a plan does not depend on the cluster); the task
-  plans and scores and returns the `Record`;
-- the Traditional pipeline: perception in a pool of actors (`PerceptionWorker`, detector and
-  segmenter built once per actor, `num_gpus=1` when the cluster has GPUs), then planning and
-  scoring as a task like any planner sample;
-- model samples: the call is made from the driver's event loop, so the response cache and one
-  connection limit per provider hold cluster-wide by construction; the reply is scored (and
-  depth-lifted) by a task.
+Every stage is `experiments/work.py`'s, as on the local executor; this module decides only
+where each runs (docs/scaling.md):
+- a planner's perceive stage (a table entry with `perceive`, e.g. the Traditional pipeline):
+  in a pool of actors per entry (`PerceptionWorker`: models with weights built once per actor),
+  each asking for the entry's `perceive_gpus` when the cluster has GPUs, else one CPU;
+- a planner's plan stage and finish: one Ray task per sample (`plan_task`), given the perceive
+  actor's result, `num_cpus=cpus_per_task` (the resource request only), CP-SAT with the config's
+  `threads` workers (part of the deterministic budget: never taken from `cpus_per_task`, so a
+  plan does not depend on the cluster); it returns the `Record`;
+- a model's call: from the driver's event loop (`work.call_models`), so the response cache and
+  one connection limit per provider hold cluster-wide by construction; its finish (parse, score,
+  depth lift) is a task (`score_task`).
 
 Scene data reaches the workers through the object store: each scene folder is read once by the
 Ray driver, `ray.put` as its files' bytes, and written into a temporary folder on the worker that
@@ -35,19 +36,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import hashlib
 import multiprocessing
-import os
 import pickle
-import shutil
 import sys
-import tempfile
 import time
-from collections import Counter, OrderedDict
+from collections import Counter
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import ray
@@ -55,98 +51,30 @@ import ray.exceptions
 
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
-from harvestbench.experiments.executors.local import SceneCache, model_samples, planner_sample
+from harvestbench.experiments.executors.ray_perceive import Perceivers, PerceptionWorker
+from harvestbench.experiments.executors.ray_scenes import SceneFiles, ShippedScenes, pack_scene
 from harvestbench.experiments.executors.ray_watch import FRESH_S, WATCH_EVERY_S, ClusterLost, Watch
-from harvestbench.experiments.work import error_record, now, outcome_record, planner_record
+from harvestbench.experiments.work import (
+    Called,
+    Perception,
+    SceneCache,
+    call_models,
+    error_record,
+    finish_call,
+    now,
+    planner_sample,
+)
 from harvestbench.records import Record, RobotParams
 from harvestbench.scene import Scene
 
 if TYPE_CHECKING:
     from harvestbench.experiments.config import RunConfig
-    from harvestbench.perception.config import PerceptionConfig
-    from harvestbench.vlm.query import Outcome
-    from harvestbench.vlm.registry import ModelEntry
-    from harvestbench.vlm.types import ModelRequest
 
-TRADITIONAL = "traditional"
-SceneFiles = dict[str, bytes]  # path inside the scene folder -> contents
+__all__ = ["PerceptionWorker", "RayExecutor", "pack_scene", "plan_task", "scene_on_worker", "score_task"]
+
 PROGRESS_EVERY_S = 10.0
 STOP_S = 30.0  # how long the parent waits for the driver process to leave Ray and end
 Finished = Callable[[Record, str], None]  # a sample's record and the node that made it
-
-
-# ---------------------------------------------------------------- scenes through the object store
-
-
-def pack_scene(folder: str | Path) -> tuple[str, SceneFiles]:
-    """Every file of a scene folder as bytes, and a digest of them (the worker's cache key)."""
-    root = Path(folder)
-    files: SceneFiles = {}
-    for path in sorted(root.rglob("*")):
-        if path.is_file():
-            files[path.relative_to(root).as_posix()] = path.read_bytes()
-    digest = hashlib.sha256()
-    for name, data in files.items():
-        digest.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
-    return digest.hexdigest()[:24], files
-
-
-class WorkerScenes:
-    """Scenes this worker process has written from the object store, the latest `keep` kept."""
-
-    def __init__(self, keep: int = 32) -> None:
-        self.root = Path(tempfile.mkdtemp(prefix=f"harvestbench-ray-{os.getpid()}-"))
-        self.keep = keep
-        self._folders: OrderedDict[str, Path] = OrderedDict()
-
-    def folder(self, digest: str, files: SceneFiles, name: str) -> Path:
-        """The local folder holding these files (written on first use); `name` is the driver's
-        folder name, so a message naming a file names one the user recognises."""
-        if digest in self._folders:
-            self._folders.move_to_end(digest)
-            return self._folders[digest]
-        folder = self.root / digest / name
-        tmp = self.root / f"{digest}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        for rel, data in files.items():
-            path = tmp / name / rel
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
-        (tmp / name).mkdir(parents=True, exist_ok=True)
-        os.replace(tmp, self.root / digest)
-        self._folders[digest] = folder
-        while len(self._folders) > self.keep:
-            _, old = self._folders.popitem(last=False)
-            shutil.rmtree(old.parent, ignore_errors=True)
-        return folder
-
-
-_WORKER: WorkerScenes | None = None
-
-
-def worker_scenes() -> WorkerScenes:
-    global _WORKER
-    if _WORKER is None:
-        _WORKER = WorkerScenes()
-    return _WORKER
-
-
-class ShippedScenes(SceneCache):
-    """The `SceneCache` of a task: the driver's folder name maps to the shipped copy."""
-
-    def __init__(self, driver_folder: str, digest: str, files: SceneFiles) -> None:
-        super().__init__()
-        self.driver_folder = driver_folder
-        self.local = worker_scenes().folder(digest, files, Path(driver_folder).name or "scene")
-
-    def __call__(self, folder: str) -> Scene:
-        return super().__call__(str(self.local) if folder == self.driver_folder else folder)
-
-    def driver_paths(self, rec: Record) -> Record:
-        """The record with the worker's folder replaced by the driver's in its error message."""
-        if rec.error and str(self.local) in rec.error:
-            return rec.model_copy(update={"error": rec.error.replace(str(self.local), self.driver_folder)})
-        return rec
 
 
 def _node() -> str:
@@ -157,10 +85,13 @@ def _node() -> str:
 
 
 @ray.remote
-def plan_task(sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles]) -> tuple[Record, str]:
-    """One planner sample on a worker (CP-SAT with the config's `threads` workers)."""
+def plan_task(
+    sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles], perception: Perception | Record | None
+) -> tuple[Record, str]:
+    """A planner sample's plan stage and finish on a worker (CP-SAT with the config's `threads`
+    workers), on what its perceive stage's actor made of the scene when its entry has one."""
     scenes = ShippedScenes(sample.scene_dir, *shipped)
-    return scenes.driver_paths(planner_sample(sample, RunContext(cfg), scenes)), _node()
+    return scenes.driver_paths(planner_sample(sample, cfg, scenes, perception)), _node()
 
 
 @ray.remote
@@ -170,89 +101,18 @@ def scene_on_worker(driver_folder: str, shipped: tuple[str, SceneFiles]) -> tupl
     return str(scenes.local), scenes(driver_folder).id, _node()
 
 
-@dataclasses.dataclass
-class Perceived:
-    """What the Traditional pipeline's perception hands its planning task."""
-
-    centers: list[tuple[float, float, float]] | None = None
-    record: dict[str, Any] | None = None  # the record's `perception` field (`perception_record`)
-    seconds: float = 0.0
-    error: Record | None = None  # the sample's error record when perception failed
-
-
-class PerceptionWorker:
-    """The Traditional pipeline's perception stage (detect -> segment -> lift), one per actor:
-    `load_pipeline` builds each pipeline's models with weights once per actor process."""
-
-    def perceive(self, sample: Sample, shipped: tuple[str, SceneFiles], pipeline: PerceptionConfig) -> Perceived:
-        from harvestbench.perception.pipeline import perceive
-        from harvestbench.perception.traditional import load_pipeline, perception_record
-
-        started, t0 = now(), time.perf_counter()
-        scenes = ShippedScenes(sample.scene_dir, *shipped)
-        try:
-            scene = scenes(sample.scene_dir)
-            result = perceive(scene, *load_pipeline(pipeline, scene))
-            record = perception_record(pipeline, result, scene)
-        except Exception as exc:  # an unreadable scene, a model fault: this sample only
-            return Perceived(error=scenes.driver_paths(error_record(sample, exc, started)))
-        centers = [(float(c[0]), float(c[1]), float(c[2])) for c in result.centers]
-        return Perceived(centers, record, time.perf_counter() - t0)
-
-
-def _is_traditional(s: Sample) -> bool:
-    return s.kind == "planner" and s.method.partition(":")[0] == TRADITIONAL
-
-
-@ray.remote
-def traditional_task(
-    sample: Sample, cfg: RunConfig, shipped: tuple[str, SceneFiles], perceived: Perceived
-) -> tuple[Record, str]:
-    """The Traditional pipeline's planning and scoring on the perceived fruit."""
-    if perceived.error is not None:
-        return perceived.error, _node()
-    scenes = ShippedScenes(sample.scene_dir, *shipped)
-    started = now()
-    try:
-        rec = traditional_record(sample, scenes(sample.scene_dir), cfg, perceived)
-    except Exception as exc:
-        rec = error_record(sample, exc, started)
-    return scenes.driver_paths(rec), _node()
-
-
-def traditional_record(sample: Sample, scene: Scene, cfg: RunConfig, perceived: Perceived) -> Record:
-    """`work.planner_record` of a Traditional sample whose perception ran in an actor."""
-    from harvestbench.methods import Planned, PlanOptions
-    from harvestbench.planners import Instance, run_planner
-
-    t0 = time.perf_counter()
-    rc = cfg.robot.config(sample.arms)
-    inst = Instance.from_scene(scene, rc, perceived.centers)
-    result = run_planner("optimal", inst, cfg.time_limit_s, cfg.threads, wall_limit_s=cfg.wall_limit_s)
-    opts = PlanOptions(cfg.time_limit_s, cfg.threads, wall_limit_s=cfg.wall_limit_s)
-    rec = planner_record(sample, scene, cfg.robot, opts, Planned(result, {"perception": perceived.record}))
-    return rec.model_copy(update={"latency_s": perceived.seconds + time.perf_counter() - t0})
-
-
 @ray.remote
 def score_task(
-    sample: Sample,
-    shipped: tuple[str, SceneFiles],
-    entry: ModelEntry,
-    outcome: Outcome,
-    request: ModelRequest,
-    robot: RobotParams,
-    lift_depth: bool,
-    started: str,
+    called: Called, shipped: tuple[str, SceneFiles], robot: RobotParams, lift_depth: bool
 ) -> tuple[Record, str]:
-    """A model reply parsed, scored and (with `lift_depth`) depth-lifted on a worker; `request`
-    comes without its image bytes (their hashes are set by the driver)."""
-    scenes = ShippedScenes(sample.scene_dir, *shipped)
+    """A model sample's finish on a worker (parse, score, with `lift_depth` depth-lift); its
+    request comes without its image bytes (their hashes are set by the driver)."""
+    scenes = ShippedScenes(called.sample.scene_dir, *shipped)
     try:
-        rec = outcome_record(sample, scenes(sample.scene_dir), entry, outcome, request, robot, lift_depth, started)
+        scene = scenes(called.sample.scene_dir)
     except Exception as exc:
-        rec = error_record(sample, exc, started)
-    return scenes.driver_paths(rec), _node()
+        return scenes.driver_paths(error_record(called.sample, exc, called.started)), _node()
+    return scenes.driver_paths(finish_call(called, scene, robot, lift_depth)), _node()
 
 
 # ---------------------------------------------------------------- the driver side
@@ -489,9 +349,7 @@ class RayExecutor(Executor):
             )
         window = asyncio.Semaphore(max(2, 2 * int(total_cpus // cpus)))  # planner tasks in flight
         scenes = _Scenes(samples)
-        actors = self._perception_actors(samples, cfg, gpus)
-        traditional_left = sum(_is_traditional(s) for s in samples)
-        turn = 0
+        perceivers = Perceivers(samples, cfg, gpus)
 
         def finish(s: Sample, rec: Record, node: str) -> None:
             scenes.release(s.scene_dir)
@@ -516,30 +374,16 @@ class RayExecutor(Executor):
                 finish(s, rec, node)
 
         async def planner(s: Sample) -> None:
-            nonlocal turn, traditional_left
+            def submit() -> Any:
+                shipped = scenes.get(s.scene_dir)
+                perception = perceivers.perceive(s, cfg, shipped)  # None: no perceive stage
+                return plan_task.options(**opts).remote(s, cfg, shipped, perception)
+
             try:
-                if _is_traditional(s):
-                    actor = actors[turn % len(actors)]
-                    turn += 1
-
-                    def submit() -> Any:
-                        shipped = scenes.get(s.scene_dir)
-                        perceived = actor.perceive.remote(s, shipped, cfg.pipeline(s.method))
-                        return traditional_task.options(**opts).remote(s, cfg, shipped, perceived)
-
-                else:
-
-                    def submit() -> Any:
-                        return plan_task.options(**opts).remote(s, cfg, scenes.get(s.scene_dir))
-
                 await remote(s, _awaiting(submit), now())
             finally:
                 window.release()
-                if _is_traditional(s):
-                    traditional_left -= 1
-                    if traditional_left == 0 and self.watch.lost is None:  # the actors' resources go back
-                        for actor in actors:
-                            ray.kill(actor)
+                perceivers.release(s, kill=self.watch.lost is None)
 
         async def planners() -> None:
             pending: set[asyncio.Task[None]] = set()
@@ -555,45 +399,33 @@ class RayExecutor(Executor):
         models = [s for s in samples if s.kind == "model"]
         await asyncio.gather(planners(), self._models(models, ctx, scenes, remote, finish))
 
-    def _perception_actors(self, samples: Sequence[Sample], cfg: RunConfig, gpus: int) -> list[Any]:
-        """The Traditional pipeline's perception actors: one per GPU (`num_gpus=1`), or
-        `perception_actors` of them; one on CPU when the cluster has no GPU. A dead actor is
-        restarted (on another node when its own died) and its call retried."""
-        if not any(_is_traditional(s) for s in samples):
-            return []
-        n = cfg.executor.perception_actors or max(1, gpus)
-        need = {"num_gpus": 1} if gpus else {"num_cpus": 1}
-        retries = max(cfg.executor.max_retries, 1)
-        return [PerceptionActor.options(**need, max_restarts=-1, max_task_retries=retries).remote() for _ in range(n)]
-
     async def _models(self, samples: list[Sample], ctx: RunContext, scenes: _Scenes, remote: Any, finish: Any) -> None:
-        """Every model sample through `local.model_samples` (the call from this event loop: the
-        cache first, one connection limit per model), its reply scored as a task."""
+        """Every model sample's call from this event loop (`work.call_models`: the cache first, one
+        connection limit per model), its finish as a task."""
         if not samples:
             return
         cfg = ctx.cfg
         by_key = {s.key: s for s in samples}
         score_opts = {"num_cpus": 1, "max_retries": cfg.executor.max_retries, "retry_exceptions": False}
 
-        async def after_call(
-            s: Sample, scene: Scene, entry: ModelEntry, outcome: Outcome, request: ModelRequest, started: str
-        ) -> None:
-            hashes = [im.sha256 for im in request.images]
-            light = dataclasses.replace(request, images=())  # the images stay here; their hashes go in the record
+        async def on_a_worker(called: Called, scene: Scene) -> None:
+            hashes = [im.sha256 for im in called.request.images]
+            # the images stay here; their hashes go in the record
+            light = dataclasses.replace(called, request=dataclasses.replace(called.request, images=()))
 
             async def submit() -> Any:
                 ref = score_task.options(**score_opts).remote(
-                    s, scenes.get(s.scene_dir), entry, outcome, light, cfg.robot, cfg.lift_depth, started
+                    light, scenes.get(called.sample.scene_dir), cfg.robot, cfg.lift_depth
                 )
                 rec, node = await ref
                 return rec.model_copy(update={"image_sha256": hashes}), node
 
-            await remote(s, submit, started)
+            await remote(called.sample, submit, called.started)
 
         def emit(rec: Record) -> None:  # an error before or during the call: made on the driver
             finish(by_key[rec.key], rec, "driver")
 
-        await model_samples(samples, ctx, emit, SceneCache(), after_call)
+        await call_models(samples, ctx, emit, SceneCache(), on_a_worker)
 
 
 def _driver_main(conn: Connection, address: str | None, cpus_per_task: int | None) -> None:
@@ -628,6 +460,3 @@ def _awaiting(submit: Any) -> Any:
         return await submit()
 
     return run
-
-
-PerceptionActor = ray.remote(PerceptionWorker)
