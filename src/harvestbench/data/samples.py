@@ -129,11 +129,15 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
 
 
 def _planner_methods(cfg: SampleSpec) -> list[str]:
-    """The planner methods: `traditional` once per pipeline (`traditional:<key>`) when there are several."""
+    """The planner methods: a planner with a perceive stage (the Traditional row) once per
+    perception pipeline (`<name>:<key>`) when the config has several."""
+    from harvestbench.methods import PLANNERS
+
     out = []
     for planner in cfg.planners:
-        if planner == "traditional" and len(cfg.perception) > 1:
-            out += [f"traditional:{p.key}" for p in cfg.perception]
+        spec = PLANNERS.get(planner)
+        if spec is not None and spec.perceive is not None and len(cfg.perception) > 1:
+            out += [f"{planner}:{p.key}" for p in cfg.perception]
         else:
             out.append(planner)
     return out

@@ -125,8 +125,11 @@ class RunConfig(BaseModel):
         return next((p for p in self.perception if p.key == key), self.perception[0])
 
     def check_pipelines(self) -> None:
-        """Missing weights of a Traditional pipeline: a ConfigError before any sample runs."""
-        if "traditional" not in self.planners:
+        """Missing weights of a perception pipeline: a ConfigError before any sample runs (where a
+        planner of the run has a perceive stage)."""
+        from harvestbench.methods import PLANNERS
+
+        if not any((spec := PLANNERS.get(p)) is not None and spec.perceive is not None for p in self.planners):
             return
         for p in self.perception:
             try:

@@ -160,7 +160,10 @@ def planner_sample(
     from harvestbench.methods import Seen, planner_spec
 
     scenes = scenes or SceneCache()
-    spec = planner_spec(sample.method)
+    try:
+        spec = planner_spec(sample.method)
+    except KeyError as exc:  # a planner registered in another process only: this sample's error
+        return error_record(sample, exc)
     if spec.perceive is not None and perception is None:
         perception = perceive_sample(sample, cfg, scenes)
     if isinstance(perception, Record):  # the perceive stage's error record

@@ -6,7 +6,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from harvestbench.perception.pipeline import DEFAULT_DETECTOR, DETECTORS, OPEN_VOCAB_DETECTORS, SEGMENTERS
+from harvestbench.perception.pipeline import DEFAULT_DETECTOR, DETECTORS, SEGMENTERS
 
 
 class PerceptionConfig(BaseModel):
@@ -33,9 +33,9 @@ class PerceptionConfig(BaseModel):
             raise DETECTORS.unknown(self.detector)
         if self.segmenter not in SEGMENTERS:
             raise SEGMENTERS.unknown(self.segmenter)
-        if self.weights is not None and self.detector not in OPEN_VOCAB_DETECTORS:
+        if self.weights is not None and not DETECTORS[self.detector].weights:
             raise ValueError(f"detector {self.detector!r} takes no weights (weights: {self.weights})")
-        if self.sam2_weights is not None and self.segmenter != "sam2":
+        if self.sam2_weights is not None and not SEGMENTERS[self.segmenter].weights:
             raise ValueError(f"sam2_weights is set but the segmenter is {self.segmenter!r}")
         return self
 
@@ -51,7 +51,7 @@ class PerceptionConfig(BaseModel):
         return f"{self.detector}+{self.segmenter}"
 
     def detector_options(self) -> dict[str, Any]:
-        if self.detector not in OPEN_VOCAB_DETECTORS:
+        if not DETECTORS[self.detector].weights:
             return {}
         return {"box_threshold": self.box_threshold, "text_threshold": self.text_threshold, "nms_iou": self.nms_iou}
 
@@ -62,10 +62,11 @@ class PerceptionConfig(BaseModel):
         from harvestbench.perception.weights import missing_weights
 
         needs = []
-        if self.detector in OPEN_VOCAB_DETECTORS:
-            needs.append((self.weights or DEFAULT_MODELS[self.detector], "weights", DETECTORS[self.detector].label))
-        if self.segmenter == "sam2":
-            needs.append((self.sam2_weights or SAM2_DEFAULT, "sam2_weights", "SAM2"))
+        det, seg = DETECTORS[self.detector], SEGMENTERS[self.segmenter]
+        if det.weights and (source := self.weights or DEFAULT_MODELS.get(self.detector)) is not None:
+            needs.append((source, "weights", det.label))
+        if seg.weights and (source := self.sam2_weights or (SAM2_DEFAULT if self.segmenter == "sam2" else None)):
+            needs.append((source, "sam2_weights", seg.label))
         for source, field, what in needs:
             reason = missing_weights(source, f"perception.{field}", what)
             if reason is not None:

@@ -27,6 +27,7 @@ class DetectorSpec:
 
     label: str
     make: Callable[[Scene, str | None, dict[str, Any]], Detector]
+    weights: bool = False  # built from a weights folder (`perception.weights`, the thresholds), once per process
 
 
 @dataclass(frozen=True)
@@ -36,18 +37,19 @@ class SegmenterSpec:
 
     label: str
     make: Callable[[str | None], Segmenter]
+    weights: bool = False  # built from a weights folder (`perception.sam2_weights`), once per process
 
 
 def _color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
     from harvestbench.perception.color import ColorDetector, ColorParams
 
-    return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=depth_prior(scene)))
+    return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=scene.depth_prior()))
 
 
 def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
     from harvestbench.perception.shape import ShapeDetector, ShapeParams
 
-    return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=depth_prior(scene)))
+    return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=scene.depth_prior()))
 
 
 def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:
@@ -90,9 +92,9 @@ register_detector("shape", DetectorSpec("shape + depth", _shape))
 register_detector("color", DetectorSpec("colour", _color))
 for _name, _label in (("grounding-dino", "GroundingDINO"), ("owlv2", "OWLv2"), ("owlvit", "OWL-ViT"),
                       ("open-vocab", "open-vocabulary")):  # fmt: skip
-    register_detector(_name, DetectorSpec(_label, _open_vocab(_name)))
+    register_detector(_name, DetectorSpec(_label, _open_vocab(_name), weights=True))
 register_segmenter("box", SegmenterSpec("box", _box))
-register_segmenter("sam2", SegmenterSpec("SAM2", _sam2))
+register_segmenter("sam2", SegmenterSpec("SAM2", _sam2, weights=True))
 
 
 @dataclass
@@ -113,11 +115,6 @@ class PerceptionResult:
             "lifting": self.stats.to_json(),
             "seconds": {k: round(v, 4) for k, v in self.seconds.items()},
         }
-
-
-def depth_prior(scene: Scene) -> tuple[float, float]:
-    """The dataset's depth prior (`Scene.depth_prior`)."""
-    return scene.depth_prior()
 
 
 def make_detector(name: str, scene: Scene, weights: str | None = None, **options: Any) -> Detector:

@@ -62,19 +62,19 @@ _SEGMENTERS: dict[tuple[str, ...], Segmenter] = {}
 
 def load_pipeline(cfg: PerceptionConfig, scene: Scene) -> tuple[Detector, Segmenter]:
     """(detector, segmenter) for one scene; weight-loaded models are loaded once per process."""
-    from harvestbench.perception.pipeline import OPEN_VOCAB_DETECTORS
+    from harvestbench.perception.pipeline import DETECTORS, SEGMENTERS
 
-    if cfg.detector in OPEN_VOCAB_DETECTORS:
+    if DETECTORS[cfg.detector].weights:
         key = ("det", cfg.detector, str(cfg.weights), str(cfg.detector_options()))
         if key not in _DETECTORS:
             _DETECTORS[key] = make_detector(cfg.detector, scene, cfg.weights, **cfg.detector_options())
         detector = _DETECTORS[key]
     else:  # the no-weights detectors take the scene's camera and depth prior
         detector = make_detector(cfg.detector, scene)
-    if cfg.segmenter == "sam2":
-        seg_key = ("seg", "sam2", str(cfg.sam2_weights))
+    if SEGMENTERS[cfg.segmenter].weights:
+        seg_key = ("seg", cfg.segmenter, str(cfg.sam2_weights))
         if seg_key not in _SEGMENTERS:
-            _SEGMENTERS[seg_key] = make_segmenter("sam2", cfg.sam2_weights)
+            _SEGMENTERS[seg_key] = make_segmenter(cfg.segmenter, cfg.sam2_weights)
         segmenter = _SEGMENTERS[seg_key]
     else:
         segmenter = make_segmenter(cfg.segmenter)
