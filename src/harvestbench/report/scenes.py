@@ -6,8 +6,11 @@ so a run folder copied without its scenes reports everything but the images."""
 from __future__ import annotations
 
 import base64
+import hashlib
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
+from functools import cache
+from pathlib import Path
 from typing import Any
 
 from harvestbench.records import Record
@@ -46,14 +49,74 @@ def shown_scene(folder: str | None) -> Scene | None:
     return cache[folder]
 
 
-def _thumb(scene: Scene) -> tuple[str, float]:
+THUMB_QUALITY = 80
+THUMB_MAGIC = b"HBTHUMB1"  # then the SHA-256 of the JPEG bytes, then the JPEG bytes
+
+
+def thumb_path(image_sha256: str) -> Path:
+    """The cache entry of the thumbnail of an image with this SHA-256 (and these thumbnail
+    settings and encoder version): `$HARVESTBENCH_CACHE/thumbs/`."""
+    from harvestbench.data.suites import cache_root
+
+    return cache_root() / "thumbs" / f"{image_sha256}-w{THUMB_W}-q{THUMB_QUALITY}-cv{_encoder()}.thumb"
+
+
+@cache
+def _encoder() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("opencv-python-headless")
+    except metadata.PackageNotFoundError:
+        import cv2
+
+        return str(cv2.__version__)
+
+
+def _cached_jpeg(entry: Path) -> bytes | None:
+    """The JPEG bytes of a cache entry; None where it is absent, unreadable or damaged."""
+    try:
+        data = entry.read_bytes()
+    except OSError:
+        return None
+    head, digest, jpeg = data[: len(THUMB_MAGIC)], data[len(THUMB_MAGIC) : len(THUMB_MAGIC) + 32], data[40:]
+    if head != THUMB_MAGIC or hashlib.sha256(jpeg).digest() != digest:
+        return None
+    return jpeg
+
+
+def _encode_thumb(scene: Scene) -> tuple[bytes, float]:
     import cv2
 
     rgb = scene.rgb()
     scale = min(1.0, THUMB_W / rgb.shape[1])
     small = cv2.resize(rgb, (round(rgb.shape[1] * scale), round(rgb.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-    _, buf = cv2.imencode(".jpg", small[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 80])
-    return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode(), scale
+    _, buf = cv2.imencode(".jpg", small[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, THUMB_QUALITY])
+    return buf.tobytes(), scale
+
+
+def _thumb(scene: Scene) -> tuple[str, float]:
+    """The scene image's thumbnail as a data URL, and its scale: made once per image (by its
+    SHA-256) and cached; a damaged or unreadable cache entry is made again and rewritten."""
+    from harvestbench.atomic import write_bytes_atomic
+    from harvestbench.scene_files import check_file
+
+    path = scene.path(scene.image)
+    try:
+        entry: Path | None = thumb_path(hashlib.sha256(path.read_bytes()).hexdigest())
+    except OSError:
+        entry = None  # the image cannot be read: rgb() below says why
+    jpeg = _cached_jpeg(entry) if entry is not None else None
+    if jpeg is not None:
+        check_file(path, "image", scene.camera, full=False)  # what rgb() checks that is not in the bytes
+        scale = min(1.0, THUMB_W / scene.camera.width)
+    else:
+        jpeg, scale = _encode_thumb(scene)
+        if entry is not None:
+            with suppress(OSError):  # a cache that cannot be written: the report goes on without it
+                entry.parent.mkdir(parents=True, exist_ok=True)
+                write_bytes_atomic(entry, THUMB_MAGIC + hashlib.sha256(jpeg).digest() + jpeg)
+    return "data:image/jpeg;base64," + base64.b64encode(jpeg).decode(), scale
 
 
 def _proj(cam: Any, p: Sequence[float], scale: float) -> dict[str, Any]:
