@@ -204,6 +204,7 @@ def test_a_full_disk_is_one_line_cuts_no_record_and_the_same_command_resumes(tmp
         report = (run_dir / "report.html").read_bytes()
         if filler is not None:  # a full disk while the report is rebuilt: the old one stays whole
             filler = _fill(disk, 0)
+            (run_dir / ".report-stamp.json").unlink()  # a stale report: the rerun rebuilds it
             res = _cli(*args)
             _one_fault_line(res, "the report could not be built", "No space left on device")
             assert (run_dir / "report.html").read_bytes() == report and not _leftovers(run_dir)

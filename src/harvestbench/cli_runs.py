@@ -124,21 +124,7 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
         f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
         f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
     ))  # fmt: skip
-    report_failed = False
-    if report:
-        from harvestbench.report.build import build_report_shown
-
-        try:
-            built = build_report_shown(run_dir)
-        except (OSError, UnicodeError) as exc:
-            report_failed = True
-            typer.echo(echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
-        except (ValueError, SceneError) as exc:
-            report_failed = True
-            typer.echo(echo_safe(f"error: the report could not be built: {exc}"), err=True)
-        else:
-            _print_table(built.console_groups(run_dir), title)
-            typer.echo(echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {built.path}"))
+    report_failed = report and not _report_after_run(run_dir, title)
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
         typer.echo(f"{summary.failed} samples got no usable reply (not scored, in no metric):", err=True)
@@ -151,6 +137,31 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
         raise typer.Exit(EXIT_ERRORS)
 
 
+UP_TO_DATE = "report up to date (records unchanged since it was built): {}"
+
+
+def _report_after_run(run_dir: Path, title: str) -> bool:
+    """Build the run's report unless it is up to date (its stamp matches: a rerun that ran
+    nothing: then only a line says so), else print the run's table and where the report is;
+    False when it cannot be built."""
+    from harvestbench.report.build import build_report_shown, report_is_current
+
+    try:
+        if report_is_current(run_dir):
+            typer.echo(echo_safe(UP_TO_DATE.format(run_dir / "report.html")))
+            return True
+        built = build_report_shown(run_dir)
+    except (OSError, UnicodeError) as exc:
+        typer.echo(echo_safe(f"error: the report could not be built: {fault_line(exc, run_dir)}"), err=True)
+        return False
+    except (ValueError, SceneError) as exc:
+        typer.echo(echo_safe(f"error: the report could not be built: {exc}"), err=True)
+        return False
+    _print_table(built.console_groups(run_dir), title)
+    typer.echo(echo_safe(f"tables: {run_dir / 'tables'} (Markdown, LaTeX, CSV)   report: {built.path}"))
+    return True
+
+
 def _print_table(groups: list[Group], title: str) -> None:
     """The run's main table (the report's rows) on the terminal, fitted to its width."""
     from rich.console import Console
@@ -161,13 +172,22 @@ def _print_table(groups: list[Group], title: str) -> None:
     console.print(rich_table(groups, title=title, width=console.width))
 
 
-def report_cmd(run_dir: Annotated[Path, typer.Argument(help="A run directory.")]) -> None:
-    """Rebuild every table, figure and report.html from the run's records alone."""
-    from harvestbench.report.build import build_report_shown
+def report_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
+    if_stale: Annotated[
+        bool, typer.Option("--if-stale", help="Leave an up-to-date report as it is (its stamp matches the records).")
+    ] = False,
+) -> None:
+    """Rebuild every table, figure and report.html from the run's records alone (always, unless
+    --if-stale)."""
+    from harvestbench.report.build import build_report_shown, report_is_current
 
     if not (run_dir / "records.jsonl").is_file():
         raise fail(f"{run_dir}: not a run folder (no records.jsonl)")
     try:
+        if if_stale and report_is_current(run_dir):
+            typer.echo(echo_safe(UP_TO_DATE.format(run_dir / "report.html")))
+            return
         path = build_report_shown(run_dir).path
     except (OSError, UnicodeError) as exc:
         raise fail(fault_line(exc, run_dir), EXIT_FAULT) from None

@@ -61,7 +61,8 @@ def run_demo(
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
     or renamed; a folder holding another config's run is refused). `new`: into the first of
     `out`, `<out>-2`, ... that holds no run and no other process holds."""
-    from harvestbench.report.build import build_report_shown, load_run
+    from harvestbench.report.build import CONSOLE_BY, build_report_shown, load_run, report_is_current
+    from harvestbench.report.rows import group_records
 
     console = Console()
     cfg = demo_config(n_scenes, arms)
@@ -75,10 +76,13 @@ def run_demo(
         if new:
             console.print(f"run folder: {out}", highlight=False, soft_wrap=True)
         summary = run_experiment(cfg, out, models, registry, argv=sys.argv, skipped=choice.skipped)
-        built = build_report_shown(out)
-    report = built.path
+        current = report_is_current(out)
+        built = None if current else build_report_shown(out)
+    report = out / "report.html"
     latest = load_run(out)
-    groups = built.console_groups(out)
+    if current:
+        console.print(f"report up to date (records unchanged since it was built): {report}", highlight=False)
+    groups = built.console_groups(out) if built is not None else group_records(latest, CONSOLE_BY)
     title = f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset"
     console.print(rich_table(groups, title=title, width=console.width))
     console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")

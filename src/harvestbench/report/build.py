@@ -33,6 +33,7 @@ from harvestbench.report.rows import (
     tail_cells,
 )
 from harvestbench.report.scenes import one_load_each
+from harvestbench.report.stamp import STAMP, stamp_inputs, stamp_matches, stamp_text
 
 # ---------------------------------------------------------------- tables
 
@@ -114,10 +115,11 @@ def variant_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]
 VARIANT_NOTE = "Mean ± std across models (each model's pooled value); – where one model gives no spread."
 
 
-def variant_summary(records: Sequence[Record]) -> str:
+def variant_summary(records: Sequence[Record], table: tuple[list[str], list[list[str]]] | None = None) -> str:
+    """tables/variants.md (`table`: the `variant_table` of these records, already made)."""
     from harvestbench.report.rows import markdown_table
 
-    cols, body = variant_table(records)
+    cols, body = table or variant_table(records)
     return markdown_table(cols, body, VARIANT_NOTE) if body else ""
 
 
@@ -172,21 +174,42 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
     return build(run_dir, group_by, figures).path
 
 
-def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Built:
-    """`build_report`, returning the main table's rows as well."""
+def _report_inputs(
+    run_dir: Path, group_by: Sequence[str] | None, figures: Sequence[str] | None
+) -> tuple[dict[str, Any], list[str], list[str]]:
+    """The run's config, and the report's grouping and figures (the arguments, else the config's)."""
     from harvestbench.run_folder import RunDir
 
     cfg: dict[str, Any] = RunDir(run_dir).config() or {}
     by = list(group_by or cfg.get("group_by") or ["method", "dataset"])
     figs = list(figures if figures is not None else cfg.get("figures") or [])
+    return cfg, by, figs
+
+
+def report_is_current(
+    run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None
+) -> bool:
+    """Whether the report in `run_dir` is up to date (its stamp matches the records, the package
+    and template versions and the report's inputs, and every file it wrote is there)."""
+    _, by, figs = _report_inputs(run_dir, group_by, figures)
+    with report_lock(run_dir):  # a report being built is waited for; a killed commit is finished first
+        recover(run_dir, *REPORT_DIRS)
+        return stamp_matches(run_dir, by, figs)
+
+
+def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequence[str] | None = None) -> Built:
+    """`build_report`, returning the main table's rows as well."""
+    cfg, by, figs = _report_inputs(run_dir, group_by, figures)
     with report_lock(run_dir):  # one report at a time; the records read once, inside it
+        inputs = stamp_inputs(run_dir, by, figs)  # before the read: records appended meanwhile make it stale
         records = load_run(run_dir)
         if not records:
             raise ValueError(f"{run_dir}: no records to report")
         recover(run_dir, *REPORT_DIRS)
         with Staged(run_dir) as stage, one_load_each():
             groups = _stage_outputs(stage, run_dir, records, by, figs, cfg)
-            stage.commit(last="report.html")
+            stage.write_text(STAMP, stamp_text(inputs, list(stage.files)))
+            stage.commit(last=STAMP)  # report.html, written last, is renamed just before it
     return Built(run_dir / "report.html", groups, by)
 
 
@@ -198,7 +221,8 @@ def _stage_outputs(
     stage.write_text("tables/main.md", markdown(groups, by))
     stage.write_text("tables/main.tex", latex(groups, by))
     stage.write_text("tables/main.csv", csv_text(groups, by))
-    summary = variant_summary(records)
+    variants = variant_table(records)  # its rows aggregated once, for tables/variants.md and report.html
+    summary = variant_summary(records, variants)
     if summary:
         stage.write_text("tables/variants.md", summary)
     from harvestbench.report.failure_table import failure_figure, failure_markdown, failure_rows
@@ -216,7 +240,7 @@ def _stage_outputs(
     fig_paths = make_figures([r for r in records if r.ok], fig_dir, figs)
     fig_paths += failure_figure(failures, fig_dir)
     stage.adopt(fig_paths)
-    _, variant_rows = variant_table(records)
+    _, variant_rows = variants
     data = ReportData(run_dir, records, groups, by, fig_paths, cfg, variant_rows, paired, failures)
     stage.write_text("report.html", html_page(data))
     return groups
