@@ -17,19 +17,26 @@ class Part(BaseModel):
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
+    # Fields live in the instance's __dict__, extras in __pydantic_extra__: plain dict lookups, as
+    # the report reads a metric by name hundreds of thousands of times.
     def get(self, name: str, default: Any = None) -> Any:
         """The field or extra value `name` (`default` where the part has none)."""
-        if name in type(self).model_fields:
-            return getattr(self, name)
+        fields = self.__dict__
+        if name in fields:
+            return fields[name]
         return (self.__pydantic_extra__ or {}).get(name, default)
 
     def __getitem__(self, name: str) -> Any:
-        if name in type(self).model_fields or name in (self.__pydantic_extra__ or {}):
-            return self.get(name)
+        fields = self.__dict__
+        if name in fields:
+            return fields[name]
+        extra = self.__pydantic_extra__ or {}
+        if name in extra:
+            return extra[name]
         raise KeyError(name)
 
     def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and (name in type(self).model_fields or name in (self.__pydantic_extra__ or {}))
+        return isinstance(name, str) and (name in self.__dict__ or name in (self.__pydantic_extra__ or {}))
 
     def to_json(self) -> dict[str, JsonValue]:
         return self.model_dump(mode="json", by_alias=True)

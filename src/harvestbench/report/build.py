@@ -29,6 +29,7 @@ from harvestbench.report.rows import (
     label,
     lead_cells,
     metric_cells,
+    rows_shared,
     solver_notes,
     tail_cells,
 )
@@ -96,7 +97,7 @@ def variant_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]
     cols = ["Variant", "Dataset", "Models", *(m.label for m in METRICS)]
     models = [r for r in records if r.sample.kind == "model" and not r.method.endswith(LIFTED)]
     cells: dict[tuple[str, str], list[list[float]]] = {}
-    for g in group_records(models, ["variant", "dataset", "method"]):
+    for g in group_records(models, ["variant", "dataset", "method"], ci=False):  # each model's values only
         if g.agg is not None:
             cells.setdefault((g.get("variant"), g.get("dataset")), []).append([g.agg[m.name].value for m in METRICS])
     body = []
@@ -206,7 +207,7 @@ def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequenc
         if not records:
             raise ValueError(f"{run_dir}: no records to report")
         recover(run_dir, *REPORT_DIRS)
-        with Staged(run_dir) as stage, one_load_each():
+        with Staged(run_dir) as stage, one_load_each(), rows_shared():
             groups = _stage_outputs(stage, run_dir, records, by, figs, cfg)
             stage.write_text(STAMP, stamp_text(inputs, list(stage.files)))
             stage.commit(last=STAMP)  # report.html, written last, is renamed just before it

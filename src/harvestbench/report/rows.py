@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,9 +29,31 @@ class RowStats:
         return self.values[name]
 
 
-def row_stats(records: Sequence[Record]) -> RowStats:
+_SHARED: list[dict[tuple[bool, tuple[int, ...]], RowStats]] = []  # rows of the report being built (innermost last)
+
+
+@contextmanager
+def rows_shared() -> Iterator[None]:
+    """While the block runs, a row of the same records is aggregated once (the main table, the
+    figures and the variant summary group the same records in several ways). The records must
+    stay alive in the block: a row is known by the identities of its records."""
+    _SHARED.append({})
+    try:
+        yield
+    finally:
+        _SHARED.pop()
+
+
+def row_stats(records: Sequence[Record], ci: bool = True) -> RowStats:
+    """The row's metrics; `ci=False`: the values alone (each interval is the value itself)."""
+    key = (ci, tuple(map(id, records)))
+    if _SHARED and key in _SHARED[-1]:
+        return _SHARED[-1][key]
     ms = [r.metrics for r in records if r.metrics is not None]
-    return RowStats(len(ms), sum(int(m["n_gt"]) for m in ms), table_aggregate(ms))
+    stats = RowStats(len(ms), sum(int(m["n_gt"]) for m in ms), table_aggregate(ms, n_boot=1000 if ci else 0))
+    if _SHARED:
+        _SHARED[-1][key] = stats
+    return stats
 
 
 def label(rec: Record) -> str:
@@ -86,8 +109,9 @@ def field_value(rec: Record, name: str) -> str:
     return str(getattr(rec.sample, name, ""))
 
 
-def group_records(records: Sequence[Record], by: Sequence[str]) -> list[Group]:
-    """Rows by the fields `by`; error records are kept apart and take part in no aggregate."""
+def group_records(records: Sequence[Record], by: Sequence[str], ci: bool = True) -> list[Group]:
+    """Rows by the fields `by`; error records are kept apart and take part in no aggregate.
+    `ci=False`: rows whose values alone are read (no bootstrap)."""
     buckets: dict[tuple[str, ...], list[Record]] = {}
     for rec in records:
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
@@ -95,7 +119,7 @@ def group_records(records: Sequence[Record], by: Sequence[str]) -> list[Group]:
     for vals in sorted(buckets, key=_group_order):
         done = [r for r in buckets[vals] if r.ok]
         errors = tuple(r for r in buckets[vals] if not r.ok)
-        agg = row_stats(done) if done else None
+        agg = row_stats(done, ci) if done else None
         out.append(Group(tuple(zip(by, vals, strict=True)), tuple(done), agg, errors))
     return out
 
