@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvestbench.metrics import grown_bbox, max_matching
+from harvestbench.metrics import grown_boxes, max_matching
 from harvestbench.plan import Plan
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
@@ -47,7 +47,7 @@ class Breakdown:
 
 def _image_tests(points: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """(inside the grown box, near the box) for every waypoint x fruit pair."""
-    boxes = np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in scene.fruits], float)
+    boxes = grown_boxes(scene)
     cam = scene.camera
     projects = points[:, 1] > MIN_PROJECT_DEPTH_M
     y = np.where(projects, points[:, 1], 1.0)

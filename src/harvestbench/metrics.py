@@ -13,7 +13,7 @@ from harvestbench.metric_table import Estimate
 from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
 from harvestbench.robot import Point, RobotConfig, home_positions
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
-from harvestbench.verify import Conflict, OrderViolation, execute, order_violation
+from harvestbench.verify import Conflict, OrderViolation, check_timing, order_violation
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
 
@@ -114,23 +114,71 @@ def max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.
     column, only one of its m cheapest allowed rows (m = number of columns: the other columns
     take at most m - 1 of them, so a free one is always at hand to swap in at no higher cost),
     so only the union of those rows goes to the assignment."""
-    if allowed.size == 0 or not allowed.any():
+    if allowed.size == 0:
+        return np.empty(0, int), np.empty(0, int)
+    any_row = allowed.any(axis=1)
+    rows_kept = np.flatnonzero(any_row)
+    if len(rows_kept) == 0:
         return np.empty(0, int), np.empty(0, int)
     m = allowed.shape[1]
-    rows_kept = np.flatnonzero(allowed.any(axis=1))
     if len(rows_kept) > m * m:
         c_all = np.where(allowed, cost, np.inf)
         nearest = np.argpartition(c_all, m - 1, axis=0)[:m]
         rows_kept = np.unique(nearest.ravel())
         rows_kept = rows_kept[allowed[rows_kept].any(axis=1)]
-    sub_allowed = allowed[rows_kept]
-    c = cost[rows_kept]  # the one float copy: filled in place (waypoints x fruit: 32 MB at 2,000)
+    if len(rows_kept) == len(allowed):  # every row kept: no gather (the same matrix goes to the assignment)
+        sub_allowed, c = allowed, np.array(cost, float)
+    else:
+        sub_allowed = allowed[rows_kept]
+        c = cost[rows_kept]  # the one float copy: filled in place (waypoints x fruit: 32 MB at 2,000)
     k = min(sub_allowed.shape)
     big = k * (float(c[sub_allowed].max()) + 1.0) + 1.0
     c[~sub_allowed] = big
     rows, cols = _lsa()(c)
     keep = sub_allowed[rows, cols]
     return rows_kept[rows[keep]], cols[keep]
+
+
+_SMALL_MATCHING = 1024
+_SMALL_SIDE = 64
+"""`matching_size` finds the size by augmenting paths in Python up to _SMALL_MATCHING allowed
+pairs with at most _SMALL_SIDE rows or columns, by the assignment beyond."""
+
+
+def matching_size(allowed: np.ndarray) -> int:
+    """Size of a largest one-to-one matching over the allowed pairs (rows x columns).
+
+    The size of a maximum matching is unique, so any exact method gives `len(max_matching(...)[0])`:
+    small problems by augmenting paths (Kuhn's algorithm) in plain Python, without the
+    assignment's fixed cost, larger ones by `max_matching`."""
+    rr, cc = np.nonzero(allowed)
+    if len(rr) == 0:
+        return 0
+    if len(rr) > _SMALL_MATCHING or min(allowed.shape) > _SMALL_SIDE:  # (and a recursion depth of at most 65)
+        return len(max_matching(allowed, np.zeros(allowed.shape))[0])
+    adj: dict[int, list[int]] = {}
+    for r, c in zip(rr.tolist(), cc.tolist(), strict=True):
+        adj.setdefault(c, []).append(r)
+    owner: dict[int, int] = {}  # row -> the column it is matched to
+
+    def augment(col: int, seen: set[int]) -> bool:
+        for r in adj[col]:
+            if r not in seen:
+                seen.add(r)
+                if r not in owner or augment(owner[r], seen):
+                    owner[r] = col
+                    return True
+        return False
+
+    size = 0
+    for col, rows in adj.items():
+        free = next((r for r in rows if r not in owner), None)  # a direct pick first
+        if free is not None:
+            owner[free] = col
+            size += 1
+        elif augment(col, set()):
+            size += 1
+    return size
 
 
 def _distances(waypoints: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -167,24 +215,43 @@ def _projected_sphere_box(fruit: Fruit, scene: Scene) -> tuple[float, float, flo
     return (uv[0] - ru, uv[1] - rv, uv[0] + ru, uv[1] + rv)
 
 
-def detection_matching(points: Sequence[Point], scene: Scene) -> int:
-    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox."""
-    if not points:
-        return 0
-    boxes = np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in scene.fruits], float)
-    p = np.asarray(points, float)
+def grown_boxes(scene: Scene) -> np.ndarray:
+    """`grown_bbox` of every fruit as a fruit x 4 array (NaN where a fruit has none)."""
+    fruits = scene.fruits
+    if all(f.bbox is not None for f in fruits):  # the usual case, in numpy (the same IEEE arithmetic)
+        b = np.array([f.bbox for f in fruits], float).reshape(-1, 4)
+        hw, hh = (b[:, 2] - b[:, 0]) / 2.0, (b[:, 3] - b[:, 1]) / 2.0
+        return np.column_stack(
+            [
+                (b[:, 0] + b[:, 2]) / 2.0,
+                (b[:, 1] + b[:, 3]) / 2.0,
+                np.maximum(1.5 * hw, hw + 12.0),
+                np.maximum(1.5 * hh, hh + 12.0),
+            ]
+        )
+    return np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in fruits], float).reshape(-1, 4)
+
+
+def _inside_boxes(p: np.ndarray, boxes: np.ndarray, scene: Scene) -> np.ndarray:
+    """Waypoints (n x 3) x fruit: the waypoint projects inside the fruit's grown box."""
     cam = scene.camera
     projects = p[:, 1] > MIN_PROJECT_DEPTH_M
     y = np.where(projects, p[:, 1], 1.0)
     u = cam.fx * p[:, 0] / y + cam.cx
     v = -cam.fy * p[:, 2] / y + cam.cy
-    allowed = (
+    out: np.ndarray = (
         projects[:, None]
         & (np.abs(u[:, None] - boxes[None, :, 0]) <= boxes[None, :, 2])
         & (np.abs(v[:, None] - boxes[None, :, 1]) <= boxes[None, :, 3])
     )
-    rows, _ = max_matching(allowed, np.broadcast_to(0.0, allowed.shape))
-    return len(rows)
+    return out
+
+
+def detection_matching(points: Sequence[Point], scene: Scene) -> int:
+    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox."""
+    if not points:
+        return 0
+    return matching_size(_inside_boxes(np.asarray(points, float), grown_boxes(scene), scene))
 
 
 # ---------------------------------------------------------------- per scene
@@ -240,21 +307,20 @@ def score_plan(
     depth: tuple[float, ...] = ()
     if len(wp):
         dist = _distances(wp, centers)
-        loosest: tuple[np.ndarray, np.ndarray] | None = None
-        for d in sorted(deltas, reverse=True):
-            pairs = max_matching(dist <= d, dist)
-            n_harvested[float(d)] = len(pairs[0])
-            loosest = loosest or pairs
+        # The loosest delta's pairs give the errors; the others need only the matching's size.
+        widest, *tighter = sorted(deltas, reverse=True)
+        rows, cols = max_matching(dist <= widest, dist)
+        n_harvested[float(widest)] = len(rows)
+        for d in tighter:
+            n_harvested[float(d)] = matching_size(dist <= d)
         n_harvested = {float(d): n_harvested[float(d)] for d in deltas}
-        assert loosest is not None
-        rows, cols = loosest
         diff = wp[rows] - centers[cols]
         lateral = tuple(float(v) for v in np.hypot(diff[:, 0], diff[:, 2]))
         depth = tuple(float(v) for v in np.abs(diff[:, 1]))
     else:
         n_harvested = {float(d): 0 for d in deltas}
 
-    execution = execute(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
+    makespan, conflict = check_timing(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
     violation = order_violation(plan)
     return SceneScore(
         scene=scene.id,
@@ -264,14 +330,14 @@ def score_plan(
         n_detected=detection_matching(pts, scene),
         n_harvested=n_harvested,
         order_violation=violation is not None,
-        kinematic_collision=execution.collision,
+        kinematic_collision=conflict is not None,
         trajectory_distance_m=trajectory_distance(plan, homes, ws.y_retract),
-        makespan_s=execution.makespan_s,
+        makespan_s=makespan,
         lateral_errors_m=lateral,
         depth_errors_m=depth,
         dropped_waypoints=parsed.dropped_waypoints,
         dropped_arms=parsed.dropped_arms,
-        first_conflict=execution.conflict,
+        first_conflict=conflict,
         violation=violation,
     )
 

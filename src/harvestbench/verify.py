@@ -143,11 +143,38 @@ def execute(
 
     `detach_times[k][j]` is the detach time of arm k's j-th pick (robot default if omitted).
     """
+    picks: list[Pick] = []
+    all_phases, finish = _timelines(plan, homes, robot, y_retract, detach_times, picks)
+    conflict = _first_conflict(all_phases, robot.min_gap_m)
+    return Execution(tuple(picks), tuple(all_phases), tuple(finish), conflict)
+
+
+def check_timing(
+    plan: Plan,
+    homes: Sequence[Point],
+    robot: RobotConfig,
+    y_retract: float,
+    detach_times: Sequence[Sequence[float]] | None = None,
+) -> tuple[float, Conflict | None]:
+    """(makespan, first conflict) of `execute`, without building the per-pick timeline (the scorer's use)."""
+    all_phases, finish = _timelines(plan, homes, robot, y_retract, detach_times, None)
+    return max(finish, default=0.0), _first_conflict(all_phases, robot.min_gap_m)
+
+
+def _timelines(
+    plan: Plan,
+    homes: Sequence[Point],
+    robot: RobotConfig,
+    y_retract: float,
+    detach_times: Sequence[Sequence[float]] | None,
+    picks: list[Pick] | None,
+) -> tuple[list[tuple[Phase, ...]], list[float]]:
+    """Every arm's X phases and finish time; each pick's timeline appended to `picks` unless None."""
     if len(homes) != plan.num_arms:
         raise ValueError(f"{len(homes)} homes for {plan.num_arms} arms")
-    picks: list[Pick] = []
     all_phases: list[tuple[Phase, ...]] = []
     finish: list[float] = []
+    x_axis, lateral_time, reach_time = robot.x_axis, robot.lateral_time, robot.reach_time
     for k, arm in enumerate(plan.waypoints):
         hx, _, hz = homes[k]
         phases = [Phase(0.0, hx, 0.0, 0.0)]
@@ -156,18 +183,18 @@ def execute(
         for j, wp in enumerate(arm):
             start = t if sched is None else max(sched[j], t)
             wx, wy, wz = wp
-            lateral = robot.lateral_time(wx - x, wz - z)
-            _x_phases(start, x, wx, robot.x_axis, phases)
-            reach = robot.reach_time(wy - y_retract)
+            lateral = lateral_time(wx - x, wz - z)
+            _x_phases(start, x, wx, x_axis, phases)
+            reach = reach_time(wy - y_retract)
             detach = detach_times[k][j] if detach_times is not None else robot.detach_time_s
             arrive = start + lateral
             done = arrive + 2.0 * reach + detach
-            picks.append(Pick(k + 1, j, wp, start, arrive, arrive + reach, done))
+            if picks is not None:
+                picks.append(Pick(k + 1, j, wp, start, arrive, arrive + reach, done))
             t, x, z = done, wx, wz
         all_phases.append(tuple(_dedupe(phases)))
         finish.append(t)
-    conflict = _first_conflict(all_phases, robot.min_gap_m)
-    return Execution(tuple(picks), tuple(all_phases), tuple(finish), conflict)
+    return all_phases, finish
 
 
 def _dedupe(phases: list[Phase]) -> list[Phase]:
@@ -203,26 +230,27 @@ def _first_conflict(phases: Sequence[Sequence[Phase]], gap: float) -> Conflict |
 def _pair_conflict(left: Sequence[Phase], right: Sequence[Phase], gap: float, left_arm: int) -> Conflict | None:
     """Earliest t with x_right(t) - x_left(t) < gap, exactly, over piecewise quadratics."""
     limit = gap - GAP_TOLERANCE_M
-    times = sorted({p.t0 for p in left} | {p.t0 for p in right})
+    times = sorted({p[0] for p in left} | {p[0] for p in right})
     i = j = 0
     nl, nr = len(left), len(right)
     last = len(times) - 1
     for n, ta in enumerate(times):
-        while i + 1 < nl and left[i + 1].t0 <= ta:
+        while i + 1 < nl and left[i + 1][0] <= ta:
             i += 1
-        while j + 1 < nr and right[j + 1].t0 <= ta:
+        while j + 1 < nr and right[j + 1][0] <= ta:
             j += 1
-        pl, pr = left[i], right[j]
-        dl, dr = ta - pl.t0, ta - pr.t0
-        xl = pl.x0 + (pl.v0 + 0.5 * pl.a * dl) * dl
-        xr = pr.x0 + (pr.v0 + 0.5 * pr.a * dr) * dr
+        lt0, lx0, lv0, la = left[i]
+        rt0, rx0, rv0, ra = right[j]
+        dl, dr = ta - lt0, ta - rt0
+        xl = lx0 + (lv0 + 0.5 * la * dl) * dl
+        xr = rx0 + (rv0 + 0.5 * ra * dr) * dr
         c0 = xr - xl - limit
         if c0 < 0.0:
             return Conflict(ta, left_arm, left_arm + 1, xl, xr)
         if n == last:
             break
-        c1 = (pr.v0 + pr.a * dr) - (pl.v0 + pl.a * dl)
-        c2 = 0.5 * (pr.a - pl.a)
+        c1 = (rv0 + ra * dr) - (lv0 + la * dl)
+        c2 = 0.5 * (ra - la)
         if c1 >= 0.0 and c2 >= 0.0:
             continue  # the gap does not shrink on this interval
         tau = _first_negative(c0, c1, c2, times[n + 1] - ta)
@@ -236,18 +264,16 @@ def _first_negative(c0: float, c1: float, c2: float, span: float) -> float | Non
     """Smallest tau in (0, span] with c0 + c1 tau + c2 tau^2 < 0, given c0 >= 0; else None."""
     if span <= 0.0:
         return None
-
-    def h(tau: float) -> float:
-        return c0 + tau * (c1 + c2 * tau)
-
-    # Minimum over the interval: at an end or at the vertex of a convex parabola.
-    cands = [span]
+    # Minimum over the interval: at an end or at the vertex of a convex parabola (the end
+    # unless the vertex is strictly lower); h(tau) = c0 + tau (c1 + c2 tau).
+    tmin, hmin = span, c0 + span * (c1 + c2 * span)
     if c2 > 0.0:
         vertex = -c1 / (2.0 * c2)
         if 0.0 < vertex < span:
-            cands.append(vertex)
-    tmin = min(cands, key=h)
-    if h(tmin) >= 0.0:
+            hv = c0 + vertex * (c1 + c2 * vertex)
+            if hv < hmin:
+                tmin, hmin = vertex, hv
+    if hmin >= 0.0:
         return None
     # h(0) >= 0 > h(tmin): the first crossing lies in (0, tmin]; bracket and solve exactly.
     if c2 == 0.0:
