@@ -139,46 +139,21 @@ def max_matching(allowed: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.
     return rows_kept[rows[keep]], cols[keep]
 
 
-_SMALL_MATCHING = 1024
-_SMALL_SIDE = 64
-"""`matching_size` finds the size by augmenting paths in Python up to _SMALL_MATCHING allowed
-pairs with at most _SMALL_SIDE rows or columns, by the assignment beyond."""
-
-
-def matching_size(allowed: np.ndarray) -> int:
+def matching_size(allowed: np.ndarray, seed: tuple[np.ndarray, np.ndarray] | None = None) -> int:
     """Size of a largest one-to-one matching over the allowed pairs (rows x columns).
 
-    The size of a maximum matching is unique, so any exact method gives `len(max_matching(...)[0])`:
-    small problems by augmenting paths (Kuhn's algorithm) in plain Python, without the
-    assignment's fixed cost, larger ones by `max_matching`."""
-    rr, cc = np.nonzero(allowed)
-    if len(rr) == 0:
+    The size of a maximum matching is unique. `seed` is a matching of a looser problem (the
+    pairs of `max_matching` on a superset of `allowed`): those of its pairs still allowed are a
+    matching here, and when they are as many as the rows or the columns that have any allowed
+    pair, no matching is larger, so that is the size without an assignment. Otherwise (or with
+    no seed) it is `len(max_matching(...)[0])`."""
+    any_row, any_col = allowed.any(axis=1), allowed.any(axis=0)
+    upper = min(int(np.count_nonzero(any_row)), int(np.count_nonzero(any_col)))
+    if upper == 0:
         return 0
-    if len(rr) > _SMALL_MATCHING or min(allowed.shape) > _SMALL_SIDE:  # (and a recursion depth of at most 65)
-        return len(max_matching(allowed, np.zeros(allowed.shape))[0])
-    adj: dict[int, list[int]] = {}
-    for r, c in zip(rr.tolist(), cc.tolist(), strict=True):
-        adj.setdefault(c, []).append(r)
-    owner: dict[int, int] = {}  # row -> the column it is matched to
-
-    def augment(col: int, seen: set[int]) -> bool:
-        for r in adj[col]:
-            if r not in seen:
-                seen.add(r)
-                if r not in owner or augment(owner[r], seen):
-                    owner[r] = col
-                    return True
-        return False
-
-    size = 0
-    for col, rows in adj.items():
-        free = next((r for r in rows if r not in owner), None)  # a direct pick first
-        if free is not None:
-            owner[free] = col
-            size += 1
-        elif augment(col, set()):
-            size += 1
-    return size
+    if seed is not None and int(np.count_nonzero(allowed[seed[0], seed[1]])) == upper:
+        return upper
+    return len(max_matching(allowed, np.broadcast_to(0.0, allowed.shape))[0])
 
 
 def _distances(waypoints: np.ndarray, centers: np.ndarray) -> np.ndarray:
@@ -217,19 +192,7 @@ def _projected_sphere_box(fruit: Fruit, scene: Scene) -> tuple[float, float, flo
 
 def grown_boxes(scene: Scene) -> np.ndarray:
     """`grown_bbox` of every fruit as a fruit x 4 array (NaN where a fruit has none)."""
-    fruits = scene.fruits
-    if all(f.bbox is not None for f in fruits):  # the usual case, in numpy (the same IEEE arithmetic)
-        b = np.array([f.bbox for f in fruits], float).reshape(-1, 4)
-        hw, hh = (b[:, 2] - b[:, 0]) / 2.0, (b[:, 3] - b[:, 1]) / 2.0
-        return np.column_stack(
-            [
-                (b[:, 0] + b[:, 2]) / 2.0,
-                (b[:, 1] + b[:, 3]) / 2.0,
-                np.maximum(1.5 * hw, hw + 12.0),
-                np.maximum(1.5 * hh, hh + 12.0),
-            ]
-        )
-    return np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in fruits], float).reshape(-1, 4)
+    return np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in scene.fruits], float).reshape(-1, 4)
 
 
 def _inside_boxes(p: np.ndarray, boxes: np.ndarray, scene: Scene) -> np.ndarray:
@@ -247,11 +210,12 @@ def _inside_boxes(p: np.ndarray, boxes: np.ndarray, scene: Scene) -> np.ndarray:
     return out
 
 
-def detection_matching(points: Sequence[Point], scene: Scene) -> int:
-    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox."""
+def detection_matching(points: Sequence[Point], scene: Scene, seed: tuple[np.ndarray, np.ndarray] | None = None) -> int:
+    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox
+    (`seed`: a matching of waypoint rows to fruit, as `matching_size` takes it)."""
     if not points:
         return 0
-    return matching_size(_inside_boxes(np.asarray(points, float), grown_boxes(scene), scene))
+    return matching_size(_inside_boxes(np.asarray(points, float), grown_boxes(scene), scene), seed)
 
 
 # ---------------------------------------------------------------- per scene
@@ -305,6 +269,7 @@ def score_plan(
     n_harvested: dict[float, int] = {}
     lateral: tuple[float, ...] = ()
     depth: tuple[float, ...] = ()
+    seed: tuple[np.ndarray, np.ndarray] | None = None  # the loosest matching, a lower bound for the others
     if len(wp):
         dist = _distances(wp, centers)
         # The loosest delta's pairs give the errors; the others need only the matching's size.
@@ -312,8 +277,9 @@ def score_plan(
         rows, cols = max_matching(dist <= widest, dist)
         n_harvested[float(widest)] = len(rows)
         for d in tighter:
-            n_harvested[float(d)] = matching_size(dist <= d)
+            n_harvested[float(d)] = matching_size(dist <= d, (rows, cols))
         n_harvested = {float(d): n_harvested[float(d)] for d in deltas}
+        seed = rows, cols
         diff = wp[rows] - centers[cols]
         lateral = tuple(float(v) for v in np.hypot(diff[:, 0], diff[:, 2]))
         depth = tuple(float(v) for v in np.abs(diff[:, 1]))
@@ -327,7 +293,7 @@ def score_plan(
         parse_status=parsed.status,
         n_gt=len(scene.fruits),
         n_pred=len(pts),
-        n_detected=detection_matching(pts, scene),
+        n_detected=detection_matching(pts, scene, seed),
         n_harvested=n_harvested,
         order_violation=violation is not None,
         kinematic_collision=conflict is not None,

@@ -10,6 +10,7 @@ comes from the cluster's lateral extent, clamped to the crop's range.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -64,6 +65,16 @@ class LiftStats:
 # of a scene: no two masks' points can be neighbours, so the result equals one call per mask,
 # without paying scikit-learn's fixed per-call cost (about 2 ms) for every fruit.
 _MASK_SPACING_M = 1000.0
+
+
+@functools.cache
+def warm_up() -> None:
+    """Pay the once-per-process cost of clustering now: importing scikit-learn's DBSCAN (1-3 s,
+    nearly all of it the import of sklearn.cluster and what it pulls in) and one tiny first call.
+    Callers that time lifting call this before their clock starts; later calls do nothing."""
+    from sklearn.cluster import DBSCAN
+
+    DBSCAN(eps=0.04, min_samples=10).fit_predict(np.random.default_rng(0).random((50, 3)))
 
 
 def _dbscan_labels(clouds: list[np.ndarray], eps: float, min_points: int) -> list[np.ndarray]:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.perception.lift import LiftParams, LiftStats, lift_masks
+from harvestbench.perception.lift import LiftParams, LiftStats, lift_masks, warm_up
 from harvestbench.perception.types import Detection, Detector, Segmenter, box_slices, iou
 from harvestbench.robot import Point
 from harvestbench.scene import Scene, SceneError
@@ -159,6 +159,7 @@ def perceive(
     if depth is None:
         raise SceneError(f"{scene.id}: the perception route needs a depth image; the scene has none")
     rgb = scene.rgb()
+    warm_up()  # the process's one-off clustering set-up is not this scene's lifting time
     t0 = time.perf_counter()
     dets = detector.detect(rgb, scene.crop, depth)
     t1 = time.perf_counter()

@@ -62,7 +62,10 @@ _SEGMENTERS: dict[tuple[str, ...], Segmenter] = {}
 
 def load_pipeline(cfg: PerceptionConfig, scene: Scene) -> tuple[Detector, Segmenter]:
     """(detector, segmenter) for one scene; weight-loaded models are loaded once per process."""
+    from harvestbench.perception.lift import warm_up
     from harvestbench.perception.pipeline import DETECTORS, SEGMENTERS
+
+    warm_up()  # once per process, with the models: not counted in any scene's perception seconds
 
     if DETECTORS[cfg.detector].weights:
         key = ("det", cfg.detector, str(cfg.weights), str(cfg.detector_options()))
