@@ -1,6 +1,8 @@
 """Scoring speed (parse + verify + metrics, timed check included) on one core.
 
-Target: at least 2,000 scene-scores/s for 10-fruit, 3-arm plans. Also reports how the rate
+Target: at least 5,000 scene-scores/s for 10-fruit, 3-arm plans (issue 25; was 2,000). Also
+the rate of a score plus its failure breakdown (`failures.breakdown`), which a run pays for
+every record (`experiments.work.scored_fields`). Also reports how the rate
 scales with fruit count and arm count, as a ratio to the 10-fruit, 3-arm rate measured in
 the same run.
 
@@ -13,12 +15,13 @@ import json
 import random
 
 from _common import best_rate, pin_one_core
-from harvestbench.metrics import score_reply
+from harvestbench.failures import breakdown
+from harvestbench.metrics import score_plan, score_reply
 from harvestbench.plan import parse_reply
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
 
-TARGET = 2000.0
+TARGET = 5000.0
 
 
 def _case(n_fruit: int, arms: int, seed: int = 0) -> tuple[Scene, str, RobotConfig]:
@@ -52,12 +55,19 @@ def main() -> dict[str, float]:
     scene, reply, robot = _case(10, 3)
     base = best_rate(lambda: score_reply(scene, reply, robot), 400)
     parse_only = best_rate(lambda: parse_reply(reply, 3), 2000)
+
+    def with_breakdown() -> None:
+        parsed = parse_reply(reply, 3)
+        score_plan(scene, parsed, robot)
+        breakdown(scene, parsed.plan, robot)
+
+    both = best_rate(with_breakdown, 300)
     print(f"scoring, {where}")
     print(
-        f"  10 fruit x 3 arms : {base:7.0f} scene-scores/s ({base / TARGET:.2f}x the 2,000/s target);"
-        f" parse alone {parse_only:7.0f}/s"
+        f"  10 fruit x 3 arms : {base:7.0f} scene-scores/s ({base / TARGET:.2f}x the 5,000/s target);"
+        f" with the failure breakdown {both:7.0f}/s; parse alone {parse_only:7.0f}/s"
     )
-    out = {"base_per_s": base, "parse_per_s": parse_only}
+    out = {"base_per_s": base, "breakdown_per_s": both, "parse_per_s": parse_only}
     print("  rate relative to 10 x 3 (higher is faster):")
     print("    fruit \\ arms " + "".join(f"{m:>8d}" for m in (1, 2, 3, 4, 6)))
     for n in (5, 10, 20, 40):

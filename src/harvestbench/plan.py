@@ -138,8 +138,15 @@ def _is_number(v: Any, bound: float = MAX_COORD_M) -> bool:
 
 
 def _as_waypoint(item: Any) -> Point | None:
-    if isinstance(item, list | tuple) and len(item) == 3 and all(_is_number(c) for c in item):
-        return (float(item[0]), float(item[1]), float(item[2]))
+    if isinstance(item, list | tuple) and len(item) == 3:
+        x, y, z = item
+        # The usual entry, three plain floats in range, first (a NaN or infinity fails the bounds).
+        if type(x) is float and type(y) is float and type(z) is float:
+            m = MAX_COORD_M
+            if -m <= x <= m and -m <= y <= m and -m <= z <= m:
+                return (x, y, z)
+        if _is_number(x) and _is_number(y) and _is_number(z):
+            return (float(x), float(y), float(z))
     return None
 
 
