@@ -1,11 +1,17 @@
-"""What the `harvestbench` commands share: the one-line error and the robot options."""
+"""What the `harvestbench` commands share: the one-line error, the robot options, the summary line."""
 
 from __future__ import annotations
 
 import errno
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from harvestbench.experiments.run import RunSummary
+
 
 EXIT_FAULT = 4  # a fault of the machine (no space, no permission, not a directory, a name the file
 # system cannot encode, the folder held by another run) or a report that cannot be built;
@@ -46,3 +52,9 @@ AccelOpt = Annotated[float, typer.Option(min=1e-6, help="Per-axis acceleration, 
 DetachOpt = Annotated[float, typer.Option("--detach-time", min=0.0, help="Default detach time, s.")]
 GapOpt = Annotated[float, typer.Option("--min-gap", min=0.0, help="Minimum carriage gap Delta, m.")]
 PadOpt = Annotated[float, typer.Option("--padding", min=0.0, help="Workspace padding gamma, m.")]
+
+
+def summary_line(summary: RunSummary, run_dir: Path) -> str:
+    """What a run (or a resumed demo) did, in one line: every sample counted, the finished ones too."""
+    return (f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
+            f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / 'records.jsonl'}")  # fmt: skip

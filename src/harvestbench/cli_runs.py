@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from harvestbench.cli_common import EXIT_FAULT, echo_safe, fail, fault_line
+from harvestbench.cli_common import EXIT_FAULT, echo_safe, fail, fault_line, summary_line
 from harvestbench.scene import SceneError
 
 if TYPE_CHECKING:
@@ -118,12 +118,9 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
     """The run's summary line, its report and table, and the error summary with exit status 3
     (4 when the report cannot be built: the reason is said, the old report is left whole)."""
     from harvestbench.experiments.config import EXIT_ERRORS
-    from harvestbench.records import RECORDS, error_summary, latest_by_key, read_records
+    from harvestbench.records import error_summary, latest_by_key, read_records
 
-    typer.echo(echo_safe(
-        f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
-        f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / RECORDS}"
-    ))  # fmt: skip
+    typer.echo(echo_safe(summary_line(summary, run_dir)))
     report_failed = report and not _report_after_run(run_dir, title)
     if summary.failed:
         latest = list(latest_by_key(read_records(run_dir)).values())
@@ -163,13 +160,11 @@ def _report_after_run(run_dir: Path, title: str) -> bool:
 
 
 def _print_table(groups: list[Group], title: str) -> None:
-    """The run's main table (the report's rows) on the terminal, fitted to its width."""
-    from rich.console import Console
+    """The run's main table (the report's rows), fitted to a terminal, whole in a log."""
+    from harvestbench.console import console
+    from harvestbench.report.tables import show_table
 
-    from harvestbench.report.tables import rich_table
-
-    console = Console()
-    console.print(rich_table(groups, title=title, width=console.width))
+    show_table(console(), groups, title)
 
 
 def report_cmd(

@@ -7,14 +7,14 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rich.console import Console
-
+from harvestbench.cli_common import summary_line
+from harvestbench.console import console as make_console
 from harvestbench.experiments.config import RunConfig, load_config
 from harvestbench.experiments.folder_lock import holding, holding_fresh
 from harvestbench.experiments.models import select_models, skipped_line
 from harvestbench.experiments.run import run_experiment
 from harvestbench.records import error_summary
-from harvestbench.report.tables import rich_table
+from harvestbench.report.tables import show_table
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"  # package data
 DEMO_CONFIG = CONFIG_DIR / "demo.yaml"
@@ -26,7 +26,7 @@ def demo_config(n_scenes: int | None, arms: int | None) -> RunConfig:
     cfg = load_config(DEMO_CONFIG)
     update: dict[str, object] = {}
     if AK_FUJI in cfg.datasets and not ak_fuji_available():
-        Console(stderr=True).print(
+        make_console(stderr=True).print(
             f"ak-fuji-rgbd not found at {ak_fuji_source()} (HARVESTBENCH_AK_FUJI, when set, must name the "
             "dataset folder; unset, the copy packaged with harvestbench is used): the demo runs without the "
             "real scenes",
@@ -46,7 +46,7 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
     from harvestbench.experiments.dryrun import dry_run as plan_dry
     from harvestbench.experiments.dryrun import dry_run_lines
 
-    console = Console()
+    console = make_console()
     cfg = demo_config(n_scenes, arms)
     choice = select_models(cfg, None, registry)
     if skipped := skipped_line(choice.skipped):
@@ -64,7 +64,7 @@ def run_demo(
     from harvestbench.report.build import CONSOLE_BY, build_report_shown, load_run, report_is_current
     from harvestbench.report.rows import group_records
 
-    console = Console()
+    console = make_console()
     cfg = demo_config(n_scenes, arms)
     choice = select_models(cfg, None, registry)
     models = choice.names
@@ -80,12 +80,13 @@ def run_demo(
         built = None if current else build_report_shown(out)
     report = out / "report.html"
     latest = load_run(out)
+    console.print(summary_line(summary, out), highlight=False)
     if current:
         console.print(f"report up to date (records unchanged since it was built): {report}", highlight=False)
     groups = built.console_groups(out) if built is not None else group_records(latest, CONSOLE_BY)
     title = f"HarvestBench demo: {cfg.arms[0]} arms, up to {cfg.limit} scenes per dataset"
-    console.print(rich_table(groups, title=title, width=console.width))
-    console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}")
+    show_table(console, groups, title)
+    console.print(f"records: {out / 'records.jsonl'}   tables: {out / 'tables'}   report: {report}", highlight=False)
     if summary.failed:
         console.print(f"{summary.failed} samples got no usable reply (in no metric); rerun to retry them:")
         for line in error_summary(latest):

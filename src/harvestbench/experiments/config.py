@@ -135,7 +135,8 @@ class RunConfig(BaseModel):
             try:
                 p.check()
             except ValueError as exc:
-                raise ConfigError(f"perception ({p.label}): {exc}") from None
+                why = str(exc)  # already names the pipeline (`PerceptionConfig.check`)
+                raise ConfigError(why if why.startswith(p.label) else f"perception ({p.label}): {why}") from None
 
     @field_validator("datasets")
     @classmethod

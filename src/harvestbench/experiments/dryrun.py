@@ -27,6 +27,7 @@ class DryRow:
     input_tokens: int | None  # estimated, over the samples to run (models)
     max_output_tokens: int | None
     cost_usd: float | None  # upper bound: estimated input + the full output budget; None = unknown price
+    unavailable: str | None = None  # why a real run would refuse this model now (e.g. its key is not set)
 
 
 def dry_run(
@@ -35,7 +36,8 @@ def dry_run(
     """Validate everything `run` would reject (unknown models, missing keys or base URLs, bad
     scenes), then count samples per row with token and cost estimates for the model rows."""
     cfg.check_pipelines()
-    entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url)}
+    unavailable: dict[str, str] = {}
+    entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url, unavailable)}
     samples = samples_of(cfg, names)
     done = finished_keys(run_dir) if run_dir is not None else set()
     by_method: dict[tuple[str, str], list[Sample]] = {}
@@ -52,7 +54,8 @@ def dry_run(
         tokens = sum(_estimate(entry, s, scenes) or 0 for s in todo)
         max_out = entry.generation().max_output_tokens * len(todo)
         cost = entry.price_per_mtok.cost(tokens, max_out)
-        rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost))
+        rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost,
+                           unavailable.get(method)))  # fmt: skip
     return rows
 
 
@@ -83,6 +86,9 @@ def dry_run_lines(rows: list[DryRow]) -> list[str]:
         cost = "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}"
         out.append(f"{r.kind:8s} {r.method:32s} {r.provider:18s} {r.samples:8d} {r.to_run:7d} {tok:>15s} "
                    f"{out_tok:>15s} {cost:>17s}")  # fmt: skip
+    for r in rows:
+        if r.unavailable is not None:
+            out.append(f"{r.method}: {r.unavailable}: priced above; a real run refuses it until that is fixed")
     calls = Counter({r.method: r.to_run for r in rows if r.kind == "model"})
     total = sum(r.samples for r in rows)
     costs = [r.cost_usd for r in rows if r.kind == "model"]

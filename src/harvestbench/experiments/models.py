@@ -52,10 +52,16 @@ def _base_url_for(provider: str, cfg: RunConfig, override: str | None) -> str | 
 
 
 def resolve_entries(
-    cfg: RunConfig, names: list[str], registry: Path | None, base_url: str | None = None
+    cfg: RunConfig,
+    names: list[str],
+    registry: Path | None,
+    base_url: str | None = None,
+    unavailable: dict[str, str] | None = None,
 ) -> list[ModelEntry]:
     """The registry entries of `names`, base URLs resolved; unknown models, missing keys and
-    OpenAI-compatible models without a base URL are one ConfigError before anything runs."""
+    OpenAI-compatible models without a base URL are one ConfigError before anything runs. Given
+    `unavailable` (a dry run, which prices a study before its keys exist), a model that cannot be
+    called now is kept, with the reason put there instead."""
     from harvestbench.vlm.registry import load_registry, resolve_model
 
     reg = load_registry(registry)
@@ -68,7 +74,9 @@ def resolve_entries(
             continue
         entry = entry.with_base_url(_base_url_for(entry.provider, cfg, base_url))
         why = entry.unavailable()
-        if why is not None:
+        if why is not None and unavailable is not None:
+            unavailable[name] = why
+        elif why is not None:
             problems.append(f"{name}: {why} (or leave the model out with --models)")
         out.append(entry)
     if problems:

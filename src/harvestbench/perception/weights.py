@@ -10,13 +10,18 @@ class WeightsError(RuntimeError):
     """Weights (or the packages to run them) are missing; the message is one line."""
 
 
+# Two steps, as the README says: an unpinned torch (what the extra alone would pull) is a multi-GB CUDA build.
+PERCEPTION_INSTALL = "pip install torch==2.13.0 && pip install 'harvestbench[perception]'"
+
+
 def require_torch() -> None:
     try:
         import torch  # noqa: F401
         import transformers  # noqa: F401
     except ImportError as exc:
         raise WeightsError(
-            f"{exc.name} is not installed; install the perception extra: pip install 'harvestbench[perception]'"
+            f"{exc.name} is not installed; install torch's CPU build first, then the perception extra: "
+            f"{PERCEPTION_INSTALL}"
         ) from None
 
 

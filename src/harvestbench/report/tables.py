@@ -15,6 +15,8 @@ from rich.table import Table
 from harvestbench.metric_table import METRICS
 
 if TYPE_CHECKING:
+    from rich.console import Console
+
     from harvestbench.report.rows import Group
 
 # Dropped in this order when the terminal is too narrow (the tightest harvest ratio stays).
@@ -53,6 +55,19 @@ def _width(cols: Sequence[str], rows: list[dict[str, str]], heads: dict[str, str
         lines = [*heads[c].split("\n"), *(line for r in rows for line in r[c].split("\n"))]
         total += max(len(x) for x in lines) + PAD
     return total
+
+
+def show_table(console: Console, groups: Sequence[Group], title: str) -> None:
+    """The main table on `console`: fitted to a terminal's width; elsewhere (a log file, CI) at its
+    full width, every column and interval, with its note as one line after it (a caption would
+    wrap at the table's width)."""
+    if console.is_terminal:
+        console.print(rich_table(groups, title=title, width=console.width))
+        return
+    table = rich_table(groups, title=title)
+    note, table.caption = table.caption, None
+    console.print(table, soft_wrap=True)
+    console.print(str(note), highlight=False, soft_wrap=True)
 
 
 def rich_table(groups: Sequence[Group], title: str = "HarvestBench", width: int | None = None) -> Table:
