@@ -12,6 +12,7 @@ breakdown); `harvestbench rescore` re-parses and re-scores them and writes the c
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -175,13 +176,28 @@ def finished_keys(run_dir: Path) -> set[str]:
 
 
 class RecordWriter:
-    """Appends one JSON line per record and flushes it to disk at once (the driver is the only
-    writer); a line that cannot be written whole (no space) is cut back off and the error raised."""
+    """Appends one JSON line per record (the driver is the only writer), by group commit: lines
+    handed to `write` are appended by a writer thread in batches, one fsync per batch (every
+    line that arrived while the previous batch was being synced), and each line's `then` is
+    called, in order, only after its batch is on disk, so a record counts as done only once it
+    is durable; a killed process loses at most lines whose `then` was never called. A batch that
+    cannot be written whole (no space) is cut back off and its lines appended one by one, so the
+    file never ends in a torn line and keeps every line that fits; the error is raised by the
+    next `write` and by `close`, which writes what is queued and ends the thread."""
 
     def __init__(self, path: Path) -> None:
+        import threading
+        from collections import deque
+
         path.parent.mkdir(parents=True, exist_ok=True)
         self._repair(path)
         self.path = path
+        self._queue: deque[tuple[str, Callable[[], None] | None]] = deque()
+        self._wake = threading.Condition()
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._commit_loop, name="record-writer", daemon=True)
+        self._thread.start()
 
     @staticmethod
     def _repair(path: Path) -> None:
@@ -195,13 +211,76 @@ class RecordWriter:
         with path.open("r+b") as fh:
             fh.truncate(cut)
 
-    def write(self, record: Record) -> None:
-        from harvestbench.atomic import append_line
+    def write(self, record: Record | str, then: Callable[[], None] | None = None) -> None:
+        """Queue a record (or its `to_line()`); `then` runs once it is on disk."""
+        line = record if isinstance(record, str) else record.to_line()
+        with self._wake:
+            if self._error is not None:
+                raise self._error
+            if self._closed:
+                raise ValueError("write to a closed RecordWriter")
+            self._queue.append((line, then))
+            self._wake.notify()
 
-        append_line(self.path, record.to_line())
+    def _commit_loop(self) -> None:
+        while True:
+            with self._wake:
+                while not self._queue and not self._closed:
+                    self._wake.wait()
+                if not self._queue:
+                    return
+                batch = list(self._queue)
+                self._queue.clear()
+            try:
+                _append_batch(self.path, [line for line, _ in batch])
+                for _, then in batch:
+                    if then is not None:
+                        then()
+            except BaseException as exc:  # no space, a failing callback: raised by write and close
+                with self._wake:
+                    self._error = exc
+                    self._queue.clear()
+                return
 
     def close(self) -> None:
-        pass
+        """Write what is queued, end the writer thread; raise its error, if it had one."""
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        self._thread.join()
+        err, self._error = self._error, None  # raised once (a second close is a no-op)
+        if err is not None:
+            raise err
+
+
+def _append_batch(path: Path, lines: list[str]) -> None:
+    """Append the lines with one fsync; if they cannot be written whole, they are cut back off
+    and appended one by one (`atomic.append_line`), so every line that fits is kept."""
+    import contextlib
+    import os
+
+    from harvestbench.atomic import append_line
+
+    if len(lines) == 1:
+        append_line(path, lines[0])
+        return
+    data = "".join(line + "\n" for line in lines).encode("utf-8")
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    try:
+        size = os.fstat(fd).st_size
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+            return
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, size)
+    finally:
+        os.close(fd)
+    for line in lines:
+        append_line(path, line)
 
 
 def rewrite_records(run_dir: Path, records: list[Record]) -> None:

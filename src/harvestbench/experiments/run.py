@@ -122,8 +122,7 @@ def _run_held(
     try:
         with _progress(cfg.name, executor, len(todo)) as update:
 
-            def emit(rec: Record) -> None:
-                writer.write(_strict(rec))
+            def counted(rec: Record, status: str) -> None:  # once the record is on disk (the writer's thread)
                 if rec.status == "error":
                     summary.errors[rec.error_kind or "unknown"] += 1
                 else:
@@ -132,24 +131,32 @@ def _run_held(
                 tally.add(rec)
                 tokens, cost = tally.text()
                 update(done=summary.done, errors=summary.failed, cached=summary.cached, tokens=tokens, cost=cost,
-                       status=executor.status())  # fmt: skip
+                       status=status)  # fmt: skip
 
-            executor.run(todo, ctx, emit)
+            def emit(rec: Record) -> None:
+                rec, line = _strict(rec)
+                status = executor.status()  # read on the executor's thread
+                writer.write(line, lambda: counted(rec, status))
+
+            try:
+                executor.run(todo, ctx, emit)
+            finally:
+                writer.close()  # every queued record on disk and counted before the summary
     finally:
         writer.close()
     return summary
 
 
-def _strict(rec: Record) -> Record:
-    """The record itself, or, if it cannot be strict JSON (a non-finite number), an error record
-    that says so: a run never stops on one sample's record."""
+def _strict(rec: Record) -> tuple[Record, str]:
+    """The record and its line, or, if it cannot be strict JSON (a non-finite number), an error
+    record that says so: a run never stops on one sample's record."""
     try:
-        rec.to_line()
-        return rec
+        return rec, rec.to_line()
     except ValueError as exc:
         reason = f"record is not strict JSON: {exc}"
         update = {"status": "error", "error_kind": "internal", "error": reason, "metrics": None}
-        return rec.model_copy(update={**update, "metrics_depth_lifted": None})
+        err = rec.model_copy(update={**update, "metrics_depth_lifted": None})
+        return err, err.to_line()
 
 
 class _progress:

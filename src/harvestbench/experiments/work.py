@@ -97,15 +97,25 @@ def lifted_metrics(scene: Scene, parsed: ParseResult, robot: RobotConfig) -> dic
 
 
 class SceneCache:
-    """Each scene folder loaded once (per run, or per worker process)."""
+    """The most recently used scene folders, each loaded once while kept (per run, or per worker
+    process); samples come scene by scene, so a bounded cache hits and a run over many scenes
+    does not keep them all."""
 
-    def __init__(self) -> None:
-        self._scenes: dict[str, Scene] = {}
+    def __init__(self, size: int = 64) -> None:
+        from collections import OrderedDict
+
+        self.size = size
+        self._scenes: OrderedDict[str, Scene] = OrderedDict()
 
     def __call__(self, folder: str) -> Scene:
-        if folder not in self._scenes:
-            self._scenes[folder] = load_scene(folder)
-        return self._scenes[folder]
+        scene = self._scenes.get(folder)
+        if scene is None:
+            scene = self._scenes[folder] = load_scene(folder)
+            while len(self._scenes) > self.size:
+                self._scenes.popitem(last=False)
+        else:
+            self._scenes.move_to_end(folder)
+        return scene
 
 
 def plan_options(sample: Sample, cfg: RunConfig) -> PlanOptions:
@@ -226,10 +236,11 @@ FinishCall = Callable[[Called, Scene], Awaitable[None]]  # where a reply is fini
 
 async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache,
                       finish: FinishCall) -> None:  # fmt: skip
-    """Every model sample's call at once on this event loop, each model with its own connection
-    limit; a request (with its encoded images) is built only when its slot opens, and `finish`
-    is awaited once the slot is free. No exception of one sample reaches another: a fault before
-    or during the call is the sample's error record, handed to `emit`."""
+    """Every model sample's call on this event loop, each model with its own connection limit;
+    a sample's task (and its request, with its encoded images) is started only when its slot
+    opens (`dispatch`), and `finish` is awaited once the slot is free. No exception of one
+    sample reaches another: a fault before or during the call is the sample's error record,
+    handed to `emit`."""
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
     from harvestbench.vlm.query import Querier, RetryPolicy
@@ -253,20 +264,21 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
             return
         slots = asyncio.Semaphore(cfg.concurrency or entry.concurrency)
 
-        async def one(s: Sample) -> None:
-            async with slots:
-                started = now()
-                try:
-                    scene = scenes(s.scene_dir)
-                    request = model_request(s, scene, entry, provider.limits, cfg)
-                    outcome = await querier.ask(provider, request)
-                except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
-                    emit(error_record(s, exc, started))
-                    return
+        async def one(s: Sample) -> None:  # started with its slot taken
+            started = now()
+            try:
+                scene = scenes(s.scene_dir)
+                request = model_request(s, scene, entry, provider.limits, cfg)
+                outcome = await querier.ask(provider, request)
+            except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
+                emit(error_record(s, exc, started))
+                return
+            finally:
+                slots.release()
             await finish(Called(s, entry, request, outcome, started), scene)
 
         try:
-            await asyncio.gather(*(one(s) for s in group))
+            await dispatch(group, slots, one)
         finally:
             await provider.aclose()
 
@@ -275,6 +287,38 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
     finally:
         if cache is not None:
             cache.close()
+
+
+async def dispatch(
+    samples: Sequence[Sample], slots: asyncio.Semaphore, one: Callable[[Sample], Awaitable[None]]
+) -> None:
+    """Each sample's task started, in order (scene by scene), only once a slot is free, so only
+    the calls in flight and the replies being finished are alive; the first exception of a task
+    stops the dispatch and is raised once the started tasks are over."""
+    running: set[asyncio.Task[None]] = set()
+    failed: list[BaseException] = []
+
+    def over(task: asyncio.Task[None]) -> None:
+        running.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            failed.append(task.exception())  # type: ignore[arg-type]
+
+    try:
+        for s in samples:
+            await slots.acquire()
+            if failed:
+                slots.release()
+                break
+            task = asyncio.ensure_future(one(s))
+            running.add(task)
+            task.add_done_callback(over)
+        if running:
+            await asyncio.gather(*running, return_exceptions=True)
+    finally:
+        for task in running:
+            task.cancel()
+    if failed:
+        raise failed[0]
 
 
 def finish_call(called: Called, scene: Scene, robot: RobotParams, lift_depth: bool) -> Record:

@@ -10,6 +10,7 @@ a fresh one (`ResponseCache`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import sqlite3
@@ -22,7 +23,10 @@ from typing import Any
 from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
 
+@functools.cache
 def package_version() -> str:
+    """The installed package's version, read once per process (reading the distribution's
+    metadata costs milliseconds: it was a third of the harness's CPU per call)."""
     import harvestbench
 
     return harvestbench.__version__

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from typing import Any
 
@@ -42,24 +43,45 @@ def prompt_spec(scene: Scene, arms: int, variant: str = "V1", zone: str = "none"
 def scene_images(scene: Scene, spec: PromptSpec, limits: ImageLimits) -> tuple[ImagePart, ...]:
     """The RGB image, and the colourised depth image when the prompt says one is attached.
 
-    Encoded images are kept for the most recent scenes (`_encoded`), so the variants, repeats and
-    models of one scene encode its images once; a scene not loaded from a folder is encoded each time."""
+    Encoded images are kept for the most recently used scenes (`ENCODED`), so the variants,
+    repeats and models of one scene encode its images once; a scene not loaded from a folder is
+    encoded each time."""
     scale = spec.depth_scale if spec.depth == "image" else None
     if scene.root is None:
         return _encode(scene, scale, limits)
     key = (str(scene.root), scene.image, scene.depth, scale, limits)
-    hit = _ENCODED.get(key)
+    hit = ENCODED.get(key)
     if hit is None:
-        hit = _ENCODED[key] = _encode(scene, scale, limits)
-        while len(_ENCODED) > _ENCODED_MAX:
-            _ENCODED.popitem(last=False)
-    else:
-        _ENCODED.move_to_end(key)
+        hit = ENCODED.put(key, _encode(scene, scale, limits))
     return hit
 
 
-_ENCODED: OrderedDict[tuple[Any, ...], tuple[ImagePart, ...]] = OrderedDict()
-_ENCODED_MAX = 64  # scenes whose encoded images are kept (a few hundred MB even for large real images)
+class EncodedImages:
+    """A least-recently-used cache of encoded images per (scene, image settings), of `size`
+    entries (`HARVESTBENCH_ENCODED_SCENES` in the environment, default 32: a few hundred MB
+    even for large real images, and every model, variant and repeat of the scenes in flight)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[tuple[Any, ...], tuple[ImagePart, ...]] = OrderedDict()
+
+    def get(self, key: tuple[Any, ...]) -> tuple[ImagePart, ...] | None:
+        hit = self._items.get(key)
+        if hit is not None:
+            self._items.move_to_end(key)
+        return hit
+
+    def put(self, key: tuple[Any, ...], images: tuple[ImagePart, ...]) -> tuple[ImagePart, ...]:
+        self._items[key] = images
+        while len(self._items) > max(1, self.size):
+            self._items.popitem(last=False)
+        return images
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+ENCODED = EncodedImages(int(os.environ.get("HARVESTBENCH_ENCODED_SCENES", "32")))
 
 
 def _encode(scene: Scene, scale: tuple[float, float] | None, limits: ImageLimits) -> tuple[ImagePart, ...]:

@@ -34,6 +34,12 @@ class ImagePart:
     def b64(self) -> str:
         return base64.b64encode(self.data).decode("ascii")
 
+    @functools.cached_property
+    def data_url(self) -> str:
+        """`data:<mime>;base64,...`, made once per encoded image: every request that sends the
+        image shares this one string, instead of a copy of its bytes per call in flight."""
+        return f"data:{self.mime};base64," + base64.b64encode(self.data).decode("ascii")
+
     def describe(self) -> dict[str, Any]:
         return {
             "role": self.role,

@@ -28,7 +28,7 @@ class OpenAIProvider(Provider):
 
     def _messages(self, request: ModelRequest) -> list[dict[str, Any]]:
         content: list[dict[str, Any]] = [
-            {"type": "image_url", "image_url": {"url": f"data:{img.mime};base64,{img.b64}"}} for img in request.images
+            {"type": "image_url", "image_url": {"url": img.data_url}} for img in request.images
         ]
         content.append({"type": "text", "text": request.text})
         return [{"role": "user", "content": content}]
