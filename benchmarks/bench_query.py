@@ -223,6 +223,12 @@ def _print(n: int, runs: dict[str, list[dict[str, Any]]]) -> None:
     print(f"  ratio harness/bare: median {statistics.median(ratios):.3f} (runs {each})")
 
 
+def main(small_images: bool = False) -> None:
+    """What `run_all` runs: 2,000 calls, one round (`small_images` is no mode of this benchmark:
+    every call sends its scene's PNG)."""
+    compare([2000], 1)
+
+
 if __name__ == "__main__":
     p = argparse.ArgumentParser()
     p.add_argument("--calls", type=int, nargs="+", default=[2000, 10000])
