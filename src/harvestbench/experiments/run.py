@@ -164,7 +164,6 @@ class _progress:
     executor's own status (Ray: running tasks and per-node counts)."""
 
     def __init__(self, name: str, executor: Executor, total: int) -> None:
-        from rich.console import Console
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -174,13 +173,16 @@ class _progress:
             TimeRemainingColumn,
         )
 
+        from harvestbench.console import console
+
         cols = (
             TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("done {task.fields[done]} errors {task.fields[errors]} cached {task.fields[cached]} "
                        "tokens {task.fields[tokens]} cost {task.fields[cost]} {task.fields[status]}"),
             TimeElapsedColumn(), TimeRemainingColumn(),
         )  # fmt: skip
-        self.progress = Progress(*cols, console=Console(stderr=True), transient=False)
+        # not on a terminal (a log, CI): the final state, one whole line, never cut to 80 columns
+        self.progress = Progress(*cols, console=console(stderr=True), transient=False)
         self.description = f"{name} [{executor.describe()}]"
         self.total = total
 
