@@ -347,7 +347,7 @@ def test_html_report_renders_in_headless_chromium(
     assert proc.returncode == 0, log[-2000:]
     assert 'data-rendered="yes"' in dom, "the page's script ran to its end"
     assert "Optimal planner" in dom and "<table" in dom
-    assert dom.count("<option") == 6 and "<polyline" in dom and dom.count('class="sample"') == 3  # first scene
+    assert dom.count("<li><button") == 6 and "<polyline" in dom and dom.count('class="sample"') == 3  # first scene
     assert 'class="reply"' in dom and "Plan follows &lt;/script&gt;&lt;b&gt;not markup" in dom  # text, not markup
     console = [ln for ln in log.splitlines() if "CONSOLE" in ln or "Uncaught" in ln]
     assert not console, console

@@ -72,10 +72,8 @@ def harvested_spec(delta: float) -> MetricSpec:
         True,
         "pooled",
         _harvested(delta),
-        f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most {delta} m away "
-        "(docs/spec.md section 5). "
-        "It is 3D, so a waypoint at the right pixel but the wrong depth detects without harvesting; "
-        "detection can also fall below harvested@0.25 when a close waypoint projects outside the box.",
+        f"Share of ground-truth fruit matched one-to-one (3D) by a waypoint at most δ={delta} m away "
+        "(docs/spec.md section 5); a 3D distance, unlike detection (see below).",
         group="Harvested %",
         sub=f"δ={delta}",
     )

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES
 from harvestbench.records import Record
+from harvestbench.report.rows import group_order
 
 
 @dataclass
@@ -19,13 +20,28 @@ class FailureRow:
     dataset: str
     fruit: Counter[str] = field(default_factory=Counter)
     waypoints: Counter[str] = field(default_factory=Counter)
+    parked_scenes: int = 0  # plans of the optimal planner's parking fallback (docs: planners/parking.py)
+    parking_waypoints: int = 0  # the parking waypoints those plans hold
+    parked_unreachable: int = 0  # the unreachable waypoints of those plans
+
+    def parking_note(self) -> str:
+        """Where the row's plans hold parking waypoints: how many, and how many of its unreachable
+        waypoints are in those plans ("" where none)."""
+        if not self.parked_scenes:
+            return ""
+        return (
+            f"{self.method} / {self.dataset}: {self.parking_waypoints} parking waypoints in "
+            f"{self.parked_scenes} plans; {self.parked_unreachable} of the row's "
+            f"{self.waypoints['unreachable']} unreachable waypoints are in those plans."
+        )
 
 
 def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> list[FailureRow]:
-    """Summed categories per (row label, dataset), model rows first, in record order, from the
-    breakdowns the records store (a record written before schema 3 has none: see `unscored`)."""
+    """Summed categories per (row label, dataset), in the order of the results table
+    (`group_order`), from the breakdowns the records store (a record written before schema 3 has
+    none: see `unscored`)."""
     rows: dict[tuple[str, str], FailureRow] = {}
-    for rec in sorted(records, key=lambda r: r.sample.kind != "model"):
+    for rec in records:
         b = rec.breakdown if rec.ok else None
         if b is None:
             continue
@@ -33,8 +49,12 @@ def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> l
         row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
         row.fruit.update(b.fruit)
         row.waypoints.update(b.waypoints)
-    order = {v: i for i, v in enumerate(dict.fromkeys(r.method for r in rows.values()))}
-    return sorted(rows.values(), key=lambda r: (order[r.method], r.dataset))
+        parks = rec.solver.get("parking_waypoints") if rec.solver is not None else None
+        if isinstance(parks, int) and parks > 0:
+            row.parked_scenes += 1
+            row.parking_waypoints += parks
+            row.parked_unreachable += sum(c == "unreachable" for c in b.waypoints)
+    return [rows[k] for k in sorted(rows, key=group_order)]
 
 
 def _pct(n: int, total: int) -> str:
@@ -66,6 +86,14 @@ FAILURE_NOTE = (
     "Waypoints: harvested, depth error and lateral error (linked one-to-one to such a fruit), then wrong arm "
     "(part of an order violation), unreachable (outside the workspace), duplicate (near a fruit already "
     "taken), hallucinated (nothing near it in the image). Each row's fruit and waypoint shares add up to 100 %."
+)
+
+PARKING_NOTE = (
+    "Parking waypoints: where idle arms at home leave no collision-free plan, the optimal planner lets one "
+    "arm pick every fruit while each other arm first moves to a parking waypoint beside the fruit's X range, "
+    "at the retracted plane, to let it pass. A parking waypoint is not a fruit and lies outside the fruit's "
+    "workspace box by design, so the breakdown counts it as unreachable: these unreachable waypoints are "
+    "intended, not a planning error."
 )
 
 

@@ -63,17 +63,30 @@ def _datasets(records: Sequence[Record]) -> list[str]:
     return sorted({r.sample.dataset for r in records})
 
 
+MARKERS = "osD^v<>p*h"
+LINESTYLES = ("-", "--", ":", "-.")
+
+
+def line_style(k: int) -> dict[str, Any]:
+    """The k-th line of a panel: its own marker and dash, and the earlier lines drawn wider with
+    larger hollow markers, so a line with the same values as a later one still shows around it."""
+    return {"marker": MARKERS[k % len(MARKERS)], "ls": LINESTYLES[k % len(LINESTYLES)], "color": f"C{k % 10}",
+            "lw": max(1.0, 3.2 - 0.6 * k), "ms": max(4.0, 11.0 - 2.0 * k), "mfc": "none", "mew": 1.6,
+            "zorder": 2 + 0.1 * k}  # fmt: skip
+
+
 def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
-    """Harvested ratio against delta, one panel per dataset (crop)."""
+    """Harvested ratio against delta, one panel per dataset (crop); rows with the same values stay
+    visible (`line_style`)."""
     from harvestbench.report.rows import scored_groups
 
     plt = pyplot()
     datasets = _datasets(records)
     fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
-        for g, agg in scored_groups([r for r in records if r.sample.dataset == ds], ["method"]):
+        for k, (g, agg) in enumerate(scored_groups([r for r in records if r.sample.dataset == ds], ["method"])):
             ds_ = sorted(DELTAS)
-            ax.plot(ds_, [100 * agg[f"harvested@{d}"].value for d in ds_], "-o", label=g.get("method"))
+            ax.plot(ds_, [100 * agg[f"harvested@{d}"].value for d in ds_], label=g.get("method"), **line_style(k))
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("harvested %")
         ax.set_title(f"Harvested vs δ: {ds}")
@@ -123,17 +136,22 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
     datasets = _datasets(records)
     fig, axes = plt.subplots(1, len(datasets), figsize=(5.5 * len(datasets), 4.5), squeeze=False)
     for ax, ds in zip(axes[0], datasets, strict=True):
-        seen: dict[tuple[float, float], int] = {}
+        points = []
         for k, g in enumerate(group_records([r for r in records if r.sample.dataset == ds], ["method"])):
             lat = [e for r in g.records if r.metrics for e in r.metrics.lateral_errors_m]
             dep = [e for r in g.records if r.metrics for e in r.metrics.depth_errors_m]
-            if not lat:
-                continue
-            x, y = float(np.median(lat)), float(np.median(dep))
+            if lat:
+                points.append((k, g.get("method"), float(np.median(lat)), float(np.median(dep))))
+        mid = (min(p[2] for p in points) + max(p[2] for p in points)) / 2 if points else 0.0
+        seen: dict[tuple[float, float], int] = {}
+        for k, name, x, y in points:
             n = seen.get((round(x, 3), round(y, 3)), 0)
             seen[(round(x, 3), round(y, 3))] = n + 1
-            ax.scatter(x, y, s=60, color=f"C{k}", label=g.get("method"), marker="osD^v<>"[n % 7], zorder=3 - 0.1 * n)
-            ax.annotate(g.get("method"), (x, y), xytext=(6, 6 + 11 * n), textcoords="offset points", fontsize=7)
+            ax.scatter(x, y, s=60, color=f"C{k}", label=name, marker="osD^v<>"[n % 7], zorder=3 - 0.1 * n)
+            right = x > mid  # a label in the right half is written to the left of its point: never past the edge
+            ax.annotate(name, (x, y), xytext=(-6 if right else 6, 6 + 11 * n), textcoords="offset points",
+                        fontsize=7, ha="right" if right else "left")  # fmt: skip
+        ax.margins(0.15)
         ax.set_xlabel("median lateral error (m)")
         ax.set_ylabel("median depth error (m)")
         ax.set_title(f"Localisation error: {ds}")
@@ -162,14 +180,13 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
         scene = shown_scene(recs[0].scene_dir)
         if scene is None:
             continue
-        others = [r for r in recs if r.method != "optimal"]
-        opt = next((r for r in recs if r.method == "optimal"), None)
-        n = 2 + (opt is not None) + len(others)
+        panels = sorted(recs, key=_panel_order)  # the optimal plan first, then the table's order
+        n = 2 + len(panels)
         fig = plt.figure(figsize=(4 * n, 4))
         ax = fig.add_subplot(1, n, 1)
         try:
             ax.imshow(scene.rgb())
-            ax.set_title("input image")
+            ax.set_title("input image", fontsize=13)
         except SceneError as exc:
             ax.set_title(f"input image unreadable: {Path(str(exc).split(':')[0]).name}", fontsize=8)
         ax.axis("off")
@@ -181,11 +198,10 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
             q = np.array(trad.perception["centers"], float)
             ax3.scatter(q[:, 0], q[:, 1], q[:, 2], c="#2980b9", marker="^", s=30, label="perceived (colour + lifting)")
         ax3.legend(fontsize=7)
-        ax3.set_title("3D fruit localisation")
+        ax3.set_title("3D fruit localisation", fontsize=13)
         ax3.set_xlabel("X")
         ax3.set_ylabel("Y")
         ax3.set_zlabel("Z")
-        panels = ([opt] if opt is not None else []) + others
         for k, rec in enumerate(panels, start=3):
             ax = fig.add_subplot(1, n, k)
             arms = plan_points(rec)
@@ -202,15 +218,31 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
                     p = np.array(([list(home)] if home is not None else []) + [q for q in pts if len(q) == 3], float)
                     ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
             dist = rec.metrics.trajectory_distance_m if rec.metrics else float("nan")
-            ax.set_title(f"{label(rec)}: {dist:.1f} m", fontsize=9)
+            ax.set_title(f"{label(rec)}{_panel_extra(rec, panels)}: {dist:.1f} m", fontsize=13)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
         fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; squares = arm homes; "
                      "distance = trajectory distance of docs/spec.md section 5",
-                     fontsize=9)  # fmt: skip
+                     fontsize=11)  # fmt: skip
         fig.tight_layout()
         paths += save_figure(fig, out, f"qualitative_{sid}")
     return paths
+
+
+def _panel_order(rec: Record) -> tuple[Any, ...]:
+    """The optimal planner first, then the other planners in the table's order, then the models
+    by name (and a model's samples by variant and arms)."""
+    from harvestbench.report.rows import group_order, label
+
+    return (rec.method != "optimal", group_order((label(rec),)), rec.sample.variant, rec.sample.arms)
+
+
+def _panel_extra(rec: Record, panels: Sequence[Record]) -> str:
+    """The variant of a panel whose row name another panel of the figure shares ("" where none)."""
+    from harvestbench.report.rows import label
+
+    shared = sum(label(r) == label(rec) for r in panels) > 1
+    return f" {rec.sample.variant}" if shared and rec.sample.variant != "-" else ""
 
 
 def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0.25) -> np.ndarray:

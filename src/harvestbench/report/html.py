@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from harvestbench.metric_table import METRICS
+from harvestbench.metric_table import DELTAS, METRICS, MetricSpec
 from harvestbench.records import Record
-from harvestbench.report.failure_table import FAILURE_NOTE, FailureRow, failure_table
+from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, FailureRow, failure_table
+from harvestbench.report.page_assets import BROWSER_END, BROWSER_START, HEAD, SCRIPT
 from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.report.rows import (
     Group,
@@ -28,7 +29,7 @@ from harvestbench.report.rows import (
     solver_notes,
     tail_cells,
 )
-from harvestbench.report.scenes import scene_payload
+from harvestbench.report.scenes import scene_list, scene_payload
 from harvestbench.run_folder import Provenance, RunDir
 
 SECTIONS = ("results", "comparisons", "failures", "errors", "definitions", "datasets", "provenance", "figures",
@@ -78,6 +79,20 @@ def _simple_table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str =
     return f'<div class="scroll"><table class="{cls}"><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table></div>'
 
 
+def _number_table(head: Sequence[str], rows: Sequence[Sequence[str]], text_cols: int) -> str:
+    """A table whose first `text_cols` columns are names (left-aligned, kept on one line, the first
+    one sticky) and the rest numbers (right-aligned)."""
+
+    def cls(j: int) -> str:
+        return "t" if j < text_cols else "n"
+
+    th = "".join(f'<th class="{cls(j)}">{_e(h)}</th>' for j, h in enumerate(head))
+    body = "".join("<tr>" + "".join(f'<td class="{cls(j)}">{_e(c)}</td>' for j, c in enumerate(r)) + "</tr>"
+                   for r in rows)  # fmt: skip
+    return (f'<div class="scroll"><table class="numbers"><thead><tr>{th}</tr></thead><tbody>{body}</tbody>'
+            "</table></div>")  # fmt: skip
+
+
 # ---------------------------------------------------------------- results
 
 
@@ -99,7 +114,9 @@ def results_html(groups: list[Group], by: Sequence[str]) -> str:
     top += "".join(f'<th colspan="{n}" class="grp">{_e(t)}</th>' for t, n in spans)
     top += '<th colspan="2" class="grp">Cost</th>'
     subs = [*lead_cols, *(m.sub if m.group else "" for m in METRICS), "tokens", "USD"]
-    names = "".join(f'<th class="{"t" if i < len(by) else "n"}">{_e(c)}</th>' for i, c in enumerate(subs))
+    hl = len(lead_cols) + [m.name for m in METRICS].index(HEADLINE)  # marked: the page script checks it is seen
+    names = "".join(f'<th class="{"t" if i < len(by) else "n"}"{" data-headline" * (i == hl)}>{_e(c)}</th>'
+                    for i, c in enumerate(subs))  # fmt: skip
     best = best_cells(groups)
     body = []
     for i, g in enumerate(groups):
@@ -119,7 +136,28 @@ def results_html(groups: list[Group], by: Sequence[str]) -> str:
         "<b>bold</b> = best per dataset (distance and makespan: among the rows that harvest the most at "
         "δ=0.25). Errors = samples with no usable reply, in no metric; – = no value (every sample errored).</p>"
     )
-    return table + legend + (f'<ul class="notes">{notes}</ul>' if notes else "")
+    return headline_html(groups, best) + table + legend + (f'<ul class="notes">{notes}</ul>' if notes else "")
+
+
+HEADLINE = f"harvested@{min(DELTAS)}"  # the headline metric: harvested at the tightest δ
+
+
+def headline_html(groups: list[Group], best: set[tuple[int, int]]) -> str:
+    """On a narrow screen (CSS), the headline metric of every row before the full table, which
+    scrolls sideways: the row's name (its other fields below it) and the value with its interval."""
+    j = [m.name for m in METRICS].index(HEADLINE)
+    spec = list(METRICS)[j]
+    rows = []
+    for i, g in enumerate(groups):
+        name, *rest = [v for _, v in g.keys]
+        more = f'<span class="ci">{_e(" · ".join(rest))}</span>' if rest else ""
+        rows.append(f'<tr><td class="t"><span class="v">{_e(name)}</span>{more}</td>'
+                    f"{_metric_cell(metric_cells(g)[j], (i, j) in best)}</tr>")  # fmt: skip
+    return (
+        '<div class="headline"><table class="results"><thead><tr><th class="t">Row</th>'
+        f'<th class="n" data-headline>{_e(spec.label)}</th></tr></thead><tbody>{"".join(rows)}</tbody></table>'
+        "<p class=note>The headline metric first; the full table below scrolls sideways.</p></div>"
+    )
 
 
 # ---------------------------------------------------------------- other sections
@@ -151,7 +189,10 @@ def failures_html(data: ReportData) -> str:
     if not data.failures:
         return older + "<p>No plans to analyse.</p>"
     head, rows = failure_table(data.failures)
-    return older + _simple_table(head, rows) + f"<p class=note>{_e(FAILURE_NOTE)}</p>"
+    parked = [r.parking_note() for r in data.failures if r.parking_note()]
+    parking = (f"<p class=note>{_e(PARKING_NOTE)}</p><ul class=notes>"
+               + "".join(f"<li>{_e(n)}</li>" for n in parked) + "</ul>") if parked else ""  # fmt: skip
+    return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking
 
 
 def errors_html(data: ReportData) -> str:
@@ -180,12 +221,31 @@ def _skipped(run_dir: Path) -> list[tuple[str, str]]:
     return list(calls[-1].skipped) if calls else []
 
 
+def _defined_together(specs: Sequence[MetricSpec]) -> list[list[MetricSpec]]:
+    """The metrics in order, those of one column group that differ only in their column's name
+    (the three harvested ratios, by δ) together, to be defined once."""
+
+    def generic(m: MetricSpec) -> tuple[str, ...]:
+        return (m.group, m.definition.replace(m.sub, "δ") if m.sub else m.definition, m.unit, m.direction, m.kind)
+
+    out: list[list[MetricSpec]] = []
+    for m in specs:
+        if out and m.group and generic(out[-1][0]) == generic(m):
+            out[-1].append(m)
+        else:
+            out.append([m])
+    return out
+
+
 def definitions_html() -> str:
-    rows = [
-        f"<dt>{_e(m.label)}</dt><dd>{_e(m.definition)} <span class=meta>Unit: {_e(m.unit or 'count')}; "
-        f"{_e(m.direction)}; {'pooled over fruit' if m.kind == 'pooled' else 'mean over scenes'}.</span></dd>"
-        for m in METRICS
-    ]
+    rows = []
+    for same in _defined_together(list(METRICS)):
+        m = same[0]
+        name = m.label if len(same) == 1 else f"{m.group} ({', '.join(x.sub for x in same)})"
+        text = m.definition if len(same) == 1 else m.definition.replace(m.sub, "δ")
+        rows.append(f"<dt>{_e(name)}</dt><dd>{_e(text)} <span class=meta>Unit: {_e(m.unit or 'count')}; "
+                    f"{_e(m.direction)}; {'pooled over fruit' if m.kind == 'pooled' else 'mean over scenes'}."
+                    "</span></dd>")  # fmt: skip
     why = (
         "<p class=note>Why detection and harvested differ: detection is judged in the image plane (does the "
         "waypoint project onto the fruit's box?) and ignores depth, so a waypoint at the right pixel but the "
@@ -278,154 +338,19 @@ def html_page(data: ReportData) -> str:
         "datasets": ("Dataset notes", datasets_html(data)),
         "provenance": ("Provenance", provenance_html(data)),
         "figures": ("Figures", figures_html(data.figures)),
-        "scenes": ("Scenes", _BROWSER),
+        "scenes": ("Scenes", BROWSER_START + scene_list(data.records) + BROWSER_END),
     }
     nav = " · ".join(f'<a href="#{k}">{_e(t)}</a>' for k, (t, _) in sections.items())
     body = "".join(f'<section id="{k}"><h2>{_e(t)}</h2>{h}</section>' for k, (t, h) in sections.items())
     data_json = json.dumps(scene_payload(data.records), separators=(",", ":")).replace("</", "<\\/")
-    intro = (
-        f"<p>{len(data.records)} samples ({n_err} errored). {_e(data.cfg.get('description', ''))}</p><nav>{nav}</nav>"
-    )
+    description = str(data.cfg.get("description") or "").strip()
+    lede = f"<p class=lede>{_e(description)}</p>" if description else ""
+    errored = "none errored" if not n_err else f"{n_err} of them errored"
+    intro = f"{lede}<p>{len(data.records)} samples, {errored}.</p><nav>{nav}</nav>"
     page = (
-        _HEAD.replace("%TITLE%", title)
+        HEAD.replace("%TITLE%", title)
         + f"<h1>HarvestBench: {title}</h1>{intro}{body}"
         + f'<script id="scene-data" type="application/json">{data_json}</script>'
-        + _SCRIPT
+        + SCRIPT
     )
     return page
-
-
-_HEAD = """<!doctype html>
-<html lang="en"><head><meta charset="utf-8">
-<meta http-equiv="Content-Security-Policy" content="%CSP%">
-<meta name="viewport" content="width=device-width, initial-scale=1">
-<title>HarvestBench: %TITLE%</title>
-<style>
-body{font:14px system-ui,sans-serif;margin:1.2em;color:#222;max-width:1400px}
-nav{margin:.5em 0 1em}nav a{color:#2060a0}
-h2{border-bottom:1px solid #ccc;padding-bottom:2px;margin-top:1.4em}
-.scroll{overflow-x:auto;max-width:100%}
-table{border-collapse:collapse;font-size:12px}
-th,td{border-bottom:1px solid #e3e3e3;padding:3px 5px;vertical-align:top}
-table.results th,table.results td{text-align:right;white-space:nowrap}
-table.results td.t,table.results th.t{text-align:left}
-table.results tr>:first-child{position:sticky;left:0;background:#fff;z-index:1;text-align:left}
-table.results th.grp{text-align:center;border-bottom:2px solid #999;font-weight:600}
-table.results .v{display:block}
-table.results .ci{display:block;font-size:10px;color:#777}
-td.best .v{font-weight:700}
-table.plain td,table.facts td{text-align:left}
-.note{font-size:12px;color:#555;max-width:1000px}
-dl dt{font-weight:600;margin-top:.4em}dl dd{margin:0 0 0 1.2em;max-width:1000px}.meta{color:#666}
-pre.config{background:#f6f6f6;padding:6px;max-height:320px;overflow:auto;font-size:11px}
-figure{display:block;margin:0 0 1.2em 0;max-width:100%}
-figure img{max-width:100%;width:1100px;cursor:zoom-in;border:1px solid #eee}
-figcaption{font-size:12px;color:#555}
-figure img.big{position:fixed;inset:2%;width:96%;height:96%;object-fit:contain;background:#fff;z-index:10;
-  cursor:zoom-out;box-shadow:0 0 0 100vmax rgba(0,0,0,.6)}
-#browser{display:flex;gap:1em;align-items:flex-start;flex-wrap:wrap}
-#scenes{flex:0 0 260px;height:560px;max-width:100%}
-#view{flex:1 1 300px;min-width:0}
-pre.metrics{white-space:pre-wrap;font-size:11px}
-svg{max-width:100%;height:auto}
-svg.top text{font-size:10px;fill:#666}
-pre.reply{max-height:260px;overflow:auto;background:#f6f6f6;padding:6px;white-space:pre-wrap;font-size:11px}
-.sample{border:1px solid #ddd;border-radius:6px;padding:6px;margin:6px 0}
-.cats{font-size:11px;color:#444}
-</style></head><body>
-"""
-
-# No network at view time: nothing but inline styles, inline scripts and data: images may load.
-CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
-_HEAD = _HEAD.replace("%CSP%", CSP)
-
-_BROWSER = """<div id="browser"><select id="scenes" size="20" aria-label="scenes"></select>
-<div id="view"><div id="pictures"></div><div id="samples"></div></div></div>"""
-
-_SCRIPT = """<script>
-"use strict";
-const SCENES = JSON.parse(document.getElementById("scene-data").textContent);
-const COLORS = ["#1f77b4","#ff7f0e","#2ca02c","#d62728","#9467bd","#8c564b","#e377c2","#7f7f7f"];
-const NS = "http://www.w3.org/2000/svg";
-function el(tag, attrs, parent, ns) {
-  const e = ns ? document.createElementNS(NS, tag) : document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, v);
-  if (parent) parent.appendChild(e);
-  return e;
-}
-function imageView(s, sample) {
-  const svg = el("svg", {width: s.w, height: s.h, viewBox: `0 0 ${s.w} ${s.h}`, class: "overlay"}, null, true);
-  el("image", {href: s.image, width: s.w, height: s.h}, svg, true);
-  (s.fruit || []).forEach((f, i) => {
-    if (f.u === null) return;
-    const cat = sample.fruit_cat ? sample.fruit_cat[i] : "";
-    const color = cat === "harvested" ? "lime" : cat === "missed" ? "red" : "cyan";
-    el("circle", {cx: f.u, cy: f.v, r: 6, fill: "none", stroke: color, "stroke-width": 2}, svg, true);
-  });
-  sample.paths.forEach((arm, a) => {
-    const seen = arm.filter(p => p.u !== null && p.u !== undefined);
-    const pts = seen.map(p => `${p.u},${p.v}`).join(" ");
-    if (pts) el("polyline", {points: pts, fill: "none", stroke: COLORS[a % 8], "stroke-width": 2}, svg, true);
-    for (const p of seen) el("circle", {cx: p.u, cy: p.v, r: 3, fill: COLORS[a % 8]}, svg, true);
-  });
-  return svg;
-}
-function topView(s, sample) {
-  const W = 320, H = 240, all = (s.fruit || []).concat(...sample.paths);
-  const xs = all.map(p => p.x), ys = all.map(p => p.y);
-  const x0 = Math.min(...xs, -1) - 0.1, x1 = Math.max(...xs, 1) + 0.1;
-  const y0 = Math.min(...ys, 2) - 0.2, y1 = Math.max(...ys, 4) + 0.2;
-  const X = x => (x - x0) / (x1 - x0) * W, Y = y => H - (y - y0) / (y1 - y0) * H;
-  const svg = el("svg", {width: W, height: H, class: "top", viewBox: `0 0 ${W} ${H}`}, null, true);
-  el("rect", {width: W, height: H, fill: "#fafafa", stroke: "#ccc"}, svg, true);
-  for (const f of s.fruit || []) el("circle", {cx: X(f.x), cy: Y(f.y), r: 4, fill: "#c0392b"}, svg, true);
-  sample.paths.forEach((arm, a) => {
-    const pts = arm.map(p => `${X(p.x)},${Y(p.y)}`).join(" ");
-    if (pts) el("polyline", {points: pts, fill: "none", stroke: COLORS[a % 8], "stroke-width": 1.5}, svg, true);
-    for (const p of arm) el("circle", {cx: X(p.x), cy: Y(p.y), r: 2.5, fill: COLORS[a % 8]}, svg, true);
-  });
-  el("text", {x: 6, y: 14}, svg, true).textContent = "top view: X right, depth Y up; fruit red, arms coloured";
-  return svg;
-}
-function counts(list) {
-  const c = {};
-  for (const x of list || []) c[x] = (c[x] || 0) + 1;
-  return Object.entries(c).map(([k, v]) => `${k} ${v}`).join(", ");
-}
-function show(i) {
-  const s = SCENES[i], pics = document.getElementById("pictures"), list = document.getElementById("samples");
-  pics.textContent = ""; list.textContent = "";
-  el("h3", {}, pics).textContent = `${s.dataset} / ${s.scene}`;
-  s.samples.forEach((sample) => {
-    const box = el("div", {class: "sample"}, list);
-    const variant = sample.variant !== "-" ? ` ${sample.variant} zone ${sample.zone} depth ${sample.depth}` : "";
-    el("b", {}, box).textContent = `${sample.method}${variant} (${sample.arms} arms)`;
-    el("span", {}, box).textContent = ` status ${sample.status}, parse ${sample.parse_status}`;
-    if (sample.fruit_cat) {
-      el("div", {class: "cats"}, box).textContent =
-        `fruit: ${counts(sample.fruit_cat)}; waypoints: ${counts(sample.wp_cat) || "none"}`;
-    }
-    const row = el("div", {}, box);
-    if (s.image) row.appendChild(imageView(s, sample));
-    row.appendChild(topView(s, sample));
-    el("pre", {class: "metrics"}, box).textContent = JSON.stringify(sample.metrics).replaceAll(',"', ', "');
-    if (sample.reply) el("pre", {class: "reply"}, box).textContent = sample.reply;
-    if (sample.error) el("pre", {class: "reply"}, box).textContent = "error: " + sample.error;
-  });
-}
-const sel = document.getElementById("scenes");
-SCENES.forEach((s, i) => {
-  el("option", {value: i}, sel).textContent = `${s.dataset} / ${s.scene} (${s.samples.length})`;
-});
-sel.addEventListener("change", () => show(Number(sel.value)));
-if (SCENES.length) { sel.value = "0"; show(0); }
-for (const img of document.querySelectorAll("figure img")) {
-  img.addEventListener("click", () => img.classList.toggle("big"));
-  img.addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === "Escape") img.classList.toggle("big"); });
-}
-const root = document.documentElement;
-document.body.setAttribute("data-scroll-width", String(root.scrollWidth));
-document.body.setAttribute("data-client-width", String(root.clientWidth));
-document.body.setAttribute("data-rendered", "yes");
-</script></body></html>
-"""

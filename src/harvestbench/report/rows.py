@@ -116,7 +116,7 @@ def group_records(records: Sequence[Record], by: Sequence[str], ci: bool = True)
     for rec in records:
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
     out = []
-    for vals in sorted(buckets, key=_group_order):
+    for vals in sorted(buckets, key=group_order):
         done = [r for r in buckets[vals] if r.ok]
         errors = tuple(r for r in buckets[vals] if not r.ok)
         agg = row_stats(done, ci) if done else None
@@ -129,7 +129,10 @@ def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Gr
     return [(g, g.agg) for g in group_records(records, by) if g.agg is not None]
 
 
-def _group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
+def group_order(vals: tuple[str, ...]) -> tuple[Any, ...]:
+    """The sort key of a row by its field values: planners in the planner table's order (a
+    Traditional pipeline's row at its place), then the rest by name; fruit groups small to large,
+    numbers as numbers. Results, the failure analysis and the qualitative panels share it."""
     order = {spec.label: i for i, spec in enumerate(PLANNERS.values())}
     order.update({v: order["Traditional pipeline"] for v in vals if v.startswith("Traditional (")})
     fruit = {"<5": 0, "5-10": 1, ">10": 2}

@@ -134,6 +134,45 @@ SHOWN_METRICS = ("detection_ratio", "harvested_ratio", "order_violation", "kinem
                  "trajectory_distance_m", "makespan_s")  # fmt: skip
 
 
+def _shown(name: str, value: Any) -> str:
+    """A scene card's value: ratios in percent to 1 decimal, metres to 3, seconds to 2."""
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if name.endswith("_ratio"):
+        return f"{100 * float(value):.1f} %"
+    if name.endswith("_m"):
+        return f"{float(value):.3f} m"
+    if name.endswith("_s"):
+        return f"{float(value):.2f} s"
+    return str(value)
+
+
+def card_metrics(m: Any) -> list[tuple[str, str]]:
+    """(name, value) of the metrics a scene card shows, formatted; harvested by δ, tightest last."""
+    out: list[tuple[str, str]] = []
+    for k in SHOWN_METRICS:
+        v = m.get(k) if m else None
+        if isinstance(v, dict):
+            out += [(f"{k} δ={d}", _shown(k, x)) for d, x in sorted(v.items(), key=lambda kv: -float(kv[0]))]
+        else:
+            out.append((k, _shown(k, v)))
+    return out
+
+
+def scene_list(records: Sequence[Record]) -> str:
+    """The scene browser's list: one button per scene, in the order of `scene_payload`."""
+    import html
+
+    counts: dict[tuple[str, str], int] = {}
+    for r in records:
+        counts[(r.sample.dataset, r.sample.scene)] = counts.get((r.sample.dataset, r.sample.scene), 0) + 1
+    items = "".join(f'<li><button type="button">{html.escape(f"{ds} / {sid} ({n})")}</button></li>'
+                    for (ds, sid), n in sorted(counts.items()))  # fmt: skip
+    return f'<ul id="scenes" aria-label="scenes">{items}</ul>'
+
+
 def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
     """The scene browser's data: per scene its image and fruit (where its folder can be read) and
     per sample the metrics, paths and stored failure categories."""
@@ -162,7 +201,7 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
                     "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
                     "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
                     "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
-                    "metrics": {k: m.get(k) if m else None for k in SHOWN_METRICS},
+                    "metrics": card_metrics(m),
                     "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in arms],
                     "fruit_cat": b.fruit if b else None,
                     "wp_cat": b.waypoints if b else None,
