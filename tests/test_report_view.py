@@ -59,7 +59,7 @@ def _run_with_models(tmp: Path, synth_dir: Path, url: str) -> Path:
     (tmp / "models.yaml").write_text(yaml.safe_dump({"models": models}))
     cfg = {"name": "view", "datasets": [str(synth_dir)], "limit": 3, "planners": ["optimal", "zone"],
            "models": "keyed", "variants": ["V1", "V4"], "arms": [2], "max_attempts": 1, "timeout_s": 5,
-           "figures": ["harvested_vs_delta", "errors"]}  # fmt: skip
+           "figures": ["harvested_vs_delta", "errors"], "description": "The view test's run."}  # fmt: skip
     (tmp / "view.yaml").write_text(yaml.safe_dump(cfg))
     run_dir = tmp / "run"
     res = CliRunner().invoke(app, ["run", str(tmp / "view.yaml"), "--out", str(run_dir), "--registry",
@@ -105,6 +105,8 @@ def test_report_in_chromium_at_desktop_and_phone_width(
         client = int(re.search(r'data-client-width="(\d+)"', dom).group(1))  # type: ignore[union-attr]
         assert scroll <= client, (size, scroll, client)  # the page body never scrolls sideways
         assert not [ln for ln in log.splitlines() if "Uncaught" in ln or "Refused to" in ln], log[-2000:]
+        assert 'data-headline-visible="yes"' in dom, size  # harvested at 0.25 m seen without scrolling sideways
+        assert 'data-number-align="right"' in dom and 'data-name-lines="1"' in dom, size  # the failure table
         _chromium(html, size, tmp_path / f"s{name}", ARTEFACTS / name)
         assert (ARTEFACTS / name).stat().st_size > 10_000
     dom, _ = _chromium(html, "1280,800", tmp_path / "again")
@@ -116,7 +118,42 @@ def test_report_in_chromium_at_desktop_and_phone_width(
     assert "model-keyless" in errors and "HB_VIEW_UNSET_KEY" in errors  # the skipped model and why
     assert "Δ Harvested % δ=0.25" in dom  # V4 against V1, paired
     assert "hallucinated" in dom and "Detection %" in dom.split('<section id="definitions"')[1]
+    _check_layout(dom, run_dir)
     assert KEY not in text
+
+
+def _rows(table: str) -> list[tuple[str, str]]:
+    """(method, dataset) of each body row of a table: its first two cells."""
+    body = table.split("<tbody>")[1].split("</tbody>")[0]
+    cells = [re.findall(r"<td[^>]*>(?:<span[^>]*>)?([^<]*)", row) for row in body.split("</tr>") if "<td" in row]
+    return [(c[0], c[1]) for c in cells]
+
+
+def _check_layout(dom: str, run_dir: Path) -> None:
+    """Issue 26: the failure rows in the order of Results, the scene list one entry per scene with
+    nothing after it, scene cards without long floats, one subtitle sentence each, one definition
+    of the harvested ratios."""
+    results = dom.split('<section id="results"')[1].split("</section>")[0]
+    main = results.split('<table class="results"><thead><tr><th colspan')[1]
+    failures = dom.split('<section id="failures"')[1].split("</section>")[0]
+    order = [r for r in _rows(main)]
+    failure_order = _rows(failures)
+    assert failure_order and failure_order == [r for r in order if r in failure_order], (order, failure_order)
+    scenes = {(r["sample"]["dataset"], r["sample"]["scene"]) for r in map(json.loads, (run_dir / "records.jsonl")
+              .read_text().splitlines())}  # fmt: skip
+    browser = dom.split('<div id="browser">')[1]
+    listing, after = browser.split("</ul>", 1)
+    assert listing.count("<li>") == len(scenes) == 3 and all(f"{ds} / {sid} (" in listing for ds, sid in scenes)
+    assert after.startswith('<div id="view">'), after[:200]  # no bare scene ids after the list
+    cards = browser.split('<div id="samples">')[1].split('<script id="scene-data"')[0]
+    shown = re.sub(r"<svg.*?</svg>|<pre class=\"reply\">.*?</pre>", "", cards, flags=re.S)  # the cards' own text
+    shown = re.sub(r"<[^>]+>", " ", shown)
+    assert "harvested_ratio δ=0.25" in shown and not re.findall(r"\d\.\d{4,}", shown), shown[:2000]
+    assert '<p class="lede">The view test\'s run.</p>' in dom and re.search(
+        r"<p>\d+ samples, \d+ of them errored\.</p>", dom
+    )
+    definitions = dom.split('<section id="definitions"')[1].split("</section>")[0]
+    assert definitions.count("<dt>Harvested %") == 1 and "Harvested % (δ=1.0, δ=0.5, δ=0.25)" in definitions
 
 
 def _pty_run(args: list[str], cols: int, env: dict[str, str], timeout: float = 300) -> str:

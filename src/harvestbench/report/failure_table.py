@@ -99,13 +99,13 @@ PARKING_NOTE = (
 
 def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
     """Stacked bars per row: the fruit categories, then the waypoint categories."""
-    from harvestbench.report.figures import pyplot, save_figure
+    from harvestbench.report.figures import pyplot, save_figure, shown_name
 
     if not rows:
         return []
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(13, 0.45 * len(rows) + 1.8), squeeze=False)
-    names = [f"{r.method} / {r.dataset}" for r in rows]
+    names = [f"{r.method} / {shown_name(r.dataset)}" for r in rows]
     for ax, cats, attr, title in (
         (axes[0][0], FRUIT_CATEGORIES, "fruit", "ground-truth fruit"),
         (axes[0][1], WAYPOINT_CATEGORIES, "waypoints", "waypoints"),

@@ -59,6 +59,11 @@ def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> 
     return paths
 
 
+def shown_name(dataset: str) -> str:
+    """A dataset as a figure names it: a folder given by its path by the folder's name alone."""
+    return Path(dataset).name or dataset
+
+
 def _datasets(records: Sequence[Record]) -> list[str]:
     return sorted({r.sample.dataset for r in records})
 
@@ -89,7 +94,7 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
             ax.plot(ds_, [100 * agg[f"harvested@{d}"].value for d in ds_], label=g.get("method"), **line_style(k))
         ax.set_xlabel("δ (m)")
         ax.set_ylabel("harvested %")
-        ax.set_title(f"Harvested vs δ: {ds}")
+        ax.set_title(f"Harvested vs δ: {shown_name(ds)}")
         ax.set_ylim(0, 105)
         ax.legend(fontsize=7)
     fig.tight_layout()
@@ -113,7 +118,7 @@ def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel:
         for ax, yl in zip(row, ("harvested % δ=0.25", "collision % (order)", "distance m"), strict=True):
             ax.set_xlabel(xlabel)
             ax.set_ylabel(yl)
-            ax.set_title(f"{yl} vs {xlabel}: {ds}", fontsize=9)
+            ax.set_title(f"{yl} vs {xlabel}: {shown_name(ds)}", fontsize=9)
         row[0].legend(fontsize=7)
     fig.tight_layout()
     return save_figure(fig, out, name)
@@ -154,7 +159,7 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
         ax.margins(0.15)
         ax.set_xlabel("median lateral error (m)")
         ax.set_ylabel("median depth error (m)")
-        ax.set_title(f"Localisation error: {ds}")
+        ax.set_title(f"Localisation error: {shown_name(ds)}")
         ax.legend(fontsize=7)
     fig.tight_layout()
     return save_figure(fig, out, "errors")

@@ -155,6 +155,15 @@ const seen = Array.from(document.querySelectorAll("th[data-headline]")).filter((
   return r.width > 0 && r.left >= 0 && r.right <= root.clientWidth;
 });
 document.body.setAttribute("data-headline-visible", seen.length ? "yes" : "no");
+const numbers = Array.from(document.querySelectorAll("table.numbers td.n"));
+const aligns = new Set(numbers.map((c) => getComputedStyle(c).textAlign));
+document.body.setAttribute("data-number-align", [...aligns].join(" "));
+const lines = Array.from(document.querySelectorAll("table.numbers td.t")).map((c) => {
+  const r = document.createRange();
+  r.selectNodeContents(c);
+  return r.getClientRects().length;
+});
+document.body.setAttribute("data-name-lines", String(Math.max(0, ...lines)));
 document.body.setAttribute("data-rendered", "yes");
 </script></body></html>
 """
