@@ -147,9 +147,10 @@ def test_openai_compatible_without_a_base_url_is_a_clear_error(tmp_path: Path, s
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "openai-compatible:llava" in res.stderr and "base URL" in res.stderr
     cfg = fault_config(tmp_path, one_scene(tmp_path, synth_dir), ["openai-compatible:llava"])
-    for args in (("--dry-run",), ()):
-        res = _cli("run", str(cfg), "--out", str(tmp_path / "r"), *args)
-        assert res.returncode == 2 and "base URL" in res.stderr and "Traceback" not in res.stderr
+    res = _cli("run", str(cfg), "--out", str(tmp_path / "r"), "--dry-run")  # prices it, says a run refuses
+    assert res.returncode == 0 and "base URL" in res.stdout and "a real run refuses it" in res.stdout, res.stdout
+    res = _cli("run", str(cfg), "--out", str(tmp_path / "r"))
+    assert res.returncode == 2 and "base URL" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "r" / RECORDS).exists()
 
 
@@ -210,8 +211,8 @@ def test_dry_run_rejects_what_run_rejects_and_estimates_tokens_and_cost(
     for needle, cfg in bad.items():
         res = _cli("run", str(cfg), "--dry-run", "--registry", str(reg))
         assert res.returncode == 2 and needle in res.stderr and "Traceback" not in res.stderr, res.stderr
-    res = _cli("run", str(fault_config(tmp_path, data, ["gpt-4o"])), "--dry-run")
-    assert res.returncode == 2 and "OPENAI_API_KEY" in res.stderr
+    res = _cli("run", str(fault_config(tmp_path, data, ["gpt-4o"])), "--dry-run")  # priced before the key exists
+    assert res.returncode == 0 and "OPENAI_API_KEY unset): priced above" in res.stdout, res.stdout + res.stderr
     cfg = fault_config(tmp_path, data, ["priced", "openai-compatible:free"], planners=["zone"], repeats=2)
     res = _cli("run", str(cfg), "--dry-run", "--registry", str(reg), "--base-url", "http://127.0.0.1:9/v1")
     assert res.returncode == 0, res.stderr
