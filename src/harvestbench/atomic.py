@@ -62,7 +62,12 @@ def write_text_atomic(path: Path, text: str, errors: str = "strict") -> None:
 def append_line(path: Path, line: str) -> None:
     """Append one line and flush it to disk; a failed append (no space) is cut back off, so the
     file never ends in a torn line."""
-    data = (line if line.endswith("\n") else line + "\n").encode("utf-8")
+    append_lines(path, [line])
+
+
+def append_lines(path: Path, lines: list[str]) -> None:
+    """Append the lines with one flush to disk, whole or not at all (a failed append is cut back off)."""
+    data = "".join(line if line.endswith("\n") else line + "\n" for line in lines).encode("utf-8")
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
     try:
         size = os.fstat(fd).st_size

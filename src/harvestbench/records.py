@@ -256,29 +256,16 @@ class RecordWriter:
 def _append_batch(path: Path, lines: list[str]) -> None:
     """Append the lines with one fsync; if they cannot be written whole, they are cut back off
     and appended one by one (`atomic.append_line`), so every line that fits is kept."""
-    import contextlib
-    import os
-
-    from harvestbench.atomic import append_line
+    from harvestbench.atomic import append_line, append_lines
 
     if len(lines) == 1:
         append_line(path, lines[0])
         return
-    data = "".join(line + "\n" for line in lines).encode("utf-8")
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
     try:
-        size = os.fstat(fd).st_size
-        try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view) :]
-            os.fsync(fd)
-            return
-        except OSError:
-            with contextlib.suppress(OSError):
-                os.ftruncate(fd, size)
-    finally:
-        os.close(fd)
+        append_lines(path, lines)
+        return
+    except OSError:  # cut back off whole: keep every line that fits, one by one
+        pass
     for line in lines:
         append_line(path, line)
 
