@@ -313,7 +313,9 @@ def test_two_reports_at_once_one_waits_and_the_folder_ends_with_the_newer_whole(
     deadline = time.monotonic() + 60
     while not _report_lock_held(run_dir) and first.poll() is None and time.monotonic() < deadline:
         time.sleep(0.002)
-    (run_dir / RECORDS).write_text("".join(lines))  # the run went on: all six records
+    grown = run_dir / "records.grown"  # the run went on: all six records (swapped in whole, so a
+    grown.write_text("".join(lines))  # reader sees the three or the six, never an empty file)
+    os.replace(grown, run_dir / RECORDS)
     second = _start("report", str(run_dir))
     outs = [first.communicate(timeout=120), second.communicate(timeout=120)]
     assert [first.returncode, second.returncode] == [0, 0], outs
