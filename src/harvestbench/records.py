@@ -122,7 +122,8 @@ def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
         out.setdefault("error", "no output (schema-1 record)")
         out["error_kind"] = out.get("error_kind") or "unknown"
     try:  # schema-1 metrics that lack fields of today's: none until `rescore` scores the output again
-        SceneMetrics.model_validate(out["metrics"]) if out["metrics"] is not None else None
+        if out["metrics"] is not None:
+            SceneMetrics.model_validate(out["metrics"])
     except ValidationError:
         out["metrics"] = None
     return out

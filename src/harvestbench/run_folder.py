@@ -1,6 +1,6 @@
-"""A run folder's files, read and written in one place: `records.jsonl` (its lines: `records.py`),
-`config.yaml` (the resolved run config), `provenance.json` (what the run ran on) and
-`invocations.jsonl` (one line per command that ran in the folder). `RunDir` is what `run`,
+"""A run folder's files beside its records (`records.jsonl`, read and written by `records.py`), read
+and written in one place: `config.yaml` (the resolved run config), `provenance.json` (what the run
+ran on) and `invocations.jsonl` (one line per command that ran in the folder). `RunDir` is what `run`,
 `rescore`, `report` and the demo use; nothing else opens these files. Older folders that lack a
 file or a field read as unknown (None), never as a guess."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, JsonValue, ValidationError
 
-from harvestbench.records import RECORDS, Record, latest_by_key, read_records
+from harvestbench.records import RECORDS
 
 CONFIG = "config.yaml"
 PROVENANCE = "provenance.json"
@@ -70,12 +70,6 @@ class RunDir:
         """Whether the folder holds a run (a non-empty records file)."""
         p = self.file(RECORDS)
         return p.is_file() and p.stat().st_size > 0
-
-    def records(self) -> list[Record]:
-        return read_records(self.path)
-
-    def latest(self) -> dict[str, Record]:
-        return latest_by_key(self.records())
 
     def config(self) -> dict[str, JsonValue] | None:
         """The saved config as written (None: no `config.yaml`); ValueError when it does not parse."""

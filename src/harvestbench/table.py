@@ -73,6 +73,12 @@ class Table(Mapping[str, T], Generic[T]):
         known = ", ".join(self._entries) or "none"
         return UnknownName(f"unknown {self.kind} {name!r}; known {self.kind}s: {known}")
 
+    def known(self, name: str) -> str:
+        """`name` itself where the table has it, else its `unknown` error (for validators)."""
+        if name not in self:
+            raise self.unknown(name)
+        return name
+
     def __getitem__(self, name: str) -> T:
         try:
             return self._entries[name]

@@ -53,9 +53,7 @@ class ExecutorConfig(BaseModel):
     def _known_kind(cls, v: str) -> str:
         from harvestbench.experiments.executors.table import EXECUTORS
 
-        if v not in EXECUTORS:
-            raise EXECUTORS.unknown(v)
-        return v
+        return EXECUTORS.known(v)
 
 
 class RunConfig(BaseModel):
@@ -134,9 +132,8 @@ class RunConfig(BaseModel):
         for p in self.perception:
             try:
                 p.check()
-            except ValueError as exc:
-                why = str(exc)  # already names the pipeline (`PerceptionConfig.check`)
-                raise ConfigError(why if why.startswith(p.label) else f"perception ({p.label}): {why}") from None
+            except ValueError as exc:  # one line that names the pipeline (`PerceptionConfig.check`)
+                raise ConfigError(str(exc)) from None
 
     @field_validator("datasets")
     @classmethod

@@ -29,10 +29,8 @@ class PerceptionConfig(BaseModel):
 
     @model_validator(mode="after")
     def _known(self) -> PerceptionConfig:
-        if self.detector not in DETECTORS:
-            raise DETECTORS.unknown(self.detector)
-        if self.segmenter not in SEGMENTERS:
-            raise SEGMENTERS.unknown(self.segmenter)
+        DETECTORS.known(self.detector)
+        SEGMENTERS.known(self.segmenter)
         if self.weights is not None and not DETECTORS[self.detector].weights:
             raise ValueError(f"detector {self.detector!r} takes no weights (weights: {self.weights})")
         if self.sam2_weights is not None and not SEGMENTERS[self.segmenter].weights:

@@ -52,9 +52,7 @@ class ModelEntry(BaseModel):
     def _known_provider(cls, v: str) -> str:
         from harvestbench.vlm.providers.table import PROVIDERS
 
-        if v not in PROVIDERS:
-            raise PROVIDERS.unknown(v)
-        return v
+        return PROVIDERS.known(v)
 
     def key_envs(self) -> tuple[str, ...]:
         from harvestbench.vlm.providers.table import provider_spec
