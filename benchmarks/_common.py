@@ -20,11 +20,13 @@ def pin_one_core() -> str:
 
 
 def best_rate(fn: Callable[[], object], n: int, repeats: int = 5) -> float:
-    """Calls per second of `fn`, best over `repeats` batches of `n` calls."""
+    """Calls per second of `fn`, best over `repeats` batches of `n` calls, in CPU seconds of this
+    process (`time.process_time`): on an idle core the same as wall seconds, and on a shared
+    machine not inflated by the time other processes hold the core."""
     best = 0.0
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = time.process_time()
         for _ in range(n):
             fn()
-        best = max(best, n / (time.perf_counter() - t))
+        best = max(best, n / (time.process_time() - t))
     return best

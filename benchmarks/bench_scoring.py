@@ -11,6 +11,7 @@ Run: .venv/bin/python benchmarks/bench_scoring.py
 
 from __future__ import annotations
 
+import itertools
 import json
 import random
 
@@ -20,6 +21,7 @@ from harvestbench.metrics import score_plan, score_reply
 from harvestbench.plan import parse_reply
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene
+from harvestbench.scene_geometry import CACHED_SCENES
 
 TARGET = 5000.0
 
@@ -62,12 +64,19 @@ def main() -> dict[str, float]:
         breakdown(scene, parsed.plan, robot)
 
     both = best_rate(with_breakdown, 300)
+    # A run scores each scene once per model, variant and repeat; the first score of a scene also
+    # computes its plan-independent geometry (`scene_geometry`). Distinct scene objects, more than
+    # the geometry cache holds, give that cold rate.
+    cold_scenes = [scene.model_copy() for _ in range(4 * CACHED_SCENES)]
+    cold_iter = itertools.cycle(cold_scenes)
+    cold = best_rate(lambda: score_reply(next(cold_iter), reply, robot), len(cold_scenes))
     print(f"scoring, {where}")
     print(
         f"  10 fruit x 3 arms : {base:7.0f} scene-scores/s ({base / TARGET:.2f}x the 5,000/s target);"
-        f" with the failure breakdown {both:7.0f}/s; parse alone {parse_only:7.0f}/s"
+        f" with the failure breakdown {both:7.0f}/s; parse alone {parse_only:7.0f}/s;"
+        f" first score of a scene {cold:7.0f}/s"
     )
-    out = {"base_per_s": base, "breakdown_per_s": both, "parse_per_s": parse_only}
+    out = {"base_per_s": base, "breakdown_per_s": both, "parse_per_s": parse_only, "cold_per_s": cold}
     print("  rate relative to 10 x 3 (higher is faster):")
     print("    fruit \\ arms " + "".join(f"{m:>8d}" for m in (1, 2, 3, 4, 6)))
     for n in (5, 10, 20, 40):

@@ -20,10 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvestbench.metrics import grown_boxes, max_matching
+from harvestbench.metrics import max_matching
 from harvestbench.plan import Plan
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
+from harvestbench.scene_geometry import scene_geometry
 
 FRUIT_CATEGORIES = ("harvested", "depth error", "lateral error", "missed")
 WAYPOINT_CATEGORIES = (
@@ -45,9 +46,8 @@ class Breakdown:
         return Counter(c for _, c in self.waypoints)
 
 
-def _image_tests(points: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
-    """(inside the grown box, near the box) for every waypoint x fruit pair."""
-    boxes = grown_boxes(scene)
+def _image_tests(points: np.ndarray, scene: Scene, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(inside the grown box, near the box) for every waypoint x fruit pair (`boxes`: `grown_boxes`)."""
     cam = scene.camera
     projects = points[:, 1] > MIN_PROJECT_DEPTH_M
     y = np.where(projects, points[:, 1], 1.0)
@@ -71,24 +71,28 @@ def breakdown(scene: Scene, plan: Plan, robot: RobotConfig) -> Breakdown:
     """The categories of every fruit and waypoint of `plan` on `scene`."""
     arms = [i for i, arm in enumerate(plan.waypoints) for _ in arm]
     pts = np.array([p for arm in plan.waypoints for p in arm], float).reshape(-1, 3)
-    centers = np.array(scene.centers, float)
+    geo = scene_geometry(scene, robot)
+    centers = geo.centers
     n_p, n_g = len(pts), len(centers)
     fruit = ["missed"] * n_g
     wp = [""] * n_p
     if n_p:
         dist = np.linalg.norm(pts[:, None, :] - centers[None, :, :], axis=2)
-        inside, near = _image_tests(pts, scene)
+        inside, near = _image_tests(pts, scene, geo.boxes)
         rows, cols = max_matching(dist <= HARVEST_DELTA_M, dist)
-        for p, g in zip(rows, cols, strict=True):
+        free_p, free_g = np.ones(n_p, bool), np.ones(n_g, bool)
+        for p, g in zip(rows.tolist(), cols.tolist(), strict=True):
             fruit[g], wp[p] = "harvested", "harvested"
+        free_p[rows], free_g[cols] = False, False
         for test, name in ((inside, "depth error"), (near, "lateral error")):
-            free_p = np.array([wp[p] == "" for p in range(n_p)])
-            free_g = np.array([fruit[g] == "missed" for g in range(n_g)])
             allowed = test & free_p[:, None] & free_g[None, :]
+            if not allowed.any():
+                continue
             rows, cols = max_matching(allowed, dist)
-            for p, g in zip(rows, cols, strict=True):
+            for p, g in zip(rows.tolist(), cols.tolist(), strict=True):
                 fruit[g], wp[p] = name, name
-        ws = scene.workspace(robot.padding_m)
+            free_p[rows], free_g[cols] = False, False
+        ws = geo.workspace
         wrong = _wrong_arm(arms, pts[:, 0])
         outside = (
             (pts[:, 0] < ws.x_min) | (pts[:, 0] > ws.x_max) | (pts[:, 1] < ws.y_min) | (pts[:, 1] > ws.y_max)

@@ -11,8 +11,9 @@ import numpy as np
 
 from harvestbench.metric_table import Estimate
 from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
-from harvestbench.robot import Point, RobotConfig, home_positions
-from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
+from harvestbench.robot import Point, RobotConfig
+from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
+from harvestbench.scene_geometry import SceneGeometry, scene_geometry
 from harvestbench.verify import Conflict, OrderViolation, check_timing, order_violation
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
@@ -168,33 +169,6 @@ def _distances(waypoints: np.ndarray, centers: np.ndarray) -> np.ndarray:
     return out
 
 
-def grown_bbox(fruit: Fruit, scene: Scene) -> tuple[float, float, float, float] | None:
-    """Centre and grown half-sizes (bu, bv, gw, gh) of a fruit's bbox for the detection test."""
-    box = fruit.bbox
-    if box is None:
-        box = _projected_sphere_box(fruit, scene)
-        if box is None:
-            return None
-    bu, bv = (box[0] + box[2]) / 2.0, (box[1] + box[3]) / 2.0
-    hw, hh = (box[2] - box[0]) / 2.0, (box[3] - box[1]) / 2.0
-    return bu, bv, max(1.5 * hw, hw + 12.0), max(1.5 * hh, hh + 12.0)
-
-
-def _projected_sphere_box(fruit: Fruit, scene: Scene) -> tuple[float, float, float, float] | None:
-    uv = scene.camera.project(fruit.center)
-    if uv is None:
-        return None
-    r = fruit.diameter_m / 2.0
-    y = fruit.center[1]
-    ru, rv = scene.camera.fx * r / y, scene.camera.fy * r / y
-    return (uv[0] - ru, uv[1] - rv, uv[0] + ru, uv[1] + rv)
-
-
-def grown_boxes(scene: Scene) -> np.ndarray:
-    """`grown_bbox` of every fruit as a fruit x 4 array (NaN where a fruit has none)."""
-    return np.array([grown_bbox(f, scene) or (np.nan,) * 4 for f in scene.fruits], float).reshape(-1, 4)
-
-
 def _inside_boxes(p: np.ndarray, boxes: np.ndarray, scene: Scene) -> np.ndarray:
     """Waypoints (n x 3) x fruit: the waypoint projects inside the fruit's grown box."""
     cam = scene.camera
@@ -208,14 +182,6 @@ def _inside_boxes(p: np.ndarray, boxes: np.ndarray, scene: Scene) -> np.ndarray:
         & (np.abs(v[:, None] - boxes[None, :, 1]) <= boxes[None, :, 3])
     )
     return out
-
-
-def detection_matching(points: Sequence[Point], scene: Scene, seed: tuple[np.ndarray, np.ndarray] | None = None) -> int:
-    """Size of the largest matching whose waypoint projects inside the fruit's grown bbox
-    (`seed`: a matching of waypoint rows to fruit, as `matching_size` takes it)."""
-    if not points:
-        return 0
-    return matching_size(_inside_boxes(np.asarray(points, float), grown_boxes(scene), scene), seed)
 
 
 # ---------------------------------------------------------------- per scene
@@ -234,17 +200,19 @@ def trajectory_distance(plan: Plan, homes: Sequence[Point], y_retract: float) ->
 
 def detach_times_for(plan: Plan, scene: Scene, robot: RobotConfig) -> list[list[float]]:
     """Per pick: the detach time of the ground-truth fruit nearest to the waypoint."""
-    centers = np.asarray(scene.centers, float)
-    times = [robot.detach_time_s if f.detach_time_s is None else f.detach_time_s for f in scene.fruits]
-    if all(t == times[0] for t in times):
-        return [[times[0]] * len(arm) for arm in plan.waypoints]
+    return _detach_times(plan, scene_geometry(scene, robot))
+
+
+def _detach_times(plan: Plan, geo: SceneGeometry) -> list[list[float]]:
+    if geo.uniform_detach_s is not None:
+        return [[geo.uniform_detach_s] * len(arm) for arm in plan.waypoints]
     out: list[list[float]] = []
     for arm in plan.waypoints:
         if not arm:
             out.append([])
             continue
-        d = _distances(np.asarray(arm, float), centers)
-        out.append([times[int(j)] for j in d.argmin(axis=1)])
+        d = _distances(np.asarray(arm, float), geo.centers)
+        out.append([geo.detach_s[int(j)] for j in d.argmin(axis=1)])
     return out
 
 
@@ -260,44 +228,45 @@ def score_plan(
     plan = parsed.plan
     if plan.num_arms != robot.num_arms:
         raise ValueError(f"plan has {plan.num_arms} arms but the robot has {robot.num_arms}")
-    ws = scene.workspace(robot.padding_m)
-    homes = home_positions(ws, robot)
+    geo = scene_geometry(scene, robot)
     pts = plan.all_waypoints
-    centers = np.asarray(scene.centers, float)
-    wp = np.asarray(pts, float).reshape(-1, 3)
-
-    n_harvested: dict[float, int] = {}
+    n_harvested = {float(d): 0 for d in deltas}
     lateral: tuple[float, ...] = ()
     depth: tuple[float, ...] = ()
-    seed: tuple[np.ndarray, np.ndarray] | None = None  # the loosest matching, a lower bound for the others
-    if len(wp):
-        dist = _distances(wp, centers)
+    n_detected = 0
+    if pts:
+        wp = np.asarray(pts, float)
+        dist = _distances(wp, geo.centers)
         # The loosest delta's pairs give the errors; the others need only the matching's size.
         widest, *tighter = sorted(deltas, reverse=True)
         rows, cols = max_matching(dist <= widest, dist)
         n_harvested[float(widest)] = len(rows)
-        for d in tighter:
-            n_harvested[float(d)] = matching_size(dist <= d, (rows, cols))
-        n_harvested = {float(d): n_harvested[float(d)] for d in deltas}
-        seed = rows, cols
-        diff = wp[rows] - centers[cols]
-        lateral = tuple(float(v) for v in np.hypot(diff[:, 0], diff[:, 2]))
-        depth = tuple(float(v) for v in np.abs(diff[:, 1]))
-    else:
-        n_harvested = {float(d): 0 for d in deltas}
+        if tighter:
+            # `matching_size` with the loosest pairs as its seed, its bound from the nearest distances.
+            near_row, near_col, seeded = dist.min(axis=1), dist.min(axis=0), dist[rows, cols]
+            for d in tighter:
+                upper = min(int(np.count_nonzero(near_row <= d)), int(np.count_nonzero(near_col <= d)))
+                ok = int(np.count_nonzero(seeded <= d)) == upper
+                n_harvested[float(d)] = upper if ok else matching_size(dist <= d)
+        diff = wp[rows] - geo.centers[cols]
+        lateral = tuple(np.hypot(diff[:, 0], diff[:, 2]).tolist())
+        depth = tuple(np.abs(diff[:, 1]).tolist())
+        # The loosest matching is a lower bound for the detection test's.
+        n_detected = matching_size(_inside_boxes(wp, geo.boxes, scene), (rows, cols))
 
-    makespan, conflict = check_timing(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
+    ws = geo.workspace
+    makespan, conflict = check_timing(plan, geo.homes, robot, ws.y_retract, _detach_times(plan, geo))
     violation = order_violation(plan)
     return SceneScore(
         scene=scene.id,
         parse_status=parsed.status,
         n_gt=len(scene.fruits),
         n_pred=len(pts),
-        n_detected=detection_matching(pts, scene, seed),
+        n_detected=n_detected,
         n_harvested=n_harvested,
         order_violation=violation is not None,
         kinematic_collision=conflict is not None,
-        trajectory_distance_m=trajectory_distance(plan, homes, ws.y_retract),
+        trajectory_distance_m=trajectory_distance(plan, geo.homes, ws.y_retract),
         makespan_s=makespan,
         lateral_errors_m=lateral,
         depth_errors_m=depth,

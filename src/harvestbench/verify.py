@@ -156,9 +156,64 @@ def check_timing(
     y_retract: float,
     detach_times: Sequence[Sequence[float]] | None = None,
 ) -> tuple[float, Conflict | None]:
-    """(makespan, first conflict) of `execute`, without building the per-pick timeline (the scorer's use)."""
-    all_phases, finish = _timelines(plan, homes, robot, y_retract, detach_times, None)
-    return max(finish, default=0.0), _first_conflict(all_phases, robot.min_gap_m)
+    """(makespan, first conflict) of `execute`, without building the per-pick timeline (the scorer's use).
+
+    A carriage only ever moves between its home and its waypoints' X, so two neighbours whose X
+    extents stay at least Delta apart can never conflict: only the other pairs are traced."""
+    if len(homes) != plan.num_arms:
+        raise ValueError(f"{len(homes)} homes for {plan.num_arms} arms")
+    finish, lo, hi = _finish_and_extent(plan, homes, robot, y_retract, detach_times)
+    gap = robot.min_gap_m
+    close = [k for k in range(plan.num_arms - 1) if lo[k + 1] - hi[k] < gap]
+    if not close:
+        return max(finish, default=0.0), None
+    traced = {k for pair in close for k in (pair, pair + 1)}
+    phases = {k: _arm_timeline(plan, k, homes[k], robot, y_retract, detach_times, None)[0] for k in traced}
+    first: Conflict | None = None
+    for k in close:
+        c = _pair_conflict(phases[k], phases[k + 1], gap, k + 1)
+        if c is not None and (first is None or c.time_s < first.time_s):
+            first = c
+    return max(finish, default=0.0), first
+
+
+def _finish_and_extent(
+    plan: Plan,
+    homes: Sequence[Point],
+    robot: RobotConfig,
+    y_retract: float,
+    detach_times: Sequence[Sequence[float]] | None,
+) -> tuple[list[float], list[float], list[float]]:
+    """Every arm's finish time (the same floats as `_arm_timeline`'s) and its X extent over the run."""
+    finish: list[float] = []
+    lo: list[float] = []
+    hi: list[float] = []
+    # `AxisLimits.move_time` inlined, operation for operation (the same floats, a third of the time).
+    vx, ax = robot.x_axis.speed, robot.x_axis.accel
+    vz, az = robot.z_axis.speed, robot.z_axis.accel
+    vy, ay = robot.y_axis.speed, robot.y_axis.accel
+    detach0 = robot.detach_time_s
+    for k, arm in enumerate(plan.waypoints):
+        hx, _, hz = homes[k]
+        t, x, z = 0.0, hx, hz
+        x_lo = x_hi = hx
+        sched = plan.schedule[k] if plan.schedule is not None else None
+        for j, (wx, wy, wz) in enumerate(arm):
+            start = t if sched is None else max(sched[j], t)
+            detach = detach_times[k][j] if detach_times is not None else detach0
+            d = abs(wx - x)
+            tx = 2.0 * math.sqrt(d / ax) if d <= vx * vx / ax else d / vx + vx / ax
+            d = abs(wz - z)
+            tz = 2.0 * math.sqrt(d / az) if d <= vz * vz / az else d / vz + vz / az
+            d = abs(wy - y_retract)
+            ty = 2.0 * math.sqrt(d / ay) if d <= vy * vy / ay else d / vy + vy / ay
+            t = start + max(tx, tz) + 2.0 * ty + detach
+            x, z = wx, wz
+            x_lo, x_hi = min(x_lo, wx), max(x_hi, wx)
+        finish.append(t)
+        lo.append(x_lo)
+        hi.append(x_hi)
+    return finish, lo, hi
 
 
 def _timelines(
@@ -172,29 +227,38 @@ def _timelines(
     """Every arm's X phases and finish time; each pick's timeline appended to `picks` unless None."""
     if len(homes) != plan.num_arms:
         raise ValueError(f"{len(homes)} homes for {plan.num_arms} arms")
-    all_phases: list[tuple[Phase, ...]] = []
-    finish: list[float] = []
+    arms = [_arm_timeline(plan, k, homes[k], robot, y_retract, detach_times, picks) for k in range(plan.num_arms)]
+    return [phases for phases, _ in arms], [t for _, t in arms]
+
+
+def _arm_timeline(
+    plan: Plan,
+    k: int,
+    home: Point,
+    robot: RobotConfig,
+    y_retract: float,
+    detach_times: Sequence[Sequence[float]] | None,
+    picks: list[Pick] | None,
+) -> tuple[tuple[Phase, ...], float]:
+    """Arm k's (0-based) X phases and finish time; its picks' timelines appended to `picks` unless None."""
     x_axis, lateral_time, reach_time = robot.x_axis, robot.lateral_time, robot.reach_time
-    for k, arm in enumerate(plan.waypoints):
-        hx, _, hz = homes[k]
-        phases = [Phase(0.0, hx, 0.0, 0.0)]
-        t, x, z = 0.0, hx, hz
-        sched = plan.schedule[k] if plan.schedule is not None else None
-        for j, wp in enumerate(arm):
-            start = t if sched is None else max(sched[j], t)
-            wx, wy, wz = wp
-            lateral = lateral_time(wx - x, wz - z)
-            _x_phases(start, x, wx, x_axis, phases)
-            reach = reach_time(wy - y_retract)
-            detach = detach_times[k][j] if detach_times is not None else robot.detach_time_s
-            arrive = start + lateral
-            done = arrive + 2.0 * reach + detach
-            if picks is not None:
-                picks.append(Pick(k + 1, j, wp, start, arrive, arrive + reach, done))
-            t, x, z = done, wx, wz
-        all_phases.append(tuple(_dedupe(phases)))
-        finish.append(t)
-    return all_phases, finish
+    hx, _, hz = home
+    phases = [Phase(0.0, hx, 0.0, 0.0)]
+    t, x, z = 0.0, hx, hz
+    sched = plan.schedule[k] if plan.schedule is not None else None
+    for j, wp in enumerate(plan.waypoints[k]):
+        start = t if sched is None else max(sched[j], t)
+        wx, wy, wz = wp
+        lateral = lateral_time(wx - x, wz - z)
+        _x_phases(start, x, wx, x_axis, phases)
+        reach = reach_time(wy - y_retract)
+        detach = detach_times[k][j] if detach_times is not None else robot.detach_time_s
+        arrive = start + lateral
+        done = arrive + 2.0 * reach + detach
+        if picks is not None:
+            picks.append(Pick(k + 1, j, wp, start, arrive, arrive + reach, done))
+        t, x, z = done, wx, wz
+    return tuple(_dedupe(phases)), t
 
 
 def _dedupe(phases: list[Phase]) -> list[Phase]:
