@@ -16,6 +16,7 @@ import bench_planner
 import bench_query
 import bench_ray
 import bench_report
+import bench_rerun
 import bench_scoring
 import bench_synth
 
@@ -35,5 +36,7 @@ if __name__ == "__main__":
     bench_perception.main()
     print()
     bench_report.main()
+    print()
+    bench_rerun.main(8000, 3)
     print()
     bench_ray.main()

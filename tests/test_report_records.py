@@ -129,3 +129,33 @@ def test_a_folder_of_schema_2_is_upgraded_its_report_says_to_rescore_and_rescore
     assert runner.invoke(app, ["report", str(run_dir)]).exit_code == 0
     assert "written before failure breakdowns" not in (run_dir / "report.html").read_text()
     assert "Zone baseline" in (run_dir / "tables" / "failures.md").read_text()
+
+
+def test_records_read_from_their_json_text_equal_those_read_through_the_upgrade_path(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`read_records` validates a current line from its JSON text and anything else through
+    `Record.from_json`: both give the same records; an older schema is upgraded, a torn line is
+    dropped, a line that is not a record is named and skipped, and the garbage collector it pauses
+    while reading is on again afterwards."""
+    import gc
+
+    from harvestbench.records import Record
+    from harvestbench.records import read_records as read_typed
+
+    v2_lines = (V2_RUN / RECORDS).read_text().splitlines()
+    upgraded = [Record.from_json(json.loads(line)) for line in v2_lines]
+    current = [rec.to_line() for rec in upgraded]
+    assert all('"schema": "harvestbench.record/3"' in line for line in current)
+    compact = json.dumps(json.loads(current[0]), separators=(",", ":"))  # not to_line's spacing: the slow path
+    foreign = json.dumps({**json.loads(current[1]), "status": "finished"})  # valid JSON, not a record
+    run = tmp_path / "mixed"
+    run.mkdir()
+    lines = [*current, compact, v2_lines[0], foreign, '{"key": "torn']
+    (run / RECORDS).write_text("\n".join(lines) + "\n")
+    assert gc.isenabled()
+    got = read_typed(run)
+    assert gc.isenabled()
+    assert got == [*upgraded, upgraded[0], upgraded[0]]
+    assert [r.to_line() for r in got[: len(current)]] == current
+    assert f"{run / RECORDS}:{len(current) + 3}: not a record" in capsys.readouterr().err

@@ -77,13 +77,13 @@ def run_cmd(
             for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
                 typer.echo(line)
             return
-        check_run(cfg, None if new else run_dir, choice.names, registry, base_url)  # nothing written yet
+        samples = check_run(cfg, None if new else run_dir, choice.names, registry, base_url)  # nothing written yet
         held = holding_fresh(run_dir, lock=not no_lock) if new else holding(run_dir, wait, lock=not no_lock)
         with held as run_dir:
             if new:
                 typer.echo(echo_safe(f"run folder: {run_dir}"), err=True)
             summary = run_experiment(cfg, run_dir, choice.names, registry, use_cache=not no_cache, argv=sys.argv,
-                                     base_url=base_url, skipped=choice.skipped)  # fmt: skip
+                                     base_url=base_url, skipped=choice.skipped, samples=samples)  # fmt: skip
             _after_run(run_dir, cfg.name, summary, report)
     except KeyboardInterrupt:
         typer.echo(

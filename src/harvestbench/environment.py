@@ -51,10 +51,28 @@ def installed() -> dict[str, str]:
     """name -> version of every installed distribution this interpreter sees (first on the path wins)."""
     out: dict[str, str] = {}
     for dist in metadata.distributions(path=_search_path()):
-        name = dist.metadata["Name"]
+        name, version = _name_version(dist)
         if name and normalise(name) not in out:
-            out[normalise(name)] = dist.version
+            out[normalise(name)] = version
     return dict(sorted(out.items()))
+
+
+def _name_version(dist: metadata.Distribution) -> tuple[str | None, str]:
+    """`Name` and `Version` from the head of a wheel's METADATA (core metadata puts them in its
+    first lines: reading them there costs a tenth of `dist.metadata`'s parse of the whole file,
+    description included); anything else through `dist.metadata`."""
+    text = dist.read_text("METADATA")
+    if text is not None:
+        fields: dict[str, str] = {}
+        for line in text.splitlines():
+            if not line.strip():
+                break  # the end of the headers
+            key, sep, value = line.partition(":")
+            if sep and key in ("Name", "Version") and key not in fields:
+                fields[key] = value.strip()
+                if len(fields) == 2:
+                    return fields["Name"], fields["Version"]
+    return dist.metadata["Name"], dist.version
 
 
 def read_lock(path: Path) -> dict[str, str]:

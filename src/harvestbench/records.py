@@ -11,6 +11,7 @@ breakdown); `harvestbench rescore` re-parses and re-scores them and writes the c
 
 from __future__ import annotations
 
+import gc
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -155,15 +156,37 @@ def read_records(run_dir: Path) -> list[Record]:
     if not path.is_file():
         return []
     out = []
-    with path.open("rb") as fh:
-        for n, line in enumerate(fh, start=1):
-            try:
-                out.append(Record.from_json(json.loads(line)))
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                continue
-            except (ValidationError, TypeError, AttributeError, ValueError) as exc:
-                print(f"warning: {path}:{n}: not a record ({type(exc).__name__}); skipped", file=sys.stderr)
+    # Tens of thousands of small objects: the cyclic collector would walk the growing list again
+    # and again (two thirds of the time); nothing read here forms a cycle.
+    collecting = gc.isenabled()
+    gc.disable()
+    try:
+        with path.open("rb") as fh:
+            for n, line in enumerate(fh, start=1):
+                try:
+                    out.append(_record_of_line(line))
+                except (json.JSONDecodeError, UnicodeDecodeError):
+                    continue
+                except (ValidationError, TypeError, AttributeError, ValueError) as exc:
+                    print(f"warning: {path}:{n}: not a record ({type(exc).__name__}); skipped", file=sys.stderr)
+    finally:
+        if collecting:
+            gc.enable()
     return out
+
+
+_CURRENT = f'"schema": "{RECORD_SCHEMA}"'.encode()
+
+
+def _record_of_line(line: bytes) -> Record:
+    """A line as written by `Record.to_line` is validated from its JSON text directly; any other
+    (an older schema, a torn or foreign line) goes through `Record.from_json`."""
+    if _CURRENT in line:
+        try:
+            return Record.model_validate_json(line)
+        except ValidationError:
+            pass
+    return Record.from_json(json.loads(line))
 
 
 def latest_by_key(records: list[Record]) -> dict[str, Record]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from harvestbench.data.samples import samples_of
+from harvestbench.data.samples import Sample, samples_of
 from harvestbench.experiments.config import RunConfig, check_resumable
 from harvestbench.experiments.executors import Executor, RunContext, make_executor
 from harvestbench.experiments.folder_lock import holding
@@ -75,25 +75,28 @@ def run_experiment(
     base_url: str | None = None,
     executor: Executor | None = None,
     skipped: list[tuple[str, str]] | None = None,
+    samples: list[Sample] | None = None,
 ) -> RunSummary:
     """Run every sample not yet done in `run_dir`; append a record as each finishes. `skipped`
     (models `keyed` left out, with the reason) is written to the run's invocation log. The folder
-    is held (`folder_lock`) for the run, unless the caller holds it already."""
-    check_run(cfg, run_dir, models, registry, base_url)  # a config error creates nothing
+    is held (`folder_lock`) for the run, unless the caller holds it already. `samples`: what
+    `check_run` returned for these arguments, when the caller has checked them already."""
+    if samples is None:
+        samples = check_run(cfg, run_dir, models, registry, base_url)  # a config error creates nothing
     with holding(run_dir):
-        return _run_held(cfg, run_dir, models, registry, use_cache, argv, base_url, executor, skipped)
+        return _run_held(cfg, run_dir, models, registry, use_cache, argv, base_url, executor, skipped, samples)
 
 
 def check_run(
     cfg: RunConfig, run_dir: Path | None, models: list[str], registry: Path | None, base_url: str | None
-) -> None:
+) -> list[Sample]:
     """The config errors `run_experiment` would raise, raised before anything is written
-    (`run_dir` None: a fresh folder, nothing to resume)."""
+    (`run_dir` None: a fresh folder, nothing to resume); the run's samples."""
     if run_dir is not None:
         check_resumable(cfg, run_dir)
     cfg.check_pipelines()
     resolve_entries(cfg, models, registry, base_url)
-    samples_of(cfg, models)
+    return samples_of(cfg, models)
 
 
 def _run_held(
@@ -106,11 +109,10 @@ def _run_held(
     base_url: str | None,
     executor: Executor | None,
     skipped: list[tuple[str, str]] | None,
+    samples: list[Sample],
 ) -> RunSummary:
-    check_resumable(cfg, run_dir)
-    cfg.check_pipelines()
+    check_resumable(cfg, run_dir)  # again: the folder may have changed before it was held
     entries = resolve_entries(cfg, models, registry, base_url)
-    samples = samples_of(cfg, models)
     write_run_files(cfg, run_dir, argv or sys.argv, models, skipped)
     done = finished_keys(run_dir)
     todo = [s for s in samples if s.key not in done]
