@@ -138,3 +138,28 @@ def test_parking_waypoints_are_explained_and_counted_as_measured(tmp_path: Path,
     assert "Parking waypoints" not in failures_html(
         ReportData(run_dir, records, [], ["method"], [], {}, failures=plain)
     )
+
+
+def test_the_error_figure_of_rows_without_a_matched_waypoint_says_so_without_a_warning(tmp_path: Path) -> None:
+    """A dataset where no row's waypoint matched a fruit (every reply empty) has no point to place:
+    the panel says so, and matplotlib is never asked for a legend of nothing (its warning used to
+    reach the console of every such run)."""
+    import warnings
+
+    from harvestbench.records import Record
+
+    deltas = ("1.0", "0.5", "0.25")
+    metrics = {
+        "scene": "s", "parse_status": "ok", "n_gt": 3, "n_pred": 0, "detection_ratio": 0.0, "n_detected": 0,
+        "harvested_ratio": dict.fromkeys(deltas, 0.0), "n_harvested": dict.fromkeys(deltas, 0),
+        "order_violation": False, "kinematic_collision": False, "trajectory_distance_m": 0.0, "makespan_s": 0.0,
+        "lateral_error_m": None, "depth_error_m": None, "dropped_waypoints": 0, "dropped_arms": 0,
+        "first_conflict": None,
+    }  # fmt: skip
+    sample = {"dataset": "d", "scene": "s", "fruit_group": "<5", "method": "m", "kind": "model", "variant": "V1",
+              "zone": "none", "depth": "none", "arms": 2, "repeat": 0}  # fmt: skip
+    empty = Record.model_validate({"key": "k", "status": "done", "sample": sample, "metrics": metrics})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        paths = figures.fig_errors([empty], tmp_path)
+    assert paths and all(p.is_file() for p in paths)

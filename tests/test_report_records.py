@@ -159,3 +159,29 @@ def test_records_read_from_their_json_text_equal_those_read_through_the_upgrade_
     assert got == [*upgraded, upgraded[0], upgraded[0]]
     assert [r.to_line() for r in got[: len(current)]] == current
     assert f"{run / RECORDS}:{len(current) + 3}: not a record" in capsys.readouterr().err
+
+
+def test_the_scene_browser_shows_one_sample_per_row_and_scene_whatever_the_repeats() -> None:
+    """The browser's data grows with the rows and scenes, not the repeats: per scene, one sample
+    of each (method, variant, zone, depth, arms), the lowest repeat that is done, with the number
+    of repeats beside it."""
+    from harvestbench.records import Record
+    from harvestbench.report.scenes import scene_payload
+
+    base = [Record.from_json(json.loads(line)) for line in (V2_RUN / RECORDS).read_text().splitlines()]
+    base = [r.model_copy(update={"scene_dir": None}) for r in base]  # no images: the data only
+    recs = []
+    for r in base:
+        for repeat in (3, 1, 2, 0):
+            failed = repeat == 0 and r.sample.method == "zone"  # its lowest repeat errored
+            update: dict[str, object] = {"sample": r.sample.model_copy(update={"repeat": repeat})}
+            if failed:
+                update.update(status="error", error_kind="timeout", error="deadline", metrics=None)
+            recs.append(r.model_copy(update=update))
+    payload = scene_payload(recs)
+    assert [p["scene"] for p in payload] == ["apple-0", "apple-1"]
+    for p in payload:
+        shown = {s["method"]: (s["repeat"], s["repeats"], s["status"]) for s in p["samples"]}
+        assert len(p["samples"]) == 3
+        assert shown["Zone baseline"] == (1, 4, "done")
+        assert shown["Greedy baseline"] == (0, 4, "done")

@@ -160,11 +160,14 @@ def read_records(run_dir: Path) -> list[Record]:
     # and again (two thirds of the time); nothing read here forms a cycle.
     collecting = gc.isenabled()
     gc.disable()
+    robots: dict[RobotParams, RobotParams] = {}  # one object per distinct robot (frozen), not one per record
     try:
         with path.open("rb") as fh:
             for n, line in enumerate(fh, start=1):
                 try:
-                    out.append(_record_of_line(line))
+                    rec = _record_of_line(line)
+                    rec.robot = robots.setdefault(rec.robot, rec.robot)
+                    out.append(rec)
                 except (json.JSONDecodeError, UnicodeDecodeError):
                     continue
                 except (ValidationError, TypeError, AttributeError, ValueError) as exc:

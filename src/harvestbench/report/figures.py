@@ -160,7 +160,10 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
         ax.set_xlabel("median lateral error (m)")
         ax.set_ylabel("median depth error (m)")
         ax.set_title(f"Localisation error: {shown_name(ds)}")
-        ax.legend(fontsize=7)
+        if points:
+            ax.legend(fontsize=7)
+        else:  # no waypoint of any row matched a fruit: nothing to place, and it says so
+            ax.text(0.5, 0.5, "no waypoint matched a fruit", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     return save_figure(fig, out, "errors")
 

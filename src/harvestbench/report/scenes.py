@@ -173,9 +173,20 @@ def scene_list(records: Sequence[Record]) -> str:
     return f'<ul id="scenes" aria-label="scenes">{items}</ul>'
 
 
+def _shown_samples(recs: Sequence[Record]) -> list[tuple[Record, int]]:
+    """One record per row of the tables (method, variant, zone, depth, arms) of one scene, with how
+    many repeats that row has there: the lowest repeat that is `done`, else the lowest repeat. The
+    browser's size then grows with the rows and scenes, not with the repeats."""
+    groups: dict[tuple[str, str, str, str, int], list[Record]] = {}
+    for r in recs:
+        groups.setdefault((label(r), r.sample.variant, r.sample.zone, r.sample.depth, r.sample.arms), []).append(r)
+    return [(min(g, key=lambda r: (not r.ok, r.sample.repeat)), len(g)) for g in groups.values()]
+
+
 def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
-    """The scene browser's data: per scene its image and fruit (where its folder can be read) and
-    per sample the metrics, paths and stored failure categories."""
+    """The scene browser's data: per scene its image and fruit (where its folder can be read) and,
+    per row of the tables, one sample's metrics, paths and stored failure categories
+    (`_shown_samples`)."""
     by_scene: dict[tuple[str, str], list[Record]] = {}
     for r in records:
         by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
@@ -192,7 +203,7 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
             item["fruit"] = [_proj(cam, f.center, scale) for f in scene.fruits]
         if thumb is not None and scene is not None:
             item.update(image=thumb[0], w=round(scene.camera.width * scale), h=round(scene.camera.height * scale))
-        for r in recs:
+        for r, repeats in _shown_samples(recs):
             m = r.metrics
             b = r.breakdown if r.ok else None
             arms = r.plan.arm_waypoints() if r.plan else []
@@ -200,6 +211,7 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
                 {
                     "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
                     "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
+                    "repeat": r.sample.repeat, "repeats": repeats,
                     "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
                     "metrics": card_metrics(m),
                     "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in arms],
