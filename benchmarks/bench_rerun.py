@@ -5,7 +5,8 @@ one openai-compatible model answering from a loopback server (bench_query's, 10 
 repeats making up `--samples` model samples (default 8,000), concurrency 256, then its report.
 Then the same command again, in a fresh process, several times: it reads the config, finds every
 sample done in the records, checks the report's stamp and leaves the report as it is. Reported:
-the wall time of each rerun command (interpreter start and imports included), its peak RSS, and
+the wall time of each rerun command (interpreter start and imports included), its CPU seconds
+(user + system: what a loaded machine does not inflate), its peak RSS, and
 that it printed "report up to date". Target (issue 25): under 3 s at 8,000 samples.
 
 Run: .venv/bin/python benchmarks/bench_rerun.py [--samples 8000] [--reruns 5]
@@ -46,8 +47,8 @@ def _command(config: Path, registry: Path, run_dir: Path) -> list[str]:
     return [str(exe), "run", str(config), "--out", str(run_dir), "--registry", str(registry), "--no-cache"]
 
 
-def _timed(cmd: list[str], env: dict[str, str], log: Path) -> tuple[float, float, str]:
-    """Wall seconds, the child's own peak RSS (MiB, from `wait4`) and its output."""
+def _timed(cmd: list[str], env: dict[str, str], log: Path) -> tuple[float, float, float, str]:
+    """Wall seconds, the child's own CPU seconds and peak RSS (MiB, from `wait4`), its output."""
     with log.open("w") as fh:
         t = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env)
@@ -57,7 +58,7 @@ def _timed(cmd: list[str], env: dict[str, str], log: Path) -> tuple[float, float
     out = log.read_text()
     if proc.returncode != 0:
         raise SystemExit(f"exit {proc.returncode}: {out}")
-    return wall, usage.ru_maxrss / 1024, out
+    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, out
 
 
 def main(samples: int = 8000, reruns: int = 5) -> dict[str, float]:
@@ -73,13 +74,14 @@ def main(samples: int = 8000, reruns: int = 5) -> dict[str, float]:
             config, registry = _write_inputs(tmp, url, samples)
             env = {**os.environ, "HARVESTBENCH_CACHE": str(tmp / "cache")}
             cmd = _command(config, registry, tmp / "run")
-            first, _, out = _timed(cmd, env, tmp / "log")
+            first, _, _, out = _timed(cmd, env, tmp / "log")
             assert f"{samples} samples" in out, out
-            walls, peaks = [], []
+            walls, cpus, peaks = [], [], []
             for _ in range(reruns):
-                wall, peak, out = _timed(cmd, env, tmp / "log")
+                wall, cpu, peak, out = _timed(cmd, env, tmp / "log")
                 assert "report up to date" in out and f"{samples} already done" in out, out
                 walls.append(wall)
+                cpus.append(cpu)
                 peaks.append(peak)
     finally:
         stop.set()
@@ -87,8 +89,10 @@ def main(samples: int = 8000, reruns: int = 5) -> dict[str, float]:
     med = statistics.median(walls)
     print(f"rerun of a finished {samples:,}-sample run (first run with its report: {first:.1f} s)")
     print(f"  wall s per rerun: median {med:.2f} (runs {', '.join(f'{w:.2f}' for w in walls)}); target < 3 s")
+    each = ", ".join(f"{c:.2f}" for c in cpus)
+    print(f"  CPU s per rerun (user + system): median {statistics.median(cpus):.2f} (runs {each})")
     print(f"  peak RSS of the rerun command: {max(peaks):.0f} MiB")
-    return {"first_s": first, "rerun_median_s": med, "rerun_max_s": max(walls)}
+    return {"first_s": first, "rerun_median_s": med, "rerun_cpu_s": statistics.median(cpus)}
 
 
 if __name__ == "__main__":
