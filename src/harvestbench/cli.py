@@ -10,9 +10,20 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from harvestbench import cli_runs
+from harvestbench import cli_data, cli_runs
 from harvestbench import robot as robot_defaults
-from harvestbench.cli_common import AccelOpt, ArmsOpt, DetachOpt, GapOpt, PadOpt, SpeedOpt, fail
+from harvestbench.cli_common import (
+    AccelOpt,
+    ArmsOpt,
+    DetachOpt,
+    GapOpt,
+    PadOpt,
+    PartitionOpt,
+    RowsOpt,
+    SpeedOpt,
+    check_layout,
+    fail,
+)
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, SceneError, load_scene
 
@@ -25,10 +36,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-data_app = typer.Typer(
-    help="Scene data: synthetic orchards, built-in suites, real-data importers.", no_args_is_help=True
-)
-app.add_typer(data_app, name="data")
+app.add_typer(cli_data.data_app, name="data")
 
 
 @app.command()
@@ -42,10 +50,13 @@ def score(
     detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
     min_gap: GapOpt = robot_defaults.MIN_GAP_M,
     padding: PadOpt = robot_defaults.PADDING_M,
+    rows: RowsOpt = 1,
+    partition: PartitionOpt = "equal_load",
 ) -> None:
     """Score one reply on one scene (exit 0 for any reply content)."""
     from harvestbench.metrics import score_reply
 
+    check_layout(arms, rows, partition)
     try:
         scene = load_scene(scene_dir)
         scene.check_images()  # every file of the scene, decoded: a broken one is exit 2, never a traceback
@@ -58,7 +69,7 @@ def score(
             text = reply_file.read_bytes().decode("utf-8", errors="replace")
         except OSError as exc:
             raise fail(f"{reply_file}: cannot read reply file ({exc.strerror})") from None
-    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
+    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding, rows, partition)  # type: ignore[arg-type]
     result = score_reply(scene, text, robot)
     out = result.to_score_json()
     if as_json:
@@ -67,12 +78,19 @@ def score(
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"{scene.id} ({arms} arms)", show_header=False)
+    t = Table(title=f"{scene.id} ({arms} arms{f' in {rows} rows' if rows > 1 else ''})", show_header=False)
     for k, v in out.items():
         t.add_row(k, json.dumps(v))
     if result.first_conflict is not None:
         c = result.first_conflict
         t.add_row("first conflict", f"arms {c.left}-{c.right} at t={c.time_s:.3f} s, gap {c.gap_m:.3f} m")
+    if result.violation is not None:
+        v = result.violation
+        t.add_row("order violation", f"{robot.arm_name(v.left - 1)} reaches X={v.left_x:.3f} m, right of "
+                  f"{robot.arm_name(v.right - 1)} at X={v.right_x:.3f} m")  # fmt: skip
+    for r in result.reach[:5]:
+        t.add_row("out of reach", f"{robot.arm_name(r.arm - 1)} waypoint {r.index + 1} at Z={r.z:.3f} m, "
+                  f"band {r.band[0]:.3f} to {r.band[1]:.3f} m")  # fmt: skip
     Console().print(t)
 
 
@@ -97,11 +115,14 @@ def plan(
     detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
     min_gap: GapOpt = robot_defaults.MIN_GAP_M,
     padding: PadOpt = robot_defaults.PADDING_M,
+    rows: RowsOpt = 1,
+    partition: PartitionOpt = "equal_load",
 ) -> None:
     """Plan a scene with a planner that needs no model (the planner table); write the plan JSON."""
     from harvestbench.methods import PLANNERS, PlanOptions
     from harvestbench.metrics import detach_times_for, score_plan
 
+    check_layout(arms, rows, partition)
     if planner not in PLANNERS:
         raise typer.BadParameter(f"expected one of {', '.join(PLANNERS)}", param_hint="--planner")
     try:
@@ -109,7 +130,7 @@ def plan(
         scene.check_images()
     except SceneError as exc:
         raise fail(str(exc)) from None
-    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding)
+    robot = RobotConfig.uniform(arms, speed, accel, detach_time, min_gap, padding, rows, partition)  # type: ignore[arg-type]
     opts = PlanOptions(time_limit_s=time_limit, threads=threads, wall_limit_s=wall_limit)
     try:
         planned = PLANNERS[planner].plan(scene, robot, opts)
@@ -157,8 +178,12 @@ ZoneOpt = Annotated[str, typer.Option(help="Zone strategy: none, x, z or grid.")
 DepthModeOpt = Annotated[str, typer.Option(help="Depth given to the model: none or image.")]
 
 
-def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: str) -> tuple[Scene, PromptSpec]:
+def _scene_and_spec(
+    scene_dir: Path, arms: int, variant: str, zone: str, depth: str, rows: int = 1, partition: str = "equal_load",
+    padding: float = robot_defaults.PADDING_M,
+) -> tuple[Scene, PromptSpec]:  # fmt: skip
     """The scene and the prompt options of `prompt` and `ask`, checked (bad flags, bad scene: exit 2)."""
+    check_layout(arms, rows, partition)
     from harvestbench.vlm.prompt import DEPTH_MODES, VARIANTS, ZONES
     from harvestbench.vlm.route import prompt_spec
 
@@ -176,7 +201,7 @@ def _scene_and_spec(scene_dir: Path, arms: int, variant: str, zone: str, depth: 
     if depth not in DEPTH_MODES:
         raise typer.BadParameter(f"expected one of {', '.join(DEPTH_MODES)}", param_hint="--depth")
     try:
-        return scene, prompt_spec(scene, arms, variant, zone, depth)
+        return scene, prompt_spec(scene, arms, variant, zone, depth, rows, partition, padding)
     except ValueError as exc:  # an unknown crop
         raise fail(f"{scene_dir / 'scene.json'}: crop: {exc}") from None
 
@@ -189,13 +214,16 @@ def prompt(
     zone: ZoneOpt = "none",
     depth: DepthModeOpt = "none",
     save_images: Annotated[Path | None, typer.Option(help="Save the exact images that would be sent.")] = None,
+    rows: RowsOpt = 1,
+    partition: PartitionOpt = "equal_load",
+    padding: PadOpt = robot_defaults.PADDING_M,
 ) -> None:
     """Print the exact prompt text that would be sent (no model is called)."""
     from harvestbench.vlm.images import ImageLimits
-    from harvestbench.vlm.prompt import TEMPLATE_VERSION, render_text
+    from harvestbench.vlm.prompt import render_text
     from harvestbench.vlm.route import scene_images
 
-    scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth)
+    scene, spec = _scene_and_spec(scene_dir, arms, variant, zone, depth, rows, partition, padding)
     try:  # the images are built before anything is printed
         images = scene_images(scene, spec, ImageLimits()) if save_images is not None else ()
     except SceneError as exc:
@@ -208,7 +236,7 @@ def prompt(
             path = save_images / f"{img.role}.{ext}"
             path.write_bytes(img.data)
             typer.echo(f"image: {path} ({img.width}x{img.height}, sha256 {img.sha256[:16]})", err=True)
-    typer.echo(f"template version: {TEMPLATE_VERSION}", err=True)
+    typer.echo(f"template version: {spec.template_version}", err=True)
 
 
 @app.command()
@@ -236,6 +264,8 @@ def ask(
     detach_time: DetachOpt = robot_defaults.DETACH_TIME_S,
     min_gap: GapOpt = robot_defaults.MIN_GAP_M,
     padding: PadOpt = robot_defaults.PADDING_M,
+    rows: RowsOpt = 1,
+    partition: PartitionOpt = "equal_load",
 ) -> None:
     """One model call (or cache hit) for one scene, through the run's executor; prints its record.
 
@@ -250,7 +280,7 @@ def ask(
     from harvestbench.records import Record, RobotParams
     from harvestbench.vlm.registry import load_registry, resolve_model
 
-    scene, _ = _scene_and_spec(scene_dir, arms, variant, zone, depth)
+    scene, _ = _scene_and_spec(scene_dir, arms, variant, zone, depth, rows, partition, padding)
     try:
         entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
     except (KeyError, ValueError) as exc:
@@ -261,7 +291,7 @@ def ask(
     cfg = RunConfig(name="ask", datasets=[str(scene_dir)], max_attempts=max_attempts, timeout_s=timeout,
                     lift_depth=lift_depth, robot=robot)  # fmt: skip
     sample = Sample.of("ask", str(scene_dir), scene.id, fruit_group(len(scene.fruits)), entry.name, "model",
-                    variant, zone, depth, arms, 0)  # fmt: skip
+                    variant, zone, depth, arms, 0, rows, partition)  # type: ignore[arg-type]  # fmt: skip
     out: list[Record] = []
     ctx = RunContext(cfg, {entry.name: entry}, use_cache=not no_cache, cache_path=cache)
     asyncio.run(model_samples([sample], ctx, out.append, SceneCache()))
@@ -272,105 +302,11 @@ def ask(
         raise typer.Exit(EXIT_ERRORS)
 
 
-def _parse_range(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
-    if not m:
-        raise typer.BadParameter(f"expected MIN-MAX such as 5-10, got {text!r}")
-    lo = int(m.group(1))
-    hi = int(m.group(2)) if m.group(2) else lo
-    if lo < 1 or hi < lo:
-        raise typer.BadParameter(f"expected 1 <= MIN <= MAX, got {text!r}")
-    return lo, hi
-
-
 def _parse_float_range(text: str) -> tuple[float, float]:
     m = re.fullmatch(r"\s*([0-9.]+)\s*-\s*([0-9.]+)\s*", text)
     if not m or not 0 <= float(m.group(1)) < float(m.group(2)):
         raise ValueError(f"expected a range LOW-HIGH such as 0.25-6.0, got {text!r}")
     return float(m.group(1)), float(m.group(2))
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
-    if not m or not (64 <= int(m.group(1)) <= 8192 and 64 <= int(m.group(2)) <= 8192):
-        raise typer.BadParameter(f"expected WIDTHxHEIGHT between 64 and 8192, such as 640x480, got {text!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
-@data_app.command("synth")
-def data_synth(
-    out: Annotated[Path, typer.Argument(help="Folder to write scene folders into.")],
-    crop: Annotated[str, typer.Option(help="apple or citrus.")] = "apple",
-    n: Annotated[int, typer.Option("--n", min=1, help="Number of scenes.")] = 10,
-    seed: Annotated[int, typer.Option(help="Random seed (output is deterministic per seed).")] = 0,
-    fruits: Annotated[str, typer.Option(help="Visible fruit per scene, MIN-MAX.")] = "2-16",
-    size: Annotated[str, typer.Option(help="Image size WIDTHxHEIGHT.")] = "640x480",
-) -> None:
-    """Write synthetic RGB-D orchard scenes with exact ground truth."""
-    from rich.progress import Progress
-
-    from harvestbench.crops import CROPS
-    from harvestbench.data.suites import write_synthetic_scene
-    from harvestbench.data.synth import SynthConfig
-
-    if crop not in CROPS:
-        raise typer.BadParameter(f"crop must be one of {', '.join(CROPS)}, got {crop!r}", param_hint="--crop")
-    lo, hi = _parse_range(fruits)
-    w, h = _parse_size(size)
-    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h)
-    with Progress(transient=True) as progress:
-        task = progress.add_task(f"rendering {crop} scenes", total=n)
-        for i in range(n):
-            sid = f"synthetic-{crop}-s{seed}-{i:04d}"
-            write_synthetic_scene(cfg, seed, i, sid, out / sid)
-            progress.advance(task)
-    typer.echo(f"wrote {n} scenes to {out}")
-
-
-@data_app.command("suite")
-def data_suite(
-    name: Annotated[str, typer.Argument(help="synthetic-apple or synthetic-citrus.")],
-    limit: Annotated[int | None, typer.Option(min=1, help="Only the first N scenes.")] = None,
-) -> None:
-    """Generate (once) a built-in suite and print its folder."""
-    from harvestbench.data.suites import SUITES, ensure_suite, suite_dir
-
-    if name not in SUITES:
-        raise fail(f"unknown suite {name!r}; built-in suites: {', '.join(SUITES)}")
-    paths = ensure_suite(name, limit)
-    typer.echo(f"{len(paths)} scenes in {suite_dir(name)}")
-
-
-@data_app.command("import")
-def data_import(
-    kind: Annotated[str, typer.Argument(help="ak-fuji, voc or coco.")],
-    src: Annotated[Path, typer.Argument(help="The dataset folder.")],
-    out: Annotated[Path, typer.Argument(help="Folder to write scene folders into.")],
-    crop: Annotated[str, typer.Option(help="apple or citrus (voc, coco).")] = "apple",
-    fruit_labels: Annotated[
-        str | None, typer.Option(help="Comma-separated labels that are fruit; others become distractors.")
-    ] = None,
-) -> None:
-    """Turn a real RGB-D dataset into scene folders (centres lifted from depth inside each box)."""
-    from harvestbench.data import importers
-    from harvestbench.data.akfuji import import_ak_fuji
-
-    labels = None if fruit_labels is None else {x.strip() for x in fruit_labels.split(",") if x.strip()}
-    try:
-        if kind == "ak-fuji":
-            paths = import_ak_fuji(src, out)
-        elif kind == "voc":
-            paths = importers.import_voc(src, out, crop, labels)
-        elif kind == "coco":
-            paths = importers.import_coco(src, out, crop, labels)
-        else:
-            raise fail(f"unknown dataset kind {kind!r}; choose ak-fuji, voc or coco")
-    except SceneError as exc:
-        raise fail(str(exc)) from None
-    for p in paths:
-        scene = load_scene(p)
-        typer.echo(f"{p}: {len(scene.fruits)} fruit, {len(scene.distractors)} distractors")
-    typer.echo(f"wrote {len(paths)} scenes to {out}")
 
 
 @app.command()

@@ -46,7 +46,28 @@ def echo_safe(text: str) -> str:
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
-ArmsOpt = Annotated[int, typer.Option("--arms", min=1, max=64, help="Number of arms M.")]
+ArmsOpt = Annotated[int, typer.Option("--arms", min=1, max=64, help="Number of arms M (in all, with --rows).")]
+RowsOpt = Annotated[
+    int,
+    typer.Option("--rows", min=1, max=8, help="Rows of arms at several heights (docs/spec.md 3.1); divides --arms."),
+]
+PartitionOpt = Annotated[
+    str, typer.Option("--partition", help="How the rows' Z bands split the workspace: equal_load or equal_height.")
+]
+
+
+def check_layout(arms: int, rows: int, partition: str) -> None:
+    """--arms, --rows and --partition that make no robot: exit 2 with the reason."""
+    from harvestbench.robot import PARTITIONS
+
+    if partition not in PARTITIONS:
+        raise typer.BadParameter(f"expected one of {', '.join(PARTITIONS)}", param_hint="--partition")
+    if arms % rows:
+        raise typer.BadParameter(
+            f"{arms} arms do not make {rows} equal rows (--arms is the total)", param_hint="--rows"
+        )
+
+
 SpeedOpt = Annotated[float, typer.Option(min=1e-6, help="Per-axis speed, m/s.")]
 AccelOpt = Annotated[float, typer.Option(min=1e-6, help="Per-axis acceleration, m/s^2.")]
 DetachOpt = Annotated[float, typer.Option("--detach-time", min=0.0, help="Default detach time, s.")]

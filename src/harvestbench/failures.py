@@ -10,6 +10,10 @@ one-to-one), then for the rest in this order: `wrong arm` (it takes part in an o
 an arm left of another reaching right of it), `unreachable` (outside the scene's workspace box),
 `duplicate` (near a fruit that another waypoint already took), `hallucinated` (nothing near it in
 the image). The fruit categories of a scene add up to its fruit, the waypoint ones to its waypoints.
+
+Arm arrays (docs/spec.md section 3.1): a waypoint outside the Z band of its arm's row is `out of
+reach`, whatever else it is (its fruit, if it matched one, stays harvested, as harvested@0.25 counts
+it); `wrong arm` is the order violation within a row. With one row no waypoint is out of reach.
 """
 
 from __future__ import annotations
@@ -22,13 +26,15 @@ import numpy as np
 
 from harvestbench.metrics import grown_boxes, max_matching
 from harvestbench.plan import Plan
-from harvestbench.robot import RobotConfig
+from harvestbench.robot import RobotConfig, band_bounds, band_of
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
 
 FRUIT_CATEGORIES = ("harvested", "depth error", "lateral error", "missed")
 WAYPOINT_CATEGORIES = (
-    "harvested", "depth error", "lateral error", "wrong arm", "unreachable", "duplicate", "hallucinated",
+    "harvested", "depth error", "lateral error", "wrong arm", "out of reach", "unreachable", "duplicate",
+    "hallucinated",
 )  # fmt: skip
+OUT_OF_REACH = "out of reach"  # shown in tables only where some waypoint is (never with one row)
 HARVEST_DELTA_M = 0.25
 NEAR_FACTOR = 3.0  # "near in the image": within this many grown half-sizes of the box centre
 
@@ -60,9 +66,10 @@ def _image_tests(points: np.ndarray, scene: Scene) -> tuple[np.ndarray, np.ndarr
     return inside, near
 
 
-def _wrong_arm(arms: Sequence[int], xs: np.ndarray) -> np.ndarray:
+def _wrong_arm(arms: Sequence[int], xs: np.ndarray, cols: int) -> np.ndarray:
     a = np.asarray(arms)
-    left_of = a[:, None] < a[None, :]  # p's arm is left of q's
+    same_row = (a[:, None] // cols) == (a[None, :] // cols)
+    left_of = same_row & (a[:, None] < a[None, :])  # p's arm is left of q's on the same rail
     crosses = (left_of & (xs[:, None] > xs[None, :])) | (left_of.T & (xs[:, None] < xs[None, :]))
     return np.asarray(crosses.any(axis=1), bool)
 
@@ -89,16 +96,19 @@ def breakdown(scene: Scene, plan: Plan, robot: RobotConfig) -> Breakdown:
             for p, g in zip(rows, cols, strict=True):
                 fruit[g], wp[p] = name, name
         ws = scene.workspace(robot.padding_m)
-        wrong = _wrong_arm(arms, pts[:, 0])
+        wrong = _wrong_arm(arms, pts[:, 0], robot.cols)
+        out_of_reach = _out_of_reach(arms, pts[:, 2], scene, robot)
         outside = (
             (pts[:, 0] < ws.x_min) | (pts[:, 0] > ws.x_max) | (pts[:, 1] < ws.y_min) | (pts[:, 1] > ws.y_max)
             | (pts[:, 2] < ws.z_min) | (pts[:, 2] > ws.z_max)
         )  # fmt: skip
         taken_near = (near | (dist <= HARVEST_DELTA_M)).any(axis=1)
         for p in range(n_p):
-            if wp[p]:
+            if out_of_reach[p]:
+                wp[p] = OUT_OF_REACH
+            elif wp[p]:
                 continue
-            if wrong[p]:
+            elif wrong[p]:
                 wp[p] = "wrong arm"
             elif outside[p]:
                 wp[p] = "unreachable"
@@ -107,3 +117,11 @@ def breakdown(scene: Scene, plan: Plan, robot: RobotConfig) -> Breakdown:
             else:
                 wp[p] = "hallucinated"
     return Breakdown(tuple(fruit), tuple(zip(arms, wp, strict=True)))
+
+
+def _out_of_reach(arms: Sequence[int], zs: np.ndarray, scene: Scene, robot: RobotConfig) -> np.ndarray:
+    """Per waypoint: its height is outside the band of its arm's row (never with one row)."""
+    if robot.rows == 1:
+        return np.zeros(len(zs), bool)
+    bands = band_bounds(scene.workspace(robot.padding_m), robot, [c[2] for c in scene.centers])
+    return np.array([band_of(float(z), bands) != robot.row_of(a) for a, z in zip(arms, zs, strict=True)], bool)

@@ -58,6 +58,17 @@ def _flag(key: str) -> Parts:
     return lambda m: (float(bool(m[key])), 1.0)
 
 
+def _order_or_reach(m: Metrics) -> tuple[float, float]:
+    """A scene's collision of the paper's kind: an order violation within a row, or (arm arrays,
+    docs/spec.md section 3.1) a waypoint out of its arm's reach; `reach_violation` is only
+    written for robots of several rows."""
+    try:
+        reach = bool(m["reach_violation"])
+    except KeyError:
+        reach = False
+    return float(bool(m["order_violation"]) or reach), 1.0
+
+
 def _value(key: str) -> Parts:
     return lambda m: (float(m[key]), 1.0)
 
@@ -99,9 +110,10 @@ for _spec in (
     ),
     *(harvested_spec(d) for d in DELTAS),
     MetricSpec(
-        "order_violation", "Collision % (order)", "OrdViol %", "%", False, "mean", _flag("order_violation"),
+        "order_violation", "Collision % (order)", "OrdViol %", "%", False, "mean", _order_or_reach,
         "Share of scenes in which some arm i < j has a waypoint right of a waypoint of arm j: the paper's "
-        "collision (carriages on one rail cannot pass).",
+        "collision (carriages on one rail cannot pass). With rows of arms (docs/spec.md section 3.1) the "
+        "order holds within each row, and a waypoint outside its arm's row band (out of reach) counts too.",
         group="Collision %", sub="order",
     ),
     MetricSpec(

@@ -11,9 +11,16 @@ import numpy as np
 
 from harvestbench.metric_table import Estimate
 from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, parse_reply
-from harvestbench.robot import Point, RobotConfig, home_positions
+from harvestbench.robot import Point, RobotConfig, band_bounds, home_positions
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Fruit, Scene
-from harvestbench.verify import Conflict, OrderViolation, check_timing, order_violation
+from harvestbench.verify import (
+    Conflict,
+    OrderViolation,
+    ReachViolation,
+    check_timing,
+    order_violation,
+    reach_violations,
+)
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
 
@@ -39,6 +46,12 @@ class SceneScore:
     first_conflict: Conflict | None = None
     violation: OrderViolation | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+    rows: int = 1  # of the robot (docs/spec.md section 3.1)
+    reach: tuple[ReachViolation, ...] = ()  # waypoints out of their arm's row band
+
+    @property
+    def reach_violation(self) -> bool:
+        return bool(self.reach)
 
     @property
     def detection_ratio(self) -> float:
@@ -57,8 +70,9 @@ class SceneScore:
         return float(np.mean(self.depth_errors_m)) if self.depth_errors_m else None
 
     def to_score_json(self) -> dict[str, Any]:
-        """Exactly the keys of docs/spec.md section 6."""
-        return {
+        """Exactly the keys of docs/spec.md section 6 (`reach_violation` only for a robot of
+        several rows: with one row no waypoint can be out of reach, and the JSON is as before)."""
+        out = {
             "scene": self.scene,
             "parse_status": self.parse_status,
             "n_gt": self.n_gt,
@@ -66,10 +80,15 @@ class SceneScore:
             "detection_ratio": self.detection_ratio,
             "harvested_ratio": {_delta_key(d): r for d, r in self.harvested_ratio.items()},
             "order_violation": self.order_violation,
-            "kinematic_collision": self.kinematic_collision,
-            "trajectory_distance_m": self.trajectory_distance_m,
-            "makespan_s": self.makespan_s,
         }
+        if self.rows > 1:
+            out["reach_violation"] = self.reach_violation
+        out.update(
+            kinematic_collision=self.kinematic_collision,
+            trajectory_distance_m=self.trajectory_distance_m,
+            makespan_s=self.makespan_s,
+        )
+        return out
 
     def to_record(self) -> dict[str, Any]:
         """The docs/spec.md section 6 keys plus the extended metrics, for run records."""
@@ -261,7 +280,8 @@ def score_plan(
     if plan.num_arms != robot.num_arms:
         raise ValueError(f"plan has {plan.num_arms} arms but the robot has {robot.num_arms}")
     ws = scene.workspace(robot.padding_m)
-    homes = home_positions(ws, robot)
+    fruit_z = [c[2] for c in scene.centers]
+    homes = home_positions(ws, robot, fruit_z)
     pts = plan.all_waypoints
     centers = np.asarray(scene.centers, float)
     wp = np.asarray(pts, float).reshape(-1, 3)
@@ -287,7 +307,8 @@ def score_plan(
         n_harvested = {float(d): 0 for d in deltas}
 
     makespan, conflict = check_timing(plan, homes, robot, ws.y_retract, detach_times_for(plan, scene, robot))
-    violation = order_violation(plan)
+    violation = order_violation(plan, robot.cols)
+    reach = tuple(reach_violations(plan, robot, band_bounds(ws, robot, fruit_z)))
     return SceneScore(
         scene=scene.id,
         parse_status=parsed.status,
@@ -305,6 +326,8 @@ def score_plan(
         dropped_arms=parsed.dropped_arms,
         first_conflict=conflict,
         violation=violation,
+        rows=robot.rows,
+        reach=reach,
     )
 
 

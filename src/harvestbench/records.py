@@ -28,7 +28,7 @@ from harvestbench.record_parts import (
     StoredBreakdown,
     UsageJSON,
 )
-from harvestbench.robot import RobotConfig
+from harvestbench.robot import Partition, RobotConfig
 
 RECORD_SCHEMA = "harvestbench.record/3"
 V2_SCHEMA = "harvestbench.record/2"
@@ -46,8 +46,10 @@ class RobotParams(BaseModel):
     min_gap_m: float = Field(default=robot_defaults.MIN_GAP_M, ge=0, allow_inf_nan=False)  # Delta
     padding_m: float = Field(default=robot_defaults.PADDING_M, ge=0, allow_inf_nan=False)  # gamma
 
-    def config(self, arms: int) -> RobotConfig:
-        return RobotConfig.uniform(arms, self.speed, self.accel, self.detach_time_s, self.min_gap_m, self.padding_m)
+    def config(self, arms: int, rows: int = 1, partition: Partition = "equal_load") -> RobotConfig:
+        return RobotConfig.uniform(
+            arms, self.speed, self.accel, self.detach_time_s, self.min_gap_m, self.padding_m, rows, partition
+        )
 
 
 class Record(BaseModel):
@@ -92,7 +94,7 @@ class Record(BaseModel):
         return self.sample.method
 
     def robot_config(self) -> RobotConfig:
-        return self.robot.config(self.sample.arms)
+        return self.robot.config(self.sample.arms, self.sample.rows, self.sample.partition)
 
     def to_json(self) -> dict[str, Any]:
         return self.model_dump(mode="json", by_alias=True)

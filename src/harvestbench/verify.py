@@ -1,4 +1,5 @@
-"""The verifier of docs/spec.md section 5: the order-violation check and the timed kinematic check.
+"""The verifier of docs/spec.md section 5: the order-violation check and the timed kinematic check,
+and for arm arrays (section 3.1) the reach check; order and clearance hold within each row only.
 
 The timed check executes a plan literally (every arm from its home at t = 0, each pick as
 soon as it can, or at its scheduled start) and tracks every carriage's X position as a
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from harvestbench.plan import Plan
-from harvestbench.robot import AxisLimits, Point, RobotConfig
+from harvestbench.robot import AxisLimits, Band, Point, RobotConfig, band_of
 
 GAP_TOLERANCE_M = 1e-9
 
@@ -28,6 +29,17 @@ class OrderViolation:
     right: int
     left_x: float
     right_x: float
+
+
+@dataclass(frozen=True)
+class ReachViolation:
+    """A waypoint of arm `arm` (1-based; its row `row`, 1 = bottom) at height `z`, outside the row's band."""
+
+    arm: int
+    row: int
+    index: int  # the waypoint's place in the arm's list (0-based)
+    z: float
+    band: Band
 
 
 class Phase(NamedTuple):
@@ -94,10 +106,20 @@ class Execution:
         return _phase_at(self.phases[arm - 1], t).at(t)[0]
 
 
-def order_violation(plan: Plan) -> OrderViolation | None:
-    """The paper's collision: some waypoint of arm i lies right of one of arm j > i."""
+def order_violation(plan: Plan, cols: int | None = None) -> OrderViolation | None:
+    """The paper's collision: some waypoint of arm i lies right of one of arm j > i in the same
+    row (`cols` arms a row; None: one row of all arms)."""
+    c = cols or plan.num_arms
+    for first in range(0, plan.num_arms, c):
+        found = _row_order_violation(plan.waypoints[first : first + c], first)
+        if found is not None:
+            return found
+    return None
+
+
+def _row_order_violation(arms: Sequence[Sequence[Point]], offset: int) -> OrderViolation | None:
     best_left: tuple[float, int] | None = None  # max X so far and its arm
-    for k, arm in enumerate(plan.waypoints, start=1):
+    for k, arm in enumerate(arms, start=offset + 1):
         if not arm:
             continue
         xs = [p[0] for p in arm]
@@ -107,6 +129,21 @@ def order_violation(plan: Plan) -> OrderViolation | None:
         if best_left is None or mx >= best_left[0]:
             best_left = (mx, k)
     return None
+
+
+def reach_violations(plan: Plan, robot: RobotConfig, bands: Sequence[Band]) -> list[ReachViolation]:
+    """Every waypoint outside its arm's row band (docs/spec.md section 3.1); none with one row."""
+    if robot.rows == 1:
+        return []
+    out: list[ReachViolation] = []
+    for k, arm in enumerate(plan.waypoints):
+        row = robot.row_of(k)
+        out += [
+            ReachViolation(k + 1, row + 1, j, p[2], bands[row])
+            for j, p in enumerate(arm)
+            if band_of(p[2], bands) != row
+        ]
+    return out
 
 
 def _x_phases(t: float, x0: float, x1: float, axis: AxisLimits, out: list[Phase]) -> float:
@@ -145,7 +182,7 @@ def execute(
     """
     picks: list[Pick] = []
     all_phases, finish = _timelines(plan, homes, robot, y_retract, detach_times, picks)
-    conflict = _first_conflict(all_phases, robot.min_gap_m)
+    conflict = _first_conflict(all_phases, robot.min_gap_m, robot.cols)
     return Execution(tuple(picks), tuple(all_phases), tuple(finish), conflict)
 
 
@@ -158,7 +195,7 @@ def check_timing(
 ) -> tuple[float, Conflict | None]:
     """(makespan, first conflict) of `execute`, without building the per-pick timeline (the scorer's use)."""
     all_phases, finish = _timelines(plan, homes, robot, y_retract, detach_times, None)
-    return max(finish, default=0.0), _first_conflict(all_phases, robot.min_gap_m)
+    return max(finish, default=0.0), _first_conflict(all_phases, robot.min_gap_m, robot.cols)
 
 
 def _timelines(
@@ -218,9 +255,12 @@ def _phase_at(phases: Sequence[Phase], t: float) -> Phase:
     return cur
 
 
-def _first_conflict(phases: Sequence[Sequence[Phase]], gap: float) -> Conflict | None:
+def _first_conflict(phases: Sequence[Sequence[Phase]], gap: float, cols: int) -> Conflict | None:
+    """The earliest conflict of two adjacent carriages of one row (rows never interact)."""
     first: Conflict | None = None
     for k in range(len(phases) - 1):
+        if (k + 1) % cols == 0:
+            continue  # the last arm of a row and the first of the next ride on different rails
         c = _pair_conflict(phases[k], phases[k + 1], gap, k + 1)
         if c is not None and (first is None or c.time_s < first.time_s):
             first = c

@@ -1,5 +1,6 @@
 """Samples: a config's datasets resolved to scene folders and expanded into one sample per
-(scene, planner or model, variant, zone, depth, arms, repeat), each with a stable key."""
+(scene, planner or model, variant, zone, depth, arms, repeat, and for arm arrays rows and
+partition), each with a stable key."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from harvestbench.scene import SceneError, load_scene
 
@@ -28,6 +29,10 @@ class SampleSpec(Protocol):
     depth: Any
     arms: list[int]
     repeats: int
+    partition: Any  # the arm arrays' band partitions (rows > 1)
+
+    def layout_list(self) -> list[tuple[int, int]]: ...  # (rows, arms per row)
+
     perception: Any  # the Traditional pipelines (one sample each)
 
 
@@ -49,22 +54,38 @@ class Sample(BaseModel):
     variant: str
     zone: str
     depth: str
-    arms: int
+    arms: int  # in all (rows x arms per row)
     repeat: int
     scene_dir: str = Field(default="", exclude=True)  # "": not known (a sample read from a record)
+    # Arm arrays (docs/spec.md section 3.1): written, and part of the key, only when rows > 1
+    rows: int = Field(default=1, ge=1)
+    partition: Literal["equal_load", "equal_height"] = "equal_load"
+
+    @model_serializer(mode="wrap")
+    def _one_row_as_before(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        out: dict[str, Any] = handler(self)
+        if self.rows == 1:  # a one-row sample is written as before arm arrays existed
+            out.pop("rows", None)
+            out.pop("partition", None)
+        return out
 
     @classmethod
     def of(
         cls, dataset: str, scene_dir: str, scene: str, fruit_group: str, method: str,
         kind: Literal["planner", "model"], variant: str, zone: str, depth: str, arms: int, repeat: int,
+        rows: int = 1, partition: Literal["equal_load", "equal_height"] = "equal_load",
     ) -> Sample:  # fmt: skip
         """A sample from its fields in this order."""
         return cls(dataset=dataset, scene_dir=scene_dir, scene=scene, fruit_group=fruit_group, method=method,
-                   kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat)  # fmt: skip
+                   kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat,
+                   rows=rows, partition=partition)  # fmt: skip
 
     @property
     def key(self) -> str:
-        ident = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms, self.repeat]
+        ident: list[Any] = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms,
+                            self.repeat]  # fmt: skip
+        if self.rows != 1:
+            ident.append({"rows": self.rows, "partition": self.partition})
         return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
 
     def to_json(self) -> dict[str, Any]:
@@ -114,9 +135,11 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                 continue
             if cfg.scenes is not None and scene_id not in cfg.scenes:
                 continue
-            for arms in cfg.arms:
+            for rows, arms, part in _arrays(cfg):
                 for planner in _planner_methods(cfg):
-                    yield Sample.of(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
+                    yield Sample.of(
+                        dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0, rows, part
+                    )
                 for model in models:
                     for variant in cfg.variants:
                         for zone in cfg.zones:
@@ -124,8 +147,17 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                                 for r in range(cfg.repeats):
                                     yield Sample.of(
                                         dataset, str(folder), scene_id, group, model, "model",
-                                        variant, zone, depth, arms, r,
+                                        variant, zone, depth, arms, r, rows, part,
                                     )  # fmt: skip
+
+
+def _arrays(cfg: SampleSpec) -> list[tuple[int, int, Any]]:
+    """(rows, arms in all, partition) of every layout of the config: one-row layouts once (their
+    partition is moot), the others once per partition."""
+    out: list[tuple[int, int, Any]] = []
+    for rows, cols in cfg.layout_list():
+        out += [(1, cols, "equal_load")] if rows == 1 else [(rows, rows * cols, p) for p in cfg.partition]
+    return out
 
 
 def _planner_methods(cfg: SampleSpec) -> list[str]:

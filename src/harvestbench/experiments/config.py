@@ -7,10 +7,11 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.records import RECORDS, RobotParams
+from harvestbench.robot import Partition
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 DEFAULT_TIMEOUT_S = 120.0
@@ -18,7 +19,10 @@ EXIT_ERRORS = 3  # `run`, `ask`, `demo`: some sample got no usable reply (its re
 
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
-GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat")
+GROUP_FIELDS = (
+    "method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat", "rows", "partition",
+    "layout",
+)  # fmt: skip
 
 # A run directory is bound to the config it was started with: resuming it under a config that
 # differs in any field but these is refused. `limit` and `models` choose among the config's own
@@ -71,6 +75,12 @@ class RunConfig(BaseModel):
     zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
     depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
     arms: list[Annotated[int, Field(ge=1, le=64)]] = Field(default_factory=lambda: [3], min_length=1)
+    # arm arrays (docs/spec.md section 3.1): [[rows, arms per row], ...] in place of `arms`
+    # (`arms: [A]` is `layouts: [[1, A]]`), and the partitions of their bands (one or a list)
+    layouts: list[tuple[Annotated[int, Field(ge=1, le=8)], Annotated[int, Field(ge=1, le=64)]]] | None = Field(
+        default=None, min_length=1
+    )
+    partition: list[Partition] = Field(default_factory=lambda: list[Partition](["equal_load"]), min_length=1)
     repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
     lift_depth: bool = False
     # the planners' deterministic work budget per sample, in units of about a second of one core
@@ -107,6 +117,23 @@ class RunConfig(BaseModel):
     @classmethod
     def _one_or_many(cls, v: object) -> object:
         return [v] if isinstance(v, dict) else v
+
+    @field_validator("partition", mode="before")
+    @classmethod
+    def _one_partition_or_many(cls, v: object) -> object:
+        return [v] if isinstance(v, str) else v
+
+    @model_validator(mode="after")
+    def _arms_or_layouts(self) -> RunConfig:
+        if self.layouts is not None and "arms" in self.model_fields_set:
+            raise ValueError("give arms or layouts, not both (arms: [A] is layouts: [[1, A]])")
+        if self.layouts is not None and any(r * c > 64 for r, c in self.layouts):
+            raise ValueError("layouts: at most 64 arms in all")
+        return self
+
+    def layout_list(self) -> list[tuple[int, int]]:
+        """(rows, arms per row) of every robot of the run: `layouts`, else one row of each `arms`."""
+        return list(self.layouts) if self.layouts is not None else [(1, a) for a in self.arms]
 
     @field_validator("perception")
     @classmethod

@@ -70,7 +70,7 @@ def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int | N
         except SceneError:
             return None
     scene = scenes[s.scene_dir]
-    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth)
+    spec = prompt_spec(scene, s.arms, s.variant, s.zone, s.depth, s.rows, s.partition)
     size = (scene.camera.width, scene.camera.height)
     images = [size, size] if s.depth == "image" else [size]
     return prompt_tokens(provider_spec(entry.provider).image_tokens, render_text(spec), images)

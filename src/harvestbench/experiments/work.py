@@ -131,7 +131,8 @@ def model_request(sample: Sample, scene: Scene, entry: ModelEntry, limits: Image
     """A model sample's request: the prompt with the scene's priors and the encoded images."""
     from harvestbench.vlm.route import build_request, prompt_spec
 
-    spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth)
+    spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth, sample.rows, sample.partition,
+                       cfg.robot.padding_m)  # fmt: skip
     return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat)
 
 
@@ -183,7 +184,9 @@ def planner_sample(
         scene = scenes(sample.scene_dir)
         t0 = time.perf_counter() - (perception.seconds if perception is not None else 0.0)
         seen = scene if perception is None else Seen(scene, perception.perceived)
-        planned = spec.plan(seen, cfg.robot.config(sample.arms), plan_options(sample, cfg))
+        planned = spec.plan(
+            seen, cfg.robot.config(sample.arms, sample.rows, sample.partition), plan_options(sample, cfg)
+        )
         return planned_record(sample, scene, cfg.robot, planned, started, t0)
     except Exception as exc:  # a broken scene file, a planner fault: this sample only
         return error_record(sample, exc, started)
@@ -198,7 +201,7 @@ def planned_record(
 
     if planned.result.report.status == "unknown":  # no plan in the time: the run's fault, retried
         raise TimeoutError(f"{sample.method}: {planned.result.report.note}")
-    rc = robot.config(sample.arms)
+    rc = robot.config(sample.arms, sample.rows, sample.partition)
     plan = planned.result.plan
     return Record(
         key=sample.key,
@@ -345,7 +348,7 @@ def outcome_record(
     one that got no usable reply is `error`, with no metrics, its kind and a one-line reason.
     With `lift_depth`, `metrics_depth_lifted` scores the same plan with depth-lifted waypoints."""
     from harvestbench.plan import parse_reply
-    from harvestbench.vlm.prompt import TEMPLATE_VERSION
+    from harvestbench.vlm.prompt import ARRAY_TEMPLATE_VERSION, TEMPLATE_VERSION
 
     u = outcome.usage
     cost = None if not u.known else entry.price_per_mtok.cost(u.input_tokens or 0, u.output_tokens or 0)
@@ -359,7 +362,7 @@ def outcome_record(
         "cost_usd": cost,
         "cached": outcome.cached,
         "attempts": outcome.attempts,
-        "template_version": TEMPLATE_VERSION,
+        "template_version": TEMPLATE_VERSION if sample.rows == 1 else ARRAY_TEMPLATE_VERSION,
         "prompt_sha256": hashlib.sha256(request.text.encode()).hexdigest(),
         "image_sha256": [im.sha256 for im in request.images],
         "started_at": started,
@@ -368,7 +371,7 @@ def outcome_record(
     if outcome.reply is None:
         kind, reason = outcome.error_kind or "internal", _one_line(outcome.error or "no reply")
         return Record(**common, status="error", error_kind=kind, error=reason)
-    rc = robot.config(sample.arms)
+    rc = robot.config(sample.arms, sample.rows, sample.partition)
     parsed = parse_reply(outcome.reply.text, sample.arms)
     return Record(
         **common,

@@ -68,8 +68,18 @@ def run_planner(
 ) -> PlannerResult:
     """Run an instance planner by name within a deterministic work budget of `time_limit_s`
     units (`planners.budget`), `threads` CP-SAT workers and the wall-clock safety stop
-    `wall_limit_s` (None: 10 times the budget); `tie_break`, `distance_time_s`: optimal planner only."""
-    return INSTANCE_PLANNERS[name](
+    `wall_limit_s` (None: 10 times the budget); `tie_break`, `distance_time_s`: optimal planner only.
+    An arm array (rows > 1) is planned row by row (`planners.arrays`), the budget shared equally."""
+    planner = INSTANCE_PLANNERS[name]
+    if inst.robot.rows > 1:
+        from harvestbench.planners.arrays import plan_array
+
+        def plan_row(row: Instance, budget: float, wall: float | None) -> PlannerResult:
+            return planner(row, time_limit_s=budget, threads=threads, tie_break=tie_break,
+                           distance_time_s=distance_time_s / inst.robot.rows, wall_limit_s=wall)  # fmt: skip
+
+        return plan_array(inst, plan_row, time_limit_s, wall_limit_s)
+    return planner(
         inst,
         time_limit_s=time_limit_s,
         threads=threads,

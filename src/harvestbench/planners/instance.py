@@ -18,9 +18,11 @@ import numpy as np
 from harvestbench.plan import Plan
 from harvestbench.robot import (
     AxisLimits,
+    Band,
     Point,
     RobotConfig,
     Workspace,
+    band_bounds,
     home_positions,
     workspace_from_points,
 )
@@ -66,7 +68,8 @@ def ceil_ticks(seconds: float, tick: float = TICK_S) -> int:
 
 @dataclass(frozen=True)
 class Instance:
-    """Fruit centres (n x 3), detach times (n), robot, workspace and homes, with step tables."""
+    """Fruit centres (n x 3), detach times (n), robot, workspace and homes, with step tables;
+    for a robot of several rows, the rows' Z bands (`planners.arrays` plans each row alone)."""
 
     points: np.ndarray
     detach: np.ndarray
@@ -74,6 +77,7 @@ class Instance:
     workspace: Workspace
     homes: tuple[Point, ...]
     tick: float = TICK_S
+    bands: tuple[Band, ...] = ()  # one per row, bottom first (docs/spec.md section 3.1)
 
     @classmethod
     def build(
@@ -83,7 +87,10 @@ class Instance:
         detach: Sequence[float | None] | None = None,
         workspace: Workspace | None = None,
         tick: float = TICK_S,
+        ground_z: Sequence[float] | None = None,
     ) -> Instance:
+        """`ground_z`: the ground-truth fruit heights the rows' bands come from (default: the
+        points' own, as when they are the ground truth)."""
         pts = np.asarray(points, float).reshape(-1, 3)
         ws = workspace or workspace_from_points(pts.tolist(), robot.padding_m)
         times = np.array(
@@ -93,7 +100,9 @@ class Instance:
             ],
             float,
         )
-        return cls(pts, times, robot, ws, tuple(home_positions(ws, robot)), tick)
+        gz = [float(z) for z in (pts[:, 2] if ground_z is None else ground_z)]
+        homes = tuple(home_positions(ws, robot, gz))
+        return cls(pts, times, robot, ws, homes, tick, band_bounds(ws, robot, gz))
 
     @classmethod
     def from_scene(cls, scene: Scene, robot: RobotConfig, points: Sequence[Point] | None = None) -> Instance:
@@ -101,7 +110,7 @@ class Instance:
         ws = scene.workspace(robot.padding_m)
         if points is None:
             return cls.build(scene.centers, robot, [f.detach_time_s for f in scene.fruits], ws)
-        return cls.build(points, robot, None, ws)
+        return cls.build(points, robot, None, ws, ground_z=[c[2] for c in scene.centers])
 
     @property
     def n(self) -> int:

@@ -22,11 +22,11 @@ from harvestbench.records import Record, latest_by_key, read_records
 from harvestbench.report.rows import (
     NO_VALUE,
     Group,
+    array_label,
     best_cells,
     error_notes,
     group_records,
     header,
-    label,
     lead_cells,
     metric_cells,
     rows_shared,
@@ -234,7 +234,7 @@ def _stage_outputs(
     paired = paired_rows([r for r in records if not r.method.endswith(LIFTED)])
     if paired:
         stage.write_text("tables/paired.md", paired_markdown(paired))
-    failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], label)
+    failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], array_label)
     if failures:
         stage.write_text("tables/failures.md", failure_markdown(failures))
     fig_dir = stage.folder("figures")

@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES
+from harvestbench.failures import FRUIT_CATEGORIES, OUT_OF_REACH, WAYPOINT_CATEGORIES
 from harvestbench.records import Record
 from harvestbench.report.rows import group_order
 
@@ -61,14 +61,21 @@ def _pct(n: int, total: int) -> str:
     return f"{100 * n / total:.1f}" if total else "–"
 
 
+def waypoint_categories(rows: Sequence[FailureRow]) -> tuple[str, ...]:
+    """The waypoint categories shown: `out of reach` only where some row has such a waypoint (arm
+    arrays), so the tables of one-row robots are as they were."""
+    return tuple(c for c in WAYPOINT_CATEGORIES if c != OUT_OF_REACH or any(r.waypoints[c] for r in rows))
+
+
 def failure_table(rows: Sequence[FailureRow]) -> tuple[list[str], list[list[str]]]:
+    cats = waypoint_categories(rows)
     head = ["Method", "Dataset", "Fruit", *(f"{c} % of fruit" for c in FRUIT_CATEGORIES), "Waypoints",
-            *(f"{c} % of waypoints" for c in WAYPOINT_CATEGORIES)]  # fmt: skip
+            *(f"{c} % of waypoints" for c in cats)]  # fmt: skip
     body = []
     for r in rows:
         nf, nw = sum(r.fruit.values()), sum(r.waypoints.values())
         body.append([r.method, r.dataset, str(nf), *(_pct(r.fruit[c], nf) for c in FRUIT_CATEGORIES), str(nw),
-                     *(_pct(r.waypoints[c], nw) for c in WAYPOINT_CATEGORIES)])  # fmt: skip
+                     *(_pct(r.waypoints[c], nw) for c in cats)])  # fmt: skip
     return head, body
 
 
@@ -77,7 +84,8 @@ def failure_markdown(rows: Sequence[FailureRow]) -> str:
         return ""
     from harvestbench.report.rows import markdown_table
 
-    return markdown_table(*failure_table(rows), FAILURE_NOTE)
+    note = FAILURE_NOTE + (REACH_NOTE if OUT_OF_REACH in waypoint_categories(rows) else "")
+    return markdown_table(*failure_table(rows), note)
 
 
 FAILURE_NOTE = (
@@ -86,6 +94,11 @@ FAILURE_NOTE = (
     "Waypoints: harvested, depth error and lateral error (linked one-to-one to such a fruit), then wrong arm "
     "(part of an order violation), unreachable (outside the workspace), duplicate (near a fruit already "
     "taken), hallucinated (nothing near it in the image). Each row's fruit and waypoint shares add up to 100 %."
+)
+
+REACH_NOTE = (
+    " Out of reach (arm arrays): a waypoint outside the Z band of its arm's row, whatever else it is; "
+    "wrong arm is then an order violation within a row."
 )
 
 PARKING_NOTE = (
@@ -108,7 +121,7 @@ def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
     names = [f"{r.method} / {shown_name(r.dataset)}" for r in rows]
     for ax, cats, attr, title in (
         (axes[0][0], FRUIT_CATEGORIES, "fruit", "ground-truth fruit"),
-        (axes[0][1], WAYPOINT_CATEGORIES, "waypoints", "waypoints"),
+        (axes[0][1], waypoint_categories(rows), "waypoints", "waypoints"),
     ):
         left = [0.0] * len(rows)
         for k, c in enumerate(cats):

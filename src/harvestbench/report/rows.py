@@ -103,9 +103,23 @@ class Group:
         return Counter(r.error_kind or "unknown" for r in self.errors)
 
 
+def layout_name(rec: Record) -> str:
+    """The robot's layout, rows x arms per row (`1x3` for one row of 3 arms)."""
+    return f"{rec.sample.rows}x{rec.sample.arms // rec.sample.rows}"
+
+
+def array_label(rec: Record) -> str:
+    """The row name with, for an arm array, its layout and partition (`Optimal planner [2x2 equal_load]`)."""
+    if rec.sample.rows == 1:
+        return label(rec)
+    return f"{label(rec)} [{layout_name(rec)} {rec.sample.partition}]"
+
+
 def field_value(rec: Record, name: str) -> str:
     if name == "method":
         return label(rec)
+    if name == "layout":
+        return layout_name(rec)
     return str(getattr(rec.sample, name, ""))
 
 
@@ -172,7 +186,8 @@ def best_cells(groups: Sequence[Group]) -> set[tuple[int, int]]:
 
 def header(by: Sequence[str]) -> list[str]:
     names = {"method": "Method", "dataset": "Dataset", "variant": "Variant", "arms": "Arms", "fruit_group": "Fruit",
-             "zone": "Zone", "depth": "Depth"}  # fmt: skip
+             "zone": "Zone", "depth": "Depth", "layout": "Layout", "rows": "Rows",
+             "partition": "Partition"}  # fmt: skip
     return [names.get(b, b) for b in by] + ["Scenes", "Errors", *(m.label for m in METRICS), "Avg tokens", "Cost USD"]
 
 

@@ -5,6 +5,10 @@ The template text is the paper's, verbatim apart from the placeholders `{FRUIT}`
 whose defaults are the paper's numbers. It is stored as named blocks so that each ablation
 variant removes exactly its block. `TEMPLATE_VERSION` is a hash of every template text
 (blocks, zone and depth texts): any edit changes it, and it enters every cache key and record.
+
+Arm arrays (docs/spec.md section 3.1, rows > 1) have their own template: the same blocks with the
+robot block replaced by `ARRAY_ROBOT` (each arm by row and position, with its Z band and X extent),
+versioned apart as `ARRAY_TEMPLATE_VERSION`; the one-row template and its version are unchanged.
 """
 
 from __future__ import annotations
@@ -113,6 +117,32 @@ def _version() -> str:
 
 TEMPLATE_VERSION = _version()
 
+ARRAY_ROBOT = (
+    "### ROBOT: {N} Cartesian arms in {ROWS_R} rows of {COLS_C}: each row is its own rail at its own\n"
+    "height and reaches only its band of Z. Within a row the arms are ordered left to right along X\n"
+    "and cannot pass each other: every fruit on an arm must have a smaller X than every fruit on\n"
+    "the next arm of the same row, or they collide. A fruit outside an arm's Z band is out of its reach.\n"
+    "Arms are numbered row by row, bottom row first, left to right:\n"
+    "{ARMS}"
+)
+ARRAY_ARM_LINE = (
+    "- Arm_{K}: row {R} of {ROWS_R}, position {C} of {COLS_C}; Z {Z_LO} m to {Z_HI} m; X {X_LO} m to {X_HI} m."
+)
+ARRAY_TEMPLATE_VERSION = (
+    "fig3-array-"
+    + hashlib.sha256(json.dumps([TEMPLATE_VERSION, ARRAY_ROBOT, ARRAY_ARM_LINE]).encode()).hexdigest()[:12]
+)
+
+
+@dataclass(frozen=True)
+class ArmPlace:
+    """Where one arm of an array works: its row and position (1-based) and its Z band and X extent (m)."""
+
+    row: int
+    col: int
+    z_band: tuple[float, float]
+    x_extent: tuple[float, float]
+
 
 @dataclass(frozen=True)
 class Priors:
@@ -132,6 +162,13 @@ class PromptSpec:
     depth: DepthMode = "none"
     priors: Priors = Priors()
     depth_scale_m: tuple[float, float] | None = None  # colour scale of the depth image; None: priors.depth_m
+    rows: int = 1  # arm arrays (docs/spec.md section 3.1): the array template when > 1
+    places: tuple[ArmPlace, ...] = ()  # one per arm, numbered row by row (rows > 1)
+
+    @property
+    def template_version(self) -> str:
+        """The version of the template this prompt is rendered from."""
+        return TEMPLATE_VERSION if self.rows == 1 else ARRAY_TEMPLATE_VERSION
 
     @property
     def depth_scale(self) -> tuple[float, float]:
@@ -169,11 +206,34 @@ def render_text(spec: PromptSpec) -> str:
     }
     removed = REMOVED[spec.variant]
     parts = []
-    for name, text in BLOCKS:
+    for name, block in BLOCKS:
         if name in removed:
             continue
+        text = _array_robot(spec) if name == "robot" and spec.rows > 1 else block
         text = text.replace("{ZONE}", ZONE_TEXT[spec.zone]).replace("{DEPTH}", DEPTH_TEXT[spec.depth])
         for key, val in values.items():
             text = text.replace(key, val)
         parts.append(text)
     return "\n".join(parts)
+
+
+def _array_robot(spec: PromptSpec) -> str:
+    """The robot block of an arm array: the rows, the rule within a row, and one line per arm."""
+    if len(spec.places) != spec.arms or spec.arms % spec.rows:
+        raise ValueError(f"an array prompt needs one place per arm ({spec.arms} arms in {spec.rows} rows)")
+    cols = spec.arms // spec.rows
+    lines = []
+    for k, p in enumerate(spec.places, start=1):
+        line = ARRAY_ARM_LINE.replace("{ROWS_R}", str(spec.rows)).replace("{COLS_C}", str(cols))
+        for key, val in (
+            ("{K}", str(k)), ("{R}", str(p.row)), ("{C}", str(p.col)),
+            ("{Z_LO}", _fmt(p.z_band[0], 2)), ("{Z_HI}", _fmt(p.z_band[1], 2)),
+            ("{X_LO}", _fmt(p.x_extent[0], 2)), ("{X_HI}", _fmt(p.x_extent[1], 2)),
+        ):  # fmt: skip
+            line = line.replace(key, val)
+        lines.append(line)
+    return (
+        ARRAY_ROBOT.replace("{ARMS}", "\n".join(lines))
+        .replace("{ROWS_R}", str(spec.rows))
+        .replace("{COLS_C}", str(cols))
+    )

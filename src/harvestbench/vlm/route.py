@@ -7,10 +7,11 @@ from collections import OrderedDict
 from typing import Any
 
 from harvestbench.crops import crop_profile
+from harvestbench.robot import PADDING_M, RobotConfig, band_bounds
 from harvestbench.scene import Scene, metres_range
 from harvestbench.vlm.cache import cache_key
 from harvestbench.vlm.images import ImageLimits, colorize_depth, encode_image
-from harvestbench.vlm.prompt import TEMPLATE_VERSION, Priors, PromptSpec, render_text
+from harvestbench.vlm.prompt import ArmPlace, Priors, PromptSpec, render_text
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ImagePart, ModelRequest
 
@@ -26,10 +27,25 @@ def scene_priors(scene: Scene) -> Priors:
     return Priors(fruit_width_cm=width, workspace_m=default.workspace_m, depth_m=depth)
 
 
-def prompt_spec(scene: Scene, arms: int, variant: str = "V1", zone: str = "none", depth: str = "none") -> PromptSpec:
+def prompt_spec(
+    scene: Scene, arms: int, variant: str = "V1", zone: str = "none", depth: str = "none", rows: int = 1,
+    partition: str = "equal_load", padding_m: float = PADDING_M,
+) -> PromptSpec:  # fmt: skip
     """The prompt options of one sample, with the scene's priors; the depth image's colour scale
-    is the same depth range the prompt states."""
+    is the same depth range the prompt states. An arm array (`rows` > 1) gets each arm's place:
+    its row's Z band (docs/spec.md section 3.1) and its equal share of the workspace's X extent."""
     priors = scene_priors(scene)
+    places: tuple[ArmPlace, ...] = ()
+    if rows > 1:
+        robot = RobotConfig(arms, rows=rows, partition=partition, padding_m=padding_m)  # type: ignore[arg-type]
+        ws = scene.workspace(padding_m)
+        bands = band_bounds(ws, robot, [c[2] for c in scene.centers])
+        w = ws.width / robot.cols
+        places = tuple(
+            ArmPlace(r + 1, c + 1, bands[r], (ws.x_min + c * w, ws.x_min + (c + 1) * w))
+            for r in range(rows)
+            for c in range(robot.cols)
+        )
     return PromptSpec(
         scene.crop,
         arms,
@@ -37,6 +53,8 @@ def prompt_spec(scene: Scene, arms: int, variant: str = "V1", zone: str = "none"
         zone,  # type: ignore[arg-type]
         depth,  # type: ignore[arg-type]
         priors=priors,
+        rows=rows,
+        places=places,
     )
 
 
@@ -106,5 +124,5 @@ def build_request(
         timeout_s=timeout_s,
         tag=scene.id,
     )
-    key = cache_key(entry.provider, req, TEMPLATE_VERSION, repeat)
+    key = cache_key(entry.provider, req, spec.template_version, repeat)
     return ModelRequest(req.model_id, req.text, req.images, req.params, req.base_url, req.timeout_s, req.tag, key)
