@@ -1,0 +1,27 @@
+"""With one row, arm arrays change nothing: the demo config's records, sample keys and prompts are
+those of the code just before arm arrays (commit 080cf01; the fixture and how it was made:
+tests/one_row_snapshot.py)."""
+
+import json
+from pathlib import Path
+
+from one_row_snapshot import snapshot
+
+FIXTURE = Path(__file__).parent / "data" / "one_row_demo.json"
+
+
+def test_one_row_demo_records_keys_and_prompts_equal_the_code_before_arrays(tmp_path: Path) -> None:
+    before = json.loads(FIXTURE.read_text(encoding="utf-8"))
+    now = snapshot(tmp_path)
+    assert {r["sample"]["method"] for r in before["records"]} == {
+        "optimal",
+        "traditional",
+        "zone",
+        "greedy",
+        "local-fake",
+    }
+    assert now["keys"] == before["keys"]
+    assert now["prompt_bodies_sha256"] == before["prompt_bodies_sha256"]
+    for old, new in zip(before["records"], now["records"], strict=True):
+        assert new == old, (old["sample"], sorted(k for k in old if old[k] != new.get(k)))
+    assert all("rows" not in r["sample"] and "reach_violation" not in r["metrics"] for r in now["records"])
