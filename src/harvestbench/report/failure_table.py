@@ -23,6 +23,16 @@ class FailureRow:
     parked_scenes: int = 0  # plans of the optimal planner's parking fallback (docs: planners/parking.py)
     parking_waypoints: int = 0  # the parking waypoints those plans hold
     parked_unreachable: int = 0  # the unreachable waypoints of those plans
+    out_of_reach_by_arm: Counter[str] = field(default_factory=Counter)  # arm arrays: `Arm_k (row r, col c)`
+
+    def reach_note(self) -> str:
+        """Which arms (by row and column) hold the row's out-of-reach waypoints ("" where none)."""
+        if not self.out_of_reach_by_arm:
+            return ""
+        arms = ", ".join(
+            f"{a}: {n}" for a, n in sorted(self.out_of_reach_by_arm.items(), key=lambda kv: _arm_no(kv[0]))
+        )
+        return f"{self.method} / {self.dataset}: out-of-reach waypoints by arm: {arms}."
 
     def parking_note(self) -> str:
         """Where the row's plans hold parking waypoints: how many, and how many of its unreachable
@@ -49,12 +59,23 @@ def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> l
         row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
         row.fruit.update(b.fruit)
         row.waypoints.update(b.waypoints)
+        if rec.sample.rows > 1 and rec.plan is not None and OUT_OF_REACH in b.waypoints:
+            robot = rec.robot_config()
+            arms = [k for k, arm in enumerate(rec.plan.arm_waypoints()) for _ in arm]
+            if len(arms) == len(b.waypoints):
+                row.out_of_reach_by_arm.update(
+                    robot.arm_name(k) for k, c in zip(arms, b.waypoints, strict=True) if c == OUT_OF_REACH
+                )
         parks = rec.solver.get("parking_waypoints") if rec.solver is not None else None
         if isinstance(parks, int) and parks > 0:
             row.parked_scenes += 1
             row.parking_waypoints += parks
             row.parked_unreachable += sum(c == "unreachable" for c in b.waypoints)
     return [rows[k] for k in sorted(rows, key=group_order)]
+
+
+def _arm_no(name: str) -> int:
+    return int(name.split()[0].removeprefix("Arm_"))
 
 
 def _pct(n: int, total: int) -> str:
@@ -85,7 +106,10 @@ def failure_markdown(rows: Sequence[FailureRow]) -> str:
     from harvestbench.report.rows import markdown_table
 
     note = FAILURE_NOTE + (REACH_NOTE if OUT_OF_REACH in waypoint_categories(rows) else "")
-    return markdown_table(*failure_table(rows), note)
+    reach = [r.reach_note() for r in rows if r.reach_note()]
+    return (
+        markdown_table(*failure_table(rows), note) + "".join(f"\n- {line}" for line in reach) + ("\n" if reach else "")
+    )
 
 
 FAILURE_NOTE = (

@@ -16,7 +16,7 @@ from typing import Any
 
 from harvestbench.metric_table import DELTAS, METRICS, MetricSpec
 from harvestbench.records import Record
-from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, FailureRow, failure_table
+from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, REACH_NOTE, FailureRow, failure_table
 from harvestbench.report.page_assets import BROWSER_END, BROWSER_START, HEAD, SCRIPT
 from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.report.rows import (
@@ -192,7 +192,10 @@ def failures_html(data: ReportData) -> str:
     parked = [r.parking_note() for r in data.failures if r.parking_note()]
     parking = (f"<p class=note>{_e(PARKING_NOTE)}</p><ul class=notes>"
                + "".join(f"<li>{_e(n)}</li>" for n in parked) + "</ul>") if parked else ""  # fmt: skip
-    return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking
+    reach = [r.reach_note() for r in data.failures if r.reach_note()]
+    arrays = (f"<p class=note>{_e(REACH_NOTE.strip())}</p><ul class=notes>"
+              + "".join(f"<li>{_e(n)}</li>" for n in reach) + "</ul>") if reach else ""  # fmt: skip
+    return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking + arrays
 
 
 def errors_html(data: ReportData) -> str:
