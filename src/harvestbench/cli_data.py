@@ -42,6 +42,10 @@ def data_synth(
     seed: Annotated[int, typer.Option(help="Random seed (output is deterministic per seed).")] = 0,
     fruits: Annotated[str, typer.Option(help="Visible fruit per scene, MIN-MAX.")] = "2-16",
     size: Annotated[str, typer.Option(help="Image size WIDTHxHEIGHT.")] = "640x480",
+    canopy: Annotated[
+        float | None,
+        typer.Option(min=0.2, max=4.0, help="Canopy height in metres, for arm arrays (a taller --size shows more)."),
+    ] = None,
 ) -> None:
     """Write synthetic RGB-D orchard scenes with exact ground truth."""
     from rich.progress import Progress
@@ -54,7 +58,7 @@ def data_synth(
         raise typer.BadParameter(f"crop must be one of {', '.join(CROPS)}, got {crop!r}", param_hint="--crop")
     lo, hi = _parse_range(fruits)
     w, h = _parse_size(size)
-    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h)
+    cfg = SynthConfig(crop=crop, fruits=(lo, hi), width=w, height=h, canopy_m=canopy)
     with Progress(transient=True) as progress:
         task = progress.add_task(f"rendering {crop} scenes", total=n)
         for i in range(n):
@@ -66,7 +70,7 @@ def data_synth(
 
 @data_app.command("suite")
 def data_suite(
-    name: Annotated[str, typer.Argument(help="synthetic-apple or synthetic-citrus.")],
+    name: Annotated[str, typer.Argument(help="synthetic-apple, synthetic-citrus or synthetic-apple-tall.")],
     limit: Annotated[int | None, typer.Option(min=1, help="Only the first N scenes.")] = None,
 ) -> None:
     """Generate (once) a built-in suite and print its folder."""

@@ -23,9 +23,15 @@ class SuiteSpec:
     crop: Crop
     seed: int
     size: int = 60
+    canopy_m: float | None = None  # a tall canopy (arm arrays), in a taller image
+    height: int = 480
+    groups: tuple[tuple[int, int], ...] = FRUIT_GROUPS
 
     def config(self, index: int) -> SynthConfig:
-        return SynthConfig(crop=self.crop, fruits=FRUIT_GROUPS[index % len(FRUIT_GROUPS)])
+        group = self.groups[index % len(self.groups)]
+        if self.canopy_m is None:
+            return SynthConfig(crop=self.crop, fruits=group)
+        return SynthConfig(crop=self.crop, fruits=group, canopy_m=self.canopy_m, height=self.height)
 
     def scene_id(self, index: int) -> str:
         return f"{self.name}-{index:04d}"
@@ -34,6 +40,17 @@ class SuiteSpec:
 SUITES: dict[str, SuiteSpec] = {
     "synthetic-apple": SuiteSpec("synthetic-apple", "apple", seed=20260101),
     "synthetic-citrus": SuiteSpec("synthetic-citrus", "citrus", seed=20260202),
+    # tall canopies for arm arrays of 2-3 rows (docs/spec.md section 3.1): 1.8 m of fruit in a
+    # 640 x 800 image, 6-18 fruit (the groups' counts, larger)
+    "synthetic-apple-tall": SuiteSpec(
+        "synthetic-apple-tall",
+        "apple",
+        seed=20260303,
+        size=30,
+        canopy_m=1.8,
+        height=800,
+        groups=((6, 9), (10, 13), (14, 18)),
+    ),
 }
 
 

@@ -40,6 +40,10 @@ class SynthConfig:
     min_visibility: float = 0.1
     max_range_m: tuple[float, float] = (5.5, 7.5)
     lighting: tuple[Lighting, ...] = ("sun", "overcast", "dusk")
+    # A taller canopy (ext, for arm arrays of 2-3 rows): the fruit spread over this height in
+    # metres (None: 0.9-1.7 m drawn per scene, as before), its bottom at least 0.4 m above the ground;
+    # the image's height limits it (a taller image shows a taller canopy)
+    canopy_m: float | None = None
 
     @property
     def focal_px(self) -> float:
@@ -79,6 +83,9 @@ def _place_fruit(
     spread_z = rng.uniform(0.45, 0.85)
     x_c = rng.uniform(-0.25, 0.25)
     z_c = rng.uniform(-0.15, 0.2)
+    if cfg.canopy_m is not None:  # the same draws, so a scene without the option is as before
+        spread_z = cfg.canopy_m / 2.0
+        z_c = max(z_c, -cam_h + 0.4 + spread_z)  # its bottom clear of the ground
     out: list[_FruitSpec] = []
     tries = 0
     while len(out) < n and tries < 4000:

@@ -56,6 +56,8 @@ def provenance(cfg: RunConfig, argv: list[str]) -> Provenance:
         if name in SUITES:
             spec = SUITES[name]
             datasets[name] = {"generator": GENERATOR_VERSION, "seed": spec.seed, "crop": spec.crop, "size": spec.size}
+            if spec.canopy_m is not None:
+                datasets[name].update(canopy_m=spec.canopy_m, height=spec.height)
         elif name == AK_FUJI:
             datasets[name] = {"importer": AK_FUJI_VERSION, "source": "ak-fuji-rgbd (GRAP-UdL-AT, MIT)"}
         else:

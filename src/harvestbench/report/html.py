@@ -53,6 +53,10 @@ DATASET_NOTES = {
     ),
     "synthetic-apple": "Synthetic orchard (apple), rendered with exact ground truth; fruit at 2.5-3.5 m.",
     "synthetic-citrus": "Synthetic orchard (citrus), rendered with exact ground truth; fruit at 2.5-3.5 m.",
+    "synthetic-apple-tall": (
+        "Synthetic orchard (apple) with a 1.8 m tall canopy in a 640 x 800 image, for arm arrays of 2-3 rows; "
+        "6-18 fruit at 2.5-3.5 m, exact ground truth."
+    ),
 }
 
 
