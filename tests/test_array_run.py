@@ -38,7 +38,7 @@ def _config(tmp_path: Path, synth_dir: Path, **extra: object) -> Path:
         "partition": "equal_load",
         "time_limit_s": 1.0,
         "group_by": ["method", "dataset", "layout", "partition"],
-        "figures": ["harvested_vs_delta"],
+        "figures": ["harvested_vs_delta", "layouts"],
         **extra,
     }
     path = tmp_path / "cfg.yaml"
@@ -83,6 +83,9 @@ def test_a_2x2_array_runs_and_reports_every_row(
     assert "out of reach % of waypoints" in failures and "local-fake [2x2 equal_load]" in failures
     assert "Out of reach (arm arrays)" in failures
     assert "local-fake [2x2 equal_load] / " in failures and "by arm: Arm_1 (row 1, col 1): " in failures
+    layouts = (run_dir / "tables" / "layouts.md").read_text()
+    assert "### Makespan s by layout" in layouts and "| Method | Dataset | 2x2 equal_load |" in layouts
+    assert (run_dir / "figures" / "layouts.png").is_file()
     html = (run_dir / "report.html").read_text()
     assert "Arm_1 (row 1, col 1): " in html and "2x2" in html
 
@@ -103,3 +106,27 @@ def test_layouts_and_arms_in_a_config(tmp_path: Path, synth_dir: Path) -> None:
     with pytest.raises(ConfigError, match="partition"):
         load_config(_config(tmp_path, synth_dir, partition="by_colour"))
     assert load_config(_config(tmp_path, synth_dir, layouts=None, arms=[3])).layout_list() == [(1, 3)]
+
+
+def test_the_arm_layout_study_runs_with_its_table_and_figure(tmp_path: Path) -> None:
+    """configs/arm_layout.yaml (every layout, both partitions) on one tall scene, for the planners
+    (a shorter budget here; the shipped config's models are the keyed ones, none here)."""
+    from harvestbench.demo import CONFIG_DIR
+    from harvestbench.experiments.run import run_experiment
+    from harvestbench.report.build import build_report
+
+    cfg = load_config(CONFIG_DIR / "arm_layout.yaml")
+    assert cfg.layout_list() == [(1, 4), (2, 2), (4, 1), (1, 6), (2, 3), (3, 2)]
+    cfg = cfg.model_copy(update={"limit": 1, "planners": ["optimal", "zone", "greedy"], "time_limit_s": 0.5})
+    run_experiment(cfg, tmp_path / "run", [])
+    build_report(tmp_path / "run")
+    records = read_records(tmp_path / "run")
+    assert len(records) == 3 * (2 + 4 * 2) and all(r["status"] == "done" for r in records)
+    layouts = (tmp_path / "run" / "tables" / "layouts.md").read_text()
+    head = next(line for line in layouts.splitlines() if line.startswith("| Method"))
+    assert head == (
+        "| Method | Dataset | 1x4 | 2x2 equal_height | 2x2 equal_load | 4x1 equal_height | 4x1 equal_load | 1x6 "
+        "| 2x3 equal_height | 2x3 equal_load | 3x2 equal_height | 3x2 equal_load |"
+    )
+    assert "| Optimal planner | synthetic-apple-tall |" in layouts and "–" not in layouts
+    assert {"layouts.png", "layouts.pdf"} <= {p.name for p in (tmp_path / "run" / "figures").iterdir()}

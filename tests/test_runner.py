@@ -89,14 +89,16 @@ def test_resuming_under_a_changed_config_is_refused(tmp_path: Path, synth_dir: P
 
 def test_every_shipped_config_loads_and_expands(monkeypatch: pytest.MonkeyPatch) -> None:
     names = sorted(p.stem for p in (ROOT / "configs").glob("*.yaml") if p.stem != "models")
-    assert names == ["ablation", "arm_count", "demo", "fruit_count", "master", "paper", "qualitative", "zones_depth"]
+    assert names == ["ablation", "arm_count", "arm_layout", "demo", "fruit_count", "master", "paper", "qualitative",
+                     "zones_depth"]  # fmt: skip
     for name in names:
         cfg = load_config(ROOT / "configs" / f"{name}.yaml")
         builtin = [d for d in cfg.datasets if d.startswith("synthetic-")] or ["synthetic-apple"]  # paper: user folders
         cfg = cfg.model_copy(update={"limit": 3, "datasets": builtin})
         samples = list(expand(cfg, ["gpt-4o"]))
         n_model = sum(s.kind == "model" for s in samples)
-        per_scene = len(cfg.variants) * len(cfg.zones) * len(cfg.depth) * cfg.repeats * len(cfg.arms)
+        robots = sum(1 if rows == 1 else len(cfg.partition) for rows, _ in cfg.layout_list())  # arrays: per partition
+        per_scene = len(cfg.variants) * len(cfg.zones) * len(cfg.depth) * cfg.repeats * robots
         assert n_model == per_scene * len({(s.dataset, s.scene) for s in samples}), name
         assert len({s.key for s in samples}) == len(samples), name
         if len(cfg.perception) > 1:  # one Traditional row per pipeline

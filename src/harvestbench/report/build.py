@@ -237,6 +237,11 @@ def _stage_outputs(
     failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], array_label)
     if failures:
         stage.write_text("tables/failures.md", failure_markdown(failures))
+    from harvestbench.report.layouts import layout_markdown
+
+    layouts = layout_markdown(records)
+    if layouts:
+        stage.write_text("tables/layouts.md", layouts)
     fig_dir = stage.folder("figures")
     fig_paths = make_figures([r for r in records if r.ok], fig_dir, figs)
     fig_paths += failure_figure(failures, fig_dir)

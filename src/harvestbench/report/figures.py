@@ -1,6 +1,7 @@
 """Run figures (PNG and PDF): harvested ratio vs delta, metrics vs fruit count and vs arm count,
-lateral vs depth error, and the paper's qualitative figure. The figure table holds them by name
-(a run config's `figures:`); adding a figure is one function and one `register_figure` call."""
+lateral vs depth error, the paper's qualitative figure, and makespan and harvested ratio by arm
+layout. The figure table holds them by name (a run config's `figures:`); adding a figure is one
+function and one `register_figure` call."""
 
 from __future__ import annotations
 
@@ -259,8 +260,44 @@ def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0
     return out
 
 
+def fig_layouts(records: Sequence[Record], out: Path) -> list[Path]:
+    """Makespan and harvested ratio (δ=0.25) against the layout, one line per method, one row of
+    panels per dataset."""
+    from harvestbench.report.layouts import layout_columns, layout_label
+    from harvestbench.report.rows import group_order, label, row_stats
+
+    ok = [r for r in records if r.ok]
+    if not ok:
+        return []
+    plt = pyplot()
+    cols = layout_columns(ok)
+    datasets = sorted({r.sample.dataset for r in ok})
+    fig, axes = plt.subplots(len(datasets), 2, figsize=(12, 3.8 * len(datasets)), squeeze=False)
+    for row, ds in zip(axes, datasets, strict=True):
+        recs = [r for r in ok if r.sample.dataset == ds]
+        methods = sorted({label(r) for r in recs}, key=lambda m: group_order((m,)))
+        for k, m in enumerate(methods):
+            for ax, name, scale in ((row[0], "makespan_s", 1.0), (row[1], "harvested@0.25", 100.0)):
+                xs, ys = [], []
+                for i, c in enumerate(cols):
+                    mine = [r for r in recs if label(r) == m and layout_label(r) == c]
+                    if mine:
+                        xs.append(i)
+                        ys.append(scale * row_stats(mine, ci=False)[name].value)
+                ax.plot(xs, ys, label=m, **line_style(k))
+        for ax, yl in zip(row, ("makespan s", "harvested % δ=0.25"), strict=True):
+            ax.set_xticks(range(len(cols)), cols, rotation=30, ha="right", fontsize=8)
+            ax.set_ylabel(yl)
+            ax.set_title(f"{yl} by layout: {shown_name(ds)}", fontsize=9)
+        row[1].set_ylim(0, 105)
+        row[0].legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out, "layouts")
+
+
 register_figure("harvested_vs_delta", fig_harvested_vs_delta)
 register_figure("fruit_count", fig_fruit_count)
 register_figure("arm_count", fig_arm_count)
 register_figure("errors", fig_errors)
 register_figure("qualitative", fig_qualitative)
+register_figure("layouts", fig_layouts)

@@ -333,11 +333,26 @@ def figures_html(figures: Sequence[Path]) -> str:
 # ---------------------------------------------------------------- page
 
 
+def layouts_html(data: ReportData) -> str:
+    """Makespan and harvested ratio by arm layout (`report.layouts`)."""
+    from harvestbench.metric_table import metric
+    from harvestbench.report.layouts import SHOWN, layout_table
+
+    return "".join(
+        f"<h3>{_e(metric(name).label)} by layout</h3>" + _number_table(*layout_table(data.records, name), 2)
+        for name in SHOWN
+    )
+
+
 def html_page(data: ReportData) -> str:
+    from harvestbench.report.layouts import has_layouts
+
     title = _e(data.cfg.get("name", data.run_dir.name))
     n_err = sum(not r.ok for r in data.records)
+    layouts = {"layouts": ("Arm layouts", layouts_html(data))} if has_layouts(data.records) else {}
     sections = {
         "results": ("Results", results_html(data.groups, data.by)),
+        **layouts,
         "comparisons": ("Comparisons", comparisons_html(data)),
         "failures": ("Failure analysis", failures_html(data)),
         "errors": ("Errors and skipped models", errors_html(data)),
