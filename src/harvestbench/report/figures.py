@@ -212,7 +212,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
             ax = fig.add_subplot(1, n, k)
             arms = plan_points(rec)
             robot = rec.robot_config()
-            homes = home_positions(scene.workspace(robot.padding_m), robot)
+            homes = home_positions(scene.workspace(robot.padding_m), robot, [p[2] for p in scene.centers])
             picked = _picked(c, arms)
             ax.scatter(c[~picked, 0], c[~picked, 2], c="#999999", s=50, zorder=3)
             ax.scatter(c[picked, 0], c[picked, 2], c="#c0392b", s=50, zorder=3)

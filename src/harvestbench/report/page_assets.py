@@ -122,7 +122,8 @@ function show(i) {
   s.samples.forEach((sample) => {
     const box = el("div", {class: "sample"}, list);
     const variant = sample.variant !== "-" ? ` ${sample.variant} zone ${sample.zone} depth ${sample.depth}` : "";
-    el("b", {}, box).textContent = `${sample.method}${variant} (${sample.arms} arms)`;
+    const layout = sample.layout ? `, ${sample.layout}` : "";
+    el("b", {}, box).textContent = `${sample.method}${variant} (${sample.arms} arms${layout})`;
     el("span", {}, box).textContent = ` status ${sample.status}, parse ${sample.parse_status}`;
     if (sample.fruit_cat) {
       el("div", {class: "cats"}, box).textContent =

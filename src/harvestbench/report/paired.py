@@ -37,11 +37,12 @@ def _condition(rec: Record) -> tuple[str, str, str]:
 
 def paired_rows(records: Sequence[Record], compared: Sequence[str] = COMPARED) -> list[PairedRow]:
     """Every (model, dataset, condition) with paired scenes against the baseline condition."""
-    by: dict[tuple[str, str, tuple[str, str, str]], dict[tuple[str, int, int], Record]] = {}
+    by: dict[tuple[str, str, tuple[str, str, str]], dict[tuple[str, int, int, str, int], Record]] = {}
     for r in records:
         if r.ok and r.sample.kind == "model":
             key = (r.method, r.sample.dataset, _condition(r))
-            by.setdefault(key, {})[(r.sample.scene, r.sample.arms, r.sample.repeat)] = r
+            s = r.sample  # the same robot on both sides (an arm array's layout and partition too)
+            by.setdefault(key, {})[(s.scene, s.arms, s.rows, s.partition, s.repeat)] = r
     specs: list[MetricSpec] = [metric(n) for n in compared]
     out = []
     for (method, dataset, cond), recs in sorted(by.items()):

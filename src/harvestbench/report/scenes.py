@@ -205,6 +205,8 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
                     "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in arms],
                     "fruit_cat": b.fruit if b else None,
                     "wp_cat": b.waypoints if b else None,
+                    **({"layout": f"{r.sample.rows}x{r.sample.arms // r.sample.rows} {r.sample.partition}"}
+                       if r.sample.rows > 1 else {}),
                 }
             )  # fmt: skip
         out.append(item)
