@@ -130,3 +130,23 @@ def test_the_arm_layout_study_runs_with_its_table_and_figure(tmp_path: Path) -> 
     )
     assert "| Optimal planner | synthetic-apple-tall |" in layouts and "–" not in layouts
     assert {"layouts.png", "layouts.pdf"} <= {p.name for p in (tmp_path / "run" / "figures").iterdir()}
+
+
+def test_ask_with_rows_sends_the_array_prompt_and_scores_the_array(
+    tmp_path: Path, synth_dir: Path, server: FakeProviderServer, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    server.state.reply = json.dumps({"trajectory_steps_meters": {"Arm_3": [[0.0, 3.0, -2.0]]}})  # row 2, far below
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", "sk-test-arrays")
+    reg = loopback_registry(tmp_path, server.url)
+    args = ["ask", str(synth_dir / "apple-2"), "--model", "local-fake", "--registry", str(reg), "--no-cache", "--json"]
+    res = runner.invoke(app, [*args, "--arms", "4", "--rows", "2"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.stdout)
+    assert rec["sample"]["rows"] == 2 and rec["sample"]["partition"] == "equal_load"
+    assert rec["template_version"] == ARRAY_TEMPLATE_VERSION
+    assert rec["metrics"]["reach_violation"] is True and rec["breakdown"]["waypoints"] == ["out of reach"]
+    content = server.state.seen[-1].body["messages"][0]["content"]
+    assert "in 2 rows of 2" in "".join(p.get("text", "") for p in content)
+    one_row = json.loads(runner.invoke(app, [*args, "--arms", "4"]).stdout)
+    assert "rows" not in one_row["sample"] and one_row["template_version"] == TEMPLATE_VERSION
+    assert one_row["key"] != rec["key"]
