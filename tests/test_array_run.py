@@ -130,6 +130,8 @@ def test_the_arm_layout_study_runs_with_its_table_and_figure(tmp_path: Path) -> 
     )
     assert "| Optimal planner | synthetic-apple-tall |" in layouts and "–" not in layouts
     assert {"layouts.png", "layouts.pdf"} <= {p.name for p in (tmp_path / "run" / "figures").iterdir()}
+    main = (tmp_path / "run" / "tables" / "main.md").read_text()
+    assert "| Optimal planner | 1x4 | - |" in main and "| Optimal planner | 3x2 | equal_height |" in main
 
 
 def test_ask_with_rows_sends_the_array_prompt_and_scores_the_array(

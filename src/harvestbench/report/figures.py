@@ -261,8 +261,8 @@ def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0
 
 
 def fig_layouts(records: Sequence[Record], out: Path) -> list[Path]:
-    """Makespan and harvested ratio (δ=0.25) against the layout, one line per method, one row of
-    panels per dataset."""
+    """Makespan and harvested ratio (δ=0.25) against the layout, one line per method and total arm
+    count (layouts of one arm count joined), one row of panels per dataset."""
     from harvestbench.report.layouts import layout_columns, layout_label
     from harvestbench.report.rows import group_order, label, row_stats
 
@@ -278,13 +278,15 @@ def fig_layouts(records: Sequence[Record], out: Path) -> list[Path]:
         methods = sorted({label(r) for r in recs}, key=lambda m: group_order((m,)))
         for k, m in enumerate(methods):
             for ax, name, scale in ((row[0], "makespan_s", 1.0), (row[1], "harvested@0.25", 100.0)):
-                xs, ys = [], []
+                lines: dict[int, tuple[list[int], list[float]]] = {}  # by total arm count
                 for i, c in enumerate(cols):
                     mine = [r for r in recs if label(r) == m and layout_label(r) == c]
                     if mine:
+                        xs, ys = lines.setdefault(mine[0].sample.arms, ([], []))
                         xs.append(i)
                         ys.append(scale * row_stats(mine, ci=False)[name].value)
-                ax.plot(xs, ys, label=m, **line_style(k))
+                for j, (xs, ys) in enumerate(lines.values()):
+                    ax.plot(xs, ys, label=m if j == 0 else None, **line_style(k))
         for ax, yl in zip(row, ("makespan s", "harvested % δ=0.25"), strict=True):
             ax.set_xticks(range(len(cols)), cols, rotation=30, ha="right", fontsize=8)
             ax.set_ylabel(yl)

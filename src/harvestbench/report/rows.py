@@ -120,6 +120,8 @@ def field_value(rec: Record, name: str) -> str:
         return label(rec)
     if name == "layout":
         return layout_name(rec)
+    if name == "partition" and rec.sample.rows == 1:
+        return "-"  # one row: no bands to partition
     return str(getattr(rec.sample, name, ""))
 
 
