@@ -205,3 +205,20 @@ def test_score_reply_parses_all_arms_of_the_array() -> None:
     reply = json.dumps({"trajectory_steps_meters": {"arm 1": [FRUIT[0]], "Arm_4": [FRUIT[3]], "Arm_5": [FRUIT[1]]}})
     s = score_reply(scene, reply, _robot())
     assert s.n_pred == 2 and s.dropped_arms == 1  # Arm_5 is outside 1..4
+
+
+def test_paired_comparisons_pair_samples_of_one_layout() -> None:
+    from harvestbench.data.samples import Sample
+    from harvestbench.records import Record
+    from harvestbench.report.paired import paired_rows
+
+    scene = make_scene(FRUIT)
+    good = score_plan(scene, _plan([FRUIT[0]], [FRUIT[1]], [FRUIT[2]], [FRUIT[3]]), _robot()).to_record()
+    empty = score_plan(scene, _plan([], [], [], []), _robot()).to_record()
+    recs = []
+    for variant, rows, metrics in (("V1", 1, empty), ("V1", 2, good), ("V2", 1, empty), ("V2", 2, good)):
+        s = Sample.of("d", "", "hand", "<5", "m", "model", variant, "none", "none", 4, 0, rows)
+        recs.append(Record.model_validate({"key": s.key, "sample": s.to_json(), "status": "done", "metrics": metrics}))
+    (row,) = paired_rows(recs)
+    # each V2 sample against the V1 sample of its own layout: no difference (mixing layouts would give one)
+    assert row.n_pairs == 2 and row.diffs["harvested@0.25"].value == 0.0
