@@ -167,7 +167,7 @@ def plan(
             robot,
             inst.workspace.y_retract,
             plot,
-            f"{scene.id}: {planner}, {arms} arms",
+            f"{scene.id}: {planner}, {arms} arms" + (f" in {rows} rows ({partition})" if rows > 1 else ""),
             detach_times_for(result.plan, scene, robot),
         )
         typer.echo(f"plot: {plot}")

@@ -37,7 +37,7 @@ def plot_plan(
         c = colors(k % 10)
         xs = [homes[k][0]] + [p[0] for p in arm]
         zs = [homes[k][2]] + [p[2] for p in arm]
-        ax1.plot(xs, zs, "-o", color=c, lw=1.8, ms=4, label=f"Arm_{k + 1}")
+        ax1.plot(xs, zs, "-o", color=c, lw=1.8, ms=4, label=robot.arm_name(k))
         ax1.plot(homes[k][0], homes[k][2], "s", color=c, ms=9)
         for j, p in enumerate(arm, start=1):
             ax1.annotate(str(j), (p[0], p[2]), textcoords="offset points", xytext=(4, 4), fontsize=8, color=c)
@@ -50,7 +50,7 @@ def plot_plan(
     ts = np.linspace(0.0, t_end, 600)
     for k in range(plan.num_arms):
         c = colors(k % 10)
-        ax2.plot([ex.carriage_x(k + 1, t) for t in ts], ts, color=c, lw=1.8, label=f"Arm_{k + 1}")
+        ax2.plot([ex.carriage_x(k + 1, t) for t in ts], ts, color=c, lw=1.8, label=robot.arm_name(k))
         for pk in ex.picks:
             if pk.arm == k + 1:
                 ax2.plot([pk.waypoint[0]] * 2, [pk.arrive, pk.done], color=c, lw=6, alpha=0.35)
