@@ -127,3 +127,26 @@ def test_one_row_is_planned_as_before() -> None:
     assert inst.bands == ((inst.workspace.z_min, inst.workspace.z_max),)
     res = run_planner("optimal", inst, time_limit_s=5)
     assert "rows" not in res.report.extra and "layout" not in res.report.extra
+
+
+def test_a_users_instance_planner_plans_each_row_of_an_array() -> None:
+    """`methods.on_instance`: a user's planner sees one one-row instance per row of an array."""
+    from conftest import make_scene
+    from harvestbench.methods import PlanOptions, on_instance
+    from harvestbench.planners import PlannerReport, PlannerResult
+
+    seen: list[tuple[int, int, float]] = []
+
+    def first_arm_takes_all(inst: Instance, opts: PlanOptions) -> PlannerResult:
+        seen.append((inst.m, inst.n, opts.time_limit_s))
+        seqs = [sorted(range(inst.n), key=lambda f: float(inst.points[f, 0]))] + [[] for _ in range(inst.m - 1)]
+        report = PlannerReport("mine", "feasible", 0.0, 0.0, inst.n, inst.n, 0.0, 0.0, 0.0)
+        return PlannerResult(inst.to_plan(seqs, None, {}), report)
+
+    pts = _points(5, 6)
+    robot = RobotConfig.uniform(4, rows=2)
+    planned = on_instance(first_arm_takes_all)(make_scene(pts), robot, PlanOptions(time_limit_s=4.0))
+    plan = planned.result.plan
+    assert sorted(seen) == [(2, 3, 2.0), (2, 3, 2.0)]  # equal load: 3 fruit a row, half the budget each
+    assert [len(a) for a in plan.waypoints] == [3, 0, 3, 0]  # Arm_1 and Arm_3: the first arm of each row
+    assert not reach_violations(plan, robot, Instance.build(pts, robot).bands)

@@ -90,12 +90,24 @@ def _instance_planner(name: str) -> PlanFn:
 
 
 def on_instance(fn: Callable[[Instance, PlanOptions], PlannerResult]) -> PlanFn:
-    """A plan function from one that plans the scene's ground-truth `planners.Instance`."""
+    """A plan function from one that plans the scene's ground-truth `planners.Instance`; an arm
+    array's rows each get their own one-row instance and an equal share of the budget
+    (`planners.arrays`, docs/spec.md section 3.1)."""
 
     def plan(scene: Scene, robot: RobotConfig, opts: PlanOptions) -> Planned:
-        from harvestbench.planners import Instance
+        import dataclasses
 
-        return Planned(fn(Instance.from_scene(scene, robot), opts))
+        from harvestbench.planners import Instance
+        from harvestbench.planners.arrays import plan_array
+
+        inst = Instance.from_scene(scene, robot)
+        if robot.rows == 1:
+            return Planned(fn(inst, opts))
+
+        def row(sub: Instance, budget: float, wall: float | None) -> PlannerResult:
+            return fn(sub, dataclasses.replace(opts, time_limit_s=budget, wall_limit_s=wall))
+
+        return Planned(plan_array(inst, row, opts.time_limit_s, opts.wall_limit_s))
 
     return plan
 
