@@ -29,11 +29,10 @@ class SampleSpec(Protocol):
     depth: Any
     arms: list[int]
     repeats: int
+    perception: Any  # the Traditional pipelines (one sample each)
     partition: Any  # the arm arrays' band partitions (rows > 1)
 
     def layout_list(self) -> list[tuple[int, int]]: ...  # (rows, arms per row)
-
-    perception: Any  # the Traditional pipelines (one sample each)
 
 
 class DatasetError(ValueError):
