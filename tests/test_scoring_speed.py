@@ -56,14 +56,15 @@ def test_check_timing_is_executes_makespan_and_conflict(seed: int) -> None:
 @pytest.mark.parametrize("seed", range(3))
 def test_check_timing_is_execute_with_own_axis_limits_and_arms_exactly_delta_apart(seed: int) -> None:
     """The scorer traces only neighbours whose X extents come closer than Delta, and inlines the
-    move times: on axes of their own speeds and on extents exactly Delta apart (the skip's edge)
-    it still gives `execute`'s floats."""
+    move times: on axes of their own speeds, on extents exactly Delta apart (the skip's edge) and
+    on two-row arrays it still gives `execute`'s floats."""
     rng = np.random.default_rng(100 + seed)
     for _ in range(200):
         arms = int(rng.integers(2, 5))
         axes = [AxisLimits(float(rng.uniform(0.2, 2.0)), float(rng.uniform(0.5, 4.0))) for _ in range(3)]
         gap = float(rng.choice([0.0, 0.1, 0.25]))
-        robot = RobotConfig(arms, axes[0], axes[1], axes[2], float(rng.uniform(0, 2)), gap)
+        rows = 2 if arms % 2 == 0 and rng.random() < 0.5 else 1  # an array's rows never interact
+        robot = RobotConfig(arms, axes[0], axes[1], axes[2], float(rng.uniform(0, 2)), gap, rows=rows)
         edges = np.cumsum(rng.choice([gap, gap, 0.5 * gap, 0.3], size=arms))
         homes = [(float(edges[k]), 2.4, 0.0) for k in range(arms)]
         wps = tuple(

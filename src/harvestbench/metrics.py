@@ -14,7 +14,14 @@ from harvestbench.plan import PARSE_STATUSES, ParseResult, ParseStatus, Plan, pa
 from harvestbench.robot import Point, RobotConfig
 from harvestbench.scene import MIN_PROJECT_DEPTH_M, Scene
 from harvestbench.scene_geometry import SceneGeometry, scene_geometry
-from harvestbench.verify import Conflict, OrderViolation, check_timing, order_violation
+from harvestbench.verify import (
+    Conflict,
+    OrderViolation,
+    ReachViolation,
+    check_timing,
+    order_violation,
+    reach_violations,
+)
 
 DEFAULT_DELTAS: tuple[float, ...] = (1.0, 0.5, 0.25)
 
@@ -40,6 +47,12 @@ class SceneScore:
     first_conflict: Conflict | None = None
     violation: OrderViolation | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
+    rows: int = 1  # of the robot (docs/spec.md section 3.1)
+    reach: tuple[ReachViolation, ...] = ()  # waypoints out of their arm's row band
+
+    @property
+    def reach_violation(self) -> bool:
+        return bool(self.reach)
 
     @property
     def detection_ratio(self) -> float:
@@ -58,8 +71,9 @@ class SceneScore:
         return float(np.mean(self.depth_errors_m)) if self.depth_errors_m else None
 
     def to_score_json(self) -> dict[str, Any]:
-        """Exactly the keys of docs/spec.md section 6."""
-        return {
+        """Exactly the keys of docs/spec.md section 6 (`reach_violation` only for a robot of
+        several rows: with one row no waypoint can be out of reach, and the JSON is as before)."""
+        out = {
             "scene": self.scene,
             "parse_status": self.parse_status,
             "n_gt": self.n_gt,
@@ -67,10 +81,15 @@ class SceneScore:
             "detection_ratio": self.detection_ratio,
             "harvested_ratio": {_delta_key(d): r for d, r in self.harvested_ratio.items()},
             "order_violation": self.order_violation,
-            "kinematic_collision": self.kinematic_collision,
-            "trajectory_distance_m": self.trajectory_distance_m,
-            "makespan_s": self.makespan_s,
         }
+        if self.rows > 1:
+            out["reach_violation"] = self.reach_violation
+        out.update(
+            kinematic_collision=self.kinematic_collision,
+            trajectory_distance_m=self.trajectory_distance_m,
+            makespan_s=self.makespan_s,
+        )
+        return out
 
     def to_record(self) -> dict[str, Any]:
         """The docs/spec.md section 6 keys plus the extended metrics, for run records."""
@@ -256,7 +275,8 @@ def score_plan(
 
     ws = geo.workspace
     makespan, conflict = check_timing(plan, geo.homes, robot, ws.y_retract, _detach_times(plan, geo))
-    violation = order_violation(plan)
+    violation = order_violation(plan, robot.cols)
+    reach = tuple(reach_violations(plan, robot, geo.bands))
     return SceneScore(
         scene=scene.id,
         parse_status=parsed.status,
@@ -274,6 +294,8 @@ def score_plan(
         dropped_arms=parsed.dropped_arms,
         first_conflict=conflict,
         violation=violation,
+        rows=robot.rows,
+        reach=reach,
     )
 
 

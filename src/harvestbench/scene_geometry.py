@@ -2,7 +2,7 @@
 
 A run scores each scene once per model, prompt variant and repeat, and the report's failure
 breakdown scores it again; the workspace, the arms' homes, the fruit centres, the grown detection
-boxes and the detach times are the same every time. `scene_geometry` keeps them for the last
+boxes, the rows' bands and the detach times are the same every time. `scene_geometry` keeps them for the last
 `CACHED_SCENES` (scene, robot) pairs it was asked for. Scenes and robots are immutable (frozen),
 and an entry holds its scene, so a hit is the very object it was made from.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harvestbench.robot import Point, RobotConfig, Workspace, home_positions
+from harvestbench.robot import Band, Point, RobotConfig, Workspace, band_bounds, home_positions
 from harvestbench.scene import Fruit, Scene
 
 CACHED_SCENES = 64
@@ -27,6 +27,7 @@ class SceneGeometry:
 
     workspace: Workspace
     homes: tuple[Point, ...]
+    bands: tuple[Band, ...]  # each row's Z band (docs/spec.md section 3.1), bottom first
     centers: np.ndarray  # fruit x 3
     boxes: np.ndarray  # fruit x 4: `grown_bbox` of every fruit, NaN where a fruit has none
     detach_s: tuple[float, ...]  # per fruit: its own detach time, else the robot's
@@ -68,7 +69,9 @@ def _make(scene: Scene, robot: RobotConfig) -> SceneGeometry:
     boxes.setflags(write=False)
     detach = tuple(robot.detach_time_s if f.detach_time_s is None else f.detach_time_s for f in scene.fruits)
     uniform = detach[0] if all(t == detach[0] for t in detach) else None
-    return SceneGeometry(ws, tuple(home_positions(ws, robot)), centers, boxes, detach, uniform)
+    fruit_z = [c[2] for c in scene.centers]
+    homes, bands = home_positions(ws, robot, fruit_z), band_bounds(ws, robot, fruit_z)
+    return SceneGeometry(ws, tuple(homes), bands, centers, boxes, detach, uniform)
 
 
 _LOCK = threading.Lock()

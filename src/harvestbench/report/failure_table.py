@@ -9,7 +9,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from harvestbench.failures import FRUIT_CATEGORIES, WAYPOINT_CATEGORIES
+from harvestbench.failures import FRUIT_CATEGORIES, OUT_OF_REACH, WAYPOINT_CATEGORIES
 from harvestbench.records import Record
 from harvestbench.report.rows import group_order
 
@@ -23,6 +23,16 @@ class FailureRow:
     parked_scenes: int = 0  # plans of the optimal planner's parking fallback (docs: planners/parking.py)
     parking_waypoints: int = 0  # the parking waypoints those plans hold
     parked_unreachable: int = 0  # the unreachable waypoints of those plans
+    out_of_reach_by_arm: Counter[str] = field(default_factory=Counter)  # arm arrays: `Arm_k (row r, col c)`
+
+    def reach_note(self) -> str:
+        """Which arms (by row and column) hold the row's out-of-reach waypoints ("" where none)."""
+        if not self.out_of_reach_by_arm:
+            return ""
+        arms = ", ".join(
+            f"{a}: {n}" for a, n in sorted(self.out_of_reach_by_arm.items(), key=lambda kv: _arm_no(kv[0]))
+        )
+        return f"{self.method} / {self.dataset}: out-of-reach waypoints by arm: {arms}."
 
     def parking_note(self) -> str:
         """Where the row's plans hold parking waypoints: how many, and how many of its unreachable
@@ -49,6 +59,13 @@ def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> l
         row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
         row.fruit.update(b.fruit)
         row.waypoints.update(b.waypoints)
+        if rec.sample.rows > 1 and rec.plan is not None and OUT_OF_REACH in b.waypoints:
+            robot = rec.robot_config()
+            arms = [k for k, arm in enumerate(rec.plan.arm_waypoints()) for _ in arm]
+            if len(arms) == len(b.waypoints):
+                row.out_of_reach_by_arm.update(
+                    robot.arm_name(k) for k, c in zip(arms, b.waypoints, strict=True) if c == OUT_OF_REACH
+                )
         parks = rec.solver.get("parking_waypoints") if rec.solver is not None else None
         if isinstance(parks, int) and parks > 0:
             row.parked_scenes += 1
@@ -57,18 +74,29 @@ def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> l
     return [rows[k] for k in sorted(rows, key=group_order)]
 
 
+def _arm_no(name: str) -> int:
+    return int(name.split()[0].removeprefix("Arm_"))
+
+
 def _pct(n: int, total: int) -> str:
     return f"{100 * n / total:.1f}" if total else "–"
 
 
+def waypoint_categories(rows: Sequence[FailureRow]) -> tuple[str, ...]:
+    """The waypoint categories shown: `out of reach` only where some row has such a waypoint (arm
+    arrays), so the tables of one-row robots are as they were."""
+    return tuple(c for c in WAYPOINT_CATEGORIES if c != OUT_OF_REACH or any(r.waypoints[c] for r in rows))
+
+
 def failure_table(rows: Sequence[FailureRow]) -> tuple[list[str], list[list[str]]]:
+    cats = waypoint_categories(rows)
     head = ["Method", "Dataset", "Fruit", *(f"{c} % of fruit" for c in FRUIT_CATEGORIES), "Waypoints",
-            *(f"{c} % of waypoints" for c in WAYPOINT_CATEGORIES)]  # fmt: skip
+            *(f"{c} % of waypoints" for c in cats)]  # fmt: skip
     body = []
     for r in rows:
         nf, nw = sum(r.fruit.values()), sum(r.waypoints.values())
         body.append([r.method, r.dataset, str(nf), *(_pct(r.fruit[c], nf) for c in FRUIT_CATEGORIES), str(nw),
-                     *(_pct(r.waypoints[c], nw) for c in WAYPOINT_CATEGORIES)])  # fmt: skip
+                     *(_pct(r.waypoints[c], nw) for c in cats)])  # fmt: skip
     return head, body
 
 
@@ -77,7 +105,11 @@ def failure_markdown(rows: Sequence[FailureRow]) -> str:
         return ""
     from harvestbench.report.rows import markdown_table
 
-    return markdown_table(*failure_table(rows), FAILURE_NOTE)
+    note = FAILURE_NOTE + (REACH_NOTE if OUT_OF_REACH in waypoint_categories(rows) else "")
+    reach = [r.reach_note() for r in rows if r.reach_note()]
+    return (
+        markdown_table(*failure_table(rows), note) + "".join(f"\n- {line}" for line in reach) + ("\n" if reach else "")
+    )
 
 
 FAILURE_NOTE = (
@@ -86,6 +118,11 @@ FAILURE_NOTE = (
     "Waypoints: harvested, depth error and lateral error (linked one-to-one to such a fruit), then wrong arm "
     "(part of an order violation), unreachable (outside the workspace), duplicate (near a fruit already "
     "taken), hallucinated (nothing near it in the image). Each row's fruit and waypoint shares add up to 100 %."
+)
+
+REACH_NOTE = (
+    " Out of reach (arm arrays): a waypoint outside the Z band of its arm's row, whatever else it is; "
+    "wrong arm is then an order violation within a row."
 )
 
 PARKING_NOTE = (
@@ -108,7 +145,7 @@ def failure_figure(rows: Sequence[FailureRow], out: Path) -> list[Path]:
     names = [f"{r.method} / {shown_name(r.dataset)}" for r in rows]
     for ax, cats, attr, title in (
         (axes[0][0], FRUIT_CATEGORIES, "fruit", "ground-truth fruit"),
-        (axes[0][1], WAYPOINT_CATEGORIES, "waypoints", "waypoints"),
+        (axes[0][1], waypoint_categories(rows), "waypoints", "waypoints"),
     ):
         left = [0.0] * len(rows)
         for k, c in enumerate(cats):

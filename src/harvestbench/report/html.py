@@ -16,7 +16,7 @@ from typing import Any
 
 from harvestbench.metric_table import DELTAS, METRICS, MetricSpec
 from harvestbench.records import Record
-from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, FailureRow, failure_table
+from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, REACH_NOTE, FailureRow, failure_table
 from harvestbench.report.page_assets import BROWSER_END, BROWSER_START, HEAD, SCRIPT
 from harvestbench.report.paired import PairedRow, paired_table
 from harvestbench.report.rows import (
@@ -53,6 +53,10 @@ DATASET_NOTES = {
     ),
     "synthetic-apple": "Synthetic orchard (apple), rendered with exact ground truth; fruit at 2.5-3.5 m.",
     "synthetic-citrus": "Synthetic orchard (citrus), rendered with exact ground truth; fruit at 2.5-3.5 m.",
+    "synthetic-apple-tall": (
+        "Synthetic orchard (apple) with a 1.8 m tall canopy in a 640 x 800 image, for arm arrays of 2-3 rows; "
+        "6-18 fruit at 2.5-3.5 m, exact ground truth."
+    ),
 }
 
 
@@ -192,7 +196,10 @@ def failures_html(data: ReportData) -> str:
     parked = [r.parking_note() for r in data.failures if r.parking_note()]
     parking = (f"<p class=note>{_e(PARKING_NOTE)}</p><ul class=notes>"
                + "".join(f"<li>{_e(n)}</li>" for n in parked) + "</ul>") if parked else ""  # fmt: skip
-    return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking
+    reach = [r.reach_note() for r in data.failures if r.reach_note()]
+    arrays = (f"<p class=note>{_e(REACH_NOTE.strip())}</p><ul class=notes>"
+              + "".join(f"<li>{_e(n)}</li>" for n in reach) + "</ul>") if reach else ""  # fmt: skip
+    return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking + arrays
 
 
 def errors_html(data: ReportData) -> str:
@@ -326,11 +333,26 @@ def figures_html(figures: Sequence[Path]) -> str:
 # ---------------------------------------------------------------- page
 
 
+def layouts_html(data: ReportData) -> str:
+    """Makespan and harvested ratio by arm layout (`report.layouts`)."""
+    from harvestbench.metric_table import metric
+    from harvestbench.report.layouts import SHOWN, layout_table
+
+    return "".join(
+        f"<h3>{_e(metric(name).label)} by layout</h3>" + _number_table(*layout_table(data.records, name), 2)
+        for name in SHOWN
+    )
+
+
 def html_page(data: ReportData) -> str:
+    from harvestbench.report.layouts import has_layouts
+
     title = _e(data.cfg.get("name", data.run_dir.name))
     n_err = sum(not r.ok for r in data.records)
+    layouts = {"layouts": ("Arm layouts", layouts_html(data))} if has_layouts(data.records) else {}
     sections = {
         "results": ("Results", results_html(data.groups, data.by)),
+        **layouts,
         "comparisons": ("Comparisons", comparisons_html(data)),
         "failures": ("Failure analysis", failures_html(data)),
         "errors": ("Errors and skipped models", errors_html(data)),

@@ -174,12 +174,14 @@ def scene_list(records: Sequence[Record]) -> str:
 
 
 def _shown_samples(recs: Sequence[Record]) -> list[tuple[Record, int]]:
-    """One record per row of the tables (method, variant, zone, depth, arms) of one scene, with how
-    many repeats that row has there: the lowest repeat that is `done`, else the lowest repeat. The
-    browser's size then grows with the rows and scenes, not with the repeats."""
-    groups: dict[tuple[str, str, str, str, int], list[Record]] = {}
+    """One record per row of the tables (method, variant, zone, depth, arms, layout) of one scene,
+    with how many repeats that row has there: the lowest repeat that is `done`, else the lowest
+    repeat. The browser's size then grows with the rows and scenes, not with the repeats."""
+    groups: dict[tuple[Any, ...], list[Record]] = {}
     for r in recs:
-        groups.setdefault((label(r), r.sample.variant, r.sample.zone, r.sample.depth, r.sample.arms), []).append(r)
+        s = r.sample
+        key = (label(r), s.variant, s.zone, s.depth, s.arms, s.rows, s.partition if s.rows > 1 else "")
+        groups.setdefault(key, []).append(r)
     return [(min(g, key=lambda r: (not r.ok, r.sample.repeat)), len(g)) for g in groups.values()]
 
 
@@ -217,6 +219,8 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
                     "paths": [[_proj(cam, p, scale) for p in arm if len(p) == 3] for arm in arms],
                     "fruit_cat": b.fruit if b else None,
                     "wp_cat": b.waypoints if b else None,
+                    **({"layout": f"{r.sample.rows}x{r.sample.arms // r.sample.rows} {r.sample.partition}"}
+                       if r.sample.rows > 1 else {}),
                 }
             )  # fmt: skip
         out.append(item)
