@@ -41,3 +41,24 @@ def test_the_fixture_holds_every_scene() -> None:
     assert sum(len(s["detections"]) for s in data["synthetic-apple"]) == 114  # docs/perception.md
     assert sum(len(s["detections"]) for s in data["synthetic-citrus"]) == 122
     assert sum(len(s["detections"]) for s in data["ak-fuji"]) == 131
+
+
+def test_box_sums_equal_the_box_filter() -> None:
+    """The integral-image box means the faster score reads at chosen pixels are OpenCV's, bit for bit:
+    Lab planes (integers; multiples of 2^-26), their squares (int64 sums), depth in metres with holes."""
+    import numpy as np
+
+    from harvestbench.perception.shape_score import BoxSums, box_mean
+
+    rng = np.random.default_rng(3)
+    l8 = rng.integers(0, 256, (120, 160)).astype(np.float32)
+    lum = l8 * np.float32(100.0 / 255.0)
+    depth = np.where(rng.random((120, 160)) < 0.3, 0, rng.uniform(0.25, 6.0, (120, 160))).astype(np.float32)
+    ys, xs = np.divmod(rng.choice(120 * 160, 500, replace=False), 160)
+    for img in (l8 - 128, lum, lum * lum, depth, (depth > 0).astype(np.float32)):
+        sums = BoxSums(img, 20)
+        assert sums.sums is not None
+        for half in (1, 4, 11, 20):
+            got = sums.mean(half, ys, xs)
+            assert got.dtype == np.float32 and np.array_equal(got, box_mean(img, half)[ys, xs]), half
+    assert BoxSums(lum * lum, 20).sums.dtype == np.int64  # type: ignore[union-attr]

@@ -56,6 +56,7 @@ from harvestbench.perception.shape_parts import (
     rare_pieces,
     visible_part,
 )
+from harvestbench.perception.shape_score import BoxCache, BoxSums, ScoreInputs, radius_peaks
 from harvestbench.perception.types import Detection, box_slices, iou, nms
 from harvestbench.scene import DEPTH_PRIOR_M
 
@@ -118,14 +119,6 @@ class ShapeParams:
         return replace(cls(diameter_range_m=crop_profile(crop).diameter_range_m), **overrides)  # type: ignore[arg-type]
 
 
-def _box_mean(img: np.ndarray, half: int) -> np.ndarray:
-    import cv2
-
-    k = 2 * half + 1
-    out: np.ndarray = cv2.boxFilter(img, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
-    return out
-
-
 class ShapeDetector:
     """Disc contrast, depth dome and size-from-depth; colour only as a bonus. No weights."""
 
@@ -176,9 +169,7 @@ class ShapeDetector:
         lab = cv2.cvtColor(img, cv2.COLOR_RGB2LAB).astype(np.float32)
         lab[..., 0] *= 100.0 / 255.0
         lab[..., 1:] -= 128.0
-        lab2 = lab * lab
         fruit, _ = color_mask(img, crop)
-        fruit_f = fruit.astype(np.float32)
         dep, filled = self._depth_map(depth, (sh, sw))
         if dep is not None:
             dvalid = np.isfinite(dep).astype(np.float32)
@@ -195,33 +186,21 @@ class ShapeDetector:
         while r <= r_hi:
             radii.append(r)
             r *= p.scale_step
+        pad = max(round(p.outer * radii[-1]), round(p.inner * radii[-1]) + 1, 1) if radii else 1
+        planes = [np.ascontiguousarray(lab[..., c]) for c in range(3)]
+        inputs = ScoreInputs(
+            BoxCache(planes),
+            [BoxSums(a * a, pad) for a in planes],
+            dens,
+            BoxCache([fruit.astype(np.float32)]),
+            log_mid,
+            spread,
+            None if dep is None else (BoxSums(dz * dvalid, pad), BoxSums(dvalid, pad), filled, fxw),
+        )
         cands: list[tuple[float, float, float, float]] = []  # (score, x, y, r) at work scale
         for r in radii:
-            hi_ = max(1, round(p.inner * r))
-            ho = max(hi_ + 1, round(p.outer * r))
-            m_in, m_out = _box_mean(lab, hi_), _box_mean(lab, ho)
-            q_in, q_out = _box_mean(lab2, hi_), _box_mean(lab2, ho)  # ring colour spread
-            a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
-            ring = (m_out * a_out - m_in * a_in) / (a_out - a_in)
-            ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
-            var_ring = _channel_sum(np.maximum(ring_q - ring * ring, 0))
-            contrast = np.sqrt(_channel_sum((m_in - ring) ** 2))
-            score = contrast / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
-            # size agreement with depth
-            dev = np.maximum(np.abs(np.float32(np.log(r)) - log_mid) - spread, 0)
-            score *= np.exp(-0.5 * (dev / p.size_sigma) ** 2)
-            if dens is not None:
-                score *= (p.rarity_ref / (lookup(dens, m_in) + p.rarity_ref)) ** p.rarity_exp
-            if dep is not None:
-                score *= self._depth_gain(dz, dvalid, r, hi_, ho, r * filled / fxw)
-            bonus = _box_mean(fruit_f, hi_)
-            score *= 1.0 + p.colour_bonus * bonus
-            # local maxima at this scale
-            k = max(3, 2 * round(0.8 * r) + 1)
-            peak = (score >= cv2.dilate(score, np.ones((k, k), np.uint8))) & (score >= p.min_score)
-            ys, xs = np.nonzero(peak)
-            for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
-                cands.append((float(score[y, x]), float(x), float(y), r))
+            cands += radius_peaks(inputs, r, p)
+            inputs.forget_below(max(1, round(0.4 * r)))  # later, larger radii need none below
         if p.refine_steps > 0 and cands:
             cands = _refine(cands, radii, lab, (log_mid, spread), p)
         parts = None
@@ -261,37 +240,6 @@ class ShapeDetector:
             if contrast < p.piece_add_contrast or any(overlaps(b, d, 0.2, 0.5) for d in boxes):
                 continue
             out.append(_part_detection(b, piece, p.min_score, w, h))
-        return out
-
-    def _depth_gain(
-        self, dz: np.ndarray, dvalid: np.ndarray, r: float, hi_: int, ho: int, radius_m: np.ndarray
-    ) -> np.ndarray:
-        """The depth cues' factor at disc radius `r` (work pixels): the dome of a sphere inside the
-        disc and the depth step at its rim; a disc without readings inside a ring with them (a sky
-        gap) gets its own factor."""
-        p = self.params
-        a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
-        c_n = _box_mean(dz * dvalid, max(1, round(0.4 * r)))
-        c_w = _box_mean(dvalid, max(1, round(0.4 * r)))
-        i_n, i_w = _box_mean(dz * dvalid, hi_), _box_mean(dvalid, hi_)
-        o_n, o_w = _box_mean(dz * dvalid, ho), _box_mean(dvalid, ho)
-        d_c = c_n / np.maximum(c_w, 1e-6)
-        d_in = i_n / np.maximum(i_w, 1e-6)
-        ring_w = o_w * a_out - i_w * a_in
-        d_ring = (o_n * a_out - i_n * a_in) / np.maximum(ring_w, 1e-6)
-        has = (c_w > 0.3) & (ring_w > 0.2 * (a_out - a_in))
-        step = np.clip((d_ring - d_in) / radius_m, -1.0, 2.0)  # rim discontinuity, in radii
-        dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
-        g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
-        g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
-        if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
-            has_c = (c_w > 0.3) & (i_w > 0.3)
-            has_r = ring_w > 0.2 * (a_out - a_in)
-            g_step = np.where(has_r, g_step, p.sky_ring_gain)
-            hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
-            out: np.ndarray = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
-            return out
-        out = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
         return out
 
     def _detections(
@@ -422,12 +370,6 @@ def _part_detection(
     size = (cols.stop - cols.start, rows.stop - rows.start)
     mask = cv2.resize(piece.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool)
     return Detection(b, score, mask=mask)
-
-
-def _channel_sum(a: np.ndarray) -> np.ndarray:
-    """Sum over the last axis of an (h, w, 3) array (faster than .sum(axis=2) on strided data)."""
-    out: np.ndarray = a[..., 0] + a[..., 1] + a[..., 2]
-    return out
 
 
 def _disc_mask(bbox: tuple[float, float, float, float], centre: tuple[float, float], radius: float) -> np.ndarray:

@@ -1,0 +1,298 @@
+"""The shape detector's score at one disc radius, and its local maxima (`shape.py`, steps 1-5).
+
+The score is a product: disc contrast x size agreement x colour rarity x depth cues x colour bonus.
+The factors after the first two are at most 1 (rarity), `depth_gain_max` (depth) and 1 +
+`colour_bonus` (colour), so a pixel whose contrast x size times those bounds stays under
+`min_score` cannot be a candidate; the later factors are computed only at the other pixels, with the
+same float operations as on the whole image, so every score that can reach `min_score` is the same
+number. A local maximum needs only those: a pixel under `min_score` never beats one above it, so
+the others are left at 0 in the map that the maxima are taken from. Box means come from OpenCV's box
+filter and are computed once per half-size (radii of the ladder share half-sizes), not once per use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from harvestbench.perception.shape_parts import lookup
+
+# Bounds are compared with this margin below `min_score`, so float rounding never drops a candidate.
+_BOUND_MARGIN = 1.0 - 1e-4
+_ROWS = 48  # rows per block of the elementwise contrast (a block's arrays fit the L2 cache)
+
+
+class ScoreParams(Protocol):
+    """What the score reads (the fields of `shape.ShapeParams` of the same names)."""
+
+    @property
+    def inner(self) -> float: ...
+    @property
+    def outer(self) -> float: ...
+    @property
+    def smooth(self) -> float: ...
+    @property
+    def size_sigma(self) -> float: ...
+    @property
+    def colour_bonus(self) -> float: ...
+    @property
+    def ring_weight(self) -> float: ...
+    @property
+    def dome_m(self) -> float: ...
+    @property
+    def dome_sigma(self) -> float: ...
+    @property
+    def dome_floor(self) -> float: ...
+    @property
+    def step_range(self) -> tuple[float, float]: ...
+    @property
+    def step_off(self) -> float: ...
+    @property
+    def sky_ring_gain(self) -> float: ...
+    @property
+    def no_depth_gain(self) -> float: ...
+    @property
+    def split_depth_cues(self) -> bool: ...
+    @property
+    def hole_gain(self) -> float: ...
+    @property
+    def min_score(self) -> float: ...
+    @property
+    def rarity_ref(self) -> float: ...
+    @property
+    def rarity_exp(self) -> float: ...
+
+
+def box_mean(img: np.ndarray, half: int) -> np.ndarray:
+    import cv2
+
+    k = 2 * half + 1
+    out: np.ndarray = cv2.boxFilter(img, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+    return out
+
+
+@dataclass
+class BoxCache:
+    """Box means of the planes of one image (a list of 2-D float32 arrays) by half-size, each computed
+    once; `forget_below` frees the small ones (the radii grow, so a half-size under the current disc's
+    smallest is not read again)."""
+
+    planes: list[np.ndarray]
+    means: dict[int, list[np.ndarray]] = field(default_factory=dict)
+
+    def __call__(self, half: int) -> list[np.ndarray]:
+        if half not in self.means:
+            self.means[half] = [box_mean(a, half) for a in self.planes]
+        return self.means[half]
+
+    def forget_below(self, half: int) -> None:
+        for k in [k for k in self.means if k < half]:
+            del self.means[k]
+
+
+class BoxSums:
+    """Box means of one float32 image at chosen pixels, from an integral image: the same numbers as
+    `box_mean` (OpenCV's box filter sums in float64, exactly for these values, then scales by 1 / k^2
+    and rounds to float32; so does this), for the few pixels a score needs.
+
+    Exact for values that are integers, or multiples of 2^-26 (every float32 of magnitude at least
+    0.125, and 0), while the sums stay within float64's (or, scaled to integers, int64's) exact range;
+    where they would not, or for many pixels at once, the box filter itself is read at the pixels."""
+
+    def __init__(self, img: np.ndarray, pad: int) -> None:
+        import cv2
+
+        self.img, self.pad = img, pad
+        self.fallback = BoxCache([img])
+        padded = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+        self.top = float(np.abs(padded).max(initial=0.0))
+        whole = bool(np.all(img == np.round(img)))
+        self.unit = 1.0 if whole else 2.0**-26  # every value is a multiple of this
+        fine = whole or bool(np.all((img == 0) | (np.abs(img) >= 0.125)))
+        total = self.top * padded.size / self.unit  # bounds every partial sum, in units
+        self.sums: np.ndarray | None = None
+        self.step = 1.0  # the sums' unit: 1 in float64, `unit` when scaled to int64
+        if fine and total < 2.0**53:
+            self.sums = cv2.integral(padded, sdepth=cv2.CV_64F)
+        elif fine and total < 2.0**62:
+            self.step = self.unit
+            q = (padded.astype(np.float64) / self.unit).astype(np.int64)
+            self.sums = np.zeros((q.shape[0] + 1, q.shape[1] + 1), np.int64)
+            np.cumsum(np.cumsum(q, axis=0), axis=1, out=self.sums[1:, 1:])
+
+    def mean(self, half: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+        k = 2 * half + 1
+        exact = self.sums is not None and half <= self.pad and self.top * k * k / self.unit < 2.0**53
+        if not exact or 20 * ys.size > self.img.size:  # the box filter, read at the pixels
+            full: np.ndarray = self.fallback(half)[0][ys, xs]
+            return full
+        s = self.sums
+        assert s is not None
+        y0, y1 = ys + (self.pad - half), ys + (self.pad + half + 1)
+        x0, x1 = xs + (self.pad - half), xs + (self.pad + half + 1)
+        box = (s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]).astype(np.float64) * self.step
+        out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
+        return out
+
+
+@dataclass
+class ScoreInputs:
+    """One image at work scale, as the score reads it: the planes of Lab (box caches) and of its square
+    (box sums), the colour histogram (or None: rarity off), the fruit-colour mask, the size prior (log
+    of the mid expected radius and the half-width of the range, per pixel), and with depth the readings
+    (depth with 0 in holes and the validity map, as box sums; the hole-filled depth; the focal length
+    in work pixels)."""
+
+    lab: BoxCache
+    lab2: list[BoxSums]
+    dens: np.ndarray | None
+    fruit: BoxCache
+    log_mid: np.ndarray
+    spread: np.ndarray
+    depth: tuple[BoxSums, BoxSums, np.ndarray, float] | None  # (dz x valid, valid, filled depth, fxw)
+
+    def forget_below(self, half: int) -> None:
+        """Free the box means of half-sizes under `half`."""
+        sums = self.lab2 + ([] if self.depth is None else list(self.depth[:2]))
+        for c in [self.lab, self.fruit] + [b.fallback for b in sums]:
+            c.forget_below(half)
+
+
+def depth_gain_max(p: ScoreParams) -> float:
+    """The largest value the depth factor can take."""
+    top = (p.dome_floor + 1.0) * max(1.0, p.step_off, p.sky_ring_gain if p.split_depth_cues else 0.0)
+    return max(top, p.hole_gain, p.no_depth_gain)
+
+
+def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float, float, float, float]]:
+    """(score, x, y, r) of the local maxima at radius `r` (work pixels) scoring at least `min_score`."""
+    import cv2
+
+    hi_ = max(1, round(p.inner * r))
+    ho = max(hi_ + 1, round(p.outer * r))
+    shape = inp.log_mid.shape
+    dmax = depth_gain_max(p) if inp.depth is not None else 1.0
+    bonus = (1.0 + p.colour_bonus * inp.fruit(hi_)[0]).reshape(-1)
+    dev = np.maximum(np.abs(np.float32(np.log(r)) - inp.log_mid) - inp.spread, 0)
+    size = np.exp(-0.5 * (dev / p.size_sigma) ** 2).reshape(-1)  # agreement with the size from depth
+    idx, dist2 = _contrast_candidates(inp, hi_, ho, size * bonus, dmax, p)
+    s = _disc_contrast_at(inp, idx, dist2, hi_, ho, p) * size[idx]
+    idx, s = _above(idx, s, dmax * bonus[idx], p)
+    if inp.dens is not None and idx.size:
+        m_in = np.column_stack([m.reshape(-1)[idx] for m in inp.lab(hi_)])
+        s = s * (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
+        idx, s = _above(idx, s, dmax * bonus[idx], p)
+    ys, xs = np.divmod(idx, shape[1])
+    if inp.depth is not None and idx.size:
+        s = (s * _depth_gain_at(inp.depth, idx, ys, xs, r, hi_, ho, p)).astype(np.float32)
+    s = s * bonus[idx]
+    top = s >= p.min_score
+    if not top.any():
+        return []
+    full = np.zeros(shape, np.float32)  # the pixels left out score under min_score: never a maximum
+    full[ys, xs] = s
+    k = max(3, 2 * round(0.8 * r) + 1)
+    ys, xs, s = ys[top], xs[top], s[top]
+    peak = s >= cv2.dilate(full, np.ones((k, k), np.uint8))[ys, xs]  # in row-major order, as idx
+    return [(float(v), float(x), float(y), r) for v, y, x in zip(s[peak], ys[peak], xs[peak], strict=True)]
+
+
+def _above(idx: np.ndarray, s: np.ndarray, later: np.ndarray, p: ScoreParams) -> tuple[np.ndarray, np.ndarray]:
+    """The pixels whose partial score times the later factors' bound can still reach `min_score`."""
+    keep = s * later >= p.min_score * _BOUND_MARGIN
+    return idx[keep], s[keep]
+
+
+def _contrast_candidates(
+    inp: ScoreInputs, hi_: int, ho: int, later: np.ndarray, dmax: float, p: ScoreParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """The flat indices of the pixels where the score can reach `min_score`, and the squared Lab
+    distance there between the mean colour of the disc (box of half-side `hi_`) and that of its ring
+    (out to `ho`). The score is at most that distance / `smooth` x `later` (the size agreement x the
+    colour bonus) x the depth factor's bound `dmax`; the distance is (disc mean - outer-box mean) x
+    a_out / (a_out - a_in), which bounds it here (with a slack for rounding) in a third of the work,
+    and it is computed as the score computes it only at the pixels kept."""
+    m_in, m_out = inp.lab(hi_), inp.lab(ho)
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    flat = later.reshape(-1)
+    if p.smooth <= 0:
+        idx = np.arange(flat.size)
+    else:
+        gain = (a_out / (a_out - a_in)) ** 2 * 1.001
+        need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain
+        ok = np.empty(m_in[0].shape, bool)
+        lat2 = later.reshape(m_in[0].shape)
+        for y in range(0, len(ok), _ROWS):
+            rows = slice(y, y + _ROWS)
+            d0, d1, d2 = (m_in[c][rows] - m_out[c][rows] for c in range(3))
+            ok[rows] = (d0 * d0 + d1 * d1 + d2 * d2) * (lat2[rows] * lat2[rows]) >= need
+        idx = np.flatnonzero(ok)
+    dist2 = None
+    for c in range(3):  # as the score computes it, channel by channel, summed in the order 0, 1, 2
+        mi = m_in[c].reshape(-1)[idx]
+        d = (mi - (m_out[c].reshape(-1)[idx] * a_out - mi * a_in) / (a_out - a_in)) ** 2
+        dist2 = d if dist2 is None else dist2 + d
+    assert dist2 is not None
+    return idx, dist2
+
+
+def _disc_contrast_at(
+    inp: ScoreInputs, idx: np.ndarray, dist2: np.ndarray, hi_: int, ho: int, p: ScoreParams
+) -> np.ndarray:
+    """The disc contrast at the flat pixel indices `idx`: the Lab distance (root of `dist2`) over
+    `ring_weight` x the ring's colour spread + `smooth`."""
+    m_in, m_out = inp.lab(hi_), inp.lab(ho)
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    ys, xs = np.divmod(idx, inp.log_mid.shape[1])
+    var_ring = None
+    for c in range(3):
+        ring = (m_out[c].reshape(-1)[idx] * a_out - m_in[c].reshape(-1)[idx] * a_in) / (a_out - a_in)
+        q_in, q_out = inp.lab2[c].mean(hi_, ys, xs), inp.lab2[c].mean(ho, ys, xs)
+        ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
+        v = np.maximum(ring_q - ring * ring, 0)
+        var_ring = v if var_ring is None else var_ring + v
+    assert var_ring is not None
+    out: np.ndarray = np.sqrt(dist2) / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
+    return out
+
+
+def _depth_gain_at(
+    depth: tuple[BoxSums, BoxSums, np.ndarray, float],
+    idx: np.ndarray,
+    ys: np.ndarray,
+    xs: np.ndarray,
+    r: float,
+    hi_: int,
+    ho: int,
+    p: ScoreParams,
+) -> np.ndarray:
+    """The depth cues' factor at disc radius `r` (work pixels), at the flat pixel indices `idx`: the
+    dome of a sphere inside the disc and the depth step at its rim; a disc without readings inside a
+    ring with them (a sky gap) gets its own factor."""
+    num, wgt, filled, fxw = depth
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    hc = max(1, round(0.4 * r))
+    radius_m = r * filled.reshape(-1)[idx] / fxw
+    c_n, c_w = num.mean(hc, ys, xs), wgt.mean(hc, ys, xs)
+    i_n, i_w = num.mean(hi_, ys, xs), wgt.mean(hi_, ys, xs)
+    o_n, o_w = num.mean(ho, ys, xs), wgt.mean(ho, ys, xs)
+    d_c = c_n / np.maximum(c_w, 1e-6)
+    d_in = i_n / np.maximum(i_w, 1e-6)
+    ring_w = o_w * a_out - i_w * a_in
+    d_ring = (o_n * a_out - i_n * a_in) / np.maximum(ring_w, 1e-6)
+    has = (c_w > 0.3) & (ring_w > 0.2 * (a_out - a_in))
+    step = np.clip((d_ring - d_in) / radius_m, -1.0, 2.0)  # rim discontinuity, in radii
+    dome = np.clip((d_in - d_c) / radius_m, -0.5, 0.5)
+    g_dome = np.exp(-0.5 * ((dome - p.dome_m) / p.dome_sigma) ** 2)
+    g_step = np.where((step > p.step_range[0]) & (step < p.step_range[1]), 1.0, p.step_off)
+    if p.split_depth_cues:  # dome where the disc has readings; a ring without them (sky) is a step
+        has_c = (c_w > 0.3) & (i_w > 0.3)
+        has_r = ring_w > 0.2 * (a_out - a_in)
+        g_step = np.where(has_r, g_step, p.sky_ring_gain)
+        hole = np.where(has_r, p.hole_gain, p.no_depth_gain)  # no readings in the disc, some around it
+        out: np.ndarray = np.where(has_c, (p.dome_floor + g_dome) * g_step, hole)
+        return out
+    out = np.where(has, (p.dome_floor + g_dome) * g_step, p.no_depth_gain)
+    return out
