@@ -15,7 +15,8 @@ from harvestbench.scene import load_scene
 
 
 def test_labels_name_the_pipeline() -> None:
-    assert PerceptionConfig().label == "Traditional (colour + box)"
+    assert PerceptionConfig().label == "Traditional (shape + depth + box)"  # the default (docs/perception.md)
+    assert PerceptionConfig(detector="color").label == "Traditional (colour + box)"  # still selectable
     assert PerceptionConfig(detector="shape").label == "Traditional (shape + depth + box)"
     gd = PerceptionConfig(detector="grounding-dino", segmenter="sam2", weights="/w/gd", sam2_weights="/w/sam2")
     assert gd.label == "Traditional (GroundingDINO + SAM2)" and gd.key == "grounding-dino+sam2"

@@ -6,13 +6,15 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from harvestbench import cli_runs
 from harvestbench import robot as robot_defaults
 from harvestbench.cli_common import AccelOpt, ArmsOpt, DetachOpt, GapOpt, PadOpt, SpeedOpt, fail
+from harvestbench.cli_perceive import perceive_output
+from harvestbench.perception.pipeline import DEFAULT_DETECTOR
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import Scene, SceneError, load_scene
 
@@ -381,10 +383,10 @@ def perceive(
     detector: Annotated[
         str,
         typer.Option(
-            help="A detector of the detector table: shape (no weights, shape + depth), color, or an "
+            help="A detector of the detector table: shape (the default: no weights, shape + depth), color, or an "
             "open-vocabulary detector: grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
         ),
-    ] = "color",
+    ] = DEFAULT_DETECTOR,
     segmenter: Annotated[str, typer.Option(help="A segmenter of the segmenter table: box or sam2.")] = "box",
     weights: Annotated[
         str | None, typer.Option(help="Detector weights folder or cached model id (open-vocabulary detectors).")
@@ -438,51 +440,7 @@ def perceive(
         from harvestbench.report.perception_plot import plot_perception
 
         plot_perception(outs[0][0], outs[0][1], plot)
-    _perceive_output(outs, accs, regions, cfg.label, detector, segmenter, scene_dir, single, as_json)
-
-
-def _accuracy_line(a: dict[str, Any], region_precision: float) -> str:
-    return (
-        f"precision {a['precision']:.3f}, recall {a['recall']:.3f} at IoU 0.5 "
-        f"(precision over the labelled region {region_precision:.3f}); "
-        f"3D centre error median {a['center_error_m_median']} m, p90 {a['center_error_m_p90']} m"
-    )
-
-
-def _perceive_output(
-    outs: list[Any], accs: list[Any], regions: list[Any], label: str, detector: str, segmenter: str,
-    scene_dir: Path, single: bool, as_json: bool,
-) -> None:  # fmt: skip
-    """`perceive`'s output: per scene, and pooled over a folder of scenes."""
-    from harvestbench.perception.pipeline import Accuracy, RegionPrecision
-
-    per_scene = [
-        {
-            **result.to_json(),
-            "detector": detector,
-            "segmenter": segmenter,
-            "pipeline": label,
-            "accuracy": acc.to_json(),
-            "labelled_region": region.to_json(),
-        }
-        for _, result, acc, region in outs
-    ]
-    pooled, pooled_region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
-    if as_json:
-        if single:
-            typer.echo(json.dumps(per_scene[0]))
-        else:
-            pooled_json = {"accuracy": pooled.to_json(), "labelled_region": pooled_region.to_json()}
-            typer.echo(json.dumps({"dataset": str(scene_dir), "pipeline": label, "scenes": per_scene, **pooled_json}))
-        return
-    for (scene, result, _, region), rec in zip(outs, per_scene, strict=True):
-        line = _accuracy_line(rec["accuracy"], region.precision)
-        typer.echo(f"{scene.id}: {len(result.detections)} detections, {result.stats.lifted} lifted "
-                   f"(dropped: {result.stats.dropped}); {line}")  # fmt: skip
-    if not single:
-        typer.echo(
-            f"{scene_dir} ({len(outs)} scenes, pooled): {_accuracy_line(pooled.to_json(), pooled_region.precision)}"
-        )
+    perceive_output(outs, accs, regions, cfg.label, detector, segmenter, scene_dir, single, as_json)
 
 
 app.command("run")(cli_runs.run_cmd)

@@ -39,7 +39,7 @@ class PerceptionConfig(BaseModel):
 
     @property
     def label(self) -> str:
-        """The table row name, e.g. "Traditional (GroundingDINO + SAM2)", "Traditional (colour + box)"."""
+        """The table row name, e.g. "Traditional (GroundingDINO + SAM2)", "Traditional (shape + depth + box)"."""
         det, seg = DETECTORS.get(self.detector), SEGMENTERS.get(self.segmenter)
         return f"Traditional ({det.label if det else self.detector} + {seg.label if seg else self.segmenter})"
 

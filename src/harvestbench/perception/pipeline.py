@@ -16,7 +16,8 @@ from harvestbench.table import Table
 
 # The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
-DEFAULT_DETECTOR = "color"  # the shape detector beats it on ak-fuji but not on the synthetic suites
+DEFAULT_DETECTOR = "shape"  # chosen on the real ak-fuji scenes (docs/perception.md): the higher recall at labelled-tree
+# precision >= 0.6 (shape 0.779 at 0.757, colour 0.462 at 0.298); `color` stays selectable
 
 
 @dataclass(frozen=True)
@@ -170,14 +171,29 @@ def perceive(
     return PerceptionResult(scene.id, dets, stats, {"detect": t1 - t0, "segment": t2 - t1, "lift": t3 - t2})
 
 
+# Visible-fraction classes of ground-truth fruit (KITTI-style): (label, lowest visibility), highest first;
+# a fruit without a `visibility` is "unknown".
+VISIBILITY_CLASSES: tuple[tuple[str, float], ...] = ((">=80%", 0.8), ("50-80%", 0.5), ("30-50%", 0.3), ("<30%", 0.0))
+UNKNOWN_VISIBILITY = "unknown"
+
+
+def visibility_class(visibility: float | None) -> str:
+    """The visible-fraction class of a fruit (`UNKNOWN_VISIBILITY` when its visibility is not known)."""
+    if visibility is None:
+        return UNKNOWN_VISIBILITY
+    return next(label for label, lo in VISIBILITY_CLASSES if visibility >= lo)
+
+
 @dataclass(frozen=True)
 class Accuracy:
-    """Detection accuracy at 2D IoU >= 0.5 (one-to-one), and 3D error of matched, lifted fruit."""
+    """Detection accuracy at 2D IoU >= 0.5 (one-to-one), and 3D error of matched, lifted fruit;
+    `by_visibility`: (class, ground-truth fruit, matched) per visible-fraction class that has fruit."""
 
     n_gt: int
     n_det: int
     matched: int
     errors_m: tuple[float, ...]
+    by_visibility: tuple[tuple[str, int, int], ...] = ()
 
     @property
     def precision(self) -> float:
@@ -187,6 +203,17 @@ class Accuracy:
     def recall(self) -> float:
         return self.matched / self.n_gt if self.n_gt else 0.0
 
+    def recall_by_visibility(self) -> dict[str, dict[str, Any]]:
+        """Per visible-fraction class (every class, then "unknown" when some fruit have no
+        visibility): ground-truth fruit, matched, recall (None where the class has no fruit)."""
+        counts = {c: (n, m) for c, n, m in self.by_visibility}
+        labels = [c for c, _ in VISIBILITY_CLASSES] + ([UNKNOWN_VISIBILITY] if UNKNOWN_VISIBILITY in counts else [])
+        out = {}
+        for c in labels:
+            n, m = counts.get(c, (0, 0))
+            out[c] = {"n_gt": n, "matched": m, "recall": round(m / n, 4) if n else None}
+        return out
+
     def to_json(self) -> dict[str, Any]:
         e = np.array(self.errors_m)
         return {
@@ -195,18 +222,31 @@ class Accuracy:
             "matched_iou50": self.matched,
             "precision": round(self.precision, 4),
             "recall": round(self.recall, 4),
+            "recall_by_visibility": self.recall_by_visibility(),
             "center_error_m_median": round(float(np.median(e)), 4) if e.size else None,
             "center_error_m_p90": round(float(np.percentile(e, 90)), 4) if e.size else None,
         }
 
     @staticmethod
     def pooled(items: list[Accuracy]) -> Accuracy:
+        classes: dict[str, list[int]] = {}
+        for a in items:
+            for c, n, m in a.by_visibility:
+                tally = classes.setdefault(c, [0, 0])
+                tally[0] += n
+                tally[1] += m
         return Accuracy(
             sum(a.n_gt for a in items),
             sum(a.n_det for a in items),
             sum(a.matched for a in items),
             tuple(e for a in items for e in a.errors_m),
+            _ordered_classes(classes),
         )
+
+
+def _ordered_classes(counts: dict[str, list[int]]) -> tuple[tuple[str, int, int], ...]:
+    order = [c for c, _ in VISIBILITY_CLASSES] + [UNKNOWN_VISIBILITY]
+    return tuple((c, counts[c][0], counts[c][1]) for c in order if c in counts)
 
 
 def match(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> list[tuple[int, int]]:
@@ -226,7 +266,8 @@ def match(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) ->
 
 
 def accuracy(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5) -> Accuracy:
-    """Match detections to ground-truth boxes one-to-one (max total IoU, each pair >= threshold)."""
+    """Match detections to ground-truth boxes one-to-one (max total IoU, each pair >= threshold);
+    recall per visible-fraction class from each fruit's `visibility`."""
     gts = [f for f in scene.fruits if f.bbox is not None]
     errors: list[float] = []
     pairs = match(result, scene, iou_threshold)
@@ -234,7 +275,13 @@ def accuracy(result: PerceptionResult, scene: Scene, iou_threshold: float = 0.5)
         c = result.detections[i].center
         if c is not None:
             errors.append(float(np.linalg.norm(np.subtract(c, gts[j].center))))
-    return Accuracy(len(gts), len(result.detections), len(pairs), tuple(errors))
+    found = {j for _, j in pairs}
+    classes: dict[str, list[int]] = {}
+    for j, fruit in enumerate(gts):
+        tally = classes.setdefault(visibility_class(fruit.visibility), [0, 0])
+        tally[0] += 1
+        tally[1] += j in found
+    return Accuracy(len(gts), len(result.detections), len(pairs), tuple(errors), _ordered_classes(classes))
 
 
 # The labelled tree's region: the labelled fruit's X range padded by this much, and their depth (Y)

@@ -234,6 +234,11 @@ def _stage_outputs(
     paired = paired_rows([r for r in records if not r.method.endswith(LIFTED)])
     if paired:
         stage.write_text("tables/paired.md", paired_markdown(paired))
+    from harvestbench.report.perception_table import perception_markdown
+
+    perception = perception_markdown(records)
+    if perception:
+        stage.write_text("tables/perception.md", perception)
     failures = failure_rows([r for r in records if not r.method.endswith(LIFTED)], label)
     if failures:
         stage.write_text("tables/failures.md", failure_markdown(failures))

@@ -32,8 +32,8 @@ from harvestbench.report.rows import (
 from harvestbench.report.scenes import scene_list, scene_payload
 from harvestbench.run_folder import Provenance, RunDir
 
-SECTIONS = ("results", "comparisons", "failures", "errors", "definitions", "datasets", "provenance", "figures",
-            "scenes")  # fmt: skip
+SECTIONS = ("results", "comparisons", "failures", "perception", "errors", "definitions", "datasets", "provenance",
+            "figures", "scenes")  # fmt: skip
 
 FIGURE_CAPTIONS = {
     "harvested": "Harvested ratio against the distance threshold δ, per dataset",
@@ -195,6 +195,15 @@ def failures_html(data: ReportData) -> str:
     return older + _number_table(head, rows, 2) + f"<p class=note>{_e(FAILURE_NOTE)}</p>" + parking
 
 
+def perception_html(data: ReportData) -> str:
+    from harvestbench.report.perception_table import PERCEPTION_NOTE, perception_table
+
+    head, rows = perception_table(data.records)
+    if not rows:
+        return "<p>No Traditional pipeline in this run.</p>"
+    return _number_table(head, rows, 2) + f"<p class=note>{_e(PERCEPTION_NOTE)}</p>"
+
+
 def errors_html(data: ReportData) -> str:
     from harvestbench.records import error_summary
 
@@ -333,6 +342,7 @@ def html_page(data: ReportData) -> str:
         "results": ("Results", results_html(data.groups, data.by)),
         "comparisons": ("Comparisons", comparisons_html(data)),
         "failures": ("Failure analysis", failures_html(data)),
+        "perception": ("Perception (Traditional pipelines)", perception_html(data)),
         "errors": ("Errors and skipped models", errors_html(data)),
         "definitions": ("Definitions", definitions_html()),
         "datasets": ("Dataset notes", datasets_html(data)),
