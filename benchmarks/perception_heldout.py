@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+
 from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
 from harvestbench.perception.pipeline import (
     Accuracy,
@@ -22,7 +24,8 @@ from harvestbench.perception.pipeline import (
     perceive,
     region_precision,
 )
-from harvestbench.scene import load_scene
+from harvestbench.perception.types import Detection, iou
+from harvestbench.scene import Scene, load_scene
 
 SETS = {
     "synthetic-apple, scenes 20-59": lambda: ensure_suite("synthetic-apple", 60)[20:60],
@@ -31,11 +34,27 @@ SETS = {
 }
 
 
+class Union:
+    """Both no-weights detectors: every shape detection, and each colour detection that overlaps none of
+    them (IoU under 0.3) - the cheap combination measured on ak-fuji."""
+
+    name = "shape+color"
+
+    def __init__(self, scene: Scene) -> None:
+        self.shape, self.colour = make_detector("shape", scene), make_detector("color", scene)
+
+    def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
+        a = self.shape.detect(rgb, crop, depth)
+        b = self.colour.detect(rgb, crop, depth)
+        return a + [d for d in b if all(iou(d.bbox, e.bbox) < 0.3 for e in a)]
+
+
 def measure(detector: str, folders: list) -> dict:  # type: ignore[type-arg]
     accs, regions = [], []
     for folder in folders:
         scene = load_scene(folder)
-        result = perceive(scene, make_detector(detector, scene), make_segmenter("box"))
+        det = Union(scene) if detector == "shape+color" else make_detector(detector, scene)
+        result = perceive(scene, det, make_segmenter("box"))
         accs.append(accuracy(result, scene))
         regions.append(region_precision(result, scene))
     return {"accuracy": Accuracy.pooled(accs).to_json(), "labelled_region": RegionPrecision.pooled(regions).to_json()}
@@ -43,10 +62,13 @@ def measure(detector: str, folders: list) -> dict:  # type: ignore[type-arg]
 
 def main() -> None:
     out = {name: {det: measure(det, list(folders())) for det in ("shape", "color")} for name, folders in SETS.items()}
+    out["ak-fuji, 4 real scenes"]["shape+color"] = measure("shape+color", list(ensure_ak_fuji()))
     if "--json" in sys.argv:
         print(json.dumps(out, indent=1))
         return
-    print("| data | detector | GT fruit | detections | precision | recall | >=80% | 50-80% | 30-50% | <30% | region P |")
+    print(
+        "| data | detector | GT fruit | detections | precision | recall | >=80% | 50-80% | 30-50% | <30% | region P |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, dets in out.items():
         for det, m in dets.items():

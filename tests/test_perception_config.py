@@ -56,9 +56,11 @@ def test_check_names_the_missing_folder(tmp_path: Path) -> None:
 def test_plan_traditional_uses_the_chosen_pipeline(synth_dir: Path) -> None:
     scene = load_scene(sorted(synth_dir.iterdir())[4])
     robot = RobotConfig(num_arms=3)
-    _, colour = plan_traditional(scene, robot, 2.0)
-    _, shape = plan_traditional(scene, robot, 2.0, PerceptionConfig(detector="shape"))
+    _, shape = plan_traditional(scene, robot, 2.0)  # the default: shape
+    _, colour = plan_traditional(scene, robot, 2.0, PerceptionConfig(detector="color"))
     assert colour.detections and shape.detections
+    assert [d.bbox for d in shape.detections] == [d.bbox for d in plan_traditional(
+        scene, robot, 2.0, PerceptionConfig(detector="shape"))[1].detections]  # fmt: skip
     assert [d.bbox for d in colour.detections] != [d.bbox for d in shape.detections]
 
 

@@ -111,9 +111,11 @@ def test_study_report_has_a_perception_section(tmp_path: Path, synth_dir: Path) 
 
 
 # Held out: scenes 20-59 of each synthetic suite, on which no parameter was set (issue #30). Floors just
-# under the values measured with `benchmarks/perception_heldout.py` (docs/perception.md): recall of fruit
-# at least 80 % and 50-80 % visible, and precision, of the default shape detector.
-HELD_OUT_FLOORS = {"synthetic-apple": (0.0, 0.0, 0.0), "synthetic-citrus": (0.0, 0.0, 0.0)}
+# under the values measured with `benchmarks/perception_heldout.py` (docs/perception.md) for the default
+# shape detector: recall of fruit at least 80 % visible (apple 0.908, 128 of 141; citrus 0.939, 124 of
+# 132), 50-80 % visible (apple 0.577, 60 of 104; citrus 0.750, 63 of 84) and precision (apple 0.798,
+# citrus 0.888). The issue's targets (0.95 and 0.85) do not hold; they are not tuned for on these scenes.
+HELD_OUT_FLOORS = {"synthetic-apple": (0.90, 0.56, 0.78), "synthetic-citrus": (0.93, 0.73, 0.87)}
 
 
 @pytest.mark.parametrize("suite", sorted(HELD_OUT_FLOORS))
