@@ -102,39 +102,50 @@ class BoxSums:
     where they would not, or for many pixels at once, the box filter itself is read at the pixels."""
 
     def __init__(self, img: np.ndarray, pad: int) -> None:
-        import cv2
-
         self.img, self.pad = img, pad
         self.fallback = BoxCache([img])
-        padded = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
-        self.top = float(np.abs(padded).max(initial=0.0))
-        whole = bool(np.all(img == np.round(img)))
-        self.unit = 1.0 if whole else 2.0**-26  # every value is a multiple of this
-        fine = whole or bool(np.all((img == 0) | (np.abs(img) >= 0.125)))
-        total = self.top * padded.size / self.unit  # bounds every partial sum, in units
-        self.sums: np.ndarray | None = None
-        self.step = 1.0  # the sums' unit: 1 in float64, `unit` when scaled to int64
-        if fine and total < 2.0**53:
-            self.sums = cv2.integral(padded, sdepth=cv2.CV_64F)
-        elif fine and total < 2.0**62:
-            self.step = self.unit
-            q = (padded.astype(np.float64) / self.unit).astype(np.int64)
-            self.sums = np.zeros((q.shape[0] + 1, q.shape[1] + 1), np.int64)
-            np.cumsum(np.cumsum(q, axis=0), axis=1, out=self.sums[1:, 1:])
+        self._sums: tuple[np.ndarray | None, float, float, float] | None = None  # built at the first use
+
+    def _integral(self) -> tuple[np.ndarray | None, float, float, float]:
+        """(integral image or None where not exact, the sums' unit, every value's unit, largest value)."""
+        import cv2
+
+        if self._sums is None:
+            img, pad = self.img, self.pad
+            padded = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+            top = float(np.abs(padded).max(initial=0.0))
+            whole = bool(np.all(img == np.round(img)))
+            unit = 1.0 if whole else 2.0**-26  # every value is a multiple of this
+            fine = whole or bool(np.all((img == 0) | (np.abs(img) >= 0.125)))
+            total = top * padded.size / unit  # bounds every partial sum, in units
+            sums, step = None, 1.0  # the sums' unit: 1 in float64, `unit` when scaled to int64
+            if fine and total < 2.0**53:
+                sums = cv2.integral(padded, sdepth=cv2.CV_64F)
+            elif fine and total < 2.0**62:
+                step = unit
+                q = (padded.astype(np.float64) / unit).astype(np.int64)
+                sums = np.zeros((q.shape[0] + 1, q.shape[1] + 1), np.int64)
+                np.cumsum(np.cumsum(q, axis=0), axis=1, out=sums[1:, 1:])
+            self._sums = (sums, step, unit, top)
+        return self._sums
 
     def mean(self, half: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
-        k = 2 * half + 1
-        exact = self.sums is not None and half <= self.pad and self.top * k * k / self.unit < 2.0**53
-        if not exact or 20 * ys.size > self.img.size:  # the box filter, read at the pixels
-            full: np.ndarray = self.fallback(half)[0][ys, xs]
-            return full
-        s = self.sums
-        assert s is not None
-        y0, y1 = ys + (self.pad - half), ys + (self.pad + half + 1)
-        x0, x1 = xs + (self.pad - half), xs + (self.pad + half + 1)
-        box = (s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]).astype(np.float64) * self.step
-        out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
-        return out
+        if 20 * ys.size <= self.img.size and half <= self.pad:
+            s, step, unit, top = self._integral()
+            k = 2 * half + 1
+            if s is not None and top * k * k / unit < 2.0**53:
+                y0, y1 = ys + (self.pad - half), ys + (self.pad + half + 1)
+                x0, x1 = xs + (self.pad - half), xs + (self.pad + half + 1)
+                box = (s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]).astype(np.float64) * step
+                out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
+                return out
+        full: np.ndarray = self.fallback(half)[0][ys, xs]  # the box filter, read at the pixels
+        return full
+
+    @property
+    def sums(self) -> np.ndarray | None:
+        """The integral image (None where the sums would not be exact)."""
+        return self._integral()[0]
 
 
 @dataclass
@@ -175,15 +186,23 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
     bonus = (1.0 + p.colour_bonus * inp.fruit(hi_)[0]).reshape(-1)
-    dev = np.maximum(np.abs(np.float32(np.log(r)) - inp.log_mid) - inp.spread, 0)
-    size = np.exp(-0.5 * (dev / p.size_sigma) ** 2).reshape(-1)  # agreement with the size from depth
+    dev = np.maximum(np.abs(np.float32(np.log(r)) - inp.log_mid) - inp.spread, 0).reshape(-1)
+    size = np.ones_like(dev)  # agreement with the size from depth: exp(-0.5 (dev / sigma)^2), 1 at dev 0
+    off = np.flatnonzero(dev)
+    size[off] = np.exp(-0.5 * (dev[off] / p.size_sigma) ** 2)
     idx, dist2 = _contrast_candidates(inp, hi_, ho, size * bonus, dmax, p)
-    s = _disc_contrast_at(inp, idx, dist2, hi_, ho, p) * size[idx]
-    idx, s = _above(idx, s, dmax * bonus[idx], p)
-    if inp.dens is not None and idx.size:
+    rare = None
+    if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
         m_in = np.column_stack([m.reshape(-1)[idx] for m in inp.lab(hi_)])
-        s = s * (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
-        idx, s = _above(idx, s, dmax * bonus[idx], p)
+        rare = (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
+        if p.smooth > 0:  # the contrast is at most the distance / smooth
+            bound = np.sqrt(dist2) / p.smooth * (size[idx] * bonus[idx] * rare * dmax)
+            keep = bound >= p.min_score * _BOUND_MARGIN
+            idx, dist2, rare = idx[keep], dist2[keep], rare[keep]
+    s = _disc_contrast_at(inp, idx, dist2, hi_, ho, p) * size[idx]
+    if rare is not None:
+        s = s * rare
+    idx, s = _above(idx, s, dmax * bonus[idx], p)
     ys, xs = np.divmod(idx, shape[1])
     if inp.depth is not None and idx.size:
         s = (s * _depth_gain_at(inp.depth, idx, ys, xs, r, hi_, ho, p)).astype(np.float32)
