@@ -8,8 +8,9 @@ Plan scenes: fruit spread 0.6 m per arm + 0.8 m along X, 1.0-1.5 m deep, 0.3-2.0
 (`--budget`, default 1 unit: docs/performance.md "Deterministic budgets"), so it stops by
 `work_limit` on these sizes; greedy and zone take no budget. The budget scene: fruit at seeded
 pixels, 1.0-1.5 m deep, each a red disc on the image and its depth on the depth image (2.5 m
-behind). Every command runs at its defaults otherwise (`perceive`: the colour detector, no
-weights). Peak RSS is the child's `ru_maxrss` (resource.getrusage(RUSAGE_CHILDREN) of a fresh
+behind). Every command runs at its defaults otherwise; `perceive` with the colour detector
+named (the default until issue #30; docs/performance.md's numbers were measured with it), no
+weights. Peak RSS is the child's `ru_maxrss` (resource.getrusage(RUSAGE_CHILDREN) of a fresh
 wrapper process per command).
 
 Run: .venv/bin/python benchmarks/bench_memory.py [--sizes 500 1000 2000] [--arms 12] [--budget 1]
@@ -114,7 +115,7 @@ def budget_rows(root: Path, n: int, arms: int) -> None:
     print("|---|---:|---:|---:|---|")
     runs = [
         (f"prompt --arms {arms}", ["prompt", str(scene), "--arms", str(arms)]),
-        ("perceive --json", ["perceive", str(scene), "--json"]),
+        ("perceive --detector color --json", ["perceive", str(scene), "--detector", "color", "--json"]),
         (f"plan --planner greedy --arms {arms}",
          ["plan", str(scene), "--planner", "greedy", "--arms", str(arms), "--out", str(root / "budget-plan.json")]),
     ]  # fmt: skip

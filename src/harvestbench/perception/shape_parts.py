@@ -73,8 +73,8 @@ def colour_density(lab: np.ndarray) -> np.ndarray:
     from scipy.ndimage import gaussian_filter
 
     q = _colour_bins(lab[::2, ::2])
-    hist = np.zeros((_BINS, _BINS, _BINS), np.float64)
-    np.add.at(hist, (q[0].ravel(), q[1].ravel(), q[2].ravel()), 1.0)
+    flat = (q[0].ravel() * _BINS + q[1].ravel()) * _BINS + q[2].ravel()
+    hist = np.bincount(flat, minlength=_BINS**3).astype(np.float64).reshape(_BINS, _BINS, _BINS)  # pixel counts
     out: np.ndarray = gaussian_filter(hist, 1.0, mode="constant") / q[0].size
     return out.astype(np.float32)
 

@@ -199,9 +199,12 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
             bound = np.sqrt(dist2) / p.smooth * (size[idx] * bonus[idx] * rare * dmax)
             keep = bound >= p.min_score * _BOUND_MARGIN
             idx, dist2, rare = idx[keep], dist2[keep], rare[keep]
-    s = _disc_contrast_at(inp, idx, dist2, hi_, ho, p) * size[idx]
+    later = size[idx] * bonus[idx] * dmax * (1.0 if rare is None else rare)
+    kept, base = _disc_contrast_at(inp, idx, dist2, hi_, ho, later, p)
+    idx = idx[kept]
+    s = base * size[idx]
     if rare is not None:
-        s = s * rare
+        s = s * rare[kept]
     idx, s = _above(idx, s, dmax * bonus[idx], p)
     ys, xs = np.divmod(idx, shape[1])
     if inp.depth is not None and idx.size:
@@ -241,12 +244,23 @@ def _contrast_candidates(
     else:
         gain = (a_out / (a_out - a_in)) ** 2 * 1.001
         need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain
-        ok = np.empty(m_in[0].shape, bool)
-        lat2 = later.reshape(m_in[0].shape)
+        hh, ww = m_in[0].shape
+        lat = later.reshape(hh, ww)
+        ok = np.empty((hh, ww), bool)
+        d, acc = np.empty((_ROWS, ww), np.float32), np.empty((_ROWS, ww), np.float32)
         for y in range(0, len(ok), _ROWS):
             rows = slice(y, y + _ROWS)
-            d0, d1, d2 = (m_in[c][rows] - m_out[c][rows] for c in range(3))
-            ok[rows] = (d0 * d0 + d1 * d1 + d2 * d2) * (lat2[rows] * lat2[rows]) >= need
+            n = len(lat[rows])
+            a, b = d[:n], acc[:n]
+            np.subtract(m_in[0][rows], m_out[0][rows], out=b)
+            np.multiply(b, b, out=b)
+            for c in (1, 2):
+                np.subtract(m_in[c][rows], m_out[c][rows], out=a)
+                np.multiply(a, a, out=a)
+                np.add(b, a, out=b)
+            np.multiply(lat[rows], lat[rows], out=a)
+            np.multiply(b, a, out=b)
+            np.greater_equal(b, need, out=ok[rows])
         idx = np.flatnonzero(ok)
     dist2 = None
     for c in range(3):  # as the score computes it, channel by channel, summed in the order 0, 1, 2
@@ -258,23 +272,35 @@ def _contrast_candidates(
 
 
 def _disc_contrast_at(
-    inp: ScoreInputs, idx: np.ndarray, dist2: np.ndarray, hi_: int, ho: int, p: ScoreParams
-) -> np.ndarray:
-    """The disc contrast at the flat pixel indices `idx`: the Lab distance (root of `dist2`) over
-    `ring_weight` x the ring's colour spread + `smooth`."""
+    inp: ScoreInputs, idx: np.ndarray, dist2: np.ndarray, hi_: int, ho: int, later: np.ndarray, p: ScoreParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(kept, contrast): the disc contrast at the flat pixel indices `idx[kept]`: the Lab distance (root of
+    `dist2`) over `ring_weight` x the ring's colour spread + `smooth`. The spread sums three channels'
+    ring variances, each at least 0, so the lightness channel's alone bounds the contrast from above; the
+    pixels where that bound x `later` (the other factors' bound) cannot reach `min_score` are dropped
+    before the other two channels are read."""
     m_in, m_out = inp.lab(hi_), inp.lab(ho)
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
     ys, xs = np.divmod(idx, inp.log_mid.shape[1])
-    var_ring = None
-    for c in range(3):
-        ring = (m_out[c].reshape(-1)[idx] * a_out - m_in[c].reshape(-1)[idx] * a_in) / (a_out - a_in)
-        q_in, q_out = inp.lab2[c].mean(hi_, ys, xs), inp.lab2[c].mean(ho, ys, xs)
+    kept = np.arange(idx.size)
+
+    def ring_var(c: int) -> np.ndarray:
+        i = idx[kept]
+        ring = (m_out[c].reshape(-1)[i] * a_out - m_in[c].reshape(-1)[i] * a_in) / (a_out - a_in)
+        q_in, q_out = inp.lab2[c].mean(hi_, ys[kept], xs[kept]), inp.lab2[c].mean(ho, ys[kept], xs[kept])
         ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
-        v = np.maximum(ring_q - ring * ring, 0)
-        var_ring = v if var_ring is None else var_ring + v
-    assert var_ring is not None
-    out: np.ndarray = np.sqrt(dist2) / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
-    return out
+        out: np.ndarray = np.maximum(ring_q - ring * ring, 0)
+        return out
+
+    var_ring = ring_var(0)
+    if p.ring_weight >= 0:
+        bound = np.sqrt(dist2) / (p.ring_weight * np.sqrt(var_ring) + p.smooth) * later
+        keep = np.flatnonzero(bound >= p.min_score * _BOUND_MARGIN)
+        kept, var_ring = kept[keep], var_ring[keep]
+    for c in (1, 2):  # summed in the order 0, 1, 2
+        var_ring = var_ring + ring_var(c)
+    out: np.ndarray = np.sqrt(dist2[kept]) / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
+    return kept, out
 
 
 def _depth_gain_at(

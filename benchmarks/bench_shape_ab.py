@@ -1,0 +1,76 @@
+"""The shape detector before and after issue #30's speed work, timed in one process on the same scenes
+(alternating, so both see the same machine load): the detector of commit 080cf01 (read with `git show`
+into a temporary module) against the current one, wall and thread CPU time per scene, one core.
+
+Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import ModuleType
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import cv2
+import numpy as np
+
+from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
+from harvestbench.perception import shape as current
+from harvestbench.scene import load_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def base_module(commit: str) -> ModuleType:
+    src = subprocess.run(["git", "show", f"{commit}:src/harvestbench/perception/shape.py"], cwd=ROOT,
+                         check=True, capture_output=True, text=True).stdout  # fmt: skip
+    path = Path(tempfile.mkdtemp()) / "shape_base.py"
+    path.write_text(src, encoding="utf-8")
+    spec = importlib.util.spec_from_file_location("shape_base", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["shape_base"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--base", default="080cf01")
+    ap.add_argument("--reps", type=int, default=2)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    mods = {"before": base_module(args.base), "after": current}
+    sets = {"640x480 synthetic (first 10 of each suite)": ensure_suite("synthetic-apple", 10)
+            + ensure_suite("synthetic-citrus", 10), "1920x1080 ak-fuji": ensure_ak_fuji()}  # fmt: skip
+    print("| scenes | detector | median ms | median CPU ms |")
+    print("|---|---|---|---|")
+    for name, folders in sets.items():
+        wall: dict[str, list[float]] = {k: [] for k in mods}
+        cpu: dict[str, list[float]] = {k: [] for k in mods}
+        for _ in range(args.reps):
+            for f in folders:
+                scene = load_scene(f)
+                rgb, depth = scene.rgb(), scene.depth_m()
+                for k, mod in mods.items():
+                    det = mod.ShapeDetector(scene.camera.fx, mod.ShapeParams.for_crop(scene.crop,
+                                            depth_prior_m=scene.depth_prior()))  # fmt: skip
+                    t0, c0 = time.perf_counter(), time.thread_time()
+                    det.detect(rgb, scene.crop, depth)
+                    wall[k].append(time.perf_counter() - t0)
+                    cpu[k].append(time.thread_time() - c0)
+        for k in mods:
+            print(f"| {name} | {k} ({args.base if k == 'before' else 'this commit'}) | "
+                  f"{1000 * np.median(wall[k]):.1f} | {1000 * np.median(cpu[k]):.1f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
