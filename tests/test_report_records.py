@@ -112,7 +112,7 @@ def test_a_folder_of_schema_2_is_upgraded_its_report_says_to_rescore_and_rescore
     res = runner.invoke(app, ["report", str(run_dir)])
     assert res.exit_code == 0, res.output
     rows = {ln.split(" | ")[0].lstrip("| ") for ln in (run_dir / "tables" / "main.md").read_text().splitlines()}
-    assert {"Zone baseline", "Greedy baseline", "Traditional (shape + depth + box)"} <= rows, rows
+    assert {"Zone baseline", "Greedy baseline", "Traditional (colour + box)"} <= rows, rows  # as the records say
     html = (run_dir / "report.html").read_text()
     assert "6 scored records were written before failure breakdowns were stored" in html
     assert "harvestbench rescore" in html and not (run_dir / "tables" / "failures.md").exists()
