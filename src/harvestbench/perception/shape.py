@@ -40,6 +40,8 @@ the box and mask of its rare-coloured visible part (`shape_parts.visible_part`).
    `contain_keep` (1.5) times the other, which is then the one dropped (a weak disc that merged a
    fruit with its surroundings). No labelled box of the synthetic suites (60 scenes each) or of
    ak-fuji lies 0.8 inside another, so two fruit are never merged by it.
+Steps 1-5 and the local maxima at each radius are `shape_score.radius_peaks`: the same numbers as
+scoring every pixel, computed only where a bound lets the score reach `min_score` (issue #30).
 """
 
 from __future__ import annotations
