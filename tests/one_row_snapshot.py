@@ -47,8 +47,13 @@ def snapshot(work: Path) -> dict[str, Any]:
     from harvestbench.demo import DEMO_CONFIG
     from harvestbench.experiments.config import load_config
     from harvestbench.experiments.run import run_experiment
+    from harvestbench.perception.config import PerceptionConfig
 
-    cfg = load_config(DEMO_CONFIG).model_copy(update={"limit": LIMIT, "models": ["local-fake"]})
+    # The detector pinned to the default of that commit (colour): issue #30 made the shape detector
+    # the default since, a change of the Traditional row that is not the arrays' to answer for.
+    cfg = load_config(DEMO_CONFIG).model_copy(
+        update={"limit": LIMIT, "models": ["local-fake"], "perception": [PerceptionConfig(detector="color")]}
+    )
     os.environ["HB_TEST_FAKE_KEY"] = "sk-test-one-row"
     with FakeProviderServer() as server:
         server.state.reply = plan_reply(cfg.arms[0])
