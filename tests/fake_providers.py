@@ -2,7 +2,9 @@
 
 The real SDKs talk real HTTP to it. It checks each request (model id, a decodable image part,
 the prompt text, a token limit), counts calls, and answers from a script of behaviours:
-ok, 429 (with Retry-After), 500, timeout, malformed body, or a reply cut at the token limit.
+ok, 429 (with Retry-After), 500, timeout, malformed body, a reply cut at the token limit, or a
+400 refusing the response schema. A forced tool (Anthropic structured output) is answered with a
+`tool_use` block holding the reply as its input.
 """
 
 from __future__ import annotations
@@ -122,9 +124,15 @@ class _Handler(BaseHTTPRequestHandler):
         if behaviour == "length":
             self._send(200, self._ok(wire, st.reply[: max(1, len(st.reply) * 2 // 3)], "length"))
             return
+        if behaviour == "schema_reject":  # a model or server that does not take the response schema
+            self._send(400, self._error(wire, 400, "Invalid schema for response_format 'harvest_plan': not supported"))
+            return
         if behaviour == "fenced":
             text = "Here is my plan.\n```json\n" + st.reply + "\n```\nLet me know."
             self._send(200, self._ok(wire, text, "stop"))
+            return
+        if wire == "anthropic" and (body.get("tool_choice") or {}).get("type") == "tool":
+            self._send(200, self._tool_use(body["tool_choice"]["name"], st.reply))
             return
         self._send(200, self._ok(wire, st.reply, "stop"))
 
@@ -220,9 +228,16 @@ class _Handler(BaseHTTPRequestHandler):
             "responseId": "resp-fake",
         }
 
+    def _tool_use(self, name: str, reply: str) -> dict[str, Any]:
+        """A Messages API reply whose answer is the forced tool's input (the plan as an object)."""
+        body = self._ok("anthropic", "", "stop")
+        body["content"] = [{"type": "tool_use", "id": "toolu_fake", "name": name, "input": json.loads(reply)}]
+        body["stop_reason"] = "tool_use"
+        return body
+
     def _error(self, wire: str, code: int, message: str) -> dict[str, Any]:
         if wire == "anthropic":
-            kind = "rate_limit_error" if code == 429 else "api_error"
+            kind = "rate_limit_error" if code == 429 else "invalid_request_error" if code == 400 else "api_error"
             return {"type": "error", "error": {"type": kind, "message": message}}
         if wire == "gemini":
             return {

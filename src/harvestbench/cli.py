@@ -261,7 +261,7 @@ def ask(
     cfg = RunConfig(name="ask", datasets=[str(scene_dir)], max_attempts=max_attempts, timeout_s=timeout,
                     lift_depth=lift_depth, robot=robot)  # fmt: skip
     sample = Sample.of("ask", str(scene_dir), scene.id, fruit_group(len(scene.fruits)), entry.name, "model",
-                    variant, zone, depth, arms, 0)  # fmt: skip
+                    variant, zone, depth, arms, 0, entry.response_format)  # fmt: skip
     out: list[Record] = []
     ctx = RunContext(cfg, {entry.name: entry}, use_cache=not no_cache, cache_path=cache)
     asyncio.run(model_samples([sample], ctx, out.append, SceneCache()))

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -51,20 +51,28 @@ class Sample(BaseModel):
     depth: str
     arms: int
     repeat: int
+    # structured outputs (`vlm.plan_schema`): `free` or `json_schema` for a model, `-` for a planner;
+    # in the key only when it is `json_schema`, so keys written before the field existed stay valid
+    response_format: str = "free"
     scene_dir: str = Field(default="", exclude=True)  # "": not known (a sample read from a record)
 
     @classmethod
     def of(
         cls, dataset: str, scene_dir: str, scene: str, fruit_group: str, method: str,
         kind: Literal["planner", "model"], variant: str, zone: str, depth: str, arms: int, repeat: int,
+        response_format: str = "free",
     ) -> Sample:  # fmt: skip
         """A sample from its fields in this order."""
         return cls(dataset=dataset, scene_dir=scene_dir, scene=scene, fruit_group=fruit_group, method=method,
-                   kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat)  # fmt: skip
+                   kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat,
+                   response_format=response_format)  # fmt: skip
 
     @property
     def key(self) -> str:
-        ident = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms, self.repeat]
+        ident: list[Any] = [self.dataset, self.scene, self.method, self.variant, self.zone, self.depth, self.arms,
+                            self.repeat]  # fmt: skip
+        if self.response_format not in ("free", "-"):
+            ident.append({"response_format": self.response_format})
         return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
 
     def to_json(self) -> dict[str, Any]:
@@ -97,10 +105,22 @@ def dataset_scenes(name: str, limit: int | None) -> list[Path]:
 UNREADABLE = "unreadable"  # the fruit group of a scene whose scene.json does not load
 
 
-def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
+def response_formats(cfg: SampleSpec, model: str, entry_formats: Mapping[str, str] | None) -> list[str]:
+    """A model's response formats (read with getattr: a spec may lack the fields): the config's
+    study axis (`response_formats`), else the config's `response_format`, else the model's registry
+    entry (`entry_formats`), else `free`."""
+    axis = getattr(cfg, "response_formats", None)
+    if axis:
+        return list(axis)
+    one = getattr(cfg, "response_format", None)
+    return [one or (entry_formats or {}).get(model) or "free"]
+
+
+def expand(cfg: SampleSpec, models: list[str], entry_formats: Mapping[str, str] | None = None) -> Iterator[Sample]:
     """Every sample of the config, in a fixed order. A scene folder whose scene.json does not
     load still yields its samples (under the folder's name): each becomes an `error` record
-    naming the file and field, and the other samples run."""
+    naming the file and field, and the other samples run. `entry_formats`: each model's response
+    format in its registry entry (`response_formats`)."""
     from harvestbench.data.suites import fruit_group
 
     for dataset in cfg.datasets:
@@ -116,16 +136,19 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                 continue
             for arms in cfg.arms:
                 for planner in _planner_methods(cfg):
-                    yield Sample.of(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0)
+                    yield Sample.of(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0,
+                                    "-")  # fmt: skip
                 for model in models:
+                    formats = response_formats(cfg, model, entry_formats)
                     for variant in cfg.variants:
-                        for zone in cfg.zones:
-                            for depth in cfg.depth:
-                                for r in range(cfg.repeats):
-                                    yield Sample.of(
-                                        dataset, str(folder), scene_id, group, model, "model",
-                                        variant, zone, depth, arms, r,
-                                    )  # fmt: skip
+                        for form in formats:
+                            for zone in cfg.zones:
+                                for depth in cfg.depth:
+                                    for r in range(cfg.repeats):
+                                        yield Sample.of(
+                                            dataset, str(folder), scene_id, group, model, "model",
+                                            variant, zone, depth, arms, r, form,
+                                        )  # fmt: skip
 
 
 def _planner_methods(cfg: SampleSpec) -> list[str]:
@@ -143,10 +166,10 @@ def _planner_methods(cfg: SampleSpec) -> list[str]:
     return out
 
 
-def samples_of(cfg: SampleSpec, models: list[str]) -> list[Sample]:
+def samples_of(cfg: SampleSpec, models: list[str], entry_formats: Mapping[str, str] | None = None) -> list[Sample]:
     """The config's samples; unknown scene ids and a config that expands to nothing are errors
     that say why."""
-    samples = list(expand(cfg, models))
+    samples = list(expand(cfg, models, entry_formats))
     if cfg.scenes is not None:
         missing = sorted(set(cfg.scenes) - {s.scene for s in samples})
         if missing and (cfg.planners or models):

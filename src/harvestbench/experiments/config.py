@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.records import RECORDS, RobotParams
+from harvestbench.vlm.plan_schema import ResponseFormat
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 DEFAULT_TIMEOUT_S = 120.0
@@ -18,7 +19,9 @@ EXIT_ERRORS = 3  # `run`, `ask`, `demo`: some sample got no usable reply (its re
 
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
-GROUP_FIELDS = ("method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat")
+GROUP_FIELDS = (
+    "method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat", "response_format",
+)  # fmt: skip
 
 # A run directory is bound to the config it was started with: resuming it under a config that
 # differs in any field but these is refused. `limit` and `models` choose among the config's own
@@ -71,6 +74,10 @@ class RunConfig(BaseModel):
     zones: list[Zone] = Field(default_factory=lambda: list[Zone](["none"]))
     depth: list[DepthMode] = Field(default_factory=lambda: list[DepthMode](["none"]))
     arms: list[Annotated[int, Field(ge=1, le=64)]] = Field(default_factory=lambda: [3], min_length=1)
+    # structured outputs (`vlm.plan_schema`): a study axis (`response_formats`) beats the run-wide
+    # `response_format`, which beats each model entry's own (the default: `free`)
+    response_format: ResponseFormat | None = None
+    response_formats: list[ResponseFormat] | None = Field(default=None, min_length=1)
     repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
     lift_depth: bool = False
     # the planners' deterministic work budget per sample, in units of about a second of one core
@@ -135,9 +142,11 @@ class RunConfig(BaseModel):
             except ValueError as exc:  # one line that names the pipeline (`PerceptionConfig.check`)
                 raise ConfigError(str(exc)) from None
 
-    @field_validator("datasets")
+    @field_validator("datasets", "response_formats")
     @classmethod
-    def _unique_datasets(cls, v: list[str]) -> list[str]:
+    def _unique_datasets(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
         twice = sorted({d for d in v if v.count(d) > 1})
         if twice:
             raise ValueError(f"listed more than once: {', '.join(twice)}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from harvestbench.data.samples import Sample, samples_of
 from harvestbench.experiments.config import RunConfig
-from harvestbench.experiments.models import resolve_entries
+from harvestbench.experiments.models import entry_formats, resolve_entries
 from harvestbench.records import finished_keys
 from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.estimate import prompt_tokens
@@ -38,7 +38,7 @@ def dry_run(
     cfg.check_pipelines()
     unavailable: dict[str, str] = {}
     entries = {e.name: e for e in resolve_entries(cfg, names, registry, base_url, unavailable)}
-    samples = samples_of(cfg, names)
+    samples = samples_of(cfg, names, entry_formats(entries.values()))
     done = finished_keys(run_dir) if run_dir is not None else set()
     by_method: dict[tuple[str, str], list[Sample]] = {}
     for s in samples:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,3 +83,8 @@ def resolve_entries(
     if problems:
         raise ConfigError("\n".join(problems))
     return out
+
+
+def entry_formats(entries: Iterable[ModelEntry]) -> dict[str, str]:
+    """Each model's response format as its registry entry sets it (a run config's own beats it)."""
+    return {e.name: e.response_format for e in entries}

@@ -18,7 +18,7 @@ from harvestbench.data.samples import samples_of
 from harvestbench.experiments.config import RunConfig, check_resumable
 from harvestbench.experiments.executors import Executor, RunContext, make_executor
 from harvestbench.experiments.folder_lock import holding
-from harvestbench.experiments.models import resolve_entries
+from harvestbench.experiments.models import entry_formats, resolve_entries
 from harvestbench.experiments.provenance import write_run_files
 from harvestbench.records import RECORDS, Record, RecordWriter, finished_keys
 
@@ -92,8 +92,8 @@ def check_run(
     if run_dir is not None:
         check_resumable(cfg, run_dir)
     cfg.check_pipelines()
-    resolve_entries(cfg, models, registry, base_url)
-    samples_of(cfg, models)
+    entries = resolve_entries(cfg, models, registry, base_url)
+    samples_of(cfg, models, entry_formats(entries))
 
 
 def _run_held(
@@ -110,7 +110,7 @@ def _run_held(
     check_resumable(cfg, run_dir)
     cfg.check_pipelines()
     entries = resolve_entries(cfg, models, registry, base_url)
-    samples = samples_of(cfg, models)
+    samples = samples_of(cfg, models, entry_formats(entries))
     write_run_files(cfg, run_dir, argv or sys.argv, models, skipped)
     done = finished_keys(run_dir)
     todo = [s for s in samples if s.key not in done]

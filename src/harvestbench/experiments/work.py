@@ -132,7 +132,7 @@ def model_request(sample: Sample, scene: Scene, entry: ModelEntry, limits: Image
     from harvestbench.vlm.route import build_request, prompt_spec
 
     spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth)
-    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat)
+    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat, sample.response_format)
 
 
 # ---------------------------------------------------------------- a planner sample

@@ -178,11 +178,14 @@ def build_report(run_dir: Path, group_by: Sequence[str] | None = None, figures: 
 def _report_inputs(
     run_dir: Path, group_by: Sequence[str] | None, figures: Sequence[str] | None
 ) -> tuple[dict[str, Any], list[str], list[str]]:
-    """The run's config, and the report's grouping and figures (the arguments, else the config's)."""
+    """The run's config, and the report's grouping and figures (the arguments, else the config's;
+    a config whose study varies the response format groups by it as well)."""
     from harvestbench.run_folder import RunDir
 
     cfg: dict[str, Any] = RunDir(run_dir).config() or {}
     by = list(group_by or cfg.get("group_by") or ["method", "dataset"])
+    if group_by is None and len(cfg.get("response_formats") or []) > 1 and "response_format" not in by:
+        by.insert(by.index("method") + 1 if "method" in by else 0, "response_format")  # a study that varies it
     figs = list(figures if figures is not None else cfg.get("figures") or [])
     return cfg, by, figs
 

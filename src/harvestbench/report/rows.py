@@ -172,7 +172,7 @@ def best_cells(groups: Sequence[Group]) -> set[tuple[int, int]]:
 
 def header(by: Sequence[str]) -> list[str]:
     names = {"method": "Method", "dataset": "Dataset", "variant": "Variant", "arms": "Arms", "fruit_group": "Fruit",
-             "zone": "Zone", "depth": "Depth"}  # fmt: skip
+             "zone": "Zone", "depth": "Depth", "response_format": "Response format"}  # fmt: skip
     return [names.get(b, b) for b in by] + ["Scenes", "Errors", *(m.label for m in METRICS), "Avg tokens", "Cost USD"]
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -40,6 +40,7 @@ class ModelEntry(BaseModel):
     params: dict[str, Any] = Field(default_factory=dict)
     price_per_mtok: Price = Field(default_factory=Price)
     concurrency: int = Field(default=8, ge=1, le=1024)
+    response_format: Literal["free", "json_schema"] = "free"  # structured outputs (`vlm.plan_schema`)
 
     def generation(self) -> GenerationParams:
         p = dict(self.params)

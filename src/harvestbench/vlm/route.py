@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import OrderedDict
 from typing import Any
@@ -10,6 +11,7 @@ from harvestbench.crops import crop_profile
 from harvestbench.scene import Scene, metres_range
 from harvestbench.vlm.cache import cache_key
 from harvestbench.vlm.images import ImageLimits, colorize_depth, encode_image
+from harvestbench.vlm.plan_schema import plan_schema
 from harvestbench.vlm.prompt import TEMPLATE_VERSION, Priors, PromptSpec, render_text
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ImagePart, ModelRequest
@@ -95,8 +97,16 @@ def _encode(scene: Scene, scale: tuple[float, float] | None, limits: ImageLimits
 
 
 def build_request(
-    scene: Scene, entry: ModelEntry, spec: PromptSpec, limits: ImageLimits, timeout_s: float = 120.0, repeat: int = 0
+    scene: Scene,
+    entry: ModelEntry,
+    spec: PromptSpec,
+    limits: ImageLimits,
+    timeout_s: float = 120.0,
+    repeat: int = 0,
+    response_format: str = "free",
 ) -> ModelRequest:
+    """A sample's request; with `response_format` `json_schema` the reply is constrained to the
+    plan schema of the prompt's arm count (`vlm.plan_schema`), which enters the cache key."""
     req = ModelRequest(
         model_id=entry.model_id,
         text=render_text(spec),
@@ -105,6 +115,6 @@ def build_request(
         base_url=entry.base_url,
         timeout_s=timeout_s,
         tag=scene.id,
+        response_schema=plan_schema(spec.arms) if response_format == "json_schema" else None,
     )
-    key = cache_key(entry.provider, req, TEMPLATE_VERSION, repeat)
-    return ModelRequest(req.model_id, req.text, req.images, req.params, req.base_url, req.timeout_s, req.tag, key)
+    return dataclasses.replace(req, cache_key=cache_key(entry.provider, req, TEMPLATE_VERSION, repeat))

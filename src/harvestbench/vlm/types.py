@@ -73,6 +73,9 @@ class ModelRequest:
     timeout_s: float = 120.0  # wall-clock deadline of one call: connect, wait and body
     tag: str | None = None  # e.g. the scene id; not part of the cache key
     cache_key: str | None = None
+    # structured outputs (`vlm.plan_schema`): the plan's JSON schema the reply is constrained to;
+    # None is the free reply (and leaves the cache key as it was before the field existed)
+    response_schema: dict[str, Any] | None = None
 
     def describe(self) -> dict[str, Any]:
         """What the cache key and the records see: the rendered message with image hashes."""
@@ -83,6 +86,7 @@ class ModelRequest:
                 {"role": "user", "content": [*(i.describe() for i in self.images), {"type": "text", "text": self.text}]}
             ],
             "params": self.params.to_json(),
+            **({"response_format": {"json_schema": self.response_schema}} if self.response_schema is not None else {}),
         }
 
 

@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, json_body, malformed, redact, sdk_error, token_count
+from harvestbench.vlm.plan_schema import SCHEMA_DESCRIPTION, SCHEMA_NAME
+from harvestbench.vlm.providers.base import (
+    Provider,
+    json_body,
+    malformed,
+    redact,
+    schema_rejected,
+    sdk_error,
+    token_count,
+)
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError, Usage
 
@@ -39,6 +49,8 @@ class AnthropicProvider(Provider):
         if request.params.temperature is not None:
             body["temperature"] = request.params.temperature
         kwargs: dict[str, Any] = {"extra_body": body} if body else {}
+        if request.response_schema is not None:  # structured output: the plan as the forced tool's input
+            kwargs.update(plan_tool(request.response_schema))
         t0 = time.perf_counter()
         try:
             raw = await self.client.messages.with_raw_response.create(
@@ -53,9 +65,10 @@ class AnthropicProvider(Provider):
             err = sdk_error(sdk, exc, self._msg(exc))
             if err is None:
                 raise
-            raise err from None
+            raise schema_rejected(err, request) from None
         latency = time.perf_counter() - t0
-        text, usage, stop, body_id = messages_reply(json_body(data))
+        tool = SCHEMA_NAME if request.response_schema is not None else None
+        text, usage, stop, body_id = messages_reply(json_body(data), tool)
         return ModelReply(text, usage, latency, raw.request_id or body_id, stop)
 
     def _msg(self, exc: Exception) -> str:
@@ -80,11 +93,20 @@ ERROR_TYPES: dict[str, ErrorKind] = {
 }
 
 
-def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
+def plan_tool(schema: dict[str, Any]) -> dict[str, Any]:
+    """The Messages API fields of a structured output: one tool whose input schema is the plan
+    schema, and that tool forced, so the reply is a `tool_use` block holding the plan."""
+    tool = {"name": SCHEMA_NAME, "description": SCHEMA_DESCRIPTION, "input_schema": schema}
+    return {"tools": [tool], "tool_choice": {"type": "tool", "name": SCHEMA_NAME}}
+
+
+def messages_reply(body: Any, tool: str | None = None) -> tuple[str, Usage, str | None, str | None]:
     """(text, usage, stop reason, id) of a Messages API body, checked field by field.
 
     Text blocks are joined; other blocks (thinking, tool use) are not the answer, so a reply of
-    only those, or none (a refusal), is an empty reply. An error object with status 200 is an
+    only those, or none (a refusal), is an empty reply. With `tool` (a structured output) the
+    answer is the input of the first `tool_use` block of that name, as JSON text; a reply without
+    one falls back to its text. An error object with status 200 is an
     error of its type; anything else that is not the wire format is a malformed-body error."""
     if not isinstance(body, dict):
         raise malformed(f"expected a JSON object, got {type(body).__name__}")
@@ -98,10 +120,14 @@ def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
             raise malformed(f"error object in a 200 response: {str(err)[:200]}")
         what = "missing" if "content" not in body else type(blocks).__name__
         raise malformed(f"'content' is {what}, not a list")
-    parts = []
+    parts, tool_inputs = [], []
     for b in blocks:
         if not isinstance(b, dict):
             raise malformed(f"content block is {type(b).__name__}")
+        if tool is not None and b.get("type") == "tool_use" and b.get("name") == tool:
+            if not isinstance(b.get("input"), dict):
+                raise malformed("tool_use block without an input object")
+            tool_inputs.append(json.dumps(b["input"]))
         if b.get("type") == "text":
             if not isinstance(b.get("text"), str):
                 raise malformed("text block without text")
@@ -112,4 +138,5 @@ def messages_reply(body: Any) -> tuple[str, Usage, str | None, str | None]:
         cached = token_count(u, "cache_read_input_tokens") if u.get("cache_read_input_tokens") is not None else 0
         usage = Usage(token_count(u, "input_tokens"), token_count(u, "output_tokens"), 0, cached)
     stop, ident = body.get("stop_reason"), body.get("id")
-    return "".join(parts), usage, stop if isinstance(stop, str) else None, ident if isinstance(ident, str) else None
+    text = tool_inputs[0] if tool_inputs else "".join(parts)
+    return text, usage, stop if isinstance(stop, str) else None, ident if isinstance(ident, str) else None

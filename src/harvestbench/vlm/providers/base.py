@@ -92,6 +92,16 @@ def sdk_error(sdk: ModuleType, exc: Exception, message: str) -> ProviderError | 
     return None
 
 
+def schema_rejected(err: ProviderError, request: ModelRequest) -> ProviderError:
+    """A client error (4xx) of a request constrained to the plan schema names that setting, since
+    the likeliest cause is a model or server that does not take the schema (the provider's own
+    reason follows); other errors are returned as they are."""
+    if request.response_schema is None or err.kind != "client":
+        return err
+    message = f"the provider refused the request with response_format json_schema (the plan schema): {err}"
+    return ProviderError("client", message, err.status, err.retry_after_s, err.usage)
+
+
 def redact(text: str, secrets: list[str | None]) -> str:
     """Remove API keys and bearer tokens from a message before it is logged or recorded."""
     for s in secrets:

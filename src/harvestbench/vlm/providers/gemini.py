@@ -6,7 +6,15 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, json_body, malformed, parse_retry_after, redact, token_count
+from harvestbench.vlm.providers.base import (
+    Provider,
+    json_body,
+    malformed,
+    parse_retry_after,
+    redact,
+    schema_rejected,
+    token_count,
+)
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError, Usage
 
@@ -55,6 +63,9 @@ class GeminiProvider(Provider):
         config: dict[str, Any] = {"max_output_tokens": request.params.max_output_tokens, **request.params.extra}
         if request.params.temperature is not None:
             config["temperature"] = request.params.temperature
+        if request.response_schema is not None:  # structured output: the reply constrained to the plan schema
+            config["response_mime_type"] = "application/json"
+            config["response_json_schema"] = request.response_schema
         # The raw body, checked here field by field: the SDK's typed parse rejects a whole reply
         # for a usage field of the wrong type, and reads a string of candidates as characters.
         config["should_return_http_response"] = True
@@ -71,7 +82,8 @@ class GeminiProvider(Provider):
             retry = parse_retry_after(headers.get("retry-after") if hasattr(headers, "get") else None)
             if retry is None:
                 retry = retry_info(getattr(exc, "details", None))
-            raise ProviderError(status_kind(code), self._msg(exc), code or None, retry) from None
+            err = ProviderError(status_kind(code), self._msg(exc), code or None, retry)
+            raise schema_rejected(err, request) from None
         except self._timeouts as exc:
             raise ProviderError("timeout", self._msg(exc)) from None
         except self._transport as exc:

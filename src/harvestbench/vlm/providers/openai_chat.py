@@ -6,7 +6,17 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, detail_count, json_body, malformed, redact, sdk_error, token_count
+from harvestbench.vlm.plan_schema import SCHEMA_NAME
+from harvestbench.vlm.providers.base import (
+    Provider,
+    detail_count,
+    json_body,
+    malformed,
+    redact,
+    schema_rejected,
+    sdk_error,
+    token_count,
+)
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
@@ -38,6 +48,8 @@ class OpenAIProvider(Provider):
         kwargs: dict[str, Any] = {self.token_param: request.params.max_output_tokens, **request.params.extra}
         if request.params.temperature is not None:
             kwargs["temperature"] = request.params.temperature
+        if request.response_schema is not None:
+            kwargs["response_format"] = json_schema_format(request.response_schema)
         t0 = time.perf_counter()
         try:
             # The raw body is read and checked here: the SDK does not validate what it parses, and
@@ -53,7 +65,7 @@ class OpenAIProvider(Provider):
             err = sdk_error(openai, exc, self._msg(exc))
             if err is None:
                 raise
-            raise err from None
+            raise schema_rejected(err, request) from None
         latency = time.perf_counter() - t0
         text, usage, finish, body_id = chat_completion(json_body(content))
         return ModelReply(text, usage, latency, raw.request_id or body_id, finish)
@@ -79,6 +91,12 @@ class OpenAICompatibleProvider(OpenAIProvider):
             )
         key = api_key if api_key is not None else entry.api_key()
         super().__init__(entry, api_key=key or "", timeout_s=timeout_s)
+
+
+def json_schema_format(schema: dict[str, Any]) -> dict[str, Any]:
+    """The chat-completions `response_format` of a strict JSON schema (OpenAI's structured outputs;
+    vLLM's and SGLang's guided decoding read the same field)."""
+    return {"type": "json_schema", "json_schema": {"name": SCHEMA_NAME, "strict": True, "schema": schema}}
 
 
 def chat_completion(body: Any) -> tuple[str, Usage, str | None, str | None]:
