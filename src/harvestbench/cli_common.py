@@ -57,4 +57,6 @@ PadOpt = Annotated[float, typer.Option("--padding", min=0.0, help="Workspace pad
 def summary_line(summary: RunSummary, run_dir: Path) -> str:
     """What a run (or a resumed demo) did, in one line: every sample counted, the finished ones too."""
     return (f"{summary.total} samples: {summary.skipped} already done, {summary.done} done now, "
-            f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / 'records.jsonl'}")  # fmt: skip
+            f"{summary.failed} errors, {summary.cached} from cache -> {run_dir / 'records.jsonl'}"
+            + (f"; {summary.in_flight} provider batches still in flight: rerun the same command to collect them"
+               if summary.in_flight else ""))  # fmt: skip

@@ -44,6 +44,9 @@ def run_cmd(
         str | None, typer.Option("--address", help="Ray cluster address, or 'auto' (overrides the config).")
     ] = None,
     wait: Annotated[bool, typer.Option("--wait", help="Wait for another run that holds the folder.")] = False,
+    batch: Annotated[
+        bool, typer.Option("--batch", help="Send model samples through provider batch APIs (config: batch).")
+    ] = False,
     no_lock: Annotated[
         bool, typer.Option("--no-lock", help="Run without the folder lock (a file system that cannot lock).")
     ] = False,
@@ -63,7 +66,7 @@ def run_cmd(
 
     run_dir = out or Path("runs") / config.stem
     try:
-        cfg = _run_config(config, limit, timeout, executor, address)
+        cfg = _run_config(config, limit, timeout, executor, address, batch)
         override = None if models is None else [m.strip() for m in models.split(",") if m.strip()]
         choice = xmodels.select_models(cfg, override, registry, base_url)
         if skipped := xmodels.skipped_line(choice.skipped):
@@ -97,8 +100,9 @@ def run_cmd(
 
 
 def _run_config(
-    config: Path, limit: int | None, timeout: float | None, executor: str | None, address: str | None
-) -> RunConfig:
+    config: Path, limit: int | None, timeout: float | None, executor: str | None, address: str | None,
+    batch: bool = False,
+) -> RunConfig:  # fmt: skip
     """The config file with the command line's overrides."""
     from harvestbench.experiments import config as xcfg
 
@@ -108,6 +112,8 @@ def _run_config(
         update["limit"] = limit
     if timeout is not None:
         update["timeout_s"] = timeout
+    if batch and cfg.batch is False:
+        update["batch"] = True
     if executor is not None or address is not None:
         where = {"kind": executor or cfg.executor.kind, "address": address or cfg.executor.address}
         update["executor"] = xcfg.ExecutorConfig.model_validate({**cfg.executor.model_dump(), **where})

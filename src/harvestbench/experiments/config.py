@@ -29,6 +29,7 @@ GROUP_FIELDS = (
 # `wall_limit_s`, like `timeout_s`, is a wall-clock safety stop: a record it cut short says so.
 FREE_FIELDS = (
     "description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts", "executor", "wall_limit_s",
+    "batch",
 )  # fmt: skip
 
 
@@ -57,6 +58,17 @@ class ExecutorConfig(BaseModel):
         from harvestbench.experiments.executors.table import EXECUTORS
 
         return EXECUTORS.known(v)
+
+
+class BatchConfig(BaseModel):
+    """Provider batch APIs (`experiments/batch_run.py`): at most `size` requests per batch, the
+    state polled every `poll_s` seconds, and a run that waits at most `max_wait_h` hours for its
+    batches (those still in flight are collected by the next run of the same command)."""
+
+    model_config = ConfigDict(extra="forbid")
+    size: int = Field(default=1000, ge=1, le=50000)
+    poll_s: float = Field(default=30.0, gt=0)
+    max_wait_h: float = Field(default=24.0, gt=0)
 
 
 class RunConfig(BaseModel):
@@ -100,6 +112,8 @@ class RunConfig(BaseModel):
     # CP-SAT workers of each planning sample (part of the budget: 1, or interleaved search for more)
     threads: int = Field(default=1, ge=1, le=64)
     executor: ExecutorConfig = Field(default_factory=ExecutorConfig)
+    # model samples of providers with a batch API sent through it (true: the defaults of BatchConfig)
+    batch: bool | BatchConfig = False
 
     @field_validator("name")
     @classmethod

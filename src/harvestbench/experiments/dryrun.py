@@ -14,7 +14,7 @@ from harvestbench.scene import Scene, SceneError, load_scene
 from harvestbench.vlm.estimate import prompt_tokens
 from harvestbench.vlm.prompt import render_text
 from harvestbench.vlm.providers.table import provider_spec
-from harvestbench.vlm.registry import ModelEntry
+from harvestbench.vlm.registry import ModelEntry, Price
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,8 @@ class DryRow:
     max_output_tokens: int | None
     cost_usd: float | None  # upper bound: estimated input + the full output budget; None = unknown price
     unavailable: str | None = None  # why a real run would refuse this model now (e.g. its key is not set)
+    batches: int | None = None  # provider batches of a model run through a batch API (None: per call)
+    per_call_note: str | None = None  # with batches on: why this model runs per call instead
 
 
 def dry_run(
@@ -53,10 +55,25 @@ def dry_run(
         entry = entries[method]
         tokens = sum(_estimate(entry, s, scenes) or 0 for s in todo)
         max_out = entry.generation().max_output_tokens * len(todo)
-        cost = entry.price_per_mtok.cost(tokens, max_out)
+        batches, note, price = _batching(cfg, entry, len(todo))
+        cost = price.cost(tokens, max_out)
         rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost,
-                           unavailable.get(method)))  # fmt: skip
+                           unavailable.get(method), batches, note))  # fmt: skip
     return rows
+
+
+def _batching(cfg: RunConfig, entry: ModelEntry, to_run: int) -> tuple[int | None, str | None, Price]:
+    """(batches, why per call, the price that applies) of a model row: with batches on and a
+    provider batch API, ceil(to_run / size) batches at the registry's batch discount."""
+    from harvestbench.experiments.batch_run import batch_config
+    from harvestbench.vlm.batches import has_batches
+
+    opts = batch_config(cfg)
+    if opts is None:
+        return None, None, entry.price_per_mtok
+    if not has_batches(entry.provider):
+        return None, f"no batch API for provider {entry.provider} here: per-call requests", entry.price_per_mtok
+    return -(-to_run // opts.size), None, entry.batch_discount.applied(entry.price_per_mtok)
 
 
 def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int | None:
@@ -86,6 +103,11 @@ def dry_run_lines(rows: list[DryRow]) -> list[str]:
         cost = "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}"
         out.append(f"{r.kind:8s} {r.method:32s} {r.provider:18s} {r.samples:8d} {r.to_run:7d} {tok:>15s} "
                    f"{out_tok:>15s} {cost:>17s}")  # fmt: skip
+    for r in rows:
+        if r.batches is not None:
+            out.append(f"{r.method}: {r.batches} provider batches; cost bound at the registry's batch discount")
+        if r.per_call_note is not None:
+            out.append(f"{r.method}: {r.per_call_note}")
     for r in rows:
         if r.unavailable is not None:
             out.append(f"{r.method}: {r.unavailable}: priced above; a real run refuses it until that is fixed")

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from harvestbench.data.samples import samples_of
+from harvestbench.experiments.batch_run import BatchRun, split_batched
 from harvestbench.experiments.config import RunConfig, check_resumable
 from harvestbench.experiments.executors import Executor, RunContext, make_executor
 from harvestbench.experiments.folder_lock import holding
@@ -30,6 +31,7 @@ class RunSummary:
     done: int
     errors: Counter[str]
     cached: int
+    in_flight: int = 0  # provider batches still in flight when the run stopped waiting (batch_run.py)
 
     @property
     def failed(self) -> int:
@@ -119,8 +121,11 @@ def _run_held(
     ctx = RunContext(cfg, {e.name: e for e in entries}, use_cache)
     tally = _Tally()
     writer = RecordWriter(run_dir / RECORDS)
+    batched, todo = split_batched(todo, cfg, ctx.entries)
+    progress = _progress(cfg.name, executor, len(todo) + len(batched))
+    batch_line = [""]
     try:
-        with _progress(cfg.name, executor, len(todo)) as update:
+        with progress as update:
 
             def counted(rec: Record, status: str) -> None:  # once the record is on disk (the writer's thread)
                 if rec.status == "error":
@@ -131,7 +136,12 @@ def _run_held(
                 tally.add(rec)
                 tokens, cost = tally.text()
                 update(done=summary.done, errors=summary.failed, cached=summary.cached, tokens=tokens, cost=cost,
-                       status=status)  # fmt: skip
+                       status=" ".join(t for t in (status, batch_line[0]) if t))  # fmt: skip
+
+            def batch_status(line: str) -> None:  # the batches' progress (the status field; a log line off a terminal)
+                if line != batch_line[0]:
+                    batch_line[0] = line
+                    progress.log(line)
 
             def emit(rec: Record) -> None:
                 rec, line = _strict(rec)
@@ -139,7 +149,12 @@ def _run_held(
                 writer.write(line, lambda: counted(rec, status))
 
             try:
+                batches = BatchRun(batched, ctx, emit, run_dir, batch_status) if batched else None
+                if batches is not None:
+                    batches.submit()  # adopting what a killed run left first; then the per-call samples run
                 executor.run(todo, ctx, emit)
+                if batches is not None:
+                    summary.in_flight = batches.collect()
             finally:
                 writer.close()  # every queued record on disk and counted before the summary
     finally:
@@ -195,7 +210,15 @@ class _progress:
         def update(**fields: Any) -> None:
             self.progress.update(task, advance=1, **fields)
 
+        self.task = task
         return update
+
+    def log(self, line: str) -> None:
+        """A status line: in the bar's status field on a terminal, else one log line on stderr."""
+        if self.progress.console.is_terminal:
+            self.progress.update(self.task, status=line)
+        elif line:
+            self.progress.console.print(line, soft_wrap=True)
 
     def __exit__(self, *exc: object) -> None:
         self.progress.__exit__(*exc)  # type: ignore[arg-type]

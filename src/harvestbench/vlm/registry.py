@@ -28,6 +28,23 @@ class Price(BaseModel):
         return (input_tokens * self.input + output_tokens * self.output) / 1e6
 
 
+class BatchDiscount(BaseModel):
+    """The provider's batch discount off the list price (0.5: half price), with its source and date;
+    `fraction` null when not known: a batch sample's cost is then unknown, never the list price."""
+
+    model_config = ConfigDict(extra="forbid")
+    fraction: float | None = Field(default=None, ge=0.0, le=1.0)
+    source: str | None = None
+    date: str | None = None
+
+    def applied(self, price: Price) -> Price:
+        """The price of a batch request (unknown where the price or the discount is)."""
+        if self.fraction is None or price.input is None or price.output is None:
+            return price.model_copy(update={"input": None, "output": None})
+        k = 1.0 - self.fraction
+        return price.model_copy(update={"input": price.input * k, "output": price.output * k})
+
+
 class ModelEntry(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = ""
@@ -41,6 +58,7 @@ class ModelEntry(BaseModel):
     price_per_mtok: Price = Field(default_factory=Price)
     concurrency: int = Field(default=8, ge=1, le=1024)
     response_format: Literal["free", "json_schema"] = "free"  # structured outputs (`vlm.plan_schema`)
+    batch_discount: BatchDiscount = Field(default_factory=BatchDiscount)  # off the list price, batch requests
 
     def generation(self) -> GenerationParams:
         p = dict(self.params)

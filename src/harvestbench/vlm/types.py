@@ -10,9 +10,11 @@ from typing import Any, Literal
 
 # Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
 # an unreadable scene file; "internal" an unexpected exception inside the harness.
+# "batch_expired": a provider batch expired or was cancelled before the sample's request ran.
 ErrorKind = Literal[
-    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal"
-]
+    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal",
+    "batch_expired",
+]  # fmt: skip
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 
 

@@ -43,26 +43,28 @@ class OpenAIProvider(Provider):
         content.append({"type": "text", "text": request.text})
         return [{"role": "user", "content": content}]
 
+    def request_body(self, request: ModelRequest) -> dict[str, Any]:
+        """The chat-completions body of a request (a call's, and a batch line's `body`)."""
+        body: dict[str, Any] = {"model": request.model_id, "messages": self._messages(request)}
+        body.update({self.token_param: request.params.max_output_tokens, **request.params.extra})
+        if request.params.temperature is not None:
+            body["temperature"] = request.params.temperature
+        if request.response_schema is not None:
+            body["response_format"] = json_schema_format(request.response_schema)
+        return body
+
     async def complete(self, request: ModelRequest) -> ModelReply:
         openai = self._openai
-        kwargs: dict[str, Any] = {self.token_param: request.params.max_output_tokens, **request.params.extra}
-        if request.params.temperature is not None:
-            kwargs["temperature"] = request.params.temperature
-        if request.response_schema is not None:
-            kwargs["response_format"] = json_schema_format(request.response_schema)
         t0 = time.perf_counter()
         try:
             # The raw body is read and checked here: the SDK does not validate what it parses, and
             # servers that speak "OpenAI-compatible" differ (content as a list of parts, no usage).
             raw = await self.client.chat.completions.with_raw_response.create(
-                model=request.model_id,
-                messages=self._messages(request),  # type: ignore[arg-type]
-                timeout=request.timeout_s,
-                **kwargs,
+                timeout=request.timeout_s, **self.request_body(request)
             )
             content = raw.content
         except Exception as exc:
-            err = sdk_error(openai, exc, self._msg(exc))
+            err = sdk_error(openai, exc, self.error_text(exc))
             if err is None:
                 raise
             raise schema_rejected(err, request) from None
@@ -70,7 +72,7 @@ class OpenAIProvider(Provider):
         text, usage, finish, body_id = chat_completion(json_body(content))
         return ModelReply(text, usage, latency, raw.request_id or body_id, finish)
 
-    def _msg(self, exc: Exception) -> str:
+    def error_text(self, exc: Exception) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
 
     async def aclose(self) -> None:

@@ -1,0 +1,88 @@
+"""The run folder's ledger of provider batches (`batches.jsonl`), so that a killed run loses no
+batch and submits no sample twice.
+
+One strict-JSON line per event, each appended whole and flushed to disk (`atomic.append_line`):
+
+- `intent`: written before a batch is submitted: its client tag, the model, the sample keys of
+  its requests and the time;
+- `submitted`: the provider's batch id, written as soon as it is known;
+- `closed`: the batch's results are in the records (`phase` says how it ended), or it was never
+  accepted (`refused`), or the provider lists no batch with its tag (`dropped`: the run was
+  killed before the submission reached the provider).
+
+An intent without a `submitted` line is looked up by its tag at the provider before anything
+new is submitted (`experiments/batch_run.py`). A torn or foreign line is skipped."""
+
+from __future__ import annotations
+
+import json
+import secrets
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvestbench.atomic import append_line
+
+BATCHES = "batches.jsonl"
+
+
+def new_tag() -> str:
+    """A client tag: unique per batch (letters and digits only)."""
+    return "hb" + secrets.token_hex(8)
+
+
+@dataclass
+class LedgerEntry:
+    tag: str
+    model: str
+    keys: list[str]
+    at: float  # Unix seconds of the intent
+    batch_id: str | None = None
+    submitted_at: float | None = None
+    closed: str | None = None  # how it was closed; None: open (in flight, or never looked up)
+
+
+class Ledger:
+    """The ledger of the run folder `run_dir` (created on the first event)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = run_dir / BATCHES
+
+    def entries(self) -> list[LedgerEntry]:
+        """Every batch of the ledger, in the order of its intents, with its later events applied."""
+        out: dict[str, LedgerEntry] = {}
+        if not self.path.exists():
+            return []
+        for line in self.path.read_text(encoding="utf-8", errors="replace").splitlines():
+            try:
+                ev = json.loads(line)
+                tag, kind = ev["tag"], ev["event"]
+                if kind == "intent":
+                    out[tag] = LedgerEntry(tag, str(ev["model"]), [str(k) for k in ev["keys"]], float(ev["at"]))
+                elif tag in out and kind == "submitted":
+                    out[tag].batch_id, out[tag].submitted_at = str(ev["batch_id"]), float(ev["at"])
+                elif tag in out and kind == "closed":
+                    out[tag].closed = str(ev["phase"])
+            except (ValueError, KeyError, TypeError):  # a torn last line, a foreign line
+                continue
+        return list(out.values())
+
+    def _write(self, event: str, tag: str, **fields: object) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        append_line(self.path, json.dumps({"event": event, "tag": tag, "at": time.time(), **fields}))
+
+    def intent(self, tag: str, model: str, keys: list[str]) -> LedgerEntry:
+        self._write("intent", tag, model=model, keys=keys)
+        return LedgerEntry(tag, model, keys, time.time())
+
+    def submitted(self, entry: LedgerEntry, batch_id: str) -> None:
+        self._write("submitted", entry.tag, batch_id=batch_id)
+        entry.batch_id, entry.submitted_at = batch_id, time.time()
+
+    def closed(self, entry: LedgerEntry, phase: str) -> None:
+        self._write("closed", entry.tag, phase=phase)
+        entry.closed = phase
+
+    def in_flight(self) -> list[LedgerEntry]:
+        """Batches submitted and not yet closed (what `harvestbench report` and the console show)."""
+        return [e for e in self.entries() if e.closed is None and e.batch_id is not None]

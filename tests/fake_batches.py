@@ -1,0 +1,193 @@
+"""A loopback server speaking OpenAI's Files and Batches wire format as the `openai` SDK sends
+and expects it: a multipart file upload (purpose `batch`), batch create, retrieve and list, and
+the output and error files as JSONL content.
+
+Each batch holds its input lines; it ends (on a retrieve, once `hold` is clear) in the state
+that `mode` says: `complete` (every request answered, those whose custom id ends in a key of
+`fail_keys` with a per-request 400 in the error file), `expire` (the first `expire_after`
+requests answered, the rest `batch_expired` in the error file, status `expired`) or `fail` (the
+whole batch rejected at validation, no request run). `create_delay_s` answers a batch create
+that late, after the batch exists (a client killed meanwhile leaves it orphaned, as a kill
+between the provider's acceptance and the client's record of the id does). Every request is
+logged (`log`), so a test proves from the server's side what was sent and how often."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+
+@dataclass
+class BatchState:
+    reply: str = '{"trajectory_steps_meters": {"Arm_1": [[0.0, 3.0, 0.0]]}}'
+    mode: str = "complete"
+    fail_keys: set[str] = field(default_factory=set)
+    expire_after: int = 1
+    create_delay_s: float = 0.0
+    hold: threading.Event = field(default_factory=threading.Event)  # set: batches stay in progress
+    files: dict[str, bytes] = field(default_factory=dict)
+    batches: dict[str, dict[str, Any]] = field(default_factory=dict)
+    log: list[tuple[str, str]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    ids: itertools.count[int] = field(default_factory=itertools.count)
+
+    def inputs(self) -> list[dict[str, Any]]:
+        """Every request line of every batch created, in order (what was submitted)."""
+        out = []
+        for b in self.batches.values():
+            out += [json.loads(x) for x in self.files[b["input_file_id"]].decode().splitlines() if x.strip()]
+        return out
+
+    def count(self, method: str, prefix: str) -> int:
+        return sum(m == method and p.split("?")[0].rstrip("/") == prefix for m, p in self.log)
+
+
+def _completion(text: str) -> dict[str, Any]:
+    return {
+        "id": "chatcmpl-batch", "object": "chat.completion", "created": 0, "model": "fake-model",
+        "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
+        "usage": {"prompt_tokens": 1000, "completion_tokens": 100, "total_tokens": 1100},
+    }  # fmt: skip
+
+
+class _Handler(BaseHTTPRequestHandler):
+    state: BatchState
+    protocol_version = "HTTP/1.1"
+
+    def log_message(self, *args: object) -> None:
+        return
+
+    def _send(self, status: int, body: dict[str, Any] | bytes, kind: str = "application/json") -> None:
+        data = body if isinstance(body, bytes) else json.dumps(body).encode()
+        self.send_response(status)
+        self.send_header("Content-Type", kind)
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    def _new_id(self, prefix: str) -> str:
+        with self.state.lock:
+            return f"{prefix}-{next(self.state.ids)}"
+
+    def do_POST(self) -> None:
+        st = self.state
+        raw = self.rfile.read(int(self.headers.get("Content-Length", "0")))
+        st.log.append(("POST", self.path))
+        if self.path.endswith("/files"):
+            fid = self._new_id("file")
+            st.files[fid] = _multipart_file(raw, self.headers.get("Content-Type", ""))
+            self._send(200, {"id": fid, "object": "file", "bytes": len(st.files[fid]), "created_at": int(time.time()),
+                             "filename": "input.jsonl", "purpose": "batch", "status": "processed"})  # fmt: skip
+            return
+        if self.path.endswith("/batches"):
+            body = json.loads(raw)
+            bid = self._new_id("batch")
+            fid = body["input_file_id"]
+            batch = {"id": bid, "object": "batch", "endpoint": body["endpoint"], "input_file_id": fid,
+                     "completion_window": body["completion_window"], "status": "in_progress",
+                     "created_at": int(time.time()), "metadata": body.get("metadata"),
+                     "request_counts": {"total": len(self._lines(fid)), "completed": 0, "failed": 0}}  # fmt: skip
+            if st.mode == "fail":
+                message = "line 1: model 'fake-model' is not supported by the Batch API"
+                batch["status"] = "failed"
+                batch["errors"] = {"object": "list", "data": [
+                    {"code": "invalid_request", "message": message, "line": 1, "param": "body.model"}]}  # fmt: skip
+            st.batches[bid] = batch
+            time.sleep(st.create_delay_s)
+            self._send(200, batch)
+            return
+        self._send(404, {"error": {"message": "unknown path " + self.path}})
+
+    def do_GET(self) -> None:
+        st = self.state
+        st.log.append(("GET", self.path))
+        path = self.path.split("?")[0]
+        if path.endswith("/batches"):
+            data = sorted(
+                st.batches.values(), key=lambda b: (b["created_at"], int(b["id"].split("-")[1])), reverse=True
+            )
+            self._send(200, {"object": "list", "data": data, "first_id": data[0]["id"] if data else None,
+                             "last_id": data[-1]["id"] if data else None, "has_more": False})  # fmt: skip
+            return
+        if "/batches/" in path:
+            batch = st.batches.get(path.rsplit("/", 1)[1])
+            if batch is None:
+                self._send(404, {"error": {"message": "no such batch"}})
+                return
+            if batch["status"] == "in_progress" and not st.hold.is_set():
+                self._finish(batch)
+            self._send(200, batch)
+            return
+        if path.endswith("/content"):
+            fid = path.split("/")[-2]
+            self._send(200, st.files[fid], "application/octet-stream")
+            return
+        self._send(404, {"error": {"message": "unknown path " + self.path}})
+
+    def _lines(self, fid: str) -> list[dict[str, Any]]:
+        return [json.loads(x) for x in self.state.files[fid].decode().splitlines() if x.strip()]
+
+    def _finish(self, batch: dict[str, Any]) -> None:
+        st = self.state
+        out, err = [], []
+        for i, line in enumerate(self._lines(batch["input_file_id"])):
+            cid = line["custom_id"]
+            head = {"id": f"req-{i}", "custom_id": cid}
+            if st.mode == "expire" and i >= st.expire_after:
+                why = "This request could not be executed before the completion window expired."
+                err.append({**head, "response": None, "error": {"code": "batch_expired", "message": why}})
+            elif any(cid.endswith(k) for k in st.fail_keys):
+                body = {"error": {"message": "Invalid image: could not be decoded", "type": "invalid_request_error"}}
+                err.append(
+                    {**head, "error": None, "response": {"status_code": 400, "request_id": f"r{i}", "body": body}}
+                )
+            else:
+                ok = {"status_code": 200, "request_id": f"r{i}", "body": _completion(st.reply)}
+                out.append({**head, "error": None, "response": ok})
+        for name, rows in (("output_file_id", out), ("error_file_id", err)):
+            if rows:
+                fid = self._new_id("file")
+                st.files[fid] = "".join(json.dumps(r) + "\n" for r in rows).encode()
+                batch[name] = fid
+        batch["status"] = "expired" if st.mode == "expire" else "completed"
+        batch["request_counts"] = {"total": len(out) + len(err), "completed": len(out), "failed": len(err)}
+
+
+def _multipart_file(raw: bytes, content_type: str) -> bytes:
+    """The file part's bytes of a multipart/form-data body."""
+    boundary = content_type.split("boundary=", 1)[1].strip('"').encode()
+    for part in raw.split(b"--" + boundary):
+        head, _, body = part.partition(b"\r\n\r\n")
+        if b'name="file"' in head:
+            return body.rsplit(b"\r\n", 1)[0]
+    raise ValueError("no file part")
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+
+class FakeBatchServer:
+    """`with FakeBatchServer() as srv:`; the OpenAI base URL is `srv.url + "/v1"`."""
+
+    def __init__(self) -> None:
+        self.state = BatchState()
+        self.httpd = _Server(("127.0.0.1", 0), type("Handler", (_Handler,), {"state": self.state}))
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}"
+
+    def __enter__(self) -> FakeBatchServer:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
