@@ -1,12 +1,15 @@
-"""A loopback server speaking OpenAI's Files and Batches wire format as the `openai` SDK sends
-and expects it: a multipart file upload (purpose `batch`), batch create, retrieve and list, and
-the output and error files as JSONL content.
+"""A loopback server speaking two batch wire formats as the official SDKs send and expect them:
+OpenAI's Files and Batches (a multipart file upload of purpose `batch`, batch create, retrieve
+and list, the output and error files as JSONL content) and Gemini's batch mode
+(`models/{model}:batchGenerateContent` with inline requests, `batches/{name}` get and list, the
+inline responses in the job's output).
 
 Each batch holds its input lines; it ends (on a retrieve, once `hold` is clear) in the state
 that `mode` says: `complete` (every request answered, those whose custom id ends in a key of
 `fail_keys` with a per-request 400 in the error file), `expire` (the first `expire_after`
 requests answered, the rest `batch_expired` in the error file, status `expired`) or `fail` (the
-whole batch rejected at validation, no request run). `create_delay_s` answers a batch create
+whole batch rejected at validation, no request run: OpenAI fails the batch, Gemini refuses the
+create with a 400). `create_delay_s` answers a batch create
 that late, after the batch exists (a client killed meanwhile leaves it orphaned, as a kill
 between the provider's acceptance and the client's record of the id does). Every request is
 logged (`log`), so a test proves from the server's side what was sent and how often."""
@@ -36,12 +39,11 @@ class BatchState:
     lock: threading.Lock = field(default_factory=threading.Lock)
     ids: itertools.count[int] = field(default_factory=itertools.count)
 
+    requests: dict[str, list[tuple[str, dict[str, Any]]]] = field(default_factory=dict)  # batch -> (custom id, body)
+
     def inputs(self) -> list[dict[str, Any]]:
-        """Every request line of every batch created, in order (what was submitted)."""
-        out = []
-        for b in self.batches.values():
-            out += [json.loads(x) for x in self.files[b["input_file_id"]].decode().splitlines() if x.strip()]
-        return out
+        """Every request of every batch created, in order (what was submitted): custom id and body."""
+        return [{"custom_id": cid, "body": body} for reqs in self.requests.values() for cid, body in reqs]
 
     def count(self, method: str, prefix: str) -> int:
         return sum(m == method and p.split("?")[0].rstrip("/") == prefix for m, p in self.log)
@@ -97,20 +99,80 @@ class _Handler(BaseHTTPRequestHandler):
                 batch["status"] = "failed"
                 batch["errors"] = {"object": "list", "data": [
                     {"code": "invalid_request", "message": message, "line": 1, "param": "body.model"}]}  # fmt: skip
+            st.requests[bid] = [(x["custom_id"], x["body"]) for x in self._lines(fid)]
             st.batches[bid] = batch
             time.sleep(st.create_delay_s)
             self._send(200, batch)
             return
+        if self.path.endswith(":batchGenerateContent"):
+            self._gemini_create(json.loads(raw)["batch"], self.path.split("/models/")[1].split(":")[0])
+            return
         self._send(404, {"error": {"message": "unknown path " + self.path}})
+
+    def _gemini_create(self, spec: dict[str, Any], model: str) -> None:
+        st = self.state
+        name = "batches/" + self._new_id("g")
+        reqs = spec["inputConfig"]["requests"]["requests"]
+        st.requests[name] = [(r["metadata"]["custom_id"], r["request"]) for r in reqs]
+        now = time.strftime("%Y-%m-%dT%H:%M:%S.000000Z", time.gmtime())
+        meta = {"@type": "type.googleapis.com/google.ai.generativelanguage.v1beta.GenerateContentBatch",
+                "model": f"models/{model}", "displayName": spec.get("displayName"), "createTime": now,
+                "updateTime": now, "state": "BATCH_STATE_PENDING", "name": name}  # fmt: skip
+        op: dict[str, Any] = {"name": name, "metadata": meta, "_meta": [r.get("metadata") for r in reqs]}
+        if st.mode == "fail":  # Gemini validates a batch when it is created: a 400, no job
+            message = "model 'fake-model' does not support batch mode"
+            self._send(400, {"error": {"code": 400, "message": message, "status": "INVALID_ARGUMENT"}})
+            return
+        st.batches[name] = op
+        time.sleep(st.create_delay_s)
+        self._send(200, {k: v for k, v in op.items() if not k.startswith("_")})
+
+    def _gemini_get(self, path: str) -> None:
+        st = self.state
+        if path.endswith("/batches"):
+            ops = [b for b in st.batches.values() if "endpoint" not in b][::-1]
+            self._send(200, {"operations": [{k: v for k, v in b.items() if not k.startswith("_")} for b in ops]})
+            return
+        op = st.batches.get("batches/" + path.rsplit("/", 1)[1])
+        if op is None:
+            self._send(404, {"error": {"code": 404, "message": "no such batch", "status": "NOT_FOUND"}})
+            return
+        if op["metadata"]["state"] == "BATCH_STATE_PENDING" and not st.hold.is_set():
+            outcomes = self._outcomes(st.requests[op["name"]])
+            responses = []
+            for (_, what), md in zip(outcomes, op["_meta"], strict=True):
+                if what == "ok":
+                    responses.append({"response": _gemini_reply(st.reply), "metadata": md})
+                elif what == "fail":
+                    responses.append({"error": {"code": 400, "message": "Invalid image: could not be decoded"},
+                                      "metadata": md})  # fmt: skip
+            op["metadata"]["output"] = {"inlinedResponses": {"inlinedResponses": responses}}
+            op["metadata"]["state"] = "BATCH_STATE_EXPIRED" if st.mode == "expire" else "BATCH_STATE_SUCCEEDED"
+            op["done"] = True
+        self._send(200, {k: v for k, v in op.items() if not k.startswith("_")})
+
+    def _outcomes(self, reqs: list[tuple[str, dict[str, Any]]]) -> list[tuple[str, str]]:
+        """(custom id, ok | fail | expired) of each request of a batch that ends now."""
+        st, out = self.state, []
+        for i, (cid, _) in enumerate(reqs):
+            if st.mode == "expire" and i >= st.expire_after:
+                out.append((cid, "expired"))
+            elif any(cid.endswith(k) for k in st.fail_keys):
+                out.append((cid, "fail"))
+            else:
+                out.append((cid, "ok"))
+        return out
 
     def do_GET(self) -> None:
         st = self.state
         st.log.append(("GET", self.path))
         path = self.path.split("?")[0]
+        if "x-goog-api-key" in {k.lower() for k in self.headers}:  # google-genai (its API version: v1 or v1beta)
+            self._gemini_get(path)
+            return
         if path.endswith("/batches"):
-            data = sorted(
-                st.batches.values(), key=lambda b: (b["created_at"], int(b["id"].split("-")[1])), reverse=True
-            )
+            openai = [b for b in st.batches.values() if "endpoint" in b]
+            data = sorted(openai, key=lambda b: (b["created_at"], int(b["id"].split("-")[1])), reverse=True)
             self._send(200, {"object": "list", "data": data, "first_id": data[0]["id"] if data else None,
                              "last_id": data[-1]["id"] if data else None, "has_more": False})  # fmt: skip
             return
@@ -135,13 +197,12 @@ class _Handler(BaseHTTPRequestHandler):
     def _finish(self, batch: dict[str, Any]) -> None:
         st = self.state
         out, err = [], []
-        for i, line in enumerate(self._lines(batch["input_file_id"])):
-            cid = line["custom_id"]
+        for i, (cid, what) in enumerate(self._outcomes(st.requests[batch["id"]])):
             head = {"id": f"req-{i}", "custom_id": cid}
-            if st.mode == "expire" and i >= st.expire_after:
+            if what == "expired":
                 why = "This request could not be executed before the completion window expired."
                 err.append({**head, "response": None, "error": {"code": "batch_expired", "message": why}})
-            elif any(cid.endswith(k) for k in st.fail_keys):
+            elif what == "fail":
                 body = {"error": {"message": "Invalid image: could not be decoded", "type": "invalid_request_error"}}
                 err.append(
                     {**head, "error": None, "response": {"status_code": 400, "request_id": f"r{i}", "body": body}}
@@ -156,6 +217,14 @@ class _Handler(BaseHTTPRequestHandler):
                 batch[name] = fid
         batch["status"] = "expired" if st.mode == "expire" else "completed"
         batch["request_counts"] = {"total": len(out) + len(err), "completed": len(out), "failed": len(err)}
+
+
+def _gemini_reply(text: str) -> dict[str, Any]:
+    return {
+        "candidates": [{"content": {"role": "model", "parts": [{"text": text}]}, "finishReason": "STOP", "index": 0}],
+        "usageMetadata": {"promptTokenCount": 1000, "candidatesTokenCount": 100, "totalTokenCount": 1100},
+        "modelVersion": "fake-model", "responseId": "resp-batch",
+    }  # fmt: skip
 
 
 def _multipart_file(raw: bytes, content_type: str) -> bytes:
@@ -173,7 +242,7 @@ class _Server(ThreadingHTTPServer):
 
 
 class FakeBatchServer:
-    """`with FakeBatchServer() as srv:`; the OpenAI base URL is `srv.url + "/v1"`."""
+    """`with FakeBatchServer() as srv:`; the OpenAI base URL is `srv.url + "/v1"`, Gemini's `srv.url`."""
 
     def __init__(self) -> None:
         self.state = BatchState()

@@ -41,11 +41,17 @@ def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeBatchServer]:
         yield srv
 
 
-def _setup(tmp_path: Path, synth_dir: Path, srv: FakeBatchServer, limit: int = 3, **extra: Any) -> tuple[Path, Path]:
+WIRES = ["openai", "gemini"]
+
+
+def _setup(
+    tmp_path: Path, synth_dir: Path, srv: FakeBatchServer, wire: str, limit: int = 3, **extra: Any
+) -> tuple[Path, Path]:
     reg = tmp_path / "models.yaml"
+    base = srv.url + "/v1" if wire == "openai" else srv.url
     reg.write_text(
-        "models:\n  fake-gpt:\n    provider: openai\n    model_id: fake-model\n"
-        f"    base_url: {srv.url}/v1\n    api_key_env: HB_TEST_FAKE_KEY\n"
+        f"models:\n  fake-gpt:\n    provider: {wire}\n    model_id: fake-model\n"
+        f"    base_url: {base}\n    api_key_env: HB_TEST_FAKE_KEY\n"
         "    params: {temperature: 0.0, max_output_tokens: 256}\n"
         "    price_per_mtok: {input: 1.0, output: 2.0, source: test, date: '2026-12-12'}\n"
         "    batch_discount: {fraction: 0.5, source: test, date: '2026-12-12'}\n"
@@ -67,39 +73,54 @@ def _ledger(run_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(x) for x in (run_dir / BATCHES).read_text().splitlines()]
 
 
+def _uploads(srv: FakeBatchServer, wire: str) -> int:
+    """OpenAI input-file uploads (Gemini's inline requests need none: as many as batches)."""
+    return srv.state.count("POST", "/v1/files") if wire == "openai" else len(srv.state.batches)
+
+
 def _submitted_keys(srv: FakeBatchServer) -> Counter[str]:
     """How often each sample key was sent to the provider, from the server's own inputs."""
     return Counter(line["custom_id"].rsplit("-", 1)[1] for line in srv.state.inputs())
 
 
-def test_a_batch_run_completes_at_the_discount(tmp_path: Path, synth_dir: Path, server: FakeBatchServer) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server)
+@pytest.mark.parametrize("wire", WIRES)
+def test_a_batch_run_completes_at_the_discount(
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
+) -> None:
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire)
     run_dir = tmp_path / "run"
     res = _run(cfg, reg, run_dir)
     assert res.exit_code == 0, res.output
     recs = read_records(run_dir)
     assert len(recs) == 3 and all(r["status"] == "done" and r["parse_status"] == "ok" for r in recs)
     assert all(r["cost_usd"] == pytest.approx((1000 * 1.0 + 100 * 2.0) / 1e6 * 0.5) for r in recs)
-    assert server.state.count("POST", "/v1/batches") == 2 and server.state.count("POST", "/v1/files") == 2
+    assert len(server.state.batches) == 2 and _uploads(server, wire) == 2
     assert sorted(_submitted_keys(server).values()) == [1, 1, 1] and set(_submitted_keys(server)) == {
         r["key"] for r in recs
     }
-    line = server.state.inputs()[0]
-    assert line["method"] == "POST" and line["url"] == "/v1/chat/completions"
-    assert line["body"]["model"] == "fake-model" and line["body"]["messages"][0]["content"][0]["type"] == "image_url"
-    tags = {b["metadata"]["harvestbench_tag"] for b in server.state.batches.values()}
+    body = server.state.inputs()[0]["body"]
+    if wire == "openai":  # the line's body is the per-call chat-completions body
+        assert body["model"] == "fake-model" and body["messages"][0]["content"][0]["type"] == "image_url"
+    else:  # an inline GenerateContentRequest
+        part = body["contents"][0]["parts"][0]
+        image = part.get("inlineData") or part["inline_data"]  # proto3 JSON takes either spelling
+        assert image.get("mimeType", image.get("mime_type")) == "image/png" and image["data"]
+        assert body["generationConfig"]["maxOutputTokens"] == 256
+    tag_field = "harvestbench_tag" if wire == "openai" else "displayName"
+    tags = {b["metadata"][tag_field] for b in server.state.batches.values()}
     events = _ledger(run_dir)
     assert [e["event"] for e in events].count("intent") == 2 and {e["tag"] for e in events} == tags
     assert [e.get("phase") for e in events if e["event"] == "closed"] == ["ended", "ended"]
     assert "batches: 2 submitted, 0 in progress" in res.output  # the progress line, off a terminal
     again = _run(cfg, reg, run_dir)
-    assert again.exit_code == 0 and server.state.count("POST", "/v1/batches") == 2  # nothing to do
+    assert again.exit_code == 0 and len(server.state.batches) == 2  # nothing to do
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_dry_run_counts_batches_and_names_per_call_models(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server, models=["fake-gpt", "local-vllm"], batch=False)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, models=["fake-gpt", "local-vllm"], batch=False)
     res = runner.invoke(app, ["run", str(cfg), "--registry", str(reg), "--dry-run", "--batch",
                               "--out", str(tmp_path / "r")])  # fmt: skip
     assert res.exit_code == 0, res.output
@@ -118,10 +139,11 @@ def test_dry_run_counts_batches_and_names_per_call_models(
     assert server.state.log == []  # nothing was called
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_partial_failure_then_only_the_failed_sample_is_resubmitted(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire)
     run_dir = tmp_path / "run"
     keys = sorted(s.key for s in samples_of(load_config(cfg), ["fake-gpt"]))
     server.state.fail_keys = {keys[1]}
@@ -138,10 +160,11 @@ def test_partial_failure_then_only_the_failed_sample_is_resubmitted(
     assert _submitted_keys(server) == Counter({keys[0]: 1, keys[1]: 2, keys[2]: 1})  # only the failed one again
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_an_expired_batch_leaves_batch_expired_errors_retried_next_run(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server, limit=2)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, limit=2)
     server.state.mode, server.state.expire_after = "expire", 1
     run_dir = tmp_path / "run"
     res = _run(cfg, reg, run_dir)
@@ -149,7 +172,9 @@ def test_an_expired_batch_leaves_batch_expired_errors_retried_next_run(
     recs = read_records(run_dir)
     assert sorted(r["status"] for r in recs) == ["done", "error"]
     expired = next(r for r in recs if r["status"] == "error")
-    assert expired["error_kind"] == "batch_expired" and "completion window expired" in expired["error"]
+    # OpenAI names each unfinished request in its error file; a Gemini job just has no response for it
+    why = "completion window expired" if wire == "openai" else "expired or was cancelled before this request ran"
+    assert expired["error_kind"] == "batch_expired" and why in expired["error"]
     assert [e["phase"] for e in _ledger(run_dir) if e["event"] == "closed"] == ["expired"]
     server.state.mode = "complete"
     again = _run(cfg, reg, run_dir)
@@ -157,17 +182,19 @@ def test_an_expired_batch_leaves_batch_expired_errors_retried_next_run(
     assert _submitted_keys(server)[expired["key"]] == 2 and sum(_submitted_keys(server).values()) == 3
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_a_batch_rejected_at_validation_errs_each_sample_with_the_message(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire)
     server.state.mode = "fail"
     run_dir = tmp_path / "run"
     res = _run(cfg, reg, run_dir)
     assert res.exit_code == 3, res.output
     recs = read_records(run_dir)
     assert len(recs) == 3 and all(r["status"] == "error" and r["error_kind"] == "client" for r in recs)
-    assert all("is not supported by the Batch API" in r["error"] for r in recs)
+    why = "is not supported by the Batch API" if wire == "openai" else "does not support batch mode"
+    assert all(why in r["error"] for r in recs)
     assert "HBSECRET" not in (run_dir / "records.jsonl").read_text() + (run_dir / BATCHES).read_text()
 
 
@@ -190,20 +217,17 @@ def _kill(proc: subprocess.Popen[bytes]) -> None:
     proc.wait()
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_sigkill_after_submission_then_rerun_collects_and_submits_nothing_twice(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire)
     server.state.hold.set()  # the batches stay in progress while the run polls them
     run_dir = tmp_path / "run"
     proc = _spawn(cfg, reg, run_dir)
     submitted = lambda: (run_dir / BATCHES).exists() and sum(e["event"] == "submitted" for e in _ledger(run_dir)) == 2  # noqa: E731
     _wait_for(submitted, proc, "submitted both batches")
-    _wait_for(
-        lambda: server.state.count("GET", "/v1/batches/batch-1") + server.state.count("GET", "/v1/batches/batch-3") > 0,
-        proc,
-        "polled",
-    )
+    _wait_for(lambda: any(m == "GET" and "/batches/" in p for m, p in server.state.log), proc, "polled")
     _kill(proc)
     assert read_records(run_dir) == []
     server.state.hold.clear()  # the batches finish while the run is down
@@ -211,14 +235,15 @@ def test_sigkill_after_submission_then_rerun_collects_and_submits_nothing_twice(
     assert res.exit_code == 0, res.output
     recs = read_records(run_dir)
     assert len(recs) == 3 and all(r["status"] == "done" for r in recs)
-    assert server.state.count("POST", "/v1/batches") == 2 and server.state.count("POST", "/v1/files") == 2
+    assert len(server.state.batches) == 2 and _uploads(server, wire) == 2
     assert sorted(_submitted_keys(server).values()) == [1, 1, 1]  # nothing submitted twice
 
 
+@pytest.mark.parametrize("wire", WIRES)
 def test_kill_before_the_batch_id_was_written_the_rerun_adopts_the_tagged_batch(
-    tmp_path: Path, synth_dir: Path, server: FakeBatchServer
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
 ) -> None:
-    cfg, reg = _setup(tmp_path, synth_dir, server, limit=2)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, limit=2)
     server.state.create_delay_s = 60.0  # the batch exists at the provider; its id never reaches the run
     run_dir = tmp_path / "run"
     proc = _spawn(cfg, reg, run_dir)
@@ -233,5 +258,5 @@ def test_kill_before_the_batch_id_was_written_the_rerun_adopts_the_tagged_batch(
     events = _ledger(run_dir)
     assert [(e["event"], e.get("batch_id")) for e in events][:2] == [("intent", None), ("submitted", batch_id)]
     assert {e["tag"] for e in events} == {events[0]["tag"]}  # adopted: no second batch
-    assert server.state.count("POST", "/v1/batches") == 1 and sorted(_submitted_keys(server).values()) == [1, 1]
+    assert len(server.state.batches) == 1 and sorted(_submitted_keys(server).values()) == [1, 1]
     assert len(read_records(run_dir)) == 2 and all(r["status"] == "done" for r in read_records(run_dir))

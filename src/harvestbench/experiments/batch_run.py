@@ -77,6 +77,7 @@ class BatchRun:
         self.flying: list[LedgerEntry] = []
         self.states: dict[str, BatchState] = {}
         self.done_batches = 0
+        self.stuck: list[LedgerEntry] = []  # batches whose state the provider refused to give (left open)
 
     # ------------------------------------------------------------ submit
 
@@ -158,7 +159,7 @@ class BatchRun:
         """Poll until every batch of the run has ended (or `max_wait_h`); the number left in flight."""
         if self.flying:
             asyncio.run(self._collect())
-        return len(self.flying)
+        return len(self.flying) + len(self.stuck)
 
     async def _collect(self) -> None:
         deadline = time.monotonic() + self.opts.max_wait_h * 3600.0
@@ -177,6 +178,9 @@ class BatchRun:
                             await self._finish(e, st, backend)
                     except ProviderError as exc:  # the provider could not be asked now: ask again
                         self.status(f"batch {e.batch_id}: state not read ({exc.kind}: {str(exc)[:120]})")
+                        if not exc.retryable:  # unknown to the provider, or no access: left for a later run
+                            self.flying.remove(e)
+                            self.stuck.append(e)
                 self._report()
                 if not self.flying or time.monotonic() > deadline:
                     break

@@ -1,7 +1,7 @@
-"""Provider batch APIs (OpenAI Files + Batches; Anthropic Message Batches and Gemini batch jobs
-are planned): one backend file per provider on its official SDK, imported only when used. The
-run's side of a batch (the ledger in the run folder, adoption, polling, records) is
-`experiments/batch_run.py`."""
+"""Provider batch APIs (OpenAI Files + Batches, Gemini batch jobs with inline requests; Anthropic
+Message Batches are planned): one backend file per provider on its official SDK, imported only
+when used. The run's side of a batch (the ledger in the run folder, adoption, polling, records)
+is `experiments/batch_run.py`."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 # provider name -> (module, class) of its batch backend; a provider not here runs per call
 BATCH_BACKENDS: dict[str, tuple[str, str]] = {
     "openai": ("harvestbench.vlm.batches.openai_batch", "OpenAIBatches"),
+    "gemini": ("harvestbench.vlm.batches.gemini_batch", "GeminiBatches"),
 }
 
 

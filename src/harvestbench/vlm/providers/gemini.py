@@ -56,8 +56,9 @@ class GeminiProvider(Provider):
             options["base_url"] = entry.base_url
         self.client = genai.Client(api_key=self._key, http_options=types.HttpOptions(**options))
 
-    async def complete(self, request: ModelRequest) -> ModelReply:
-        types, errors = self._types, self._errors
+    def request_parts(self, request: ModelRequest) -> tuple[list[Any], dict[str, Any]]:
+        """(contents, generation config) of a request (a call's, and a batch job's inline request)."""
+        types = self._types
         parts: list[Any] = [types.Part.from_bytes(data=img.data, mime_type=img.mime) for img in request.images]
         parts.append(types.Part.from_text(text=request.text))
         config: dict[str, Any] = {"max_output_tokens": request.params.max_output_tokens, **request.params.extra}
@@ -66,36 +67,47 @@ class GeminiProvider(Provider):
         if request.response_schema is not None:  # structured output: the reply constrained to the plan schema
             config["response_mime_type"] = "application/json"
             config["response_json_schema"] = request.response_schema
+        return [types.Content(role="user", parts=parts)], config
+
+    async def complete(self, request: ModelRequest) -> ModelReply:
+        types = self._types
+        contents, config = self.request_parts(request)
         # The raw body, checked here field by field: the SDK's typed parse rejects a whole reply
         # for a usage field of the wrong type, and reads a string of candidates as characters.
         config["should_return_http_response"] = True
         t0 = time.perf_counter()
         try:
             resp = await self.client.aio.models.generate_content(
-                model=request.model_id,
-                contents=[types.Content(role="user", parts=parts)],
-                config=types.GenerateContentConfig(**config),
+                model=request.model_id, contents=contents, config=types.GenerateContentConfig(**config)
             )
-        except errors.APIError as exc:
-            code = int(getattr(exc, "code", 0) or 0)
-            headers = getattr(getattr(exc, "response", None), "headers", None) or {}
-            retry = parse_retry_after(headers.get("retry-after") if hasattr(headers, "get") else None)
-            if retry is None:
-                retry = retry_info(getattr(exc, "details", None))
-            err = ProviderError(status_kind(code), self._msg(exc), code or None, retry)
+        except Exception as exc:
+            err = self.provider_error(exc)
+            if err is None:
+                raise
             raise schema_rejected(err, request) from None
-        except self._timeouts as exc:
-            raise ProviderError("timeout", self._msg(exc)) from None
-        except self._transport as exc:
-            raise ProviderError("connection", self._msg(exc)) from None
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ProviderError("malformed", self._msg(exc)) from None
         latency = time.perf_counter() - t0
         raw = getattr(getattr(resp, "sdk_http_response", None), "body", None)
         text, usage, finish, ident = generate_content_reply(json_body(raw if isinstance(raw, str | bytes) else b""))
         return ModelReply(text, usage, latency, ident, finish)
 
-    def _msg(self, exc: BaseException) -> str:
+    def provider_error(self, exc: BaseException) -> ProviderError | None:
+        """The ProviderError of an exception of the SDK or its HTTP client (None: not one of theirs)."""
+        if isinstance(exc, self._errors.APIError):
+            code = int(getattr(exc, "code", 0) or 0)
+            headers = getattr(getattr(exc, "response", None), "headers", None) or {}
+            retry = parse_retry_after(headers.get("retry-after") if hasattr(headers, "get") else None)
+            if retry is None:
+                retry = retry_info(getattr(exc, "details", None))
+            return ProviderError(status_kind(code), self.error_text(exc), code or None, retry)
+        if isinstance(exc, self._timeouts):
+            return ProviderError("timeout", self.error_text(exc))
+        if isinstance(exc, self._transport):
+            return ProviderError("connection", self.error_text(exc))
+        if isinstance(exc, ValueError | KeyError | TypeError):
+            return ProviderError("malformed", self.error_text(exc))
+        return None
+
+    def error_text(self, exc: BaseException) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
 
     async def aclose(self) -> None:
