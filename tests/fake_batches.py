@@ -1,6 +1,7 @@
-"""A loopback server speaking two batch wire formats as the official SDKs send and expect them:
-OpenAI's Files and Batches (a multipart file upload of purpose `batch`, batch create, retrieve
-and list, the output and error files as JSONL content) and Gemini's batch mode
+"""A loopback server speaking the three batch wire formats as the official SDKs send and expect
+them: OpenAI's Files and Batches (a multipart file upload of purpose `batch`, batch create,
+retrieve and list, the output and error files as JSONL content), Anthropic's Message Batches
+(create, retrieve, list and the JSONL results stream at `results_url`) and Gemini's batch mode
 (`models/{model}:batchGenerateContent` with inline requests, `batches/{name}` get and list, the
 inline responses in the job's output).
 
@@ -80,6 +81,9 @@ class _Handler(BaseHTTPRequestHandler):
         st = self.state
         raw = self.rfile.read(int(self.headers.get("Content-Length", "0")))
         st.log.append(("POST", self.path))
+        if self.path.endswith("/messages/batches"):
+            self._anthropic_create(json.loads(raw)["requests"])
+            return
         if self.path.endswith("/files"):
             fid = self._new_id("file")
             st.files[fid] = _multipart_file(raw, self.headers.get("Content-Type", ""))
@@ -109,6 +113,57 @@ class _Handler(BaseHTTPRequestHandler):
             return
         self._send(404, {"error": {"message": "unknown path " + self.path}})
 
+    def _anthropic_create(self, reqs: list[dict[str, Any]]) -> None:
+        st = self.state
+        if st.mode == "fail":  # Anthropic validates a batch when it is created: a 400, no batch
+            message = "requests.0.params.model: model 'fake-model' does not support Message Batches"
+            self._send(400, {"type": "error", "error": {"type": "invalid_request_error", "message": message}})
+            return
+        bid = "msgbatch_" + self._new_id("a").replace("-", "")
+        st.requests[bid] = [(r["custom_id"], r["params"]) for r in reqs]
+        now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        counts = {"processing": len(reqs), "succeeded": 0, "errored": 0, "canceled": 0, "expired": 0}
+        st.batches[bid] = {"id": bid, "type": "message_batch", "processing_status": "in_progress",
+                           "request_counts": counts, "ended_at": None, "created_at": now, "expires_at": now,
+                           "archived_at": None, "cancel_initiated_at": None, "results_url": None}  # fmt: skip
+        time.sleep(st.create_delay_s)
+        self._send(200, st.batches[bid])
+
+    def _anthropic_get(self, path: str) -> None:
+        st = self.state
+        if path.endswith("/messages/batches"):
+            data = [b for b in st.batches.values() if b.get("type") == "message_batch"][::-1]
+            self._send(200, {"data": data, "has_more": False, "first_id": data[0]["id"] if data else None,
+                             "last_id": data[-1]["id"] if data else None})  # fmt: skip
+            return
+        parts = path.split("/")
+        bid = parts[4]
+        batch = st.batches.get(bid)
+        if batch is None:
+            self._send(404, {"type": "error", "error": {"type": "not_found_error", "message": "no such batch"}})
+            return
+        if path.endswith("/results"):
+            self._send(200, st.files[bid + "/results"], "application/binary")
+            return
+        if batch["processing_status"] == "in_progress" and not st.hold.is_set():
+            lines, counts = [], {"processing": 0, "succeeded": 0, "errored": 0, "canceled": 0, "expired": 0}
+            for cid, what in self._outcomes(st.requests[bid]):
+                if what == "ok":
+                    result: dict[str, Any] = {"type": "succeeded", "message": _anthropic_reply(st.reply)}
+                    counts["succeeded"] += 1
+                elif what == "fail":
+                    err = {"type": "invalid_request_error", "message": "Invalid image: could not be decoded"}
+                    result = {"type": "errored", "error": {"type": "error", "error": err}}
+                    counts["errored"] += 1
+                else:
+                    result = {"type": "expired"}
+                    counts["expired"] += 1
+                lines.append(json.dumps({"custom_id": cid, "result": result}))
+            st.files[bid + "/results"] = ("\n".join(lines) + "\n").encode()
+            batch.update(processing_status="ended", request_counts=counts, ended_at=batch["created_at"],
+                         results_url=f"http://127.0.0.1:{self.server.server_address[1]}{path}/results")  # fmt: skip
+        self._send(200, batch)
+
     def _gemini_create(self, spec: dict[str, Any], model: str) -> None:
         st = self.state
         name = "batches/" + self._new_id("g")
@@ -130,7 +185,7 @@ class _Handler(BaseHTTPRequestHandler):
     def _gemini_get(self, path: str) -> None:
         st = self.state
         if path.endswith("/batches"):
-            ops = [b for b in st.batches.values() if "endpoint" not in b][::-1]
+            ops = [b for b in st.batches.values() if "@type" in (b.get("metadata") or {})][::-1]
             self._send(200, {"operations": [{k: v for k, v in b.items() if not k.startswith("_")} for b in ops]})
             return
         op = st.batches.get("batches/" + path.rsplit("/", 1)[1])
@@ -170,8 +225,11 @@ class _Handler(BaseHTTPRequestHandler):
         if "x-goog-api-key" in {k.lower() for k in self.headers}:  # google-genai (its API version: v1 or v1beta)
             self._gemini_get(path)
             return
+        if path.startswith("/v1/messages/batches"):
+            self._anthropic_get(path)
+            return
         if path.endswith("/batches"):
-            openai = [b for b in st.batches.values() if "endpoint" in b]
+            openai = [b for b in st.batches.values() if b.get("object") == "batch"]
             data = sorted(openai, key=lambda b: (b["created_at"], int(b["id"].split("-")[1])), reverse=True)
             self._send(200, {"object": "list", "data": data, "first_id": data[0]["id"] if data else None,
                              "last_id": data[-1]["id"] if data else None, "has_more": False})  # fmt: skip
@@ -217,6 +275,12 @@ class _Handler(BaseHTTPRequestHandler):
                 batch[name] = fid
         batch["status"] = "expired" if st.mode == "expire" else "completed"
         batch["request_counts"] = {"total": len(out) + len(err), "completed": len(out), "failed": len(err)}
+
+
+def _anthropic_reply(text: str) -> dict[str, Any]:
+    return {"id": "msg_batch", "type": "message", "role": "assistant", "model": "fake-model",
+            "content": [{"type": "text", "text": text}], "stop_reason": "end_turn", "stop_sequence": None,
+            "usage": {"input_tokens": 1000, "output_tokens": 100}}  # fmt: skip
 
 
 def _gemini_reply(text: str) -> dict[str, Any]:

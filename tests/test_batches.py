@@ -41,14 +41,14 @@ def server(monkeypatch: pytest.MonkeyPatch) -> Iterator[FakeBatchServer]:
         yield srv
 
 
-WIRES = ["openai", "gemini"]
+WIRES = ["openai", "anthropic", "gemini"]
 
 
 def _setup(
     tmp_path: Path, synth_dir: Path, srv: FakeBatchServer, wire: str, limit: int = 3, **extra: Any
 ) -> tuple[Path, Path]:
     reg = tmp_path / "models.yaml"
-    base = srv.url + "/v1" if wire == "openai" else srv.url
+    base = srv.url + "/v1" if wire == "openai" else srv.url  # as each SDK takes its base URL
     reg.write_text(
         f"models:\n  fake-gpt:\n    provider: {wire}\n    model_id: fake-model\n"
         f"    base_url: {base}\n    api_key_env: HB_TEST_FAKE_KEY\n"
@@ -101,13 +101,18 @@ def test_a_batch_run_completes_at_the_discount(
     body = server.state.inputs()[0]["body"]
     if wire == "openai":  # the line's body is the per-call chat-completions body
         assert body["model"] == "fake-model" and body["messages"][0]["content"][0]["type"] == "image_url"
+    elif wire == "anthropic":  # the request's params are the per-call Messages body
+        assert body["model"] == "fake-model" and body["messages"][0]["content"][0]["type"] == "image"
+        assert body["max_tokens"] == 256 and body["temperature"] == 0.0
     else:  # an inline GenerateContentRequest
         part = body["contents"][0]["parts"][0]
         image = part.get("inlineData") or part["inline_data"]  # proto3 JSON takes either spelling
         assert image.get("mimeType", image.get("mime_type")) == "image/png" and image["data"]
         assert body["generationConfig"]["maxOutputTokens"] == 256
-    tag_field = "harvestbench_tag" if wire == "openai" else "displayName"
-    tags = {b["metadata"][tag_field] for b in server.state.batches.values()}
+    tags = {line["custom_id"].rsplit("-", 1)[0] for line in server.state.inputs()}  # the tag in every custom id
+    if wire != "anthropic":  # and in the batch's own metadata (Message Batches have none)
+        tag_field = "harvestbench_tag" if wire == "openai" else "displayName"
+        assert {b["metadata"][tag_field] for b in server.state.batches.values()} == tags
     events = _ledger(run_dir)
     assert [e["event"] for e in events].count("intent") == 2 and {e["tag"] for e in events} == tags
     assert [e.get("phase") for e in events if e["event"] == "closed"] == ["ended", "ended"]
@@ -173,7 +178,9 @@ def test_an_expired_batch_leaves_batch_expired_errors_retried_next_run(
     assert sorted(r["status"] for r in recs) == ["done", "error"]
     expired = next(r for r in recs if r["status"] == "error")
     # OpenAI names each unfinished request in its error file; a Gemini job just has no response for it
-    why = "completion window expired" if wire == "openai" else "expired or was cancelled before this request ran"
+    why = {"openai": "completion window expired", "anthropic": "the request expired before it ran"}.get(
+        wire, "expired or was cancelled before this request ran"
+    )
     assert expired["error_kind"] == "batch_expired" and why in expired["error"]
     assert [e["phase"] for e in _ledger(run_dir) if e["event"] == "closed"] == ["expired"]
     server.state.mode = "complete"
@@ -193,7 +200,9 @@ def test_a_batch_rejected_at_validation_errs_each_sample_with_the_message(
     assert res.exit_code == 3, res.output
     recs = read_records(run_dir)
     assert len(recs) == 3 and all(r["status"] == "error" and r["error_kind"] == "client" for r in recs)
-    why = "is not supported by the Batch API" if wire == "openai" else "does not support batch mode"
+    why = {"openai": "is not supported by the Batch API", "anthropic": "does not support Message Batches"}.get(
+        wire, "does not support batch mode"
+    )
     assert all(why in r["error"] for r in recs)
     assert "HBSECRET" not in (run_dir / "records.jsonl").read_text() + (run_dir / BATCHES).read_text()
 

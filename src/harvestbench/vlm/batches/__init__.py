@@ -1,7 +1,8 @@
-"""Provider batch APIs (OpenAI Files + Batches, Gemini batch jobs with inline requests; Anthropic
-Message Batches are planned): one backend file per provider on its official SDK, imported only
-when used. The run's side of a batch (the ledger in the run folder, adoption, polling, records)
-is `experiments/batch_run.py`."""
+"""Provider batch APIs (OpenAI Files + Batches, Anthropic Message Batches, Gemini batch jobs with
+inline requests): one backend file per provider on its official SDK, imported only when used;
+OpenAI-compatible servers (vLLM's has no `/v1/batches`) and other providers run per call. The
+run's side of a batch (the ledger in the run folder, adoption, polling, records) is
+`experiments/batch_run.py`."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ if TYPE_CHECKING:
 BATCH_BACKENDS: dict[str, tuple[str, str]] = {
     "openai": ("harvestbench.vlm.batches.openai_batch", "OpenAIBatches"),
     "gemini": ("harvestbench.vlm.batches.gemini_batch", "GeminiBatches"),
+    "anthropic": ("harvestbench.vlm.batches.anthropic_batch", "AnthropicBatches"),
 }
 
 

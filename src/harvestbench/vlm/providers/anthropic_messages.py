@@ -36,33 +36,36 @@ class AnthropicProvider(Provider):
             api_key=self._key, base_url=entry.base_url, max_retries=0, timeout=timeout_s
         )
 
-    async def complete(self, request: ModelRequest) -> ModelReply:
-        sdk = self._sdk
+    def request_body(self, request: ModelRequest) -> dict[str, Any]:
+        """The Messages API body of a request (a batch request's `params`; a call sends the same)."""
         content: list[dict[str, Any]] = [
             {"type": "image", "source": {"type": "base64", "media_type": img.mime, "data": img.b64}}
             for img in request.images
         ]
         content.append({"type": "text", "text": request.text})
-        # Sampling parameters go in the body as they are: this SDK's typed signature no longer
-        # lists `temperature`, which the Messages API still accepts for the models that allow it.
-        body: dict[str, Any] = dict(request.params.extra)
+        body: dict[str, Any] = {"model": request.model_id, "max_tokens": request.params.max_output_tokens,
+                                "messages": [{"role": "user", "content": content}], **request.params.extra}  # fmt: skip
         if request.params.temperature is not None:
             body["temperature"] = request.params.temperature
-        kwargs: dict[str, Any] = {"extra_body": body} if body else {}
         if request.response_schema is not None:  # structured output: the plan as the forced tool's input
-            kwargs.update(plan_tool(request.response_schema))
+            body.update(plan_tool(request.response_schema))
+        return body
+
+    async def complete(self, request: ModelRequest) -> ModelReply:
+        sdk = self._sdk
+        body = self.request_body(request)
+        # Sampling parameters go in the body as they are: this SDK's typed signature no longer
+        # lists `temperature`, which the Messages API still accepts for the models that allow it.
+        typed: dict[str, Any] = {k: body.pop(k) for k in ("model", "max_tokens", "messages", "tools", "tool_choice")
+                                 if k in body}  # fmt: skip
         t0 = time.perf_counter()
         try:
-            raw = await self.client.messages.with_raw_response.create(
-                model=request.model_id,
-                max_tokens=request.params.max_output_tokens,
-                messages=[{"role": "user", "content": content}],  # type: ignore[list-item,misc]
-                timeout=request.timeout_s,
-                **kwargs,
+            raw = await self.client.messages.with_raw_response.create(  # type: ignore[call-overload]
+                timeout=request.timeout_s, **typed, **({"extra_body": body} if body else {})
             )
             data = await raw.read()
         except Exception as exc:
-            err = sdk_error(sdk, exc, self._msg(exc))
+            err = sdk_error(sdk, exc, self.error_text(exc))
             if err is None:
                 raise
             raise schema_rejected(err, request) from None
@@ -71,7 +74,7 @@ class AnthropicProvider(Provider):
         text, usage, stop, body_id = messages_reply(json_body(data), tool)
         return ModelReply(text, usage, latency, raw.request_id or body_id, stop)
 
-    def _msg(self, exc: Exception) -> str:
+    def error_text(self, exc: Exception) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
 
     async def aclose(self) -> None:
