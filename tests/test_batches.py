@@ -269,3 +269,23 @@ def test_kill_before_the_batch_id_was_written_the_rerun_adopts_the_tagged_batch(
     assert {e["tag"] for e in events} == {events[0]["tag"]}  # adopted: no second batch
     assert len(server.state.batches) == 1 and sorted(_submitted_keys(server).values()) == [1, 1]
     assert len(read_records(run_dir)) == 2 and all(r["status"] == "done" for r in read_records(run_dir))
+
+
+@pytest.mark.parametrize("wire", ["openai"])
+def test_a_run_that_stops_waiting_leaves_its_batches_in_flight_for_the_next(
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
+) -> None:
+    wait = {"size": 2, "poll_s": 0.05, "max_wait_h": 0.0003}  # about a second
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, batch=wait, planners=["zone"])
+    server.state.hold.set()
+    run_dir = tmp_path / "run"
+    res = _run(cfg, reg, run_dir)
+    assert res.exit_code == 3 and "2 provider batches still in flight" in res.output, res.output
+    assert [r["sample"]["kind"] for r in read_records(run_dir)] == ["planner"] * 3  # the models' samples wait
+    shown = runner.invoke(app, ["report", str(run_dir)])
+    assert shown.exit_code == 0 and "2 provider batches in flight (3 samples" in shown.output, shown.output
+    server.state.hold.clear()
+    again = _run(cfg, reg, run_dir)
+    assert again.exit_code == 0 and len(read_records(run_dir)) == 6, again.output
+    assert len(server.state.batches) == 2  # collected, nothing submitted again
+    assert runner.invoke(app, ["report", str(run_dir)]).output.count("in flight") == 0

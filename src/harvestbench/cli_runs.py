@@ -44,9 +44,7 @@ def run_cmd(
         str | None, typer.Option("--address", help="Ray cluster address, or 'auto' (overrides the config).")
     ] = None,
     wait: Annotated[bool, typer.Option("--wait", help="Wait for another run that holds the folder.")] = False,
-    batch: Annotated[
-        bool, typer.Option("--batch", help="Send model samples through provider batch APIs (config: batch).")
-    ] = False,
+    batch: Annotated[bool, typer.Option("--batch", help="Use provider batch APIs (config: batch).")] = False,
     no_lock: Annotated[
         bool, typer.Option("--no-lock", help="Run without the folder lock (a file system that cannot lock).")
     ] = False,
@@ -54,7 +52,8 @@ def run_cmd(
     """Run an experiment; resumes a run directory where it stopped (error samples are retried).
 
     Exit status: 0 every sample done; 2 a usage or config error (nothing run); 3 some samples got
-    no usable reply (their records say why; rerun to retry them); 4 a fault of the machine (no
+    no usable reply (their records say why; rerun to retry them) or wait in provider batches
+    still in flight (rerun to collect them); 4 a fault of the machine (no
     space, no permission, not a directory, a name the file system cannot encode, the folder held
     by another run) or a report that cannot be built: nothing finished is lost, the same command
     resumes once the cause is gone; 130 interrupted."""
@@ -136,7 +135,7 @@ def _after_run(run_dir: Path, title: str, summary: RunSummary, report: bool) -> 
         typer.echo("rerun the same command to retry exactly these samples", err=True)
     if report_failed:
         raise typer.Exit(EXIT_FAULT)
-    if summary.failed:
+    if summary.failed or summary.in_flight:  # in flight: collected by the next run of the same command
         raise typer.Exit(EXIT_ERRORS)
 
 
@@ -195,6 +194,10 @@ def report_cmd(
     except (ValueError, SceneError) as exc:
         raise fail(str(exc)) from None
     typer.echo(echo_safe(f"report: {path}"))
+    from harvestbench.vlm.batches.ledger import in_flight_line
+
+    if (flying := in_flight_line(run_dir)) is not None:
+        typer.echo(flying)
 
 
 def rescore_cmd(

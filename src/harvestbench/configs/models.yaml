@@ -13,6 +13,10 @@
 # price_per_mtok: USD per million input / output tokens, with its source and date; leave
 #   input/output empty (null) when unknown: cost is then reported as unknown, never as 0.
 # concurrency: connections at once to this provider
+# batch_discount: the provider's batch-API discount off the list price (0.5: half price), with its
+#   source and date; applied to the samples of a run with `batch:` (or --batch); fraction null when
+#   unknown: a batch sample's cost is then unknown
+# response_format: free (default) or json_schema: the reply constrained to the plan's JSON schema
 models:
   gpt-4o:
     provider: openai
@@ -24,6 +28,7 @@ models:
       output: 10.00
       source: "OpenAI API pricing as listed at models.wingman.actor/models/openai/gpt-4o and deploybase.ai (stored copies)"
       date: "2026-12-11"
+    batch_discount: {fraction: 0.5, source: "OpenAI Batch API, 50% off: an OpenAI staff answer at community.openai.com/t/1357069 and third-party guides (stored copies); OpenAI's own pricing page not seen", date: "2026-12-22"}
   gpt-5.5-pro:
     provider: openai
     model_id: gpt-5.5-pro
@@ -31,12 +36,14 @@ models:
     # reasoning models take no temperature
     params: {temperature: null, max_output_tokens: 16384}
     price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+    batch_discount: {fraction: 0.5, source: "OpenAI Batch API, 50% off: an OpenAI staff answer at community.openai.com/t/1357069 and third-party guides (stored copies); OpenAI's own pricing page not seen", date: "2026-12-22"}
   gemini-3-flash:
     provider: gemini
     model_id: gemini-3-flash
     api_key_env: GEMINI_API_KEY
     params: {temperature: 0.0, max_output_tokens: 8192}
     price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+    batch_discount: {fraction: 0.5, source: "Gemini API batch mode, 50% of the standard rate: developers.googleblog.com/scale-your-ai-workloads-batch-mode-gemini-api and ai.google.dev/gemini-api/docs/optimization (stored copies)", date: "2026-12-22"}
   claude-sonnet-3.5:
     provider: anthropic
     model_id: claude-3-5-sonnet-20241022
@@ -47,12 +54,14 @@ models:
       output: 15.00
       source: "Anthropic list price for Claude 3.5 Sonnet, as in LangChain's Bedrock cost table (reference.langchain.com, stored copy)"
       date: "2026-12-11"
+    batch_discount: {fraction: 0.5, source: "Message Batches cut costs by 50%: platform.claude.com/docs/en/build-with-claude/batch-processing (stored copy)", date: "2026-12-22"}
   claude-opus-4.7:
     provider: anthropic
     model_id: claude-opus-4-7
     api_key_env: ANTHROPIC_API_KEY
     params: {temperature: 0.0, max_output_tokens: 8192}
     price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+    batch_discount: {fraction: 0.5, source: "Message Batches cut costs by 50%: platform.claude.com/docs/en/build-with-claude/batch-processing (stored copy)", date: "2026-12-22"}
   qwen2.5-vl-7b:
     provider: openai-compatible
     model_id: Qwen/Qwen2.5-VL-7B-Instruct

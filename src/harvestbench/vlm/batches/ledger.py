@@ -86,3 +86,16 @@ class Ledger:
     def in_flight(self) -> list[LedgerEntry]:
         """Batches submitted and not yet closed (what `harvestbench report` and the console show)."""
         return [e for e in self.entries() if e.closed is None and e.batch_id is not None]
+
+
+def in_flight_line(run_dir: Path) -> str | None:
+    """One line on the provider batches of a run folder still in flight (None: none)."""
+    flying = Ledger(run_dir).in_flight()
+    if not flying:
+        return None
+    oldest = min(e.submitted_at or e.at for e in flying)
+    hours = (time.time() - oldest) / 3600.0
+    return (
+        f"{len(flying)} provider batches in flight ({sum(len(e.keys) for e in flying)} samples, the oldest "
+        f"submitted {hours:.1f} h ago): their samples have no record yet; rerun the run's command to collect them"
+    )
