@@ -289,3 +289,18 @@ def test_a_run_that_stops_waiting_leaves_its_batches_in_flight_for_the_next(
     assert again.exit_code == 0 and len(read_records(run_dir)) == 6, again.output
     assert len(server.state.batches) == 2  # collected, nothing submitted again
     assert runner.invoke(app, ["report", str(run_dir)]).output.count("in flight") == 0
+
+
+@pytest.mark.parametrize("wire", ["gemini"])
+def test_batch_replies_fill_the_response_cache_and_a_hit_is_not_submitted(
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
+) -> None:
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, limit=2)
+    for run_dir in (tmp_path / "first", tmp_path / "second"):  # the response cache: the test session's own
+        res = runner.invoke(app, ["run", str(cfg), "--out", str(run_dir), "--registry", str(reg), "--no-report"])
+        assert res.exit_code == 0, res.output
+    first, second = read_records(tmp_path / "first"), read_records(tmp_path / "second")
+    assert [r["cached"] for r in first] == [False, False] and [r["cached"] for r in second] == [True, True]
+    assert [r["reply"] for r in second] == [r["reply"] for r in first]
+    assert len(server.state.batches) == 1  # the second run submitted nothing
+    assert not (tmp_path / "second" / BATCHES).exists()

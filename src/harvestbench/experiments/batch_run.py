@@ -29,6 +29,7 @@ from harvestbench.experiments.work import Emit, SceneCache, error_record, model_
 from harvestbench.vlm.batches import batch_limits, has_batches, make_batch_backend
 from harvestbench.vlm.batches.base import BatchBackend, BatchState, custom_id
 from harvestbench.vlm.batches.ledger import Ledger, LedgerEntry, new_tag
+from harvestbench.vlm.cache import ResponseCache
 from harvestbench.vlm.types import ModelReply, ProviderError
 
 if TYPE_CHECKING:
@@ -78,6 +79,11 @@ class BatchRun:
         self.states: dict[str, BatchState] = {}
         self.done_batches = 0
         self.stuck: list[LedgerEntry] = []  # batches whose state the provider refused to give (left open)
+        self._cache: ResponseCache | None = None
+        if ctx.use_cache:  # a hit is not submitted; a batch's replies are stored as a call's are
+            from harvestbench.data.suites import cache_root
+
+            self._cache = ResponseCache(ctx.cache_path or cache_root() / "responses.sqlite")
 
     # ------------------------------------------------------------ submit
 
@@ -128,7 +134,10 @@ class BatchRun:
         items: list[tuple[Sample, ModelRequest]] = []
         for s in fresh:
             built = self._request(s, entry, backend)
-            if built is not None:
+            hit = self._cache.get(built.cache_key) if built and built.cache_key and self._cache else None
+            if hit is not None:
+                self._record(s, priced(entry), hit, time.time(), cached=True)
+            elif built is not None:
                 items.append((s, built))
         for i in range(0, len(items), self.opts.size):
             chunk = items[i : i + self.opts.size]
@@ -157,8 +166,12 @@ class BatchRun:
 
     def collect(self) -> int:
         """Poll until every batch of the run has ended (or `max_wait_h`); the number left in flight."""
-        if self.flying:
-            asyncio.run(self._collect())
+        try:
+            if self.flying:
+                asyncio.run(self._collect())
+        finally:
+            if self._cache is not None:
+                self._cache.close()
         return len(self.flying) + len(self.stuck)
 
     async def _collect(self) -> None:
@@ -192,8 +205,7 @@ class BatchRun:
     async def _finish(self, e: LedgerEntry, st: BatchState, backend: BatchBackend) -> None:
         """Every sample of an ended batch to its record, then the batch closed in the ledger."""
         results = {} if st.phase == "failed" else await backend.results(str(e.batch_id))
-        entry = self.ctx.entries[e.model]
-        priced = entry.model_copy(update={"price_per_mtok": entry.batch_discount.applied(entry.price_per_mtok)})
+        entry = priced(self.ctx.entries[e.model])
         submitted = e.submitted_at or e.at
         for key in e.keys:
             s = self.by_key.get(key)
@@ -208,12 +220,13 @@ class BatchRun:
                 )
             elif result is None:
                 result = ProviderError("malformed", f"batch {e.batch_id} ended without a result for this request")
-            self._record(s, priced, result, submitted)
+            self._record(s, entry, result, submitted)
         self.ledger.closed(e, st.phase)
         self.flying.remove(e)
         self.done_batches += 1
 
-    def _record(self, s: Sample, entry: ModelEntry, result: ModelReply | ProviderError, submitted: float) -> None:
+    def _record(self, s: Sample, entry: ModelEntry, result: ModelReply | ProviderError, submitted: float,
+                cached: bool = False) -> None:  # fmt: skip
         from harvestbench.vlm.query import Outcome
 
         cfg = self.ctx.cfg
@@ -221,10 +234,14 @@ class BatchRun:
             scene = self.scenes(s.scene_dir)
             request = model_request(s, scene, entry, batch_limits(entry.provider), cfg)
             if isinstance(result, ModelReply):
-                outcome = Outcome(result, attempts=1, usage=result.usage)
+                outcome = Outcome(result, attempts=0 if cached else 1, cached=cached, usage=result.usage)
+                if not cached and self._cache is not None and request.cache_key:
+                    self._cache.put(request.cache_key, entry.provider, request.model_id, result)
             else:
                 outcome = Outcome(None, str(result), result.kind, attempts=1, usage=result.usage)
-            outcome.latency_s = time.time() - submitted
+            outcome.latency_s = (
+                result.latency_s if cached and isinstance(result, ModelReply) else time.time() - submitted
+            )
             self.emit(outcome_record(s, scene, entry, outcome, request, cfg.robot, cfg.lift_depth, _iso(submitted)))
         except Exception as exc:  # a scene file broken since submission, a harness fault
             self.emit(error_record(s, exc, _iso(submitted)))
@@ -233,6 +250,11 @@ class BatchRun:
 
     def _report(self) -> None:
         self.status(status_line(self.flying, self.states, self.done_batches))
+
+
+def priced(entry: ModelEntry) -> ModelEntry:
+    """The entry at its batch price (the registry's batch discount; unknown where that is)."""
+    return entry.model_copy(update={"price_per_mtok": entry.batch_discount.applied(entry.price_per_mtok)})
 
 
 def status_line(flying: Sequence[LedgerEntry], states: dict[str, BatchState], done: int) -> str:
