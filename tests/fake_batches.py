@@ -147,9 +147,14 @@ class _Handler(BaseHTTPRequestHandler):
             return
         if batch["processing_status"] == "in_progress" and not st.hold.is_set():
             lines, counts = [], {"processing": 0, "succeeded": 0, "errored": 0, "canceled": 0, "expired": 0}
+            params = dict(st.requests[bid])
             for cid, what in self._outcomes(st.requests[bid]):
                 if what == "ok":
                     result: dict[str, Any] = {"type": "succeeded", "message": _anthropic_reply(st.reply)}
+                    forced = (params[cid].get("tool_choice") or {}).get("name")
+                    if forced:  # structured output: the answer is the forced tool's input
+                        block = {"type": "tool_use", "id": "toolu_batch", "name": forced, "input": json.loads(st.reply)}
+                        result["message"].update(content=[block], stop_reason="tool_use")
                     counts["succeeded"] += 1
                 elif what == "fail":
                     err = {"type": "invalid_request_error", "message": "Invalid image: could not be decoded"}

@@ -26,6 +26,7 @@ from harvestbench.data.samples import samples_of
 from harvestbench.experiments.config import load_config
 from harvestbench.experiments.dryrun import dry_run
 from harvestbench.vlm.batches.ledger import BATCHES
+from harvestbench.vlm.plan_schema import plan_schema
 from loopback import plan_reply
 from recs import read_records
 
@@ -304,3 +305,21 @@ def test_batch_replies_fill_the_response_cache_and_a_hit_is_not_submitted(
     assert [r["reply"] for r in second] == [r["reply"] for r in first]
     assert len(server.state.batches) == 1  # the second run submitted nothing
     assert not (tmp_path / "second" / BATCHES).exists()
+
+
+@pytest.mark.parametrize("wire", WIRES)
+def test_json_schema_samples_go_through_batches_with_the_schema(
+    tmp_path: Path, synth_dir: Path, server: FakeBatchServer, wire: str
+) -> None:
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, limit=1, response_format="json_schema")
+    res = _run(cfg, reg, tmp_path / "run")
+    assert res.exit_code == 0, res.output
+    (rec,) = read_records(tmp_path / "run")
+    assert rec["sample"]["response_format"] == "json_schema" and rec["parse_status"] == "ok"
+    assert json.loads(rec["reply"]) == json.loads(plan_reply(2))  # for Anthropic: the tool's input as JSON text
+    assert (rec["finish_reason"] == "tool_use") == (wire == "anthropic")
+    body = server.state.inputs()[0]["body"]
+    sent = {"openai": lambda: body["response_format"]["json_schema"]["schema"],
+            "anthropic": lambda: body["tools"][0]["input_schema"],
+            "gemini": lambda: body["generationConfig"]["responseJsonSchema"]}[wire]()  # fmt: skip
+    assert sent == plan_schema(2)
