@@ -241,7 +241,8 @@ def test_sigkill_after_submission_then_rerun_collects_and_submits_nothing_twice(
     _kill(proc)
     assert read_records(run_dir) == []
     server.state.hold.clear()  # the batches finish while the run is down
-    res = _run(cfg, reg, run_dir)
+    cfg, reg = _setup(tmp_path, synth_dir, server, wire, batch=False)  # rerun even without batches:
+    res = _run(cfg, reg, run_dir)  # the open batches are collected, no sample is called per call
     assert res.exit_code == 0, res.output
     recs = read_records(run_dir)
     assert len(recs) == 3 and all(r["status"] == "done" for r in recs)

@@ -48,13 +48,17 @@ def batch_config(cfg: RunConfig) -> BatchConfig | None:
 
 
 def split_batched(
-    todo: Sequence[Sample], cfg: RunConfig, entries: dict[str, ModelEntry]
+    todo: Sequence[Sample], cfg: RunConfig, entries: dict[str, ModelEntry], run_dir: Path
 ) -> tuple[list[Sample], list[Sample]]:
     """(samples sent through batches, the others): with batches on, every model sample whose
-    provider has a batch API."""
-    if batch_config(cfg) is None:
-        return [], list(todo)
-    batched = [s for s in todo if s.kind == "model" and has_batches(entries[s.method].provider)]
+    provider has a batch API; with batches off, those in a batch an earlier run left open (they
+    are collected from it, never called again)."""
+    on = batch_config(cfg) is not None
+    open_keys = {k for e in Ledger(run_dir).entries() if e.closed is None for k in e.keys}
+    batched = [
+        s for s in todo
+        if s.kind == "model" and has_batches(entries[s.method].provider) and (on or s.key in open_keys)
+    ]  # fmt: skip
     keys = {s.key for s in batched}
     return batched, [s for s in todo if s.key not in keys]
 
@@ -101,7 +105,7 @@ class BatchRun:
                     self.emit(error_record(s, exc, kind="config"))
                 continue
             try:
-                if await self._adopt(name, backend, group):
+                if await self._adopt(name, backend, group) and batch_config(self.ctx.cfg) is not None:
                     busy = {k for e in self.flying for k in e.keys}
                     await self._send(entry, backend, [s for s in group if s.key not in busy])
             finally:
@@ -112,6 +116,7 @@ class BatchRun:
         """Take over this model's open batches from the ledger; an intent without a batch id is
         looked up at the provider by its tag. False (with an error record for each sample) when
         the provider cannot be asked: nothing may be submitted while an intent is unresolved."""
+        blocked: ProviderError | None = None
         for e in self.ledger.entries():
             if e.model != name or e.closed is not None:
                 continue
@@ -119,16 +124,21 @@ class BatchRun:
                 try:
                     found = await backend.find(e.tag, e.at - 600.0)
                 except ProviderError as exc:
-                    for s in group:
-                        why = f"cannot look up batch {e.tag} left by an earlier run: {exc}"
-                        self.emit(error_record(s, RuntimeError(why), kind=exc.kind))
-                    return False
+                    blocked = exc
+                    continue
                 if not found:
                     self.ledger.closed(e, "dropped")  # never reached the provider
                     continue
                 self.ledger.submitted(e, found[0])
             self.flying.append(e)
-        return True
+        if blocked is None:
+            return True
+        busy = {k for e in self.flying for k in e.keys}
+        for s in group:
+            if s.key not in busy:  # (those of adopted batches are collected as usual)
+                why = f"a batch left by an earlier run cannot be looked up yet, so none is submitted: {blocked}"
+                self.emit(error_record(s, RuntimeError(why), kind=blocked.kind))
+        return False
 
     async def _send(self, entry: ModelEntry, backend: BatchBackend, fresh: list[Sample]) -> None:
         items: list[tuple[Sample, ModelRequest]] = []

@@ -121,7 +121,7 @@ def _run_held(
     ctx = RunContext(cfg, {e.name: e for e in entries}, use_cache)
     tally = _Tally()
     writer = RecordWriter(run_dir / RECORDS)
-    batched, todo = split_batched(todo, cfg, ctx.entries)
+    batched, todo = split_batched(todo, cfg, ctx.entries, run_dir)
     progress = _progress(cfg.name, executor, len(todo) + len(batched))
     batch_line = [""]
     try:
