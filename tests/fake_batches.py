@@ -17,6 +17,7 @@ logged (`log`), so a test proves from the server's side what was sent and how of
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import threading
@@ -71,7 +72,8 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Type", kind)
         self.send_header("Content-Length", str(len(data)))
         self.end_headers()
-        self.wfile.write(data)
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):  # a client killed mid-request
+            self.wfile.write(data)
 
     def _new_id(self, prefix: str) -> str:
         with self.state.lock:
