@@ -11,8 +11,10 @@ FIXTURE = Path(__file__).parent / "data" / "one_row_demo.json"
 
 
 def _without_later_fields(rec: dict) -> dict:
-    """The record less what issues after the fixture added on purpose (#30: the Traditional row's
-    recall by visible-fraction class), so that only the arrays' change is compared."""
+    """The record less what issues after the fixture added on purpose (#28: the sample's response
+    format, `free` or `-`, in the record though not in the key; #30: the Traditional row's recall by
+    visible-fraction class), so that only the arrays' change is compared."""
+    assert rec["sample"].pop("response_format") == ("free" if rec["sample"]["kind"] == "model" else "-")
     perception = rec.get("perception")
     if perception and isinstance(perception.get("accuracy"), dict):
         accuracy = {k: v for k, v in perception["accuracy"].items() if k != "recall_by_visibility"}

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -55,6 +55,9 @@ class Sample(BaseModel):
     depth: str
     arms: int  # in all (rows x arms per row)
     repeat: int
+    # structured outputs (`vlm.plan_schema`): `free` or `json_schema` for a model, `-` for a planner;
+    # in the key only when it is `json_schema`, so keys written before the field existed stay valid
+    response_format: str = "free"
     scene_dir: str = Field(default="", exclude=True)  # "": not known (a sample read from a record)
     # Arm arrays (docs/spec.md section 3.1): written, and part of the key, only when rows > 1
     rows: int = Field(default=1, ge=1)
@@ -73,11 +76,12 @@ class Sample(BaseModel):
         cls, dataset: str, scene_dir: str, scene: str, fruit_group: str, method: str,
         kind: Literal["planner", "model"], variant: str, zone: str, depth: str, arms: int, repeat: int,
         rows: int = 1, partition: Literal["equal_load", "equal_height"] = "equal_load",
+        response_format: str = "free",
     ) -> Sample:  # fmt: skip
         """A sample from its fields in this order."""
         return cls(dataset=dataset, scene_dir=scene_dir, scene=scene, fruit_group=fruit_group, method=method,
                    kind=kind, variant=variant, zone=zone, depth=depth, arms=arms, repeat=repeat,
-                   rows=rows, partition=partition)  # fmt: skip
+                   rows=rows, partition=partition, response_format=response_format)  # fmt: skip
 
     @property
     def key(self) -> str:
@@ -85,6 +89,8 @@ class Sample(BaseModel):
                             self.repeat]  # fmt: skip
         if self.rows != 1:
             ident.append({"rows": self.rows, "partition": self.partition})
+        if self.response_format not in ("free", "-"):
+            ident.append({"response_format": self.response_format})
         return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
 
     def to_json(self) -> dict[str, Any]:
@@ -117,10 +123,22 @@ def dataset_scenes(name: str, limit: int | None) -> list[Path]:
 UNREADABLE = "unreadable"  # the fruit group of a scene whose scene.json does not load
 
 
-def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
+def response_formats(cfg: SampleSpec, model: str, entry_formats: Mapping[str, str] | None) -> list[str]:
+    """A model's response formats (read with getattr: a spec may lack the fields): the config's
+    study axis (`response_formats`), else the config's `response_format`, else the model's registry
+    entry (`entry_formats`), else `free`."""
+    axis = getattr(cfg, "response_formats", None)
+    if axis:
+        return list(axis)
+    one = getattr(cfg, "response_format", None)
+    return [one or (entry_formats or {}).get(model) or "free"]
+
+
+def expand(cfg: SampleSpec, models: list[str], entry_formats: Mapping[str, str] | None = None) -> Iterator[Sample]:
     """Every sample of the config, in a fixed order. A scene folder whose scene.json does not
     load still yields its samples (under the folder's name): each becomes an `error` record
-    naming the file and field, and the other samples run."""
+    naming the file and field, and the other samples run. `entry_formats`: each model's response
+    format in its registry entry (`response_formats`)."""
     from harvestbench.data.suites import fruit_group
 
     for dataset in cfg.datasets:
@@ -136,18 +154,19 @@ def expand(cfg: SampleSpec, models: list[str]) -> Iterator[Sample]:
                 continue
             for rows, arms, part in _arrays(cfg):
                 for planner in _planner_methods(cfg):
-                    yield Sample.of(
-                        dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0, rows, part
-                    )
+                    yield Sample.of(dataset, str(folder), scene_id, group, planner, "planner", "-", "-", "-", arms, 0,
+                                    rows, part, "-")  # fmt: skip
                 for model in models:
+                    formats = response_formats(cfg, model, entry_formats)
                     for variant in cfg.variants:
-                        for zone in cfg.zones:
-                            for depth in cfg.depth:
-                                for r in range(cfg.repeats):
-                                    yield Sample.of(
-                                        dataset, str(folder), scene_id, group, model, "model",
-                                        variant, zone, depth, arms, r, rows, part,
-                                    )  # fmt: skip
+                        for form in formats:
+                            for zone in cfg.zones:
+                                for depth in cfg.depth:
+                                    for r in range(cfg.repeats):
+                                        yield Sample.of(
+                                            dataset, str(folder), scene_id, group, model, "model",
+                                            variant, zone, depth, arms, r, rows, part, form,
+                                        )  # fmt: skip
 
 
 def _arrays(cfg: SampleSpec) -> list[tuple[int, int, Any]]:
@@ -174,10 +193,10 @@ def _planner_methods(cfg: SampleSpec) -> list[str]:
     return out
 
 
-def samples_of(cfg: SampleSpec, models: list[str]) -> list[Sample]:
+def samples_of(cfg: SampleSpec, models: list[str], entry_formats: Mapping[str, str] | None = None) -> list[Sample]:
     """The config's samples; unknown scene ids and a config that expands to nothing are errors
     that say why."""
-    samples = list(expand(cfg, models))
+    samples = list(expand(cfg, models, entry_formats))
     if cfg.scenes is not None:
         missing = sorted(set(cfg.scenes) - {s.scene for s in samples})
         if missing and (cfg.planners or models):

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.records import RECORDS, RobotParams
 from harvestbench.robot import Partition
+from harvestbench.vlm.plan_schema import ResponseFormat
 from harvestbench.vlm.prompt import DepthMode, Variant, Zone
 
 DEFAULT_TIMEOUT_S = 120.0
@@ -21,7 +22,7 @@ SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 GROUP_FIELDS = (
     "method", "dataset", "variant", "zone", "depth", "arms", "fruit_group", "scene", "repeat", "rows", "partition",
-    "layout",
+    "layout", "response_format",
 )  # fmt: skip
 
 # A run directory is bound to the config it was started with: resuming it under a config that
@@ -30,6 +31,7 @@ GROUP_FIELDS = (
 # `wall_limit_s`, like `timeout_s`, is a wall-clock safety stop: a record it cut short says so.
 FREE_FIELDS = (
     "description", "limit", "concurrency", "timeout_s", "retry_base_s", "max_attempts", "executor", "wall_limit_s",
+    "batch",
 )  # fmt: skip
 
 
@@ -60,6 +62,17 @@ class ExecutorConfig(BaseModel):
         return EXECUTORS.known(v)
 
 
+class BatchConfig(BaseModel):
+    """Provider batch APIs (`experiments/batch_run.py`): at most `size` requests per batch, the
+    state polled every `poll_s` seconds, and a run that waits at most `max_wait_h` hours for its
+    batches (those still in flight are collected by the next run of the same command)."""
+
+    model_config = ConfigDict(extra="forbid")
+    size: int = Field(default=1000, ge=1, le=50000)
+    poll_s: float = Field(default=30.0, gt=0)
+    max_wait_h: float = Field(default=24.0, gt=0)
+
+
 class RunConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -81,6 +94,10 @@ class RunConfig(BaseModel):
         default=None, min_length=1
     )
     partition: list[Partition] = Field(default_factory=lambda: list[Partition](["equal_load"]), min_length=1)
+    # structured outputs (`vlm.plan_schema`): a study axis (`response_formats`) beats the run-wide
+    # `response_format`, which beats each model entry's own (the default: `free`)
+    response_format: ResponseFormat | None = None
+    response_formats: list[ResponseFormat] | None = Field(default=None, min_length=1)
     repeats: int = Field(default=1, ge=1)  # N repeats are N model calls (the repeat is in the cache key)
     lift_depth: bool = False
     # the planners' deterministic work budget per sample, in units of about a second of one core
@@ -103,6 +120,8 @@ class RunConfig(BaseModel):
     # CP-SAT workers of each planning sample (part of the budget: 1, or interleaved search for more)
     threads: int = Field(default=1, ge=1, le=64)
     executor: ExecutorConfig = Field(default_factory=ExecutorConfig)
+    # model samples of providers with a batch API sent through it (true: the defaults of BatchConfig)
+    batch: bool | BatchConfig = False
 
     @field_validator("name")
     @classmethod
@@ -162,9 +181,11 @@ class RunConfig(BaseModel):
             except ValueError as exc:  # one line that names the pipeline (`PerceptionConfig.check`)
                 raise ConfigError(str(exc)) from None
 
-    @field_validator("datasets")
+    @field_validator("datasets", "response_formats")
     @classmethod
-    def _unique_datasets(cls, v: list[str]) -> list[str]:
+    def _unique_datasets(cls, v: list[str] | None) -> list[str] | None:
+        if v is None:
+            return v
         twice = sorted({d for d in v if v.count(d) > 1})
         if twice:
             raise ValueError(f"listed more than once: {', '.join(twice)}")

@@ -133,7 +133,7 @@ def model_request(sample: Sample, scene: Scene, entry: ModelEntry, limits: Image
 
     spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth, sample.rows, sample.partition,
                        cfg.robot.padding_m)  # fmt: skip
-    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat)
+    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat, sample.response_format)
 
 
 # ---------------------------------------------------------------- a planner sample

@@ -10,9 +10,11 @@ from typing import Any, Literal
 
 # Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
 # an unreadable scene file; "internal" an unexpected exception inside the harness.
+# "batch_expired": a provider batch expired or was cancelled before the sample's request ran.
 ErrorKind = Literal[
-    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal"
-]
+    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal",
+    "batch_expired",
+]  # fmt: skip
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 
 
@@ -73,6 +75,9 @@ class ModelRequest:
     timeout_s: float = 120.0  # wall-clock deadline of one call: connect, wait and body
     tag: str | None = None  # e.g. the scene id; not part of the cache key
     cache_key: str | None = None
+    # structured outputs (`vlm.plan_schema`): the plan's JSON schema the reply is constrained to;
+    # None is the free reply (and leaves the cache key as it was before the field existed)
+    response_schema: dict[str, Any] | None = None
 
     def describe(self) -> dict[str, Any]:
         """What the cache key and the records see: the rendered message with image hashes."""
@@ -83,6 +88,7 @@ class ModelRequest:
                 {"role": "user", "content": [*(i.describe() for i in self.images), {"type": "text", "text": self.text}]}
             ],
             "params": self.params.to_json(),
+            **({"response_format": {"json_schema": self.response_schema}} if self.response_schema is not None else {}),
         }
 
 

@@ -6,7 +6,17 @@ import time
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider, detail_count, json_body, malformed, redact, sdk_error, token_count
+from harvestbench.vlm.plan_schema import SCHEMA_NAME
+from harvestbench.vlm.providers.base import (
+    Provider,
+    detail_count,
+    json_body,
+    malformed,
+    redact,
+    schema_rejected,
+    sdk_error,
+    token_count,
+)
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, Usage
 
@@ -33,32 +43,36 @@ class OpenAIProvider(Provider):
         content.append({"type": "text", "text": request.text})
         return [{"role": "user", "content": content}]
 
+    def request_body(self, request: ModelRequest) -> dict[str, Any]:
+        """The chat-completions body of a request (a call's, and a batch line's `body`)."""
+        body: dict[str, Any] = {"model": request.model_id, "messages": self._messages(request)}
+        body.update({self.token_param: request.params.max_output_tokens, **request.params.extra})
+        if request.params.temperature is not None:
+            body["temperature"] = request.params.temperature
+        if request.response_schema is not None:
+            body["response_format"] = json_schema_format(request.response_schema)
+        return body
+
     async def complete(self, request: ModelRequest) -> ModelReply:
         openai = self._openai
-        kwargs: dict[str, Any] = {self.token_param: request.params.max_output_tokens, **request.params.extra}
-        if request.params.temperature is not None:
-            kwargs["temperature"] = request.params.temperature
         t0 = time.perf_counter()
         try:
             # The raw body is read and checked here: the SDK does not validate what it parses, and
             # servers that speak "OpenAI-compatible" differ (content as a list of parts, no usage).
             raw = await self.client.chat.completions.with_raw_response.create(
-                model=request.model_id,
-                messages=self._messages(request),  # type: ignore[arg-type]
-                timeout=request.timeout_s,
-                **kwargs,
+                timeout=request.timeout_s, **self.request_body(request)
             )
             content = raw.content
         except Exception as exc:
-            err = sdk_error(openai, exc, self._msg(exc))
+            err = sdk_error(openai, exc, self.error_text(exc))
             if err is None:
                 raise
-            raise err from None
+            raise schema_rejected(err, request) from None
         latency = time.perf_counter() - t0
         text, usage, finish, body_id = chat_completion(json_body(content))
         return ModelReply(text, usage, latency, raw.request_id or body_id, finish)
 
-    def _msg(self, exc: Exception) -> str:
+    def error_text(self, exc: Exception) -> str:
         return redact(f"{type(exc).__name__}: {exc}", [self._key])
 
     async def aclose(self) -> None:
@@ -79,6 +93,12 @@ class OpenAICompatibleProvider(OpenAIProvider):
             )
         key = api_key if api_key is not None else entry.api_key()
         super().__init__(entry, api_key=key or "", timeout_s=timeout_s)
+
+
+def json_schema_format(schema: dict[str, Any]) -> dict[str, Any]:
+    """The chat-completions `response_format` of a strict JSON schema (OpenAI's structured outputs;
+    vLLM's and SGLang's guided decoding read the same field)."""
+    return {"type": "json_schema", "json_schema": {"name": SCHEMA_NAME, "strict": True, "schema": schema}}
 
 
 def chat_completion(body: Any) -> tuple[str, Usage, str | None, str | None]:
