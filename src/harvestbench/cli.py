@@ -223,7 +223,7 @@ def ask(
     as_json: Annotated[bool, typer.Option("--json", help="Print the record as one JSON line.")] = False,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the model.")] = False,
     cache: Annotated[Path | None, typer.Option(help="Response cache (SQLite) path.")] = None,
-    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
     max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before an error record.")] = 5,
     timeout: Annotated[
         float, typer.Option(min=0.1, help="Wall-clock deadline per call (connect, wait, body), s.")
@@ -252,7 +252,7 @@ def ask(
 
     scene, _ = _scene_and_spec(scene_dir, arms, variant, zone, depth)
     try:
-        entry = resolve_model(model, load_registry(registry) if registry else None, base_url)
+        entry = resolve_model(model, load_registry(registry), base_url)
     except (KeyError, ValueError) as exc:
         raise fail(str(exc).strip('"')) from None
     if (why := entry.unavailable()) is not None:

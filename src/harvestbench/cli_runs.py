@@ -26,7 +26,7 @@ def run_cmd(
     limit: Annotated[int | None, typer.Option(min=1, help="Scenes per dataset, overriding the config.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Check and list the samples; call nothing.")] = False,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the models.")] = False,
-    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
     base_url: Annotated[
         str | None, typer.Option("--base-url", help="Base URL for OpenAI-compatible models (overrides the config).")
     ] = None,
@@ -74,6 +74,8 @@ def run_cmd(
             from harvestbench.experiments.dryrun import dry_run_lines
 
             run_dir = xcfg.fresh_dir(run_dir) if new else run_dir
+            for line in xmodels.registry_notes(cfg, registry):
+                typer.echo(line)
             for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
                 typer.echo(line)
             return
@@ -221,7 +223,7 @@ def demo(
     arms: Annotated[int | None, typer.Option("--arms", min=1, max=64, help="Number of arms (default 3).")] = None,
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/demo"),
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
-    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
     new: Annotated[
         bool, typer.Option("--new", help="Start a fresh folder beside an existing demo run (<out>-2, ...).")
     ] = False,

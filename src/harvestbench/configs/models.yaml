@@ -1,7 +1,8 @@
 # HarvestBench model registry: the paper's seven models. Add a model by adding an entry.
 #
 # provider: openai | anthropic | gemini | openai-compatible (any server speaking the OpenAI
-#   chat-completions API: vLLM, Ollama, SGLang, LM Studio, hosted GLM endpoints)
+#   chat-completions API: vLLM, Ollama, SGLang, LM Studio, hosted GLM endpoints) | transformers
+#   (open weights loaded in this process, or in Ray actors, from a local folder; never downloaded)
 # model_id: the id the provider expects
 # base_url: optional; every provider accepts one (--base-url overrides it)
 # base_url_env: an environment variable holding the base URL (for a server you run yourself);
@@ -13,6 +14,15 @@
 # price_per_mtok: USD per million input / output tokens, with its source and date; leave
 #   input/output empty (null) when unknown: cost is then reported as unknown, never as 0.
 # concurrency: connections at once to this provider
+# weights / weights_env (transformers): the weights folder, or the variable holding its path
+# batch_size (transformers): samples per batch (default 1); the reply does not depend on it
+# options (transformers): dtype (default bfloat16 on GPU, float32 on CPU), device_map (default
+#   the first GPU, else the CPU; "auto" shards one copy over every GPU), attn_implementation
+#   (sdpa), min_pixels / max_pixels (where the processor takes them), seed (0; for sampling),
+#   num_gpus (1, per Ray actor) and num_cpus (1, per Ray actor without GPUs); docs/spec.md 9
+#
+# A file of your own (--registry FILE, `registry: FILE` in a run config, or HARVESTBENCH_REGISTRY)
+# is merged over this one: an entry of the same name is yours.
 models:
   gpt-4o:
     provider: openai
@@ -69,3 +79,21 @@ models:
     key_required: true
     params: {temperature: 0.0, max_output_tokens: 4096}
     price_per_mtok: {input: null, output: null, source: "unknown: not verified", date: null}
+  qwen2.5-vl-7b-local:
+    provider: transformers
+    model_id: Qwen/Qwen2.5-VL-7B-Instruct
+    # a folder holding the downloaded checkpoint (README: "Open-weights models in-process")
+    weights_env: HARVESTBENCH_QWEN_WEIGHTS
+    batch_size: 8
+    options: {attn_implementation: sdpa, max_pixels: 1003520}
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok: {input: null, output: null, source: "self-hosted: no per-token price", date: null}
+  glm-4.5v-local:
+    provider: transformers
+    model_id: zai-org/GLM-4.5V
+    # 106B parameters (MoE): one copy sharded over the GPUs of one node (about 220 GB in bfloat16)
+    weights_env: HARVESTBENCH_GLM_WEIGHTS
+    batch_size: 4
+    options: {attn_implementation: sdpa, device_map: auto, num_gpus: 8}
+    params: {temperature: 0.0, max_output_tokens: 4096}
+    price_per_mtok: {input: null, output: null, source: "self-hosted: no per-token price", date: null}

@@ -87,6 +87,8 @@ class RunConfig(BaseModel):
     retry_base_s: float = Field(default=1.0, gt=0)
     timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
     base_url: str | None = None  # for openai-compatible models that have none in the registry
+    # a model registry file merged over the shipped one (a relative path is the config file's)
+    registry: str | None = None
     robot: RobotParams = Field(default_factory=RobotParams)  # docs/spec.md section 3 numbers; recorded in every record
     # The Traditional pipeline's parts; a list gives one Traditional row per pipeline.
     perception: list[PerceptionConfig] = Field(default_factory=lambda: [PerceptionConfig()], min_length=1)
@@ -168,6 +170,8 @@ def load_config(path: Path) -> RunConfig:
     except ValidationError as exc:
         msgs = [f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
         raise ConfigError("\n".join(msgs)) from None
+    if cfg.registry is not None and not Path(cfg.registry).expanduser().is_absolute():
+        cfg = cfg.model_copy(update={"registry": str((path.parent / cfg.registry).resolve())})
     from harvestbench.methods import PLANNERS
     from harvestbench.report.figures import FIGURES
 

@@ -24,7 +24,7 @@ def select_models(
     that can be called now (its key set; for an OpenAI-compatible model, a base URL given)."""
     from harvestbench.vlm.registry import load_registry
 
-    reg = load_registry(registry)
+    reg = load_registry(cfg.registry, registry)
     names = override if override is not None else cfg.models
     if names != "keyed":
         return ModelChoice(list(names), [])
@@ -43,6 +43,14 @@ def skipped_line(skipped: list[tuple[str, str]]) -> str | None:
     if not skipped:
         return None
     return "models skipped: " + "; ".join(f"{name} ({why})" for name, why in skipped)
+
+
+def registry_notes(cfg: RunConfig, registry: Path | None) -> list[str]:
+    """A line for each shipped entry that a user's registry file replaces (the dry run says so)."""
+    from harvestbench.vlm.registry import merged_registry
+
+    _, replaced = merged_registry(cfg.registry, registry)
+    return [f"registry: {name}: the entry in {path} replaces the shipped one" for name, path in replaced]
 
 
 def _base_url_for(provider: str, cfg: RunConfig, override: str | None) -> str | None:
@@ -64,7 +72,7 @@ def resolve_entries(
     called now is kept, with the reason put there instead."""
     from harvestbench.vlm.registry import load_registry, resolve_model
 
-    reg = load_registry(registry)
+    reg = load_registry(cfg.registry, registry)
     out, problems = [], []
     for name in names:
         try:

@@ -20,7 +20,7 @@ import hashlib
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from harvestbench.data.samples import Sample
 from harvestbench.records import Record, RobotParams
@@ -34,11 +34,14 @@ if TYPE_CHECKING:
     from harvestbench.plan import ParseResult
     from harvestbench.robot import RobotConfig
     from harvestbench.vlm.images import ImageLimits
-    from harvestbench.vlm.query import Outcome
+    from harvestbench.vlm.providers.base import Provider
+    from harvestbench.vlm.query import Outcome, Querier
     from harvestbench.vlm.registry import ModelEntry
     from harvestbench.vlm.types import ModelRequest
 
 Emit = Callable[[Record], None]
+T = TypeVar("T")
+ProviderFactory = Callable[["ModelEntry", float], "Provider"]  # (entry, timeout_s) -> its provider
 
 
 def now() -> str:
@@ -127,12 +130,15 @@ def plan_options(sample: Sample, cfg: RunConfig) -> PlanOptions:
     return PlanOptions(cfg.time_limit_s, cfg.threads, perception, cfg.wall_limit_s)
 
 
-def model_request(sample: Sample, scene: Scene, entry: ModelEntry, limits: ImageLimits, cfg: RunConfig) -> ModelRequest:
-    """A model sample's request: the prompt with the scene's priors and the encoded images."""
+def model_request(
+    sample: Sample, scene: Scene, entry: ModelEntry, limits: ImageLimits, cfg: RunConfig, identity: str | None = None
+) -> ModelRequest:
+    """A model sample's request: the prompt with the scene's priors and the encoded images
+    (`identity`: the provider's, in the cache key)."""
     from harvestbench.vlm.route import build_request, prompt_spec
 
     spec = prompt_spec(scene, sample.arms, sample.variant, sample.zone, sample.depth)
-    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat)
+    return build_request(scene, entry, spec, limits, cfg.timeout_s, sample.repeat, identity)
 
 
 # ---------------------------------------------------------------- a planner sample
@@ -235,12 +241,14 @@ FinishCall = Callable[[Called, Scene], Awaitable[None]]  # where a reply is fini
 
 
 async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache,
-                      finish: FinishCall) -> None:  # fmt: skip
+                      finish: FinishCall, providers: ProviderFactory | None = None) -> None:  # fmt: skip
     """Every model sample's call on this event loop, each model with its own connection limit;
     a sample's task (and its request, with its encoded images) is started only when its slot
-    opens (`dispatch`), and `finish` is awaited once the slot is free. No exception of one
-    sample reaches another: a fault before or during the call is the sample's error record,
-    handed to `emit`."""
+    opens (`dispatch`), and `finish` is awaited once the slot is free; a provider with a
+    `batch_size` (an in-process model) gets its samples in batches (`call_batches`). No exception
+    of one sample reaches another: a fault before or during the call is the sample's error
+    record, handed to `emit`. `providers` builds each model's provider (default `make_provider`;
+    the Ray executor's puts in-process models in actors)."""
     from harvestbench.data.suites import cache_root
     from harvestbench.vlm.cache import ResponseCache
     from harvestbench.vlm.query import Querier, RetryPolicy
@@ -257,8 +265,8 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
 
         entry = ctx.entries[name]
         try:
-            provider = make_provider(entry, timeout_s=cfg.timeout_s)
-        except Exception as exc:  # an SDK that cannot start: every sample of this model errs
+            provider = providers(entry, cfg.timeout_s) if providers else make_provider(entry, timeout_s=cfg.timeout_s)
+        except Exception as exc:  # an SDK that cannot start, weights that do not load: every sample errs
             for s in group:
                 emit(error_record(s, exc, kind="config"))
             return
@@ -268,7 +276,7 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
             started = now()
             try:
                 scene = scenes(s.scene_dir)
-                request = model_request(s, scene, entry, provider.limits, cfg)
+                request = model_request(s, scene, entry, provider.limits, cfg, provider.identity)
                 outcome = await querier.ask(provider, request)
             except Exception as exc:  # an unreadable scene file, a harness fault: this sample only
                 emit(error_record(s, exc, started))
@@ -278,7 +286,10 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
             await finish(Called(s, entry, request, outcome, started), scene)
 
         try:
-            await dispatch(group, slots, one)
+            if provider.batch_size is not None:
+                await call_batches(group, Stages(cfg, entry, provider, querier, emit, scenes, finish))
+            else:
+                await dispatch(group, slots, one)
         finally:
             await provider.aclose()
 
@@ -289,12 +300,55 @@ async def call_models(samples: Sequence[Sample], ctx: RunContext, emit: Emit, sc
             cache.close()
 
 
-async def dispatch(
-    samples: Sequence[Sample], slots: asyncio.Semaphore, one: Callable[[Sample], Awaitable[None]]
-) -> None:
-    """Each sample's task started, in order (scene by scene), only once a slot is free, so only
-    the calls in flight and the replies being finished are alive; the first exception of a task
-    stops the dispatch and is raised once the started tasks are over."""
+@dataclass(frozen=True)
+class Stages:
+    """What a model's samples go through: its provider and querier, and where records go."""
+
+    cfg: RunConfig
+    entry: ModelEntry
+    provider: Provider
+    querier: Querier
+    emit: Emit
+    scenes: SceneCache
+    finish: FinishCall
+
+
+async def call_batches(group: Sequence[Sample], st: Stages) -> None:
+    """A batched provider's samples, `batch_size` at a time in their order (scene by scene), at
+    most `batch_slots` batches at once (one per model copy): each batch's requests built, asked
+    together (`Querier.ask_batch`: cache hits are not generated), each reply then finished."""
+    size = st.provider.batch_size or 1
+    chunks = [tuple(group[i : i + size]) for i in range(0, len(group), size)]
+    slots = asyncio.Semaphore(st.provider.batch_slots)
+
+    async def one(chunk: tuple[Sample, ...]) -> None:  # started with its slot taken
+        started = now()
+        ready: list[tuple[Sample, Scene, ModelRequest]] = []
+        try:
+            for s in chunk:
+                try:
+                    scene = st.scenes(s.scene_dir)
+                    ready.append((s, scene, model_request(s, scene, st.entry, st.provider.limits, st.cfg,
+                                                          st.provider.identity)))  # fmt: skip
+                except Exception as exc:  # an unreadable scene file: this sample only
+                    st.emit(error_record(s, exc, started))
+            outcomes = await st.querier.ask_batch(st.provider, [r for _, _, r in ready])
+        except Exception as exc:  # a harness fault: this batch's samples only
+            for s, _, _ in ready:
+                st.emit(error_record(s, exc, started))
+            return
+        finally:
+            slots.release()
+        for (s, scene, request), outcome in zip(ready, outcomes, strict=True):
+            await st.finish(Called(s, st.entry, request, outcome, started), scene)
+
+    await dispatch(chunks, slots, one)
+
+
+async def dispatch(items: Sequence[T], slots: asyncio.Semaphore, one: Callable[[T], Awaitable[None]]) -> None:
+    """Each item's task (a sample's, a batch's) started, in order (scene by scene), only once a
+    slot is free, so only the calls in flight and the replies being finished are alive; the
+    first exception of a task stops the dispatch and is raised once the started tasks are over."""
     running: set[asyncio.Task[None]] = set()
     failed: list[BaseException] = []
 
@@ -304,7 +358,7 @@ async def dispatch(
             failed.append(task.exception())  # type: ignore[arg-type]
 
     try:
-        for s in samples:
+        for s in items:
             await slots.acquire()
             if failed:
                 slots.release()

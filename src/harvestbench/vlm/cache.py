@@ -32,14 +32,19 @@ def package_version() -> str:
     return harvestbench.__version__
 
 
-def cache_key(provider: str, request: ModelRequest, template_version: str, repeat: int = 0) -> str:
-    payload = {
+def cache_key(
+    provider: str, request: ModelRequest, template_version: str, repeat: int = 0, identity: str | None = None
+) -> str:
+    """`identity`: what else decides the reply (an in-process model's weights fingerprint)."""
+    payload: dict[str, Any] = {
         "provider": provider,
         "repeat": repeat,
         "request": request.describe(),
         "template_version": template_version,
         "package_version": package_version(),
     }
+    if identity is not None:  # absent otherwise, so the keys of the API providers stay as they were
+        payload["weights"] = identity
     return hashlib.sha256(json.dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import random
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 
 from harvestbench.vlm.cache import ResponseCache
@@ -99,6 +99,59 @@ class Querier:
             break
         out.latency_s = time.perf_counter() - t0
         return out
+
+    async def ask_batch(self, provider: Provider, requests: Sequence[ModelRequest]) -> list[Outcome]:
+        """`ask` for a batch (a provider with a `batch_size`): the cache first, then the misses in
+        one `complete_batch`; a retryable failure is tried again with the others that failed. Each
+        outcome's latency is its reply's (an in-process model: its share of the batch's time)."""
+        outs = [Outcome(None) for _ in requests]
+        pending = []
+        for i, request in enumerate(requests):
+            hit = self.cache.get(request.cache_key) if self.cache is not None and request.cache_key else None
+            if hit is None:
+                pending.append(i)
+            else:
+                outs[i] = Outcome(hit, cached=True, usage=hit.usage, latency_s=hit.latency_s)
+        attempt = 0
+        while pending:
+            attempt += 1
+            t0 = time.perf_counter()
+            results = await _batch_attempt(provider, [requests[i] for i in pending])
+            share = (time.perf_counter() - t0) / len(pending)
+            again, wait = [], None
+            for i, res in zip(pending, results, strict=True):
+                out = outs[i]
+                out.attempts = attempt
+                out.usage.add(res.usage)
+                if isinstance(res, ProviderError):
+                    out.error, out.error_kind, out.latency_s = str(res), res.kind, out.latency_s + share
+                    if res.retryable and attempt < self.policy.max_attempts:
+                        again.append(i)
+                        if res.retry_after_s is not None:
+                            wait = max(wait or 0.0, res.retry_after_s)
+                    continue
+                out.reply, out.error, out.error_kind, out.latency_s = res, None, None, res.latency_s
+                key = requests[i].cache_key
+                if self.cache is not None and key:
+                    self.cache.put(key, provider.name, requests[i].model_id, res)
+            pending = again
+            if pending:
+                await self.sleep(self.policy.delay(attempt, wait, self.rng))
+        return outs
+
+
+async def _batch_attempt(provider: Provider, requests: list[ModelRequest]) -> list[ModelReply | ProviderError]:
+    """One `complete_batch`; an exception, or a wrong count of results, fails every request."""
+    try:
+        results = await provider.complete_batch(requests)
+    except ProviderError as exc:
+        return [exc for _ in requests]
+    except Exception as exc:  # a bug or a surprise: these samples' error, never the run's
+        return [ProviderError("internal", f"{type(exc).__name__}: {exc}"[:300]) for _ in requests]
+    if len(results) != len(requests):
+        return [ProviderError("internal", f"{len(results)} results for {len(requests)} requests") for _ in requests]
+    bad = ProviderError("internal", "not a reply")
+    return [r if isinstance(r, ProviderError | ModelReply) else bad for r in results]
 
 
 async def _attempt(provider: Provider, request: ModelRequest) -> ModelReply:

@@ -40,6 +40,12 @@ class ModelEntry(BaseModel):
     params: dict[str, Any] = Field(default_factory=dict)
     price_per_mtok: Price = Field(default_factory=Price)
     concurrency: int = Field(default=8, ge=1, le=1024)
+    # in-process models (`provider: transformers`): the weights folder, or the variable naming it;
+    # samples per batch (default 1); the provider's options (vlm/providers/weights.py, LocalOptions)
+    weights: str | None = None
+    weights_env: str | None = None
+    batch_size: int | None = Field(default=None, ge=1, le=4096)
+    options: dict[str, Any] = Field(default_factory=dict)
 
     def generation(self) -> GenerationParams:
         p = dict(self.params)
@@ -71,6 +77,16 @@ class ModelEntry(BaseModel):
 
         return provider_spec(self.provider).needs_base_url
 
+    @property
+    def needs_weights(self) -> bool:
+        from harvestbench.vlm.providers.table import provider_spec
+
+        return provider_spec(self.provider).local_weights
+
+    def weights_dir(self) -> str | None:
+        """The weights folder: `weights`, else the variable named by `weights_env` (unset: none)."""
+        return self.weights or (os.environ.get(self.weights_env) if self.weights_env else None)
+
     def api_key(self, required: bool | None = None) -> str | None:
         """The key from the environment; a missing required key names its variable."""
         for var in self.key_envs():
@@ -97,15 +113,24 @@ class ModelEntry(BaseModel):
         if self.needs_base_url and not self.base_url:
             hint = f"{self.base_url_env} unset" if self.base_url_env else "no base_url in the registry"
             return f"no base URL ({hint}; give --base-url or base_url in the run config)"
+        if self.needs_weights:
+            from harvestbench.vlm.providers.weights import folder_problem
+
+            return folder_problem(self.weights_dir(), self.weights_env)
         return None
 
 
-def load_registry(path: Path | None = None) -> dict[str, ModelEntry]:
-    path = path or DEFAULT_REGISTRY
+REGISTRY_ENV = "HARVESTBENCH_REGISTRY"  # a user's registry file, merged over the shipped one
+
+
+def read_registry(path: Path) -> dict[str, ModelEntry]:
+    """The entries of one registry file."""
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except (OSError, yaml.YAMLError) as exc:
         raise ValueError(f"{path}: cannot read the model registry ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a model registry is a mapping with `models:`")
     out = {}
     for name, entry in (data.get("models") or {}).items():
         try:
@@ -113,6 +138,33 @@ def load_registry(path: Path | None = None) -> dict[str, ModelEntry]:
         except ValidationError as exc:
             raise ValueError(f"{path}: models.{name}: {exc.errors()[0]['loc']}: {exc.errors()[0]['msg']}") from None
     return out
+
+
+def registry_files(*paths: Path | str | None) -> list[Path]:
+    """The user's registry files, in the order they are merged: `$HARVESTBENCH_REGISTRY`, then
+    `paths` (a run config's `registry:`, then `--registry`); the shipped file itself is left out."""
+    env = os.environ.get(REGISTRY_ENV)
+    given = [Path(p) for p in ([env] if env else []) + [p for p in paths if p]]
+    return [p for p in given if p.resolve() != DEFAULT_REGISTRY]
+
+
+def merged_registry(*paths: Path | str | None) -> tuple[dict[str, ModelEntry], list[tuple[str, Path]]]:
+    """The shipped registry with the user's files (`registry_files`) merged over it, and the
+    entries a user's file replaced (name, file): of one name, the last file's entry wins."""
+    out = read_registry(DEFAULT_REGISTRY)
+    replaced = []
+    for path in registry_files(*paths):
+        for name, entry in read_registry(path).items():
+            if name in out:
+                replaced.append((name, path))
+            out[name] = entry
+    return out, replaced
+
+
+def load_registry(*paths: Path | str | None) -> dict[str, ModelEntry]:
+    """The models a command sees: the shipped registry, with `$HARVESTBENCH_REGISTRY` and `paths`
+    merged over it (`merged_registry`)."""
+    return merged_registry(*paths)[0]
 
 
 def resolve_model(name: str, registry: dict[str, ModelEntry] | None = None, base_url: str | None = None) -> ModelEntry:

@@ -95,8 +95,15 @@ def _encode(scene: Scene, scale: tuple[float, float] | None, limits: ImageLimits
 
 
 def build_request(
-    scene: Scene, entry: ModelEntry, spec: PromptSpec, limits: ImageLimits, timeout_s: float = 120.0, repeat: int = 0
+    scene: Scene,
+    entry: ModelEntry,
+    spec: PromptSpec,
+    limits: ImageLimits,
+    timeout_s: float = 120.0,
+    repeat: int = 0,
+    identity: str | None = None,
 ) -> ModelRequest:
+    """`identity`: the provider's (its weights fingerprint), part of the cache key."""
     req = ModelRequest(
         model_id=entry.model_id,
         text=render_text(spec),
@@ -106,5 +113,5 @@ def build_request(
         timeout_s=timeout_s,
         tag=scene.id,
     )
-    key = cache_key(entry.provider, req, TEMPLATE_VERSION, repeat)
+    key = cache_key(entry.provider, req, TEMPLATE_VERSION, repeat, identity)
     return ModelRequest(req.model_id, req.text, req.images, req.params, req.base_url, req.timeout_s, req.tag, key)

@@ -9,9 +9,20 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 # Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
-# an unreadable scene file; "internal" an unexpected exception inside the harness.
+# an unreadable scene file; "internal" an unexpected exception inside the harness; "resources"
+# an in-process model out of memory on the sample alone (batches are split down to one first).
 ErrorKind = Literal[
-    "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal"
+    "rate_limit",
+    "server",
+    "timeout",
+    "connection",
+    "client",
+    "auth",
+    "malformed",
+    "config",
+    "input",
+    "internal",
+    "resources",
 ]
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 
@@ -177,6 +188,9 @@ class ProviderError(Exception):
     @property
     def retryable(self) -> bool:
         return self.kind in RETRYABLE
+
+    def __reduce__(self) -> tuple[Any, ...]:  # whole across processes (a Ray actor's reply)
+        return (ProviderError, (self.kind, str(self), self.status, self.retry_after_s, self.usage))
 
 
 class MissingKeyError(RuntimeError):

@@ -9,6 +9,7 @@ import math
 import re
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
@@ -102,16 +103,33 @@ def redact(text: str, secrets: list[str | None]) -> str:
 
 
 class Provider(ABC):
-    """One model behind one SDK client. `complete` raises ProviderError on failure."""
+    """One model behind one SDK client. `complete` raises ProviderError on failure.
+
+    A provider with a `batch_size` (an in-process model) gets its samples `batch_size` at a
+    time through `complete_batch`, at most `batch_slots` batches at once (one per model copy);
+    `identity` is what else decides its replies (its weights), part of the cache key."""
 
     name: str = "base"
     limits: ImageLimits = ImageLimits()
+    batch_size: int | None = None  # None: one request per `complete`, `entry.concurrency` at once
+    batch_slots: int = 1
+    identity: str | None = None
 
     def __init__(self, entry: ModelEntry) -> None:
         self.entry = entry
 
     @abstractmethod
     async def complete(self, request: ModelRequest) -> ModelReply: ...
+
+    async def complete_batch(self, requests: Sequence[ModelRequest]) -> list[ModelReply | ProviderError]:
+        """A reply or an error for each request, in order (here: each request on its own)."""
+        out: list[ModelReply | ProviderError] = []
+        for request in requests:
+            try:
+                out.append(await self.complete(request))
+            except ProviderError as exc:
+                out.append(exc)
+        return out
 
     async def aclose(self) -> None:
         return None

@@ -20,6 +20,7 @@ class ProviderSpec:
     needs_key: bool
     needs_base_url: bool
     image_tokens: Callable[[int, int], int]  # estimated prompt tokens of one image (dry runs)
+    local_weights: bool = False  # an in-process model: needs a weights folder (`weights` / `weights_env`)
 
 
 PROVIDERS: Table[ProviderSpec] = Table("provider")
@@ -51,6 +52,11 @@ for _name, _spec in (
     )),
     ("replay", ProviderSpec(
         "harvestbench.vlm.providers.replay", "ReplayProvider", (), False, False, estimate.no_image_tokens,
+    )),
+    # open weights in this process (or in Ray actors): a local folder, never a download
+    ("transformers", ProviderSpec(
+        "harvestbench.vlm.providers.transformers_local", "TransformersProvider", (), False, False,
+        estimate.patch_image_tokens, local_weights=True,
     )),
 ):  # fmt: skip
     register_provider(_name, _spec)
