@@ -292,3 +292,29 @@ def test_a_killed_run_resumes_without_generating_a_finished_sample_again(
     latest = {r.key: r for r in read_records(out)}
     assert len(latest) == 6 and all(r.status == "done" for r in latest.values())
     assert sum(rows) == 6 - len(after_kill) and rows == [2, 2]  # nothing generated twice
+
+
+def test_on_ray_two_cpu_actors_give_the_local_executors_records(
+    weights: dict[str, Path], synth_dir: Path, tmp_path: Path
+) -> None:
+    """`--executor ray`: the model in two actors (one copy each, one CPU each), fed batches from
+    the driver; the records equal the local executor's but for the timing fields."""
+    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # keep the cluster on 127.0.0.1
+    from ray.cluster_utils import Cluster
+
+    data = _data(synth_dir, tmp_path, ("apple-0", "citrus-0"))
+    _registry(tmp_path / "reg.yaml", {"llava": weights["llava"]}, batch_size=2)
+    cfg = _config(tmp_path, data, ["tiny-llava"], executor={"model_actors": 2})
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 4, "include_dashboard": False,
+                                                            "node_ip_address": "127.0.0.1"})  # fmt: skip
+    try:
+        res = _run(cfg, tmp_path / "ray", "--no-cache", "--executor", "ray", "--address", cluster.address)
+        assert res.exit_code == 0, res.output
+    finally:
+        cluster.shutdown()
+    res = _run(cfg, tmp_path / "local", "--no-cache")
+    assert res.exit_code == 0, res.output
+    timing = {"latency_s", "started_at", "finished_at", "request_id"}
+    on_ray = {r.key: r.model_dump(exclude=timing) for r in read_records(tmp_path / "ray")}
+    local = {r.key: r.model_dump(exclude=timing) for r in read_records(tmp_path / "local")}
+    assert len(local) == 4 and on_ray == local

@@ -295,6 +295,8 @@ def test_registry_has_the_papers_seven_models_and_unknown_prices_stay_unknown() 
         "claude-opus-4.7",
         "qwen2.5-vl-7b",
         "glm-4.5v",
+        "qwen2.5-vl-7b-local",  # the open-weights two again, in-process from a weights folder
+        "glm-4.5v-local",
     }
     assert reg["gpt-4o"].price_per_mtok.cost(1_000_000, 1_000_000) == pytest.approx(12.5)
     assert reg["gpt-5.5-pro"].price_per_mtok.cost(1000, 1000) is None

@@ -19,7 +19,7 @@
 # options (transformers): dtype (default bfloat16 on GPU, float32 on CPU), device_map (default
 #   the first GPU, else the CPU; "auto" shards one copy over every GPU), attn_implementation
 #   (sdpa), min_pixels / max_pixels (where the processor takes them), seed (0; for sampling),
-#   num_gpus (1, per Ray actor) and num_cpus (1, per Ray actor without GPUs); docs/spec.md 9
+#   num_gpus (1, per Ray actor) and num_cpus (1, per Ray actor without GPUs); docs/spec.md 8.2
 #
 # A file of your own (--registry FILE, `registry: FILE` in a run config, or HARVESTBENCH_REGISTRY)
 # is merged over this one: an entry of the same name is yours.
@@ -91,7 +91,7 @@ models:
   glm-4.5v-local:
     provider: transformers
     model_id: zai-org/GLM-4.5V
-    # 106B parameters (MoE): one copy sharded over the GPUs of one node (about 220 GB in bfloat16)
+    # a mixture of experts too large for one GPU: one copy sharded over the GPUs of one node
     weights_env: HARVESTBENCH_GLM_WEIGHTS
     batch_size: 4
     options: {attn_implementation: sdpa, device_map: auto, num_gpus: 8}

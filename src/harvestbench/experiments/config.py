@@ -39,13 +39,16 @@ class ExecutorConfig(BaseModel):
     instance). On Ray, each planning task asks for `cpus_per_task` CPUs (default: the run's
     `threads`); CP-SAT runs with the run's `threads` workers whatever the request (the worker
     count is part of the deterministic budget); `perception_actors` is the number of perception
-    actors of the Traditional pipeline (default: one per GPU, else one)."""
+    actors of the Traditional pipeline (default: one per GPU, else one); `model_actors` the number
+    of actors, each holding one copy, of each in-process model (`provider: transformers`; default:
+    one per `num_gpus` share of the GPUs, else one)."""
 
     model_config = ConfigDict(extra="forbid")
     kind: str = "local"  # a name of the executor table (`executors.table.EXECUTORS`)
     address: str | None = None
     cpus_per_task: int | None = Field(default=None, ge=1)
     perception_actors: int | None = Field(default=None, ge=1)
+    model_actors: int | None = Field(default=None, ge=1)  # per in-process model (default: per GPU share, else 1)
     max_retries: int = Field(default=3, ge=0)  # per Ray task, for a worker or node that dies
 
     @field_validator("kind")

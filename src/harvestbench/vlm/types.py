@@ -10,7 +10,8 @@ from typing import Any, Literal
 
 # Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
 # an unreadable scene file; "internal" an unexpected exception inside the harness; "resources"
-# an in-process model out of memory on the sample alone (batches are split down to one first).
+# an in-process model out of memory on the sample alone (batches are split down to one first);
+# "worker" a Ray worker, actor or node lost.
 ErrorKind = Literal[
     "rate_limit",
     "server",
@@ -23,6 +24,7 @@ ErrorKind = Literal[
     "input",
     "internal",
     "resources",
+    "worker",
 ]
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 

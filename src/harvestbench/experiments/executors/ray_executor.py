@@ -51,6 +51,7 @@ import ray.exceptions
 
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.executors.base import Emit, Executor, RunContext
+from harvestbench.experiments.executors.ray_models import model_providers
 from harvestbench.experiments.executors.ray_perceive import Perceivers, PerceptionWorker
 from harvestbench.experiments.executors.ray_scenes import SceneFiles, ShippedScenes, pack_scene
 from harvestbench.experiments.executors.ray_watch import FRESH_S, WATCH_EVERY_S, ClusterLost, Watch
@@ -397,11 +398,14 @@ class RayExecutor(Executor):
                 await asyncio.gather(*list(pending))
 
         models = [s for s in samples if s.kind == "model"]
-        await asyncio.gather(planners(), self._models(models, ctx, scenes, remote, finish))
+        await asyncio.gather(planners(), self._models(models, ctx, scenes, remote, finish, gpus))
 
-    async def _models(self, samples: list[Sample], ctx: RunContext, scenes: _Scenes, remote: Any, finish: Any) -> None:
+    async def _models(
+        self, samples: list[Sample], ctx: RunContext, scenes: _Scenes, remote: Any, finish: Any, gpus: int
+    ) -> None:
         """Every model sample's call from this event loop (`work.call_models`: the cache first, one
-        connection limit per model), its finish as a task."""
+        connection limit per model; an in-process model's batches in its actors, `ray_models`),
+        its finish as a task."""
         if not samples:
             return
         cfg = ctx.cfg
@@ -425,7 +429,7 @@ class RayExecutor(Executor):
         def emit(rec: Record) -> None:  # an error before or during the call: made on the driver
             finish(by_key[rec.key], rec, "driver")
 
-        await call_models(samples, ctx, emit, SceneCache(), on_a_worker)
+        await call_models(samples, ctx, emit, SceneCache(), on_a_worker, model_providers(cfg, gpus))
 
 
 def _driver_main(conn: Connection, address: str | None, cpus_per_task: int | None) -> None:

@@ -118,6 +118,11 @@ class Provider(ABC):
     def __init__(self, entry: ModelEntry) -> None:
         self.entry = entry
 
+    @classmethod
+    def identity_of(cls, entry: ModelEntry) -> str | None:
+        """The `identity` this provider would have for `entry`, without building it."""
+        return None
+
     @abstractmethod
     async def complete(self, request: ModelRequest) -> ModelReply: ...
 

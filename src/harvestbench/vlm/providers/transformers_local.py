@@ -10,7 +10,7 @@ Usage is counted from the token ids (prompt tokens with the image tokens; genera
 to and including the end token); cost is unknown; a reply's `latency_s` is its batch's wall
 time divided by the batch's size. Out of memory on a batch splits it in halves, down to one
 sample; a sample that fails alone is an error of kind `resources` naming its image size and the
-memory in use. Options and defaults: `weights.LocalOptions`, docs/spec.md section 9.
+memory in use. Options and defaults: `weights.LocalOptions`, docs/spec.md section 8.2.
 """
 
 from __future__ import annotations
@@ -113,6 +113,13 @@ class TransformersProvider(Provider):
         self.tokenizer = getattr(self.processor, "tokenizer", self.processor)
         self._lock = threading.Lock()  # one batch at a time on this model copy
         self.batches: list[int] = []  # the size of each batch generated (splits included)
+
+    @classmethod
+    def identity_of(cls, entry: ModelEntry) -> str | None:
+        folder = entry.weights_dir()
+        if folder is None:
+            raise ValueError(f"{entry.name}: {folder_problem(folder, entry.weights_env)}")
+        return fingerprint(folder, local_options(entry.options, entry.name))
 
     async def complete(self, request: ModelRequest) -> ModelReply:
         out = (await self.complete_batch([request]))[0]

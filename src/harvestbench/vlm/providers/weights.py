@@ -19,7 +19,7 @@ TEMPLATE_CONFIGS = ("processor_config.json", "tokenizer_config.json", "preproces
 
 
 class LocalOptions(BaseModel):
-    """A `provider: transformers` entry's `options` (docs/spec.md section 9), each with its default."""
+    """A `provider: transformers` entry's `options` (docs/spec.md section 8.2), each with its default."""
 
     model_config = ConfigDict(extra="forbid")
     # None: bfloat16 on GPU, float32 on CPU
