@@ -318,3 +318,17 @@ def test_on_ray_two_cpu_actors_give_the_local_executors_records(
     on_ray = {r.key: r.model_dump(exclude=timing) for r in read_records(tmp_path / "ray")}
     local = {r.key: r.model_dump(exclude=timing) for r in read_records(tmp_path / "local")}
     assert len(local) == 4 and on_ray == local
+
+
+def test_ask_takes_the_weights_folder_on_the_command_line(
+    weights: dict[str, Path], synth_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv("HARVESTBENCH_QWEN_WEIGHTS", raising=False)
+    scene = str(synth_dir / "apple-0")
+    res = runner.invoke(app, ["ask", scene, "--model", "qwen2.5-vl-7b-local", "--json", "--no-cache"])
+    assert res.exit_code == 2 and "HARVESTBENCH_QWEN_WEIGHTS unset" in res.output, res.output
+    res = runner.invoke(app, ["ask", scene, "--model", "qwen2.5-vl-7b-local", "--json", "--no-cache",
+                              "--weights", str(weights["idefics3"])])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.stdout.strip().splitlines()[-1])
+    assert rec["status"] == "done" and rec["usage"]["input_tokens"] > 0 and rec["cost_usd"] is None

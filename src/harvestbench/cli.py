@@ -224,6 +224,7 @@ def ask(
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the model.")] = False,
     cache: Annotated[Path | None, typer.Option(help="Response cache (SQLite) path.")] = None,
     registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
+    weights: Annotated[Path | None, typer.Option(help="Weights folder of a transformers model.")] = None,
     max_attempts: Annotated[int, typer.Option(min=1, max=20, help="Attempts before an error record.")] = 5,
     timeout: Annotated[
         float, typer.Option(min=0.1, help="Wall-clock deadline per call (connect, wait, body), s.")
@@ -245,14 +246,14 @@ def ask(
     from harvestbench.data.samples import Sample
     from harvestbench.data.suites import fruit_group
     from harvestbench.experiments.config import EXIT_ERRORS, RunConfig
-    from harvestbench.experiments.executors import RunContext
-    from harvestbench.experiments.executors.local import SceneCache, model_samples
+    from harvestbench.experiments.executors.local import RunContext, SceneCache, model_samples
     from harvestbench.records import Record, RobotParams
     from harvestbench.vlm.registry import load_registry, resolve_model
 
     scene, _ = _scene_and_spec(scene_dir, arms, variant, zone, depth)
     try:
         entry = resolve_model(model, load_registry(registry), base_url)
+        entry = entry.model_copy(update={"weights": str(weights)}) if weights is not None else entry
     except (KeyError, ValueError) as exc:
         raise fail(str(exc).strip('"')) from None
     if (why := entry.unavailable()) is not None:
@@ -265,8 +266,7 @@ def ask(
     out: list[Record] = []
     ctx = RunContext(cfg, {entry.name: entry}, use_cache=not no_cache, cache_path=cache)
     asyncio.run(model_samples([sample], ctx, out.append, SceneCache()))
-    record = out[0].to_json()
-    typer.echo(json.dumps(record) if as_json else json.dumps(record, indent=1))
+    typer.echo(json.dumps(out[0].to_json(), indent=None if as_json else 1))
     if out[0].status == "error":
         typer.echo(f"error: no usable reply ({out[0].error_kind}): {out[0].error}", err=True)
         raise typer.Exit(EXIT_ERRORS)

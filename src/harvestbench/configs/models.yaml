@@ -85,7 +85,7 @@ models:
     # a folder holding the downloaded checkpoint (README: "Open-weights models in-process")
     weights_env: HARVESTBENCH_QWEN_WEIGHTS
     batch_size: 8
-    options: {attn_implementation: sdpa, max_pixels: 1003520}
+    options: {attn_implementation: sdpa}
     params: {temperature: 0.0, max_output_tokens: 4096}
     price_per_mtok: {input: null, output: null, source: "self-hosted: no per-token price", date: null}
   glm-4.5v-local:

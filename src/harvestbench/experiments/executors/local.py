@@ -12,7 +12,7 @@ from harvestbench.experiments.executors.base import Emit, Executor, RunContext
 from harvestbench.experiments.work import Called, SceneCache, call_models, finish_call, planner_sample
 from harvestbench.scene import Scene
 
-__all__ = ["LocalExecutor", "SceneCache", "model_samples"]
+__all__ = ["LocalExecutor", "RunContext", "SceneCache", "model_samples"]
 
 
 async def model_samples(samples: Sequence[Sample], ctx: RunContext, emit: Emit, scenes: SceneCache) -> None:
