@@ -11,7 +11,7 @@ from harvestbench.cli_common import summary_line
 from harvestbench.console import console as make_console
 from harvestbench.experiments.config import RunConfig, load_config
 from harvestbench.experiments.folder_lock import holding, holding_fresh
-from harvestbench.experiments.models import select_models, skipped_line
+from harvestbench.experiments.models import registry_notes, select_models, skipped_line
 from harvestbench.experiments.run import run_experiment
 from harvestbench.records import error_summary
 from harvestbench.report.tables import show_table
@@ -51,7 +51,7 @@ def dry_run(n_scenes: int | None, arms: int | None, out: Path, registry: Path | 
     choice = select_models(cfg, None, registry)
     if skipped := skipped_line(choice.skipped):
         console.print(skipped, highlight=False)
-    for line in dry_run_lines(plan_dry(cfg, choice.names, registry, out)):
+    for line in [*registry_notes(cfg, registry), *dry_run_lines(plan_dry(cfg, choice.names, registry, out))]:
         console.print(line, highlight=False, soft_wrap=True)
 
 
