@@ -26,7 +26,7 @@ def run_cmd(
     limit: Annotated[int | None, typer.Option(min=1, help="Scenes per dataset, overriding the config.")] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Check and list the samples; call nothing.")] = False,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Always call the models.")] = False,
-    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
     base_url: Annotated[
         str | None, typer.Option("--base-url", help="Base URL for OpenAI-compatible models (overrides the config).")
     ] = None,
@@ -72,13 +72,7 @@ def run_cmd(
             typer.echo(skipped, err=True)
         run_dir = out or Path("runs") / cfg.name
         if dry_run:
-            from harvestbench.experiments.dryrun import dry_run as plan_dry
-            from harvestbench.experiments.dryrun import dry_run_lines
-
-            run_dir = xcfg.fresh_dir(run_dir) if new else run_dir
-            for line in dry_run_lines(plan_dry(cfg, choice.names, registry, run_dir, base_url)):
-                typer.echo(line)
-            return
+            return _print_dry_run(cfg, choice.names, registry, xcfg.fresh_dir(run_dir) if new else run_dir, base_url)
         samples = check_run(cfg, None if new else run_dir, choice.names, registry, base_url)  # nothing written yet
         held = holding_fresh(run_dir, lock=not no_lock) if new else holding(run_dir, wait, lock=not no_lock)
         with held as run_dir:
@@ -96,6 +90,20 @@ def run_cmd(
         raise fail(fault_line(exc, run_dir), EXIT_FAULT) from None
     except (ValueError, SceneError, KeyError) as exc:  # ConfigError is a ValueError
         raise fail(str(exc).strip("'\"")) from None
+
+
+def _print_dry_run(
+    cfg: RunConfig, models: list[str], registry: Path | None, run_dir: Path, base_url: str | None
+) -> None:
+    """`run --dry-run`: what the user's registry replaces, then the samples, estimates and batches."""
+    from harvestbench.experiments import models as xmodels
+    from harvestbench.experiments.dryrun import dry_run, dry_run_lines
+
+    for line in [
+        *xmodels.registry_notes(cfg, registry),
+        *dry_run_lines(dry_run(cfg, models, registry, run_dir, base_url)),
+    ]:
+        typer.echo(line)
 
 
 def _run_config(
@@ -230,7 +238,7 @@ def demo(
     arms: Annotated[int | None, typer.Option("--arms", min=1, max=64, help="Number of arms (default 3).")] = None,
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/demo"),
     dry_run: Annotated[bool, typer.Option("--dry-run", help="List what would be sent to models; call none.")] = False,
-    registry: Annotated[Path | None, typer.Option(help="Model registry YAML.")] = None,
+    registry: Annotated[Path | None, typer.Option(help="Model registry YAML, merged over the shipped one.")] = None,
     new: Annotated[
         bool, typer.Option("--new", help="Start a fresh folder beside an existing demo run (<out>-2, ...).")
     ] = False,

@@ -45,13 +45,16 @@ class ExecutorConfig(BaseModel):
     instance). On Ray, each planning task asks for `cpus_per_task` CPUs (default: the run's
     `threads`); CP-SAT runs with the run's `threads` workers whatever the request (the worker
     count is part of the deterministic budget); `perception_actors` is the number of perception
-    actors of the Traditional pipeline (default: one per GPU, else one)."""
+    actors of the Traditional pipeline (default: one per GPU, else one); `model_actors` the number
+    of actors, each holding one copy, of each in-process model (`provider: transformers`; default:
+    one per `num_gpus` share of the GPUs, else one)."""
 
     model_config = ConfigDict(extra="forbid")
     kind: str = "local"  # a name of the executor table (`executors.table.EXECUTORS`)
     address: str | None = None
     cpus_per_task: int | None = Field(default=None, ge=1)
     perception_actors: int | None = Field(default=None, ge=1)
+    model_actors: int | None = Field(default=None, ge=1)  # per in-process model (default: per GPU share, else 1)
     max_retries: int = Field(default=3, ge=0)  # per Ray task, for a worker or node that dies
 
     @field_validator("kind")
@@ -114,6 +117,8 @@ class RunConfig(BaseModel):
     retry_base_s: float = Field(default=1.0, gt=0)
     timeout_s: float = Field(default=DEFAULT_TIMEOUT_S, gt=0)  # wall-clock deadline of one model call
     base_url: str | None = None  # for openai-compatible models that have none in the registry
+    # a model registry file merged over the shipped one (a relative path is the config file's)
+    registry: str | None = None
     robot: RobotParams = Field(default_factory=RobotParams)  # docs/spec.md section 3 numbers; recorded in every record
     # The Traditional pipeline's parts; a list gives one Traditional row per pipeline.
     perception: list[PerceptionConfig] = Field(default_factory=lambda: [PerceptionConfig()], min_length=1)
@@ -216,6 +221,8 @@ def load_config(path: Path) -> RunConfig:
     except ValidationError as exc:
         msgs = [f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
         raise ConfigError("\n".join(msgs)) from None
+    if cfg.registry is not None and not Path(cfg.registry).expanduser().is_absolute():
+        cfg = cfg.model_copy(update={"registry": str((path.parent / cfg.registry).resolve())})
     from harvestbench.methods import PLANNERS
     from harvestbench.report.figures import FIGURES
 

@@ -122,9 +122,11 @@ def build_request(
     timeout_s: float = 120.0,
     repeat: int = 0,
     response_format: str = "free",
+    identity: str | None = None,
 ) -> ModelRequest:
     """A sample's request; with `response_format` `json_schema` the reply is constrained to the
-    plan schema of the prompt's arm count (`vlm.plan_schema`), which enters the cache key."""
+    plan schema of the prompt's arm count (`vlm.plan_schema`), which enters the cache key;
+    `identity`: the provider's (its weights fingerprint), part of the cache key."""
     req = ModelRequest(
         model_id=entry.model_id,
         text=render_text(spec),
@@ -135,4 +137,5 @@ def build_request(
         tag=scene.id,
         response_schema=plan_schema(spec.arms) if response_format == "json_schema" else None,
     )
-    return dataclasses.replace(req, cache_key=cache_key(entry.provider, req, spec.template_version, repeat))
+    key = cache_key(entry.provider, req, spec.template_version, repeat, identity)
+    return dataclasses.replace(req, cache_key=key)

@@ -9,11 +9,13 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 # Why a sample got no usable reply. "timeout" is the per-call wall-clock deadline; "input" is
-# an unreadable scene file; "internal" an unexpected exception inside the harness.
-# "batch_expired": a provider batch expired or was cancelled before the sample's request ran.
+# an unreadable scene file; "internal" an unexpected exception inside the harness; "resources"
+# an in-process model out of memory on the sample alone (batches are split down to one first);
+# "worker" a Ray worker, actor or node lost; "batch_expired": a provider batch expired or was
+# cancelled before the sample's request ran.
 ErrorKind = Literal[
     "rate_limit", "server", "timeout", "connection", "client", "auth", "malformed", "config", "input", "internal",
-    "batch_expired",
+    "resources", "worker", "batch_expired",
 ]  # fmt: skip
 RETRYABLE: frozenset[str] = frozenset({"rate_limit", "server", "timeout", "connection", "malformed"})
 
@@ -183,6 +185,9 @@ class ProviderError(Exception):
     @property
     def retryable(self) -> bool:
         return self.kind in RETRYABLE
+
+    def __reduce__(self) -> tuple[Any, ...]:  # whole across processes (a Ray actor's reply)
+        return (ProviderError, (self.kind, str(self), self.status, self.retry_after_s, self.usage))
 
 
 class MissingKeyError(RuntimeError):
