@@ -142,6 +142,24 @@ def test_a_weights_folder_that_cannot_load_is_an_error_before_any_sample(
         assert not (tmp_path / "r" / RECORDS).exists()
 
 
+def test_a_device_map_without_accelerate_is_an_error_before_any_sample(
+    weights: dict[str, Path], synth_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The shipped GLM entry shards with `device_map: auto`, which `transformers` does through the
+    `accelerate` package; the lock leaves it out, so without it the run stops before any sample
+    and says what to install, rather than failing every sample at load."""
+    import importlib.util
+
+    assert importlib.util.find_spec("accelerate") is None  # the locked environment
+    data = _data(synth_dir, tmp_path, ("apple-0",))
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(json.dumps({"name": "g", "datasets": [str(data)], "models": ["glm-4.5v-local"]}))
+    monkeypatch.setenv("HARVESTBENCH_GLM_WEIGHTS", str(weights["llava"]))  # stands in for the real folder
+    res = _run(cfg, tmp_path / "r")
+    assert res.exit_code == 2 and "needs the accelerate package" in res.output, res.output
+    assert not (tmp_path / "r" / RECORDS).exists()
+
+
 def test_the_shipped_local_entries_take_their_folder_from_the_environment(
     weights: dict[str, Path], synth_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -133,8 +133,12 @@ class ModelEntry(BaseModel):
             hint = f"{self.base_url_env} unset" if self.base_url_env else "no base_url in the registry"
             return f"no base URL ({hint}; give --base-url or base_url in the run config)"
         if self.needs_weights:
-            from harvestbench.vlm.providers.weights import folder_problem
+            from harvestbench.vlm.providers.weights import folder_problem, local_options
 
+            try:
+                local_options(self.options, self.name)  # options that cannot load (a device map without accelerate)
+            except ValueError as exc:
+                return str(exc).removeprefix(f"{self.name}: ")
             return folder_problem(self.weights_dir(), self.weights_env)
         return None
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import ray
 import ray.exceptions
 
-from harvestbench.vlm.providers.base import Provider
+from harvestbench.vlm.providers.base import Provider, batch_of_one
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError
 
@@ -64,10 +64,7 @@ class ActorPool(Provider):
             self._idle.put_nowait(actor)
 
     async def complete(self, request: ModelRequest) -> ModelReply:
-        out = (await self.complete_batch([request]))[0]
-        if isinstance(out, ProviderError):
-            raise out
-        return out
+        return await batch_of_one(self, request)
 
     async def complete_batch(self, requests: Sequence[ModelRequest]) -> list[ModelReply | ProviderError]:
         actor = await self._idle.get()

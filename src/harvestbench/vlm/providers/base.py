@@ -148,3 +148,11 @@ class Provider(ABC):
 
     async def aclose(self) -> None:
         return None
+
+
+async def batch_of_one(provider: Provider, request: ModelRequest) -> ModelReply:
+    """`complete` of a provider whose own call is `complete_batch`: the request as a batch of one."""
+    out = (await provider.complete_batch([request]))[0]
+    if isinstance(out, ProviderError):
+        raise out
+    return out

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from harvestbench.vlm.images import ImageLimits
-from harvestbench.vlm.providers.base import Provider
+from harvestbench.vlm.providers.base import Provider, batch_of_one
 from harvestbench.vlm.providers.weights import LocalOptions, fingerprint, folder_problem, local_options
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ModelReply, ModelRequest, ProviderError, Usage
@@ -122,10 +122,7 @@ class TransformersProvider(Provider):
         return fingerprint(folder, local_options(entry.options, entry.name))
 
     async def complete(self, request: ModelRequest) -> ModelReply:
-        out = (await self.complete_batch([request]))[0]
-        if isinstance(out, ProviderError):
-            raise out
-        return out
+        return await batch_of_one(self, request)
 
     async def complete_batch(self, requests: Sequence[ModelRequest]) -> list[ModelReply | ProviderError]:
         return await asyncio.to_thread(self.generate_batch, list(requests))

@@ -39,11 +39,21 @@ class LocalOptions(BaseModel):
 
 
 def local_options(raw: dict[str, Any], name: str) -> LocalOptions:
+    """The entry's options, checked; a `device_map` without the `accelerate` package that
+    `transformers` shards with is an error here, before any sample runs (the lock leaves it out)."""
+    import importlib.util
+
     try:
-        return LocalOptions.model_validate(raw)
+        options = LocalOptions.model_validate(raw)
     except ValidationError as exc:
         e = exc.errors()[0]
         raise ValueError(f"{name}: options.{'.'.join(str(p) for p in e['loc'])}: {e['msg']}") from None
+    if options.device_map is not None and importlib.util.find_spec("accelerate") is None:
+        raise ValueError(
+            f"{name}: options.device_map {options.device_map!r} needs the accelerate package, which is not "
+            "installed (pip install accelerate), or leave device_map out to load one copy on one device"
+        )
+    return options
 
 
 def weight_files(folder: Path) -> list[Path]:
