@@ -61,7 +61,8 @@ def run_demo(
     """Run the demo config into `out`, continuing the demo run already there (nothing is deleted
     or renamed; a folder holding another config's run is refused). `new`: into the first of
     `out`, `<out>-2`, ... that holds no run and no other process holds."""
-    from harvestbench.report.build import CONSOLE_BY, build_report_shown, load_run, report_is_current
+    from harvestbench.report.build import CONSOLE_BY, build_report_shown, report_is_current
+    from harvestbench.report.compact import load_rows
     from harvestbench.report.rows import group_records
 
     console = make_console()
@@ -79,7 +80,7 @@ def run_demo(
         current = report_is_current(out)
         built = None if current else build_report_shown(out)
     report = out / "report.html"
-    latest = load_run(out)
+    latest = load_rows(out)
     console.print(summary_line(summary, out), highlight=False)
     if current:
         console.print(f"report up to date (records unchanged since it was built): {report}", highlight=False)

@@ -180,9 +180,23 @@ def boot_index(n: int, n_boot: int = 1000, seed: int = 0) -> np.ndarray:
     return rng.integers(0, n, size=(n_boot, n)) if n_boot > 0 and n > 0 else np.empty((0, n), int)
 
 
+def scene_parts(m: Metrics) -> tuple[float, ...]:
+    """One scene's (numerator, denominator) of every metric of the table, flat in the table's
+    order: all that aggregation reads of a scene (`table_aggregate_parts`)."""
+    return tuple(float(x) for spec in METRICS for x in spec.parts(m))
+
+
+def _parts(spec: MetricSpec, metrics: Sequence[Metrics]) -> np.ndarray:
+    return np.array([spec.parts(m) for m in metrics], float).reshape(-1, 2)
+
+
 def estimate(spec: MetricSpec, metrics: Sequence[Metrics], idx: np.ndarray) -> Estimate:
     """One metric over scenes, with its bootstrap interval on the resamples `idx`."""
-    parts = np.array([spec.parts(m) for m in metrics], float).reshape(-1, 2)
+    return estimate_parts(spec, _parts(spec, metrics), idx)
+
+
+def estimate_parts(spec: MetricSpec, parts: np.ndarray, idx: np.ndarray) -> Estimate:
+    """`estimate` from the scenes' (numerator, denominator) rows of the metric (n x 2)."""
     num, den = parts[:, 0], parts[:, 1]
     if spec.kind == "pooled":
         total = den.sum()
@@ -202,6 +216,14 @@ def table_aggregate(metrics: Sequence[Metrics], n_boot: int = 1000, seed: int = 
     return {spec.name: estimate(spec, metrics, idx) for spec in METRICS}
 
 
+def table_aggregate_parts(parts: np.ndarray, n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
+    """`table_aggregate` from the scenes' `scene_parts` (n x metrics x 2): the same numbers."""
+    if not len(parts):
+        raise ValueError("cannot aggregate zero scenes")
+    idx = boot_index(len(parts), n_boot, seed)
+    return {spec.name: estimate_parts(spec, np.ascontiguousarray(parts[:, j]), idx) for j, spec in enumerate(METRICS)}
+
+
 def paired_difference(
     spec: MetricSpec, a: Sequence[Metrics], b: Sequence[Metrics], n_boot: int = 1000, seed: int = 0
 ) -> Estimate:
@@ -209,10 +231,17 @@ def paired_difference(
     (the same scene resamples for both)."""
     if len(a) != len(b) or not a:
         raise ValueError("a paired difference needs the same, non-empty list of scenes on both sides")
-    idx = boot_index(len(a), n_boot, seed)
-    ea, eb = estimate(spec, a, idx), estimate(spec, b, idx)
-    pa = np.array([spec.parts(m) for m in a], float).reshape(-1, 2)
-    pb = np.array([spec.parts(m) for m in b], float).reshape(-1, 2)
+    return paired_difference_parts(spec, _parts(spec, a), _parts(spec, b), n_boot, seed)
+
+
+def paired_difference_parts(
+    spec: MetricSpec, pa: np.ndarray, pb: np.ndarray, n_boot: int = 1000, seed: int = 0
+) -> Estimate:
+    """`paired_difference` from both sides' (numerator, denominator) rows of the metric (n x 2)."""
+    if len(pa) != len(pb) or not len(pa):
+        raise ValueError("a paired difference needs the same, non-empty list of scenes on both sides")
+    idx = boot_index(len(pa), n_boot, seed)
+    ea, eb = estimate_parts(spec, pa, idx), estimate_parts(spec, pb, idx)
     if spec.kind == "pooled":
         da, db = pa[:, 1][idx].sum(axis=1), pb[:, 1][idx].sum(axis=1)
         ra = np.divide(pa[:, 0][idx].sum(axis=1), da, out=np.full(len(idx), np.nan), where=da > 0)

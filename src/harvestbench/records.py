@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import gc
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -132,12 +132,29 @@ def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def unscored(records: list[Record]) -> int:
+class Outcome(Protocol):
+    """What the error summaries read of a record (a `Record`, or a report's compact row)."""
+
+    @property
+    def status(self) -> str: ...
+    @property
+    def method(self) -> str: ...
+    @property
+    def error_kind(self) -> str | None: ...
+    @property
+    def error(self) -> str | None: ...
+    @property
+    def ok(self) -> bool: ...
+    @property
+    def breakdown(self) -> object: ...
+
+
+def unscored(records: Sequence[Outcome]) -> int:
     """How many scored records have no stored breakdown (written before schema 3)."""
     return sum(rec.ok and rec.breakdown is None for rec in records)
 
 
-def error_summary(records: list[Record]) -> list[str]:
+def error_summary(records: Sequence[Outcome]) -> list[str]:
     """One line per (method, error kind) of the records that errored, with a sample reason."""
     groups: dict[tuple[str, str], list[str]] = {}
     for rec in records:
@@ -152,31 +169,53 @@ def error_summary(records: list[Record]) -> list[str]:
 def read_records(run_dir: Path) -> list[Record]:
     """Every intact record in file order; a torn last line (a killed run) is dropped, and so is a
     line that is not a record (named on stderr), so one bad line never hides the others."""
+    robots: dict[RobotParams, RobotParams] = {}  # one object per distinct robot (frozen), not one per record
+    out = []
+    for _, rec in iter_records(run_dir):
+        rec.robot = robots.setdefault(rec.robot, rec.robot)
+        out.append(rec)
+    return out
+
+
+def iter_records(run_dir: Path) -> Iterator[tuple[int, Record]]:
+    """`read_records` as a stream: each intact record with the byte offset of its line
+    (`records_at` reads it again), one at a time, so a reader that keeps only what it needs of
+    each holds no more than that."""
     import sys
 
     path = run_dir / RECORDS
     if not path.is_file():
-        return []
-    out = []
-    # Tens of thousands of small objects: the cyclic collector would walk the growing list again
-    # and again (two thirds of the time); nothing read here forms a cycle.
+        return
+    # Tens of thousands of small objects: the cyclic collector would walk the reader's growing
+    # list again and again (two thirds of the time); nothing read here forms a cycle.
     collecting = gc.isenabled()
     gc.disable()
-    robots: dict[RobotParams, RobotParams] = {}  # one object per distinct robot (frozen), not one per record
     try:
         with path.open("rb") as fh:
+            offset = 0
             for n, line in enumerate(fh, start=1):
+                at, offset = offset, offset + len(line)
                 try:
                     rec = _record_of_line(line)
-                    rec.robot = robots.setdefault(rec.robot, rec.robot)
-                    out.append(rec)
                 except (json.JSONDecodeError, UnicodeDecodeError):
                     continue
                 except (ValidationError, TypeError, AttributeError, ValueError) as exc:
                     print(f"warning: {path}:{n}: not a record ({type(exc).__name__}); skipped", file=sys.stderr)
+                    continue
+                yield at, rec
     finally:
         if collecting:
             gc.enable()
+
+
+def records_at(path: Path, offsets: Sequence[int]) -> list[Record]:
+    """The records whose lines start at these byte offsets of a records file (from
+    `iter_records`), in the order given."""
+    out = []
+    with path.open("rb") as fh:
+        for at in offsets:
+            fh.seek(at)
+            out.append(_record_of_line(fh.readline()))
     return out
 
 

@@ -1,7 +1,8 @@
 """Everything `harvestbench report` writes, rebuilt from a run's records alone.
 
 Tables (Markdown, LaTeX booktabs, CSV) per grouping, figures (PNG and PDF) and `report.html`.
-Records are sorted by sample key first, so the outputs never depend on the order in which
+Records are read in one streaming pass into compact rows (`report.compact`: the parsed records
+are never all held) and sorted by sample key, so the outputs never depend on the order in which
 samples finished.
 """
 
@@ -18,7 +19,8 @@ import numpy as np
 
 from harvestbench.atomic import REPORT_DIRS, Staged, recover, report_lock
 from harvestbench.metric_table import METRICS
-from harvestbench.records import Record, latest_by_key, read_records
+from harvestbench.records import Record
+from harvestbench.report.compact import LIFTED, Row, load_records, load_rows
 from harvestbench.report.rows import (
     NO_VALUE,
     Group,
@@ -91,7 +93,7 @@ def csv_text(groups: list[Group], by: Sequence[str]) -> str:
     return buf.getvalue()
 
 
-def variant_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]]:
+def variant_table(records: Sequence[Row]) -> tuple[list[str], list[list[str]]]:
     """Table 3 shape: per variant and dataset, mean and std across models of each model's metric
     (no rows when the run has no model)."""
     cols = ["Variant", "Dataset", "Models", *(m.label for m in METRICS)]
@@ -116,7 +118,7 @@ def variant_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]
 VARIANT_NOTE = "Mean ± std across models (each model's pooled value); – where one model gives no spread."
 
 
-def variant_summary(records: Sequence[Record], table: tuple[list[str], list[list[str]]] | None = None) -> str:
+def variant_summary(records: Sequence[Row], table: tuple[list[str], list[list[str]]] | None = None) -> str:
     """tables/variants.md (`table`: the `variant_table` of these records, already made)."""
     from harvestbench.report.rows import markdown_table
 
@@ -127,22 +129,11 @@ def variant_summary(records: Sequence[Record], table: tuple[list[str], list[list
 # ---------------------------------------------------------------- build
 
 
-LIFTED = " + depth lifting"
-
-
 def load_run(run_dir: Path) -> list[Record]:
-    """The latest record of every sample, by key; a model record scored with depth-lifted
-    waypoints as well adds a derived row "<model> + depth lifting"."""
-    recs = latest_by_key(read_records(run_dir))
-    out: list[Record] = []
-    for k in sorted(recs):
-        rec = recs[k]
-        out.append(rec)
-        lifted = rec.metrics_depth_lifted
-        if rec.ok and lifted is not None and "n_harvested" in lifted:
-            sample = rec.sample.model_copy(update={"method": rec.method + LIFTED})
-            out.append(rec.model_copy(update={"key": k + "-lifted", "sample": sample, "metrics": lifted}))
-    return out
+    """The latest record of every sample, by key, all held; a model record scored with
+    depth-lifted waypoints as well adds a derived row "<model> + depth lifting". The report
+    itself reads `load_rows` (the same samples, compact)."""
+    return load_records(run_dir)
 
 
 @dataclass(frozen=True)
@@ -156,7 +147,7 @@ class Built:
 
     def console_groups(self, run_dir: Path) -> list[Group]:
         """The rows by method and dataset (the console's table)."""
-        return self.groups if self.by == CONSOLE_BY else group_records(load_run(run_dir), CONSOLE_BY)
+        return self.groups if self.by == CONSOLE_BY else group_records(load_rows(run_dir), CONSOLE_BY)
 
 
 CONSOLE_BY = ["method", "dataset"]
@@ -206,7 +197,7 @@ def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequenc
     cfg, by, figs = _report_inputs(run_dir, group_by, figures)
     with report_lock(run_dir):  # one report at a time; the records read once, inside it
         inputs = stamp_inputs(run_dir, by, figs)  # before the read: records appended meanwhile make it stale
-        records = load_run(run_dir)
+        records = load_rows(run_dir, errors="errors" in figs)
         if not records:
             raise ValueError(f"{run_dir}: no records to report")
         recover(run_dir, *REPORT_DIRS)
@@ -218,7 +209,7 @@ def build(run_dir: Path, group_by: Sequence[str] | None = None, figures: Sequenc
 
 
 def _stage_outputs(
-    stage: Staged, run_dir: Path, records: list[Record], by: list[str], figs: list[str], cfg: dict[str, Any]
+    stage: Staged, run_dir: Path, records: list[Row], by: list[str], figs: list[str], cfg: dict[str, Any]
 ) -> list[Group]:
     """Every output of the report, written into `stage` (renamed into place by its commit)."""
     groups = group_records(records, by)

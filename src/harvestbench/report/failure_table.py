@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from harvestbench.failures import FRUIT_CATEGORIES, OUT_OF_REACH, WAYPOINT_CATEGORIES
-from harvestbench.records import Record
+from harvestbench.report.compact import Row
 from harvestbench.report.rows import group_order
 
 
@@ -46,7 +46,7 @@ class FailureRow:
         )
 
 
-def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> list[FailureRow]:
+def failure_rows(records: Sequence[Row], label: Callable[[Row], str]) -> list[FailureRow]:
     """Summed categories per (row label, dataset), in the order of the results table
     (`group_order`), from the breakdowns the records store (a record written before schema 3 has
     none: see `unscored`)."""
@@ -57,20 +57,15 @@ def failure_rows(records: Sequence[Record], label: Callable[[Record], str]) -> l
             continue
         name = label(rec)
         row = rows.setdefault((name, rec.sample.dataset), FailureRow(name, rec.sample.dataset))
-        row.fruit.update(b.fruit)
-        row.waypoints.update(b.waypoints)
-        if rec.sample.rows > 1 and rec.plan is not None and OUT_OF_REACH in b.waypoints:
-            robot = rec.robot_config()
-            arms = [k for k, arm in enumerate(rec.plan.arm_waypoints()) for _ in arm]
-            if len(arms) == len(b.waypoints):
-                row.out_of_reach_by_arm.update(
-                    robot.arm_name(k) for k, c in zip(arms, b.waypoints, strict=True) if c == OUT_OF_REACH
-                )
-        parks = rec.solver.get("parking_waypoints") if rec.solver is not None else None
+        row.fruit.update(dict(b.fruit))
+        waypoints = dict(b.waypoints)
+        row.waypoints.update(waypoints)
+        row.out_of_reach_by_arm.update(dict(b.out_of_reach_by_arm))
+        parks = rec.solver.parking_waypoints if rec.solver is not None else None
         if isinstance(parks, int) and parks > 0:
             row.parked_scenes += 1
             row.parking_waypoints += parks
-            row.parked_unreachable += sum(c == "unreachable" for c in b.waypoints)
+            row.parked_unreachable += waypoints.get("unreachable", 0)
     return [rows[k] for k in sorted(rows, key=group_order)]
 
 

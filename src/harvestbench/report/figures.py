@@ -1,17 +1,19 @@
 """Run figures (PNG and PDF): harvested ratio vs delta, metrics vs fruit count and vs arm count,
 lateral vs depth error, the paper's qualitative figure, and makespan and harvested ratio by arm
 layout. The figure table holds them by name (a run config's `figures:`); adding a figure is one
-function and one `register_figure` call."""
+function and one `register_figure` call. The shipped figures read the report's compact rows
+(`report.compact`); a figure registered from outside gets the full records, read again for it."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from harvestbench.metric_table import DELTAS
+from harvestbench.report.compact import Row, full_records, unpacked
 from harvestbench.table import Table
 
 if TYPE_CHECKING:
@@ -19,8 +21,10 @@ if TYPE_CHECKING:
 
 # A figure: the run's records (those that did not error) and the figures folder -> the files written.
 FigureFn = Callable[[Sequence["Record"], Path], list[Path]]
+RowFigureFn = Callable[[Sequence[Row], Path], list[Path]]  # a shipped figure: the report's rows
 
 FIGURES: Table[FigureFn] = Table("figure")
+_OF_ROWS: dict[str, RowFigureFn] = {}  # the shipped figures, by name, while not replaced
 
 
 def register_figure(name: str, fn: FigureFn, *, replace: bool = False) -> FigureFn:
@@ -50,13 +54,27 @@ def save_figure(fig: Any, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def make_figures(records: Sequence[Record], out: Path, names: Sequence[str]) -> list[Path]:
+def _shipped(name: str, fn: RowFigureFn) -> None:
+    """Register a figure of the package: it reads the report's rows."""
+    _OF_ROWS[name] = fn
+    register_figure(name, cast(FigureFn, fn))
+
+
+def make_figures(records: Sequence[Row], out: Path, names: Sequence[str]) -> list[Path]:
+    """The figures `names` of these rows (the run's rows that did not error); a figure registered
+    from outside is given their full records, read again once for all such figures."""
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise ValueError(f"unknown figures {unknown}; choose from {', '.join(FIGURES)}")
     paths: list[Path] = []
+    full: list[Record] | None = None
     for n in names:
-        paths += FIGURES[n](records, out)
+        fn = FIGURES[n]
+        if _OF_ROWS.get(n) is cast(RowFigureFn, fn):
+            paths += _OF_ROWS[n](records, out)
+            continue
+        full = full_records(records) if full is None else full
+        paths += fn(full, out)
     return paths
 
 
@@ -65,7 +83,7 @@ def shown_name(dataset: str) -> str:
     return Path(dataset).name or dataset
 
 
-def _datasets(records: Sequence[Record]) -> list[str]:
+def _datasets(records: Sequence[Row]) -> list[str]:
     return sorted({r.sample.dataset for r in records})
 
 
@@ -81,7 +99,7 @@ def line_style(k: int) -> dict[str, Any]:
             "zorder": 2 + 0.1 * k}  # fmt: skip
 
 
-def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_harvested_vs_delta(records: Sequence[Row], out: Path) -> list[Path]:
     """Harvested ratio against delta, one panel per dataset (crop); rows with the same values stay
     visible (`line_style`)."""
     from harvestbench.report.rows import scored_groups
@@ -102,7 +120,7 @@ def fig_harvested_vs_delta(records: Sequence[Record], out: Path) -> list[Path]:
     return save_figure(fig, out, "harvested_vs_delta")
 
 
-def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
+def _versus(records: Sequence[Row], out: Path, field: str, name: str, xlabel: str) -> list[Path]:
     """Three metrics against `field`, one row of panels per dataset (crop), never pooled."""
     from harvestbench.report.rows import group_records, scored_groups
 
@@ -125,17 +143,18 @@ def _versus(records: Sequence[Record], out: Path, field: str, name: str, xlabel:
     return save_figure(fig, out, name)
 
 
-def fig_fruit_count(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_fruit_count(records: Sequence[Row], out: Path) -> list[Path]:
     return _versus(records, out, "fruit_group", "fruit_count", "fruit per scene")
 
 
-def fig_arm_count(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_arm_count(records: Sequence[Row], out: Path) -> list[Path]:
     return _versus(records, out, "arms", "arm_count", "arms")
 
 
-def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_errors(records: Sequence[Row], out: Path) -> list[Path]:
     """Median lateral against median depth error of the matched pairs, one panel per dataset;
-    each point is labelled, and points that coincide are spread a little so that none hides."""
+    each point is labelled, and points that coincide are spread a little so that none hides (the
+    rows must keep their per-fruit errors: `load_rows(errors=True)`)."""
     from harvestbench.report.rows import group_records
 
     plt = pyplot()
@@ -144,8 +163,10 @@ def fig_errors(records: Sequence[Record], out: Path) -> list[Path]:
     for ax, ds in zip(axes[0], datasets, strict=True):
         points = []
         for k, g in enumerate(group_records([r for r in records if r.sample.dataset == ds], ["method"])):
-            lat = [e for r in g.records if r.metrics for e in r.metrics.lateral_errors_m]
-            dep = [e for r in g.records if r.metrics for e in r.metrics.depth_errors_m]
+            if any(r.lateral_errors_m is None for r in g.records):
+                raise ValueError("the errors figure needs rows read with their per-fruit errors")
+            lat = [e for r in g.records for e in unpacked(r.lateral_errors_m)]
+            dep = [e for r in g.records for e in unpacked(r.depth_errors_m)]
             if lat:
                 points.append((k, g.get("method"), float(np.median(lat)), float(np.median(dep))))
         mid = (min(p[2] for p in points) + max(p[2] for p in points)) / 2 if points else 0.0
@@ -174,7 +195,7 @@ def plan_points(rec: Record) -> list[list[list[float]]]:
     return rec.plan.arm_waypoints() if rec.plan else []
 
 
-def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_qualitative(records: Sequence[Row], out: Path) -> list[Path]:
     """Input image; 3D localisation; optimal trajectory; one panel per model (planned fruit red, missed grey)."""
     from harvestbench.report.rows import label
     from harvestbench.report.scenes import shown_scene
@@ -185,11 +206,13 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     paths: list[Path] = []
     scenes = sorted({(r.sample.dataset, r.sample.scene) for r in records})
     for ds, sid in scenes[:4]:
-        recs = [r for r in records if r.sample.scene == sid and r.sample.dataset == ds]
-        scene = shown_scene(recs[0].scene_dir)
+        rows = [r for r in records if r.sample.scene == sid and r.sample.dataset == ds]
+        scene = shown_scene(rows[0].scene_dir)
         if scene is None:
             continue
-        panels = sorted(recs, key=_panel_order)  # the optimal plan first, then the table's order
+        recs = full_records(rows)  # read again: plans, robots, distances, perceived centres
+        panels = sorted(zip(rows, recs, strict=True), key=lambda pr: _panel_order(pr[0]))  # optimal first
+        shown = [row for row, _ in panels]
         n = 2 + len(panels)
         fig = plt.figure(figsize=(4 * n, 4))
         ax = fig.add_subplot(1, n, 1)
@@ -211,7 +234,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
         ax3.set_xlabel("X")
         ax3.set_ylabel("Y")
         ax3.set_zlabel("Z")
-        for k, rec in enumerate(panels, start=3):
+        for k, (row, rec) in enumerate(panels, start=3):
             ax = fig.add_subplot(1, n, k)
             arms = plan_points(rec)
             robot = rec.robot_config()
@@ -227,7 +250,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
                     p = np.array(([list(home)] if home is not None else []) + [q for q in pts if len(q) == 3], float)
                     ax.plot(p[:, 0], p[:, 2], "-o", ms=3, color=f"C{a}", label=f"Arm_{a + 1}")
             dist = rec.metrics.trajectory_distance_m if rec.metrics else float("nan")
-            ax.set_title(f"{label(rec)}{_panel_extra(rec, panels)}: {dist:.1f} m", fontsize=13)
+            ax.set_title(f"{label(row)}{_panel_extra(row, shown)}: {dist:.1f} m", fontsize=13)
             ax.set_xlabel("X (m)")
             ax.set_ylabel("Z (m)")
         fig.suptitle(f"{sid}: fruit within 0.25 m of a waypoint red, missed grey; squares = arm homes; "
@@ -238,7 +261,7 @@ def fig_qualitative(records: Sequence[Record], out: Path) -> list[Path]:
     return paths
 
 
-def _panel_order(rec: Record) -> tuple[Any, ...]:
+def _panel_order(rec: Row) -> tuple[Any, ...]:
     """The optimal planner first, then the other planners in the table's order, then the models
     by name (and a model's samples by variant and arms)."""
     from harvestbench.report.rows import group_order, label
@@ -246,7 +269,7 @@ def _panel_order(rec: Record) -> tuple[Any, ...]:
     return (rec.method != "optimal", group_order((label(rec),)), rec.sample.variant, rec.sample.arms)
 
 
-def _panel_extra(rec: Record, panels: Sequence[Record]) -> str:
+def _panel_extra(rec: Row, panels: Sequence[Row]) -> str:
     """The variant of a panel whose row name another panel of the figure shares ("" where none)."""
     from harvestbench.report.rows import label
 
@@ -263,7 +286,7 @@ def _picked(centers: np.ndarray, arms: list[list[list[float]]], delta: float = 0
     return out
 
 
-def fig_layouts(records: Sequence[Record], out: Path) -> list[Path]:
+def fig_layouts(records: Sequence[Row], out: Path) -> list[Path]:
     """Makespan and harvested ratio (δ=0.25) against the layout, one line per method and total arm
     count (layouts of one arm count joined), one row of panels per dataset."""
     from harvestbench.report.layouts import layout_columns, layout_label
@@ -300,9 +323,9 @@ def fig_layouts(records: Sequence[Record], out: Path) -> list[Path]:
     return save_figure(fig, out, "layouts")
 
 
-register_figure("harvested_vs_delta", fig_harvested_vs_delta)
-register_figure("fruit_count", fig_fruit_count)
-register_figure("arm_count", fig_arm_count)
-register_figure("errors", fig_errors)
-register_figure("qualitative", fig_qualitative)
-register_figure("layouts", fig_layouts)
+_shipped("harvested_vs_delta", fig_harvested_vs_delta)
+_shipped("fruit_count", fig_fruit_count)
+_shipped("arm_count", fig_arm_count)
+_shipped("errors", fig_errors)
+_shipped("qualitative", fig_qualitative)
+_shipped("layouts", fig_layouts)

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from harvestbench.metric_table import DELTAS, METRICS, MetricSpec
-from harvestbench.records import Record
+from harvestbench.report.compact import Row
 from harvestbench.report.failure_table import FAILURE_NOTE, PARKING_NOTE, REACH_NOTE, FailureRow, failure_table
 from harvestbench.report.page_assets import BROWSER_END, BROWSER_START, HEAD, SCRIPT
 from harvestbench.report.paired import PairedRow, paired_table
@@ -63,7 +63,7 @@ DATASET_NOTES = {
 @dataclass
 class ReportData:
     run_dir: Path
-    records: Sequence[Record]
+    records: Sequence[Row]  # the report's rows (`report.compact`)
     groups: list[Group]
     by: Sequence[str]
     figures: Sequence[Path]

@@ -11,8 +11,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from harvestbench.metric_table import Estimate, MetricSpec, metric, paired_difference
-from harvestbench.records import Record
+import numpy as np
+
+from harvestbench.metric_table import METRICS, Estimate, MetricSpec, metric, paired_difference_parts
+from harvestbench.report.compact import Row
 
 BASELINE = ("V1", "none", "none")
 COMPARED = ("harvested@0.25", "detection", "order_violation", "trajectory_distance_m")
@@ -31,13 +33,13 @@ class PairedRow:
         return e.lo > 0 or e.hi < 0
 
 
-def _condition(rec: Record) -> tuple[str, str, str]:
+def _condition(rec: Row) -> tuple[str, str, str]:
     return (rec.sample.variant, rec.sample.zone, rec.sample.depth)
 
 
-def paired_rows(records: Sequence[Record], compared: Sequence[str] = COMPARED) -> list[PairedRow]:
+def paired_rows(records: Sequence[Row], compared: Sequence[str] = COMPARED) -> list[PairedRow]:
     """Every (model, dataset, condition) with paired scenes against the baseline condition."""
-    by: dict[tuple[str, str, tuple[str, str, str]], dict[tuple[str, int, int, str, int], Record]] = {}
+    by: dict[tuple[str, str, tuple[str, str, str]], dict[tuple[str, int, int, str, int], Row]] = {}
     for r in records:
         if r.ok and r.sample.kind == "model":
             key = (r.method, r.sample.dataset, _condition(r))
@@ -52,10 +54,21 @@ def paired_rows(records: Sequence[Record], compared: Sequence[str] = COMPARED) -
         keys = sorted(set(recs) & set(base))
         if not keys:
             continue
-        a = [m for k in keys if (m := base[k].metrics) is not None]  # every record here is ok
-        b = [m for k in keys if (m := recs[k].metrics) is not None]
-        out.append(PairedRow(method, dataset, cond, len(keys), {s.name: paired_difference(s, a, b) for s in specs}))
+        a, b = _parts([base[k] for k in keys]), _parts([recs[k] for k in keys])  # every row here is ok
+        diffs = {s.name: paired_difference_parts(s, _of(a, s), _of(b, s)) for s in specs}
+        out.append(PairedRow(method, dataset, cond, len(keys), diffs))
     return out
+
+
+def _parts(rows: Sequence[Row]) -> np.ndarray:
+    """The rows' `scene_parts` (rows x metrics x 2)."""
+    data = b"".join(r.parts for r in rows if r.parts is not None)
+    return np.frombuffer(data, float).reshape(-1, len(METRICS), 2)
+
+
+def _of(parts: np.ndarray, spec: MetricSpec) -> np.ndarray:
+    """One metric's (numerator, denominator) rows."""
+    return np.ascontiguousarray(parts[:, [m.name for m in METRICS].index(spec.name)])
 
 
 def _fmt(e: Estimate, spec: MetricSpec) -> str:

@@ -2,7 +2,7 @@
 recall at IoU 0.5, recall per visible-fraction class of the ground truth (KITTI-style), precision
 over the labelled region and the 3D error of matched fruit, pooled over the scenes from each
 record's `perception` (one record per pipeline, dataset and scene: arm counts and repeats perceive
-the same image)."""
+the same image); what it reads of each record is kept as a `compact.PerceptionBrief`."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.records import Record
+from harvestbench.report.compact import Row
 from harvestbench.report.rows import markdown_table
 
 # the classes `perception.pipeline.VISIBILITY_CLASSES` writes into each record, in their order
@@ -27,48 +27,40 @@ PERCEPTION_NOTE = (
 )
 
 
-def _pool(records: Sequence[Record]) -> dict[tuple[str, str], dict[str, Any]]:
+def _pool(records: Sequence[Row]) -> dict[tuple[str, str], dict[str, Any]]:
     pools: dict[tuple[str, str], dict[str, Any]] = {}
     seen: set[tuple[str, str, str]] = set()
     for rec in records:
         per = rec.perception
         if per is None:
             continue
-        label = str(per.pipeline.get("label", rec.method))
-        ident = (label, rec.sample.dataset, rec.sample.scene)
+        ident = (per.label, rec.sample.dataset, rec.sample.scene)
         if ident in seen:
             continue
         seen.add(ident)
         p = pools.setdefault(
-            (label, rec.sample.dataset),
+            (per.label, rec.sample.dataset),
             {"scenes": 0, "n_gt": 0, "n_det": 0, "matched": 0, "region": [0, 0], "errors": [], "classes": {}},
         )
-        acc = per.accuracy
         p["scenes"] += 1
-        for k, src in (("n_gt", "n_gt"), ("n_det", "n_detections"), ("matched", "matched_iou50")):
-            p[k] += _int(acc.get(src))
-        region = per.labelled_region
-        p["region"][0] += _int(region.get("matched"))
-        p["region"][1] += _int(region.get("in_region"))
+        p["n_gt"] += per.n_gt
+        p["n_det"] += per.n_det
+        p["matched"] += per.matched
+        p["region"][0] += per.region_matched
+        p["region"][1] += per.region_in
         p["errors"] += list(per.center_errors_m)
-        by_vis = acc.get("recall_by_visibility")
-        for c, v in by_vis.items() if isinstance(by_vis, dict) else []:
-            if isinstance(v, dict):
-                tally = p["classes"].setdefault(c, [0, 0])
-                tally[0] += _int(v.get("n_gt"))
-                tally[1] += _int(v.get("matched"))
+        for c, n_gt, matched in per.classes:
+            tally = p["classes"].setdefault(c, [0, 0])
+            tally[0] += n_gt
+            tally[1] += matched
     return pools
-
-
-def _int(v: object) -> int:
-    return int(v) if isinstance(v, int | float) else 0
 
 
 def _ratio(num: int, den: int) -> str:
     return f"{num / den:.3f}" if den else "-"
 
 
-def perception_table(records: Sequence[Record]) -> tuple[list[str], list[list[str]]]:
+def perception_table(records: Sequence[Row]) -> tuple[list[str], list[list[str]]]:
     """(header, rows): one row per Traditional pipeline and dataset (no rows without perception)."""
     head = ["Pipeline", "Dataset", "Scenes", "GT fruit", "Detections", "Precision", "Recall"]
     head += [f"Recall {c} visible" for c in CLASSES] + ["Unknown visibility", "Region precision", "3D error median"]
@@ -87,7 +79,7 @@ def perception_table(records: Sequence[Record]) -> tuple[list[str], list[list[st
     return head, rows
 
 
-def perception_markdown(records: Sequence[Record]) -> str:
+def perception_markdown(records: Sequence[Row]) -> str:
     """tables/perception.md ("" when the run has no Traditional pipeline)."""
     head, rows = perception_table(records)
     return markdown_table(head, rows, PERCEPTION_NOTE) if rows else ""

@@ -1,5 +1,6 @@
-"""Result rows: records grouped by fields, each row aggregated over its done samples with the
-metric table, and the cells every table (Markdown, LaTeX, CSV, console, HTML) shows for it."""
+"""Result rows: the report's rows (`report.compact`, one per sample) grouped by fields, each
+aggregated over its done samples with the metric table, and the cells every table (Markdown,
+LaTeX, CSV, console, HTML) shows for it."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from harvestbench.methods import PLANNERS, planner_label
-from harvestbench.metric_table import DELTAS, METRICS, Estimate, MetricSpec, table_aggregate
-from harvestbench.records import Record
+from harvestbench.methods import PLANNERS
+from harvestbench.metric_table import DELTAS, METRICS, Estimate, MetricSpec, table_aggregate_parts
+from harvestbench.report.compact import Row
 
 
 @dataclass(frozen=True)
@@ -44,24 +45,23 @@ def rows_shared() -> Iterator[None]:
         _SHARED.pop()
 
 
-def row_stats(records: Sequence[Record], ci: bool = True) -> RowStats:
+def row_stats(records: Sequence[Row], ci: bool = True) -> RowStats:
     """The row's metrics; `ci=False`: the values alone (each interval is the value itself)."""
     key = (ci, tuple(map(id, records)))
     if _SHARED and key in _SHARED[-1]:
         return _SHARED[-1][key]
-    ms = [r.metrics for r in records if r.metrics is not None]
-    stats = RowStats(len(ms), sum(int(m["n_gt"]) for m in ms), table_aggregate(ms, n_boot=1000 if ci else 0))
+    scored = [r for r in records if r.parts is not None]
+    parts = np.frombuffer(b"".join(r.parts for r in scored if r.parts is not None), float)
+    agg = table_aggregate_parts(parts.reshape(len(scored), len(METRICS), 2), n_boot=1000 if ci else 0)
+    stats = RowStats(len(scored), sum(r.n_gt for r in scored), agg)
     if _SHARED:
         _SHARED[-1][key] = stats
     return stats
 
 
-def label(rec: Record) -> str:
+def label(rec: Row) -> str:
     """The row name: a model's name, a planner's label, or a Traditional pipeline's own label."""
-    if rec.sample.kind != "planner":
-        return rec.method
-    pipeline = rec.perception.pipeline if rec.perception is not None else None
-    return str(pipeline["label"]) if isinstance(pipeline, dict) and "label" in pipeline else planner_label(rec.method)
+    return rec.label
 
 
 @dataclass(frozen=True)
@@ -69,9 +69,9 @@ class Group:
     """One table row: its `done` records (aggregated) and its `error` records (counted only)."""
 
     keys: tuple[tuple[str, str], ...]  # (field, value)
-    records: tuple[Record, ...]
+    records: tuple[Row, ...]
     agg: RowStats | None  # None when no sample of the row produced output: no metric is shown
-    errors: tuple[Record, ...] = ()
+    errors: tuple[Row, ...] = ()
 
     def get(self, name: str) -> str:
         return dict(self.keys).get(name, "")
@@ -91,7 +91,7 @@ class Group:
         return sum(t is None for t in self._tokens())
 
     def _tokens(self) -> list[int | None]:
-        return [r.usage.total_tokens if r.usage else None for r in self.records if r.sample.kind == "model"]
+        return [r.tokens for r in self.records if r.sample.kind == "model"]
 
     @property
     def cost_usd(self) -> float | None:
@@ -103,19 +103,19 @@ class Group:
         return Counter(r.error_kind or "unknown" for r in self.errors)
 
 
-def layout_name(rec: Record) -> str:
+def layout_name(rec: Row) -> str:
     """The robot's layout, rows x arms per row (`1x3` for one row of 3 arms)."""
     return f"{rec.sample.rows}x{rec.sample.arms // rec.sample.rows}"
 
 
-def array_label(rec: Record) -> str:
+def array_label(rec: Row) -> str:
     """The row name with, for an arm array, its layout and partition (`Optimal planner [2x2 equal_load]`)."""
     if rec.sample.rows == 1:
         return label(rec)
     return f"{label(rec)} [{layout_name(rec)} {rec.sample.partition}]"
 
 
-def field_value(rec: Record, name: str) -> str:
+def field_value(rec: Row, name: str) -> str:
     if name == "method":
         return label(rec)
     if name == "layout":
@@ -125,10 +125,10 @@ def field_value(rec: Record, name: str) -> str:
     return str(getattr(rec.sample, name, ""))
 
 
-def group_records(records: Sequence[Record], by: Sequence[str], ci: bool = True) -> list[Group]:
+def group_records(records: Sequence[Row], by: Sequence[str], ci: bool = True) -> list[Group]:
     """Rows by the fields `by`; error records are kept apart and take part in no aggregate.
     `ci=False`: rows whose values alone are read (no bootstrap)."""
-    buckets: dict[tuple[str, ...], list[Record]] = {}
+    buckets: dict[tuple[str, ...], list[Row]] = {}
     for rec in records:
         buckets.setdefault(tuple(field_value(rec, f) for f in by), []).append(rec)
     out = []
@@ -140,7 +140,7 @@ def group_records(records: Sequence[Record], by: Sequence[str], ci: bool = True)
     return out
 
 
-def scored_groups(records: Sequence[Record], by: Sequence[str]) -> list[tuple[Group, RowStats]]:
+def scored_groups(records: Sequence[Row], by: Sequence[str]) -> list[tuple[Group, RowStats]]:
     """The rows that have metrics, each with its aggregate (what figures plot)."""
     return [(g, g.agg) for g in group_records(records, by) if g.agg is not None]
 
@@ -233,12 +233,11 @@ def solver_notes(groups: Sequence[Group]) -> list[str]:
     """For rows planned by the optimal planner: on how many scenes optimality was proven."""
     out = []
     for g in groups:
-        reports = [r.solver for r in g.records if r.solver]
-        reports = [s for s in reports if s.get("planner") == "optimal"]
+        reports = [s for r in g.records if (s := r.solver) is not None and s.planner == "optimal"]
         if not reports:
             continue
-        proven = sum(s.get("status") == "optimal" for s in reports)
-        parked = sum(bool(s.get("parking_waypoints")) for s in reports)
+        proven = sum(s.status == "optimal" for s in reports)
+        parked = sum(bool(s.parking_waypoints) for s in reports)
         name = ", ".join(v for _, v in g.keys)
         extra = f"; {parked} needed parking waypoints (optimality not proven there)" if parked else ""
         out.append(

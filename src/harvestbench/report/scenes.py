@@ -1,7 +1,8 @@
 """The report's scene browser (`scene_payload`) and the scenes a report shows images of (its
 thumbnails, the qualitative figure), each folder loaded at most once per report. Nothing else in
 a report reads a scene folder: the tables and the failure analysis come from the records alone,
-so a run folder copied without its scenes reports everything but the images."""
+so a run folder copied without its scenes reports everything but the images. The browser reads
+again, from the records file, only the records it shows (one per table row and scene)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from harvestbench.records import Record
+from harvestbench.report.compact import Row, full_records
 from harvestbench.report.rows import label
 from harvestbench.scene import Scene, SceneError
 
@@ -161,7 +162,7 @@ def card_metrics(m: Any) -> list[tuple[str, str]]:
     return out
 
 
-def scene_list(records: Sequence[Record]) -> str:
+def scene_list(records: Sequence[Row]) -> str:
     """The scene browser's list: one button per scene, in the order of `scene_payload`."""
     import html
 
@@ -173,11 +174,11 @@ def scene_list(records: Sequence[Record]) -> str:
     return f'<ul id="scenes" aria-label="scenes">{items}</ul>'
 
 
-def _shown_samples(recs: Sequence[Record]) -> list[tuple[Record, int]]:
+def _shown_samples(recs: Sequence[Row]) -> list[tuple[Row, int]]:
     """One record per row of the tables (method, variant, zone, depth, arms, layout) of one scene,
     with how many repeats that row has there: the lowest repeat that is `done`, else the lowest
     repeat. The browser's size then grows with the rows and scenes, not with the repeats."""
-    groups: dict[tuple[Any, ...], list[Record]] = {}
+    groups: dict[tuple[Any, ...], list[Row]] = {}
     for r in recs:
         s = r.sample
         key = (label(r), s.variant, s.zone, s.depth, s.arms, s.rows, s.partition if s.rows > 1 else "")
@@ -185,13 +186,13 @@ def _shown_samples(recs: Sequence[Record]) -> list[tuple[Record, int]]:
     return [(min(g, key=lambda r: (not r.ok, r.sample.repeat)), len(g)) for g in groups.values()]
 
 
-def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
+def scene_payload(records: Sequence[Row]) -> list[dict[str, Any]]:
     """The scene browser's data: per scene its image and fruit (where its folder can be read) and,
     per row of the tables, one sample's metrics, paths and stored failure categories
     (`_shown_samples`)."""
-    by_scene: dict[tuple[str, str], list[Record]] = {}
-    for r in records:
-        by_scene.setdefault((r.sample.dataset, r.sample.scene), []).append(r)
+    by_scene: dict[tuple[str, str], list[Row]] = {}
+    for one in records:
+        by_scene.setdefault((one.sample.dataset, one.sample.scene), []).append(one)
     out = []
     for (ds, sid), recs in sorted(by_scene.items()):
         scene = shown_scene(recs[0].scene_dir)
@@ -205,13 +206,14 @@ def scene_payload(records: Sequence[Record]) -> list[dict[str, Any]]:
             item["fruit"] = [_proj(cam, f.center, scale) for f in scene.fruits]
         if thumb is not None and scene is not None:
             item.update(image=thumb[0], w=round(scene.camera.width * scale), h=round(scene.camera.height * scale))
-        for r, repeats in _shown_samples(recs):
+        shown = _shown_samples(recs)
+        for (row, repeats), r in zip(shown, full_records([row for row, _ in shown]), strict=True):
             m = r.metrics
             b = r.breakdown if r.ok else None
             arms = r.plan.arm_waypoints() if r.plan else []
             item["samples"].append(
                 {
-                    "method": label(r), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
+                    "method": label(row), "variant": r.sample.variant, "zone": r.sample.zone, "depth": r.sample.depth,
                     "arms": r.sample.arms, "status": r.status, "parse_status": r.parse_status,
                     "repeat": r.sample.repeat, "repeats": repeats,
                     "reply": (r.reply or "")[:REPLY_CHARS], "error": r.error,
