@@ -210,6 +210,7 @@ def test_score_reply_parses_all_arms_of_the_array() -> None:
 def test_paired_comparisons_pair_samples_of_one_layout() -> None:
     from harvestbench.data.samples import Sample
     from harvestbench.records import Record
+    from harvestbench.report.compact import rows_of
     from harvestbench.report.paired import paired_rows
 
     scene = make_scene(FRUIT)
@@ -219,6 +220,6 @@ def test_paired_comparisons_pair_samples_of_one_layout() -> None:
     for variant, rows, metrics in (("V1", 1, empty), ("V1", 2, good), ("V2", 1, empty), ("V2", 2, good)):
         s = Sample.of("d", "", "hand", "<5", "m", "model", variant, "none", "none", 4, 0, rows)
         recs.append(Record.model_validate({"key": s.key, "sample": s.to_json(), "status": "done", "metrics": metrics}))
-    (row,) = paired_rows(recs)
+    (row,) = paired_rows(rows_of(recs))
     # each V2 sample against the V1 sample of its own layout: no difference (mixing layouts would give one)
     assert row.n_pairs == 2 and row.diffs["harvested@0.25"].value == 0.0

@@ -17,6 +17,7 @@ from harvestbench.cli import app
 from harvestbench.record_parts import PlannerReportJSON
 from harvestbench.report import figures
 from harvestbench.report.build import build_report, load_run
+from harvestbench.report.compact import rows_of
 from harvestbench.report.failure_table import PARKING_NOTE, failure_rows
 from harvestbench.report.rows import label
 from loopback import loopback_registry
@@ -115,7 +116,7 @@ def test_parking_waypoints_are_explained_and_counted_as_measured(tmp_path: Path,
     run_dir = _run(tmp_path, synth_dir, ["optimal", "zone"], [])
     records = load_run(run_dir)
     assert all(not (r.solver and r.solver.get("parking_waypoints")) for r in records)
-    plain = failure_rows(records, label)
+    plain = failure_rows(rows_of(records), label)
     assert all(not r.parking_note() for r in plain)
     # a plan of the parking fallback (as planners/parking.py reports it): its row says so
     parked = [
@@ -124,7 +125,7 @@ def test_parking_waypoints_are_explained_and_counted_as_measured(tmp_path: Path,
         if r.solver is not None and r.method == "optimal" else r
         for r in records
     ]  # fmt: skip
-    rows = failure_rows(parked, label)
+    rows = failure_rows(rows_of(parked), label)
     assert [(r.method, r.dataset, r.fruit, r.waypoints) for r in rows] == [
         (r.method, r.dataset, r.fruit, r.waypoints) for r in plain
     ]  # the breakdown is what was measured
@@ -133,10 +134,10 @@ def test_parking_waypoints_are_explained_and_counted_as_measured(tmp_path: Path,
     for r in rows:
         if r.method == "Optimal planner":  # one parking waypoint per plan, each plan of the row
             assert f": {r.parked_scenes} parking waypoints in {r.parked_scenes} plans; " in r.parking_note()
-    html = failures_html(ReportData(run_dir, parked, [], ["method"], [], {}, failures=rows))
+    html = failures_html(ReportData(run_dir, rows_of(parked), [], ["method"], [], {}, failures=rows))
     assert PARKING_NOTE.split(":")[0] in html and "outside the fruit" in html
     assert "Parking waypoints" not in failures_html(
-        ReportData(run_dir, records, [], ["method"], [], {}, failures=plain)
+        ReportData(run_dir, rows_of(records), [], ["method"], [], {}, failures=plain)
     )
 
 
@@ -161,5 +162,5 @@ def test_the_error_figure_of_rows_without_a_matched_waypoint_says_so_without_a_w
     empty = Record.model_validate({"key": "k", "status": "done", "sample": sample, "metrics": metrics})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        paths = figures.fig_errors([empty], tmp_path)
+        paths = figures.fig_errors(rows_of([empty]), tmp_path)
     assert paths and all(p.is_file() for p in paths)

@@ -166,6 +166,7 @@ def test_the_scene_browser_shows_one_sample_per_row_and_scene_whatever_the_repea
     of each (method, variant, zone, depth, arms), the lowest repeat that is done, with the number
     of repeats beside it."""
     from harvestbench.records import Record
+    from harvestbench.report.compact import rows_of
     from harvestbench.report.scenes import scene_payload
 
     base = [Record.from_json(json.loads(line)) for line in (V2_RUN / RECORDS).read_text().splitlines()]
@@ -178,7 +179,7 @@ def test_the_scene_browser_shows_one_sample_per_row_and_scene_whatever_the_repea
             if failed:
                 update.update(status="error", error_kind="timeout", error="deadline", metrics=None)
             recs.append(r.model_copy(update=update))
-    payload = scene_payload(recs)
+    payload = scene_payload(rows_of(recs))
     assert [p["scene"] for p in payload] == ["apple-0", "apple-1"]
     for p in payload:
         shown = {s["method"]: (s["repeat"], s["repeats"], s["status"]) for s in p["samples"]}

@@ -358,6 +358,7 @@ def test_html_report_renders_in_headless_chromium(
 def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_dir: Path) -> None:
     from harvestbench.records import Record
     from harvestbench.report.build import markdown
+    from harvestbench.report.compact import rows_of
     from harvestbench.report.rows import group_records
 
     run_dir = tmp_path / "run"
@@ -370,7 +371,7 @@ def test_best_distance_is_marked_only_among_complete_rows(tmp_path: Path, synth_
         m["n_harvested"] = dict.fromkeys(m["n_harvested"], 0)
         lazy.append({**r, "key": r["key"] + "x", "sample": {**r["sample"], "method": "idle"}, "metrics": m})
     typed = [Record.from_json(r) for r in recs + lazy]
-    md = markdown(group_records(typed, ["method", "dataset"]), ["method", "dataset"])
+    md = markdown(group_records(rows_of(typed), ["method", "dataset"]), ["method", "dataset"])
     idle = next(line for line in md.splitlines() if line.startswith("| idle |"))
     optimal = next(line for line in md.splitlines() if line.startswith("| Optimal planner |"))
     assert "**0.00 [0.00, 0.00]**" not in idle  # shortest, but it harvests nothing
