@@ -7,7 +7,7 @@ records are replicated into model-shaped records over 7 models, 6 variants and r
 keys, the same scenes), as a large ablation run would have them. Each report is built in a fresh
 process (its own peak RSS), with the thumbnail cache warm (made once by the first report; the
 cold first report is shown too). The fixed cost and seconds per sample are a least-squares line
-through the build times.
+through the build times; the peak RSS is the report process's own (`VmHWM`).
 
 Run: .venv/bin/python benchmarks/bench_report.py [--sizes 500,2000,8000,32000] [--chromium]
 """
@@ -15,6 +15,7 @@ Run: .venv/bin/python benchmarks/bench_report.py [--sizes 500,2000,8000,32000] [
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import resource
@@ -23,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -30,17 +32,29 @@ import numpy as np
 from harvestbench.records import RECORDS
 
 
-def fake_model_records(base: list[dict], n: int) -> list[dict]:
+def fake_model_records(base: list[dict], n: int) -> Iterator[dict]:
+    """`n` model-shaped records made from `base`, one at a time (the benchmark holds none of them)."""
     reply = json.dumps({"trajectory_steps_meters": {"Arm_1": [[0.0, 3.0, 0.0]] * 8, "Arm_2": [], "Arm_3": []}})
-    out = []
     for i in range(n):
         rec = json.loads(json.dumps(base[i % len(base)]))
         rec["key"] = f"bench{i:06d}"
         rec["sample"].update(kind="model", method=f"model-{i % 7}", variant=f"V{1 + i % 6}", repeat=i)
         plan = {"trajectory_steps_meters": {"Arm_1": [[0.0, 3.0, 0.0]] * 8, "Arm_2": [], "Arm_3": []}}
         rec.update(plan=plan, reply=reply * 3, usage={"total_tokens": 1500}, cost_usd=0.004, solver=None)
-        out.append(rec)
-    return out
+        yield rec
+
+
+def peak_rss_mb() -> float:
+    """This process's peak RSS. `VmHWM` counts only its own memory: `ru_maxrss` of a process
+    started by `subprocess` also counts its parent's RSS when it was spawned (Linux keeps the
+    larger of the two across exec), which is what the benchmark's parent held, not the report."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def load_ms(chromium: str, html: Path, profile: Path) -> float:
@@ -59,7 +73,7 @@ def child(run_dir: Path) -> None:
     t0 = time.perf_counter()
     build_report(run_dir)
     build_s = time.perf_counter() - t0
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_mb = peak_rss_mb()
     t0 = time.perf_counter()
     current = report_is_current(run_dir)
     check_s = time.perf_counter() - t0
@@ -98,7 +112,7 @@ def main() -> None:
         d.mkdir()
         shutil.copy(tmp / "base" / "config.yaml", d / "config.yaml")
         with (d / RECORDS).open("w") as fh:
-            for rec in [*base, *fake_model_records(base, n - len(base))]:
+            for rec in itertools.chain(base, fake_model_records(base, n - len(base))):
                 fh.write(json.dumps(rec) + "\n")
         if not rows:  # the first report makes the thumbnails (cold cache); every later one reads them
             cold = report_in_child(d, env)
