@@ -171,3 +171,23 @@ def test_a_figure_registered_from_outside_gets_the_full_records(run_dir: Path, t
 
 def test_a_row_sample_has_every_field_of_a_sample() -> None:
     assert set(RowSample.__slots__) == set(Sample.model_fields)
+
+
+def test_resamples_drawn_in_blocks_give_the_intervals_of_one_draw(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A row's 1,000 bootstrap resamples are drawn in blocks (memory bounded whatever the row's
+    size): the same indices, so the same estimates to the bit, as drawing them at once."""
+    import numpy as np
+
+    from harvestbench import metric_table
+    from harvestbench.metric_table import METRICS, boot_index, estimate_parts, table_aggregate_parts
+
+    rng = np.random.default_rng(5)
+    for n in (1, 3, 50, 2000):
+        parts = rng.random((n, len(METRICS), 2))
+        parts[:, :, 1] = np.round(3 * parts[:, :, 1])  # some denominators 0
+        for n_boot in (0, 1000):
+            idx = boot_index(n, n_boot)
+            at_once = {s.name: estimate_parts(s, np.ascontiguousarray(parts[:, j]), idx) for j, s in enumerate(METRICS)}
+            for block in (1 << 20, 777, 3):
+                monkeypatch.setattr(metric_table, "BOOT_BLOCK", block)
+                assert table_aggregate_parts(parts, n_boot) == at_once, (n, n_boot, block)

@@ -197,15 +197,26 @@ def estimate(spec: MetricSpec, metrics: Sequence[Metrics], idx: np.ndarray) -> E
 
 def estimate_parts(spec: MetricSpec, parts: np.ndarray, idx: np.ndarray) -> Estimate:
     """`estimate` from the scenes' (numerator, denominator) rows of the metric (n x 2)."""
+    return _ci(_resampled(spec, parts, idx), _point_value(spec, parts))
+
+
+def _point_value(spec: MetricSpec, parts: np.ndarray) -> float:
     num, den = parts[:, 0], parts[:, 1]
     if spec.kind == "pooled":
         total = den.sum()
-        value = float(num.sum() / total) if total > 0 else 0.0
+        return float(num.sum() / total) if total > 0 else 0.0
+    return float(np.divide(num, den, out=np.zeros_like(num), where=den > 0).mean())
+
+
+def _resampled(spec: MetricSpec, parts: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The metric on each resample (row) of `idx`; each row's value depends on that row alone."""
+    num, den = parts[:, 0], parts[:, 1]
+    if spec.kind == "pooled":
         boot_den = den[idx].sum(axis=1)
-        boot = np.divide(num[idx].sum(axis=1), boot_den, out=np.full(len(idx), np.nan), where=boot_den > 0)
-        return _ci(boot, value)
+        out: np.ndarray = np.divide(num[idx].sum(axis=1), boot_den, out=np.full(len(idx), np.nan), where=boot_den > 0)
+        return out
     per = np.divide(num, den, out=np.zeros_like(num), where=den > 0)
-    return _ci(per[idx].mean(axis=1) if len(idx) else np.empty(0), float(per.mean()))
+    return per[idx].mean(axis=1) if len(idx) else np.empty(0)
 
 
 def table_aggregate(metrics: Sequence[Metrics], n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
@@ -216,12 +227,28 @@ def table_aggregate(metrics: Sequence[Metrics], n_boot: int = 1000, seed: int = 
     return {spec.name: estimate(spec, metrics, idx) for spec in METRICS}
 
 
+BOOT_BLOCK = 1 << 20  # resampled scene indices held at once by `table_aggregate_parts` (8 MB)
+
+
 def table_aggregate_parts(parts: np.ndarray, n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
-    """`table_aggregate` from the scenes' `scene_parts` (n x metrics x 2): the same numbers."""
-    if not len(parts):
+    """`table_aggregate` from the scenes' `scene_parts` (n x metrics x 2): the same numbers. The
+    resamples are drawn in blocks of rows from the same generator (the same indices as
+    `boot_index`, which draws them at once), so a row of many samples never holds all 1,000 x n."""
+    n = len(parts)
+    if not n:
         raise ValueError("cannot aggregate zero scenes")
-    idx = boot_index(len(parts), n_boot, seed)
-    return {spec.name: estimate_parts(spec, np.ascontiguousarray(parts[:, j]), idx) for j, spec in enumerate(METRICS)}
+    cols = [np.ascontiguousarray(parts[:, j]) for j in range(len(METRICS))]
+    boots: list[list[np.ndarray]] = [[] for _ in cols]
+    rng = np.random.default_rng(seed)
+    step = max(1, BOOT_BLOCK // n)
+    for start in range(0, max(n_boot, 0), step):
+        idx = rng.integers(0, n, size=(min(step, n_boot - start), n))
+        for j, spec in enumerate(METRICS):
+            boots[j].append(_resampled(spec, cols[j], idx))
+    return {
+        spec.name: _ci(np.concatenate(boots[j]) if boots[j] else np.empty(0), _point_value(spec, cols[j]))
+        for j, spec in enumerate(METRICS)
+    }
 
 
 def paired_difference(
