@@ -4,7 +4,9 @@ The real SDKs talk real HTTP to it. It checks each request (model id, a decodabl
 the prompt text, a token limit), counts calls, and answers from a script of behaviours:
 ok, 429 (with Retry-After), 500, timeout, malformed body, a reply cut at the token limit, or a
 400 refusing the response schema. A forced tool (Anthropic structured output) is answered with a
-`tool_use` block holding the reply as its input.
+`tool_use` block holding the reply as its input. A GET (such as a batch-API probe's
+`GET /v1/batches`) is logged in `gets` and answered 404 `{"detail": "Not Found"}`, as vLLM's
+server answers a path it does not serve.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class FakeState:
     check: bool = True  # validate requests (off for load benchmarks)
     calls: int = 0
     seen: list[Seen] = field(default_factory=list)
+    gets: list[str] = field(default_factory=list)  # the paths of GET requests
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def next_behaviour(self) -> str:
@@ -80,6 +83,10 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_header(k, v)
         self.end_headers()
         self.wfile.write(data)
+
+    def do_GET(self) -> None:
+        self.state.gets.append(self.path)
+        self._send(404, {"detail": "Not Found"})  # vLLM's (FastAPI's) answer to a path it has no route for
 
     def do_POST(self) -> None:
         st = self.state

@@ -131,7 +131,8 @@ def test_dry_run_counts_batches_and_names_per_call_models(
                               "--out", str(tmp_path / "r")])  # fmt: skip
     assert res.exit_code == 0, res.output
     assert "fake-gpt: 1 provider batches" in res.output  # --batch: the default size, 1000 requests
-    assert "local-vllm: no batch API for provider openai-compatible here: per-call requests" in res.output
+    refused = "local-vllm: the server has no batch API here (GET http://127.0.0.1:9/v1/batches: APIConnectionError"
+    assert refused in res.output and "per-call requests (probed now" in res.output  # nothing listens on port 9
     plain = runner.invoke(app, ["run", str(cfg), "--registry", str(reg), "--dry-run", "--out", str(tmp_path / "r")])
     assert plain.exit_code == 0 and "provider batches" not in plain.output and "per-call" not in plain.output
     batched = load_config(cfg).model_copy(update={"batch": True})

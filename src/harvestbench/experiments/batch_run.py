@@ -14,7 +14,9 @@ result becomes that sample's record: `done` with its reply, or `error` with the 
 per-request error; an expired or cancelled batch leaves its unfinished samples as `error` of
 kind `batch_expired`, a batch rejected at validation each of its samples an `error` with the
 provider's message. A batch sample's cost is at the registry's batch discount (unknown where
-the discount is). Providers without a batch API (and OpenAI-compatible servers) run per call."""
+the discount is). An OpenAI-compatible model goes through batches where its server answers the
+probe (`vlm/batches/probe.py`, once per base URL at the start of the run); elsewhere, and for
+providers without a batch API, its samples run per call, with a notice naming the model and why."""
 
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ from typing import TYPE_CHECKING
 from harvestbench.data.samples import Sample
 from harvestbench.experiments.config import BatchConfig, RunConfig
 from harvestbench.experiments.work import Emit, SceneCache, error_record, model_request, outcome_record
-from harvestbench.vlm.batches import batch_limits, has_batches, make_batch_backend
+from harvestbench.vlm.batches import batch_limits, has_batches, make_batch_backend, per_call_reasons
 from harvestbench.vlm.batches.base import BatchBackend, BatchState, custom_id
 from harvestbench.vlm.batches.ledger import Ledger, LedgerEntry, new_tag
 from harvestbench.vlm.cache import ResponseCache
@@ -49,18 +51,23 @@ def batch_config(cfg: RunConfig) -> BatchConfig | None:
 
 def split_batched(
     todo: Sequence[Sample], cfg: RunConfig, entries: dict[str, ModelEntry], run_dir: Path
-) -> tuple[list[Sample], list[Sample]]:
-    """(samples sent through batches, the others): with batches on, every model sample whose
-    provider has a batch API; with batches off, those in a batch an earlier run left open (they
-    are collected from it, never called again)."""
+) -> tuple[list[Sample], list[Sample], dict[str, str]]:
+    """(samples sent through batches, the others, the models with samples to do that run per
+    call with batches on, each with why): with batches on, every model sample whose provider has
+    a batch API (an OpenAI-compatible server's probed here, once per base URL); with batches
+    off, those in a batch an earlier run left open (they are collected from it, never called
+    again)."""
     on = batch_config(cfg) is not None
     open_keys = {k for e in Ledger(run_dir).entries() if e.closed is None for k in e.keys}
+    models = {s.method for s in todo if s.kind == "model"}
+    per_call = per_call_reasons(entries[m] for m in sorted(models)) if on else {}
     batched = [
         s for s in todo
-        if s.kind == "model" and has_batches(entries[s.method].provider) and (on or s.key in open_keys)
+        if s.kind == "model" and has_batches(entries[s.method].provider)
+        and (s.key in open_keys or (on and s.method not in per_call))
     ]  # fmt: skip
     keys = {s.key for s in batched}
-    return batched, [s for s in todo if s.key not in keys]
+    return batched, [s for s in todo if s.key not in keys], per_call
 
 
 def _iso(t: float) -> str:
@@ -71,8 +78,10 @@ class BatchRun:
     """The batch samples of one run: `submit` (adopting first), then `collect`."""
 
     def __init__(self, samples: Sequence[Sample], ctx: RunContext, emit: Emit, run_dir: Path,
-                 status: Callable[[str], None] = lambda line: None) -> None:  # fmt: skip
+                 status: Callable[[str], None] = lambda line: None, per_call: Sequence[str] = ()) -> None:  # fmt: skip
         opts = batch_config(ctx.cfg)
+        self.per_call = set(per_call)  # models whose new samples run per call (their server has no batches now)
+        self.freed: list[Sample] = []  # samples neither in a batch nor recorded: the caller runs them per call
         self.opts = opts if opts is not None else BatchConfig()
         self.ctx, self.emit, self.status = ctx, emit, status
         self.ledger = Ledger(run_dir)
@@ -91,8 +100,11 @@ class BatchRun:
 
     # ------------------------------------------------------------ submit
 
-    def submit(self) -> None:
+    def submit(self) -> list[Sample]:
+        """Adopt, then submit; the samples left to run per call (of an intent that never reached
+        a server that now runs per call, or with batches off)."""
         asyncio.run(self._submit())
+        return self.freed
 
     async def _submit(self) -> None:
         for name in self.models:
@@ -105,9 +117,13 @@ class BatchRun:
                     self.emit(error_record(s, exc, kind="config"))
                 continue
             try:
-                if await self._adopt(name, backend, group) and batch_config(self.ctx.cfg) is not None:
+                if await self._adopt(name, backend, group):
                     busy = {k for e in self.flying for k in e.keys}
-                    await self._send(entry, backend, [s for s in group if s.key not in busy])
+                    fresh = [s for s in group if s.key not in busy]
+                    if batch_config(self.ctx.cfg) is not None and name not in self.per_call:
+                        await self._send(entry, backend, fresh)
+                    else:
+                        self.freed += fresh
             finally:
                 await backend.aclose()
         self._report()
@@ -152,7 +168,7 @@ class BatchRun:
         for i in range(0, len(items), self.opts.size):
             chunk = items[i : i + self.opts.size]
             tag = new_tag()
-            e = self.ledger.intent(tag, entry.name, [s.key for s, _ in chunk])
+            e = self.ledger.intent(tag, entry.name, [s.key for s, _ in chunk], entry.provider)
             try:
                 batch_id = await backend.submit(tag, [(custom_id(tag, s.key), r) for s, r in chunk])
             except ProviderError as exc:
@@ -197,6 +213,7 @@ class BatchRun:
                     backend = backends[e.model]
                     try:
                         st = self.states[e.tag] = await backend.state(str(e.batch_id))
+                        self.ledger.seen(e, st.status or st.phase, st.total, st.completed, st.failed)
                         if st.phase != "running":
                             await self._finish(e, st, backend)
                     except ProviderError as exc:  # the provider could not be asked now: ask again

@@ -30,6 +30,7 @@ class DryRow:
     unavailable: str | None = None  # why a real run would refuse this model now (e.g. its key is not set)
     batches: int | None = None  # provider batches of a model run through a batch API (None: per call)
     per_call_note: str | None = None  # with batches on: why this model runs per call instead
+    probed: bool = False  # its server's batch API was asked for (OpenAI-compatible, batches on)
 
 
 def dry_run(
@@ -46,6 +47,7 @@ def dry_run(
     for s in samples:
         by_method.setdefault((s.kind, s.method), []).append(s)
     scenes: dict[str, Scene] = {}
+    per_call = _per_call(cfg, [entries[m] for k, m in by_method if k == "model"])
     rows = []
     for (kind, method), group in by_method.items():
         todo = [s for s in group if s.key not in done]
@@ -55,25 +57,38 @@ def dry_run(
         entry = entries[method]
         tokens = sum(_estimate(entry, s, scenes) or 0 for s in todo)
         max_out = entry.generation().max_output_tokens * len(todo)
-        batches, note, price = _batching(cfg, entry, len(todo))
+        batches, price = _batching(cfg, entry, len(todo), per_call)
         cost = price.cost(tokens, max_out)
         rows.append(DryRow(kind, method, entry.provider, len(group), len(todo), tokens, max_out, cost,
-                           unavailable.get(method), batches, note))  # fmt: skip
+                           unavailable.get(method), batches, per_call.get(method), _probed(cfg, entry)))  # fmt: skip
     return rows
 
 
-def _batching(cfg: RunConfig, entry: ModelEntry, to_run: int) -> tuple[int | None, str | None, Price]:
-    """(batches, why per call, the price that applies) of a model row: with batches on and a
-    provider batch API, ceil(to_run / size) batches at the registry's batch discount."""
+def _per_call(cfg: RunConfig, entries: list[ModelEntry]) -> dict[str, str]:
+    """With batches on, the models that would run per call, with why; an OpenAI-compatible
+    server is probed now (one read-only GET of its batch list per base URL, as the run does)."""
     from harvestbench.experiments.batch_run import batch_config
-    from harvestbench.vlm.batches import has_batches
+    from harvestbench.vlm.batches import per_call_reasons
+
+    return per_call_reasons(entries) if batch_config(cfg) is not None else {}
+
+
+def _probed(cfg: RunConfig, entry: ModelEntry) -> bool:
+    from harvestbench.experiments.batch_run import batch_config
+    from harvestbench.vlm.batches import PROBED
+
+    return batch_config(cfg) is not None and entry.provider in PROBED
+
+
+def _batching(cfg: RunConfig, entry: ModelEntry, to_run: int, per_call: dict[str, str]) -> tuple[int | None, Price]:
+    """(batches, the price that applies) of a model row: with batches on and a batch API,
+    ceil(to_run / size) batches at the registry's batch discount (unknown where that is)."""
+    from harvestbench.experiments.batch_run import batch_config
 
     opts = batch_config(cfg)
-    if opts is None:
-        return None, None, entry.price_per_mtok
-    if not has_batches(entry.provider):
-        return None, f"no batch API for provider {entry.provider} here: per-call requests", entry.price_per_mtok
-    return -(-to_run // opts.size), None, entry.batch_discount.applied(entry.price_per_mtok)
+    if opts is None or entry.name in per_call:
+        return None, entry.price_per_mtok
+    return -(-to_run // opts.size), entry.batch_discount.applied(entry.price_per_mtok)
 
 
 def _estimate(entry: ModelEntry, s: Sample, scenes: dict[str, Scene]) -> int | None:
@@ -104,10 +119,13 @@ def dry_run_lines(rows: list[DryRow]) -> list[str]:
         out.append(f"{r.kind:8s} {r.method:32s} {r.provider:18s} {r.samples:8d} {r.to_run:7d} {tok:>15s} "
                    f"{out_tok:>15s} {cost:>17s}")  # fmt: skip
     for r in rows:
+        probed = " (probed now; the run probes again when it starts)" if r.probed else ""
         if r.batches is not None:
-            out.append(f"{r.method}: {r.batches} provider batches; cost bound at the registry's batch discount")
+            found = "; its server answers the batch list" if r.probed else ""
+            out.append(f"{r.method}: {r.batches} provider batches; cost bound at the registry's batch discount"
+                       f"{found}{probed}")  # fmt: skip
         if r.per_call_note is not None:
-            out.append(f"{r.method}: {r.per_call_note}")
+            out.append(f"{r.method}: {r.per_call_note}{probed}")
     for r in rows:
         if r.unavailable is not None:
             out.append(f"{r.method}: {r.unavailable}: priced above; a real run refuses it until that is fixed")
@@ -115,9 +133,14 @@ def dry_run_lines(rows: list[DryRow]) -> list[str]:
     total = sum(r.samples for r in rows)
     costs = [r.cost_usd for r in rows if r.kind == "model"]
     cost_text = "unknown" if any(c is None for c in costs) else f"{sum(c or 0.0 for c in costs):.2f}"
+    asked = sorted({r.method for r in rows if r.probed})
+    called = (
+        "No model was called; the batch list of each OpenAI-compatible server was read (GET <base_url>/batches)."
+        if asked else "Nothing was called."
+    )  # fmt: skip
     out.append(
         f"{total} samples, {sum(r.to_run for r in rows)} to run, {sum(calls.values())} model calls at most "
         f"(cache hits make fewer); cost upper bound {cost_text} USD. Token counts are estimates; "
-        "runs record what each provider reports. Nothing was called."
+        f"runs record what each provider reports. {called}"
     )
     return out

@@ -123,7 +123,8 @@ def _run_held(
     ctx = RunContext(cfg, {e.name: e for e in entries}, use_cache)
     tally = _Tally()
     writer = RecordWriter(run_dir / RECORDS)
-    batched, todo = split_batched(todo, cfg, ctx.entries, run_dir)
+    batched, todo, per_call = split_batched(todo, cfg, ctx.entries, run_dir)
+    _notices([f"{name}: {why}" for name, why in sorted(per_call.items())])
     progress = _progress(cfg.name, executor, len(todo) + len(batched))
     batch_line = [""]
     try:
@@ -151,9 +152,9 @@ def _run_held(
                 writer.write(line, lambda: counted(rec, status))
 
             try:
-                batches = BatchRun(batched, ctx, emit, run_dir, batch_status) if batched else None
+                batches = BatchRun(batched, ctx, emit, run_dir, batch_status, list(per_call)) if batched else None
                 if batches is not None:
-                    batches.submit()  # adopting what a killed run left first; then the per-call samples run
+                    todo += batches.submit()  # adopting what a killed run left first; then the per-call samples run
                 executor.run(todo, ctx, emit)
                 if batches is not None:
                     summary.in_flight = batches.collect()
@@ -174,6 +175,15 @@ def _strict(rec: Record) -> tuple[Record, str]:
         update = {"status": "error", "error_kind": "internal", "error": reason, "metrics": None}
         err = rec.model_copy(update={**update, "metrics_depth_lifted": None})
         return err, err.to_line()
+
+
+def _notices(lines: list[str]) -> None:
+    """One line each on stderr before the progress starts (the models that run per call with batches on)."""
+    from harvestbench.console import console
+
+    out = console(stderr=True)
+    for line in lines:
+        out.print(line, soft_wrap=True, markup=False, highlight=False)
 
 
 class _progress:

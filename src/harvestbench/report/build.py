@@ -250,6 +250,10 @@ def _stage_outputs(
     layouts = layout_markdown(records)
     if layouts:
         stage.write_text("tables/layouts.md", layouts)
+    from harvestbench.report.batches_section import batches_markdown
+
+    if (batches := batches_markdown(run_dir)) is not None:
+        stage.write_text("tables/batches.md", batches)
     fig_dir = stage.folder("figures")
     fig_paths = make_figures([r for r in records if r.ok], fig_dir, figs)
     fig_paths += failure_figure(failures, fig_dir)

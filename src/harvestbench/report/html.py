@@ -354,11 +354,13 @@ def layouts_html(data: ReportData) -> str:
 
 
 def html_page(data: ReportData) -> str:
+    from harvestbench.report.batches_section import batches_html
     from harvestbench.report.layouts import has_layouts
 
     title = _e(data.cfg.get("name", data.run_dir.name))
     n_err = sum(not r.ok for r in data.records)
     layouts = {"layouts": ("Arm layouts", layouts_html(data))} if has_layouts(data.records) else {}
+    batches = batches_html(data.run_dir)  # only a run with provider batches has the section
     sections = {
         "results": ("Results", results_html(data.groups, data.by)),
         **layouts,
@@ -366,6 +368,7 @@ def html_page(data: ReportData) -> str:
         "failures": ("Failure analysis", failures_html(data)),
         "perception": ("Perception (Traditional pipelines)", perception_html(data)),
         "errors": ("Errors and skipped models", errors_html(data)),
+        **({"batches": ("Provider batches", batches)} if batches is not None else {}),
         "definitions": ("Definitions", definitions_html()),
         "datasets": ("Dataset notes", datasets_html(data)),
         "provenance": ("Provenance", provenance_html(data)),

@@ -1,7 +1,9 @@
 """The report's up-to-date stamp: `.report-stamp.json` beside report.html, written in the same
 staged commit (after report.html), naming what the report was built from: the records file's
-size and SHA-256, the package version, the prompt template version, the report's own inputs (its
-grouping and figures, the models the last invocation skipped) and every file it wrote. A rerun
+size and SHA-256 (and the provider-batch ledger's, where the run has one: a report built while
+batches were in flight is stale once they are polled or collected), the package version, the
+prompt template version, the report's own inputs (its grouping and figures, the models the last
+invocation skipped) and every file it wrote. A rerun
 that ran nothing compares it (`stamp_matches`) and leaves an up-to-date report as it is."""
 
 from __future__ import annotations
@@ -32,12 +34,16 @@ def stamp_inputs(run_dir: Path, by: Sequence[str], figs: Sequence[str]) -> dict[
     """What a report of `run_dir` is built from, as the stamp records it."""
     from harvestbench import __version__
     from harvestbench.run_folder import RunDir
+    from harvestbench.vlm.batches.ledger import BATCHES
     from harvestbench.vlm.prompt import TEMPLATE_VERSION
 
     size, sha = _file_digest(run_dir / RECORDS)
     calls = RunDir(run_dir).invocations()
     skipped = [list(s) for s in calls[-1].skipped] if calls else []
+    ledger = run_dir / BATCHES  # only where the run has one, so that other runs' stamps stay valid
+    batches = {"batches_sha256": _file_digest(ledger)[1]} if ledger.is_file() else {}
     return {
+        **batches,
         "schema": STAMP_SCHEMA,
         "records_size": size,
         "records_sha256": sha,

@@ -66,9 +66,10 @@ class AnthropicBatches(BatchBackend):
         c = b.request_counts
         total = c.processing + c.succeeded + c.errored + c.canceled + c.expired
         if b.processing_status != "ended":
-            return BatchState(batch_id, "running", total, c.succeeded, c.errored)
+            return BatchState(batch_id, "running", total, c.succeeded, c.errored, status=b.processing_status)
         phase: Phase = "expired" if c.expired or c.canceled else "ended"
-        return BatchState(batch_id, phase, total, c.succeeded, c.errored + c.expired + c.canceled)
+        failed = c.errored + c.expired + c.canceled
+        return BatchState(batch_id, phase, total, c.succeeded, failed, status=b.processing_status)
 
     async def results(self, batch_id: str) -> dict[str, ModelReply | ProviderError]:
         out: dict[str, ModelReply | ProviderError] = {}

@@ -25,6 +25,7 @@ class BatchState:
     completed: int | None = None
     failed: int | None = None
     message: str = ""  # the provider's reason, for a failed batch
+    status: str = ""  # the provider's own word for the state (`in_progress`, `JOB_STATE_RUNNING`, ...)
 
 
 def custom_id(tag: str, key: str) -> str:

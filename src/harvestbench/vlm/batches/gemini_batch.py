@@ -72,7 +72,7 @@ class GeminiBatches(BatchBackend):
         stats = job.completion_stats
         done = getattr(stats, "successful_count", None) if stats is not None else None
         failed = getattr(stats, "failed_count", None) if stats is not None else None
-        return BatchState(batch_id, PHASES.get(state, "running"), None, _int(done), _int(failed), message)
+        return BatchState(batch_id, PHASES.get(state, "running"), None, _int(done), _int(failed), message, state)
 
     async def results(self, batch_id: str) -> dict[str, ModelReply | ProviderError]:
         try:

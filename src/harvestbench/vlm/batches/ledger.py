@@ -3,9 +3,11 @@ batch and submits no sample twice.
 
 One strict-JSON line per event, each appended whole and flushed to disk (`atomic.append_line`):
 
-- `intent`: written before a batch is submitted: its client tag, the model, the sample keys of
-  its requests and the time;
+- `intent`: written before a batch is submitted: its client tag, the model (and its provider),
+  the sample keys of its requests and the time;
 - `submitted`: the provider's batch id, written as soon as it is known;
+- `seen`: the batch's state as a poll read it (the provider's status word and request counts),
+  written when it changed, at most once a minute per batch (`SEEN_EVERY_S`);
 - `closed`: the batch's results are in the records (`phase` says how it ended), or it was never
   accepted (`refused`), or the provider lists no batch with its tag (`dropped`: the run was
   killed before the submission reached the provider).
@@ -18,12 +20,14 @@ from __future__ import annotations
 import json
 import secrets
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 from harvestbench.atomic import append_line
 
 BATCHES = "batches.jsonl"
+SEEN_EVERY_S = 60.0  # a batch's changed state is written at most this often
 
 
 def new_tag() -> str:
@@ -40,6 +44,10 @@ class LedgerEntry:
     batch_id: str | None = None
     submitted_at: float | None = None
     closed: str | None = None  # how it was closed; None: open (in flight, or never looked up)
+    provider: str | None = None  # None: a ledger written before the provider was recorded
+    seen: str | None = None  # the provider's status word when a poll last wrote it
+    seen_at: float | None = None
+    counts: tuple[int | None, int | None, int | None] = (None, None, None)  # total, completed, failed then
 
 
 class Ledger:
@@ -59,6 +67,11 @@ class Ledger:
                 tag, kind = ev["tag"], ev["event"]
                 if kind == "intent":
                     out[tag] = LedgerEntry(tag, str(ev["model"]), [str(k) for k in ev["keys"]], float(ev["at"]))
+                    out[tag].provider = str(ev["provider"]) if ev.get("provider") else None
+                elif tag in out and kind == "seen":
+                    e = out[tag]
+                    e.seen, e.seen_at = str(ev["status"]), float(ev["at"])
+                    e.counts = (_count(ev.get("total")), _count(ev.get("completed")), _count(ev.get("failed")))
                 elif tag in out and kind == "submitted":
                     out[tag].batch_id, out[tag].submitted_at = str(ev["batch_id"]), float(ev["at"])
                 elif tag in out and kind == "closed":
@@ -71,13 +84,24 @@ class Ledger:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         append_line(self.path, json.dumps({"event": event, "tag": tag, "at": time.time(), **fields}))
 
-    def intent(self, tag: str, model: str, keys: list[str]) -> LedgerEntry:
-        self._write("intent", tag, model=model, keys=keys)
-        return LedgerEntry(tag, model, keys, time.time())
+    def intent(self, tag: str, model: str, keys: list[str], provider: str | None = None) -> LedgerEntry:
+        self._write("intent", tag, model=model, provider=provider, keys=keys)
+        return LedgerEntry(tag, model, keys, time.time(), provider=provider)
 
     def submitted(self, entry: LedgerEntry, batch_id: str) -> None:
         self._write("submitted", entry.tag, batch_id=batch_id)
         entry.batch_id, entry.submitted_at = batch_id, time.time()
+
+    def seen(self, entry: LedgerEntry, status: str, total: int | None, completed: int | None,
+             failed: int | None) -> None:  # fmt: skip
+        """A poll's reading of the batch, written when it changed and the last is `SEEN_EVERY_S` old."""
+        now, counts = time.time(), (total, completed, failed)
+        if (status, counts) == (entry.seen, entry.counts):
+            return
+        if entry.seen_at is not None and now - entry.seen_at < SEEN_EVERY_S:
+            return
+        self._write("seen", entry.tag, status=status, total=total, completed=completed, failed=failed)
+        entry.seen, entry.seen_at, entry.counts = status, now, counts
 
     def closed(self, entry: LedgerEntry, phase: str) -> None:
         self._write("closed", entry.tag, phase=phase)
@@ -86,6 +110,20 @@ class Ledger:
     def in_flight(self) -> list[LedgerEntry]:
         """Batches submitted and not yet closed (what `harvestbench report` and the console show)."""
         return [e for e in self.entries() if e.closed is None and e.batch_id is not None]
+
+
+def open_and_closed(run_dir: Path) -> tuple[list[LedgerEntry], Counter[str]] | None:
+    """The open batches of a run folder's ledger (in flight, or an intent not yet looked up) and
+    the closed ones counted by how they closed; None where the run has no ledger."""
+    ledger = Ledger(run_dir)
+    if not ledger.path.is_file():
+        return None
+    entries = ledger.entries()
+    return [e for e in entries if e.closed is None], Counter(e.closed for e in entries if e.closed is not None)
+
+
+def _count(v: object) -> int | None:
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
 
 
 def in_flight_line(run_dir: Path) -> str | None:

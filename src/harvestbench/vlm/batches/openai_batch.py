@@ -10,7 +10,7 @@ from typing import Any, Final
 
 from harvestbench.vlm.batches.base import TAG_KEY, BatchBackend, BatchState, Phase, status_error
 from harvestbench.vlm.providers.base import sdk_error
-from harvestbench.vlm.providers.openai_chat import OpenAIProvider, chat_completion
+from harvestbench.vlm.providers.openai_chat import OpenAICompatibleProvider, OpenAIProvider, chat_completion
 from harvestbench.vlm.registry import ModelEntry
 from harvestbench.vlm.types import ErrorKind, ModelReply, ModelRequest, ProviderError
 
@@ -26,8 +26,10 @@ class OpenAIBatches(BatchBackend):
     limits = OpenAIProvider.limits
 
     def __init__(self, entry: ModelEntry, api_key: str | None = None, timeout_s: float = 120.0) -> None:
-        self.calls = OpenAIProvider(entry, api_key=api_key, timeout_s=timeout_s)  # its client and request bodies
+        self.calls = self.provider(entry, api_key=api_key, timeout_s=timeout_s)  # its client and request bodies
         self.client = self.calls.client
+
+    provider: type[OpenAIProvider] = OpenAIProvider
 
     async def submit(self, tag: str, items: list[tuple[str, ModelRequest]]) -> str:
         lines = [
@@ -66,7 +68,7 @@ class OpenAIBatches(BatchBackend):
         message = "; ".join(str(e) for e in errors if e)[:500] or (f"batch {b.status}" if b.status == "failed" else "")
         return BatchState(
             batch_id, PHASES.get(b.status, "running"), counts.total if counts else None,
-            counts.completed if counts else None, counts.failed if counts else None, message,
+            counts.completed if counts else None, counts.failed if counts else None, message, b.status,
         )  # fmt: skip
 
     async def results(self, batch_id: str) -> dict[str, ModelReply | ProviderError]:
@@ -92,6 +94,15 @@ class OpenAIBatches(BatchBackend):
 
     async def aclose(self) -> None:
         await self.calls.aclose()
+
+
+class OpenAICompatibleBatches(OpenAIBatches):
+    """The same Files + Batches on an OpenAI-compatible server that offers them (`probe.py` asks
+    first): the entry's base URL, key optional, each line's body the compatible per-call body."""
+
+    name = "openai-compatible"
+    limits = OpenAICompatibleProvider.limits
+    provider = OpenAICompatibleProvider
 
 
 def result_line(line: str) -> tuple[str, ModelReply | ProviderError]:
