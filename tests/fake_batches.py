@@ -10,7 +10,8 @@ that `mode` says: `complete` (every request answered, those whose custom id ends
 `fail_keys` with a per-request 400 in the error file), `expire` (the first `expire_after`
 requests answered, the rest `batch_expired` in the error file, status `expired`) or `fail` (the
 whole batch rejected at validation, no request run: OpenAI fails the batch, Gemini refuses the
-create with a 400). `create_delay_s` answers a batch create
+create with a 400). `keep_metadata` False drops a batch's metadata, as an OpenAI-compatible
+server may. `create_delay_s` answers a batch create
 that late, after the batch exists (a client killed meanwhile leaves it orphaned, as a kill
 between the provider's acceptance and the client's record of the id does). Every request is
 logged (`log`), so a test proves from the server's side what was sent and how often."""
@@ -34,6 +35,7 @@ class BatchState:
     fail_keys: set[str] = field(default_factory=set)
     expire_after: int = 1
     create_delay_s: float = 0.0
+    keep_metadata: bool = True  # False: a batch is listed without the metadata it was created with
     hold: threading.Event = field(default_factory=threading.Event)  # set: batches stay in progress
     files: dict[str, bytes] = field(default_factory=dict)
     batches: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -98,7 +100,7 @@ class _Handler(BaseHTTPRequestHandler):
             fid = body["input_file_id"]
             batch = {"id": bid, "object": "batch", "endpoint": body["endpoint"], "input_file_id": fid,
                      "completion_window": body["completion_window"], "status": "in_progress",
-                     "created_at": int(time.time()), "metadata": body.get("metadata"),
+                     "created_at": int(time.time()), "metadata": body.get("metadata") if st.keep_metadata else None,
                      "request_counts": {"total": len(self._lines(fid)), "completed": 0, "failed": 0}}  # fmt: skip
             if st.mode == "fail":
                 message = "line 1: model 'fake-model' is not supported by the Batch API"

@@ -7,7 +7,11 @@ takes. Then the report's "Provider batches" section, and the progress line's cou
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -101,6 +105,34 @@ def test_a_discount_in_the_entry_prices_the_batch_samples(
     assert res.exit_code == 0, res.output
     (rec,) = read_records(tmp_path / "run")
     assert rec["cost_usd"] == pytest.approx((1000 * 1.0 + 100 * 2.0) / 1e6 * 0.75)
+
+
+def test_a_kill_before_the_batch_id_is_adopted_by_the_input_file_where_the_server_drops_metadata(
+    tmp_path: Path, synth_dir: Path, servers: tuple[FakeBatchServer, FakeProviderServer]
+) -> None:
+    batches, vllm = servers
+    cfg, reg = _setup(tmp_path, synth_dir, batches, vllm, ["compat-batch"], limit=2)
+    batches.state.keep_metadata, batches.state.create_delay_s = False, 60.0  # the id never reaches the run
+    run_dir = tmp_path / "run"
+    cmd = [sys.executable, "-m", "harvestbench.cli", "run", str(cfg), "--out", str(run_dir), "--registry", str(reg),
+           "--no-cache", "--no-report"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.time() + 120
+    while len(batches.state.batches) < 1:
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()[0].decode()
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert [json.loads(x)["event"] for x in (run_dir / BATCHES).read_text().splitlines()] == ["intent"]
+    batches.state.create_delay_s = 0.0
+    res = _run(cfg, reg, run_dir)
+    assert res.exit_code == 0, res.output
+    (batch_id,) = batches.state.batches  # adopted (its input file names the tag): no second batch
+    assert batches.state.batches[batch_id]["metadata"] is None
+    events = [json.loads(x) for x in (run_dir / BATCHES).read_text().splitlines()]
+    assert [(e["event"], e.get("batch_id")) for e in events][:2] == [("intent", None), ("submitted", batch_id)]
+    assert len(read_records(run_dir)) == 2 and all(r["status"] == "done" for r in read_records(run_dir))
+    assert len(batches.state.inputs()) == 2  # each sample submitted once
 
 
 def test_a_server_without_batches_runs_per_call_with_a_notice(

@@ -104,6 +104,28 @@ class OpenAICompatibleBatches(OpenAIBatches):
     limits = OpenAICompatibleProvider.limits
     provider = OpenAICompatibleProvider
 
+    async def find(self, tag: str, since: float) -> list[str]:
+        """As OpenAI's, without taking the list to be newest first, and a batch whose metadata the
+        server did not keep known by its input file's custom ids (each begins with the tag)."""
+        found = []
+        try:
+            async for b in self.client.batches.list(limit=100):
+                meta = b.metadata or {}
+                if b.created_at < since or meta.get(TAG_KEY) not in (tag, None):
+                    continue
+                if meta.get(TAG_KEY) == tag or await self._input_tagged(b.input_file_id, tag):
+                    found.append(b.id)
+        except Exception as exc:
+            raise self._error(exc) from None
+        return found
+
+    async def _input_tagged(self, file_id: str, tag: str) -> bool:
+        first = (await self.client.files.content(file_id)).text.split("\n", 1)[0]
+        try:
+            return str(json.loads(first)["custom_id"]).startswith(tag + "-")
+        except (ValueError, KeyError, TypeError):
+            return False
+
 
 def result_line(line: str) -> tuple[str, ModelReply | ProviderError]:
     """(custom id, reply or error) of one line of a batch's output or error file."""
