@@ -241,3 +241,24 @@ def test_the_progress_line_counts_requests_and_the_time_since_submission() -> No
     assert line == "batches: 6 submitted, 2 in progress (3/5 requests), oldest submitted 1h01m ago, 4 done"
     assert status_line([], {}, 0) == ""
     assert status_line([], {}, 2) == "batches: 2 submitted, 0 in progress (0/0 requests), 2 done"
+
+
+def test_the_progress_bar_on_a_terminal_shows_the_batches_in_its_status_field(
+    tmp_path: Path, synth_dir: Path, servers: tuple[FakeBatchServer, FakeProviderServer],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:  # fmt: skip
+    monkeypatch.setenv("TTY_COMPATIBLE", "1")  # rich takes stderr for a terminal
+    monkeypatch.setenv("COLUMNS", "300")
+    batches, vllm = servers
+    wait = {"size": 2, "poll_s": 0.05, "max_wait_h": 0.0003}
+    cfg, reg = _setup(tmp_path, synth_dir, batches, vllm, ["compat-batch"], batch=wait)
+    cfg.write_text(json.dumps({**json.loads(cfg.read_text()), "planners": ["zone"]}))
+    batches.state.hold.set()
+    res = _run(cfg, reg, tmp_path / "run")
+    assert res.exit_code == 3, res.output
+    frames = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", res.output).split("\r")  # the bar, redrawn in place
+    bar = [f for f in frames if " 3/6 done 3 errors 0 " in f]
+    assert bar and re.search(r"cost \$0\.00 batches: 2 submitted, 2 in progress \(0/3 requests\), oldest submitted "
+                             r"0m0\ds ago, 0 done", bar[-1]), bar[-1:]  # fmt: skip
+    lines = res.output.split("\n")  # on a terminal the batches are in the bar only, not logged as lines
+    assert not [x for x in lines if x.startswith("batches: ")]
