@@ -3,7 +3,8 @@ them: OpenAI's Files and Batches (a multipart file upload of purpose `batch`, ba
 retrieve and list, the output and error files as JSONL content), Anthropic's Message Batches
 (create, retrieve, list and the JSONL results stream at `results_url`) and Gemini's batch mode
 (`models/{model}:batchGenerateContent` with inline requests, `batches/{name}` get and list, the
-inline responses in the job's output).
+inline responses in the job's output), and a per-call chat completion for what runs outside
+a batch.
 
 Each batch holds its input lines; it ends (on a retrieve, once `hold` is clear) in the state
 that `mode` says: `complete` (every request answered, those whose custom id ends in a key of
@@ -111,6 +112,9 @@ class _Handler(BaseHTTPRequestHandler):
             st.batches[bid] = batch
             time.sleep(st.create_delay_s)
             self._send(200, batch)
+            return
+        if self.path.endswith("/chat/completions"):  # a per-call request (a sample no batch holds)
+            self._send(200, _completion(st.reply))
             return
         if self.path.endswith(":batchGenerateContent"):
             self._gemini_create(json.loads(raw)["batch"], self.path.split("/models/")[1].split(":")[0])

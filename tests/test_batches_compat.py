@@ -23,7 +23,9 @@ from typer.testing import CliRunner
 from fake_batches import FakeBatchServer
 from fake_providers import FakeProviderServer
 from harvestbench.cli import app
+from harvestbench.data.samples import samples_of
 from harvestbench.experiments.batch_run import status_line
+from harvestbench.experiments.config import load_config
 from harvestbench.report.build import report_is_current
 from harvestbench.vlm.batches.base import BatchState
 from harvestbench.vlm.batches.ledger import BATCHES, Ledger, LedgerEntry
@@ -133,6 +135,23 @@ def test_a_kill_before_the_batch_id_is_adopted_by_the_input_file_where_the_serve
     assert [(e["event"], e.get("batch_id")) for e in events][:2] == [("intent", None), ("submitted", batch_id)]
     assert len(read_records(run_dir)) == 2 and all(r["status"] == "done" for r in read_records(run_dir))
     assert len(batches.state.inputs()) == 2  # each sample submitted once
+
+
+def test_with_batches_off_a_dropped_intent_frees_its_sample_to_run_per_call(
+    tmp_path: Path, synth_dir: Path, servers: tuple[FakeBatchServer, FakeProviderServer]
+) -> None:
+    batches, vllm = servers
+    cfg, reg = _setup(tmp_path, synth_dir, batches, vllm, ["compat-batch"], limit=2, batch=False)
+    run_dir = tmp_path / "run"
+    keys = sorted(s.key for s in samples_of(load_config(cfg), ["compat-batch"]))
+    Ledger(run_dir).intent("hb00000000000000aa", "compat-batch", keys[:1], "openai-compatible")  # never sent
+    res = _run(cfg, reg, run_dir)
+    assert res.exit_code == 0, res.output
+    recs = read_records(run_dir)
+    assert sorted(r["key"] for r in recs) == keys and all(r["status"] == "done" for r in recs)
+    assert batches.state.count("POST", "/v1/chat/completions") == 2 and not batches.state.batches
+    events = [json.loads(x) for x in (run_dir / BATCHES).read_text().splitlines()]
+    assert [(e["event"], e.get("phase")) for e in events] == [("intent", None), ("closed", "dropped")]
 
 
 def test_a_server_without_batches_runs_per_call_with_a_notice(
