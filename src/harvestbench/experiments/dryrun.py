@@ -133,10 +133,9 @@ def dry_run_lines(rows: list[DryRow]) -> list[str]:
     total = sum(r.samples for r in rows)
     costs = [r.cost_usd for r in rows if r.kind == "model"]
     cost_text = "unknown" if any(c is None for c in costs) else f"{sum(c or 0.0 for c in costs):.2f}"
-    asked = sorted({r.method for r in rows if r.probed})
     called = (
         "No model was called; the batch list of each OpenAI-compatible server was read (GET <base_url>/batches)."
-        if asked else "Nothing was called."
+        if any(r.probed for r in rows) else "Nothing was called."
     )  # fmt: skip
     out.append(
         f"{total} samples, {sum(r.to_run for r in rows)} to run, {sum(calls.values())} model calls at most "
