@@ -13,10 +13,12 @@ import signal
 import subprocess
 import sys
 import time
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from harvestbench.cli import app
@@ -339,9 +341,16 @@ def test_on_ray_two_cpu_actors_give_the_local_executors_records(
 
 
 def test_ask_takes_the_weights_folder_on_the_command_line(
-    weights: dict[str, Path], synth_dir: Path, monkeypatch: pytest.MonkeyPatch
+    weights: dict[str, Path], synth_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.delenv("HARVESTBENCH_QWEN_WEIGHTS", raising=False)
+    # the shipped entry as it is but for its 4,096 output tokens, which a random tiny model
+    # spends in full (minutes on a CPU): the registry merged over the shipped one
+    shipped = yaml.safe_load((resources.files("harvestbench") / "configs" / "models.yaml").read_text())
+    entry = shipped["models"]["qwen2.5-vl-7b-local"]
+    entry["params"] = {**entry["params"], "max_output_tokens": MAX_OUT}
+    (tmp_path / "reg.yaml").write_text(json.dumps({"models": {"qwen2.5-vl-7b-local": entry}}))
+    monkeypatch.setenv("HARVESTBENCH_REGISTRY", str(tmp_path / "reg.yaml"))
     scene = str(synth_dir / "apple-0")
     res = runner.invoke(app, ["ask", scene, "--model", "qwen2.5-vl-7b-local", "--json", "--no-cache"])
     assert res.exit_code == 2 and "HARVESTBENCH_QWEN_WEIGHTS unset" in res.output, res.output
