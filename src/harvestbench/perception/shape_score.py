@@ -185,12 +185,7 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     ho = max(hi_ + 1, round(p.outer * r))
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
-    bonus = (1.0 + p.colour_bonus * inp.fruit(hi_)[0]).reshape(-1)
-    dev = np.maximum(np.abs(np.float32(np.log(r)) - inp.log_mid) - inp.spread, 0).reshape(-1)
-    size = np.ones_like(dev)  # agreement with the size from depth: exp(-0.5 (dev / sigma)^2), 1 at dev 0
-    off = np.flatnonzero(dev)
-    size[off] = np.exp(-0.5 * (dev[off] / p.size_sigma) ** 2)
-    idx, dist2 = _contrast_candidates(inp, hi_, ho, size * bonus, dmax, p)
+    idx, dist2, size, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
     rare = None
     if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
         m_in = np.column_stack([m.reshape(-1)[idx] for m in inp.lab(hi_)])
@@ -228,47 +223,60 @@ def _above(idx: np.ndarray, s: np.ndarray, later: np.ndarray, p: ScoreParams) ->
 
 
 def _contrast_candidates(
-    inp: ScoreInputs, hi_: int, ho: int, later: np.ndarray, dmax: float, p: ScoreParams
-) -> tuple[np.ndarray, np.ndarray]:
-    """The flat indices of the pixels where the score can reach `min_score`, and the squared Lab
-    distance there between the mean colour of the disc (box of half-side `hi_`) and that of its ring
-    (out to `ho`). The score is at most that distance / `smooth` x `later` (the size agreement x the
-    colour bonus) x the depth factor's bound `dmax`; the distance is (disc mean - outer-box mean) x
-    a_out / (a_out - a_in), which bounds it here (with a slack for rounding) in a third of the work,
-    and it is computed as the score computes it only at the pixels kept."""
-    m_in, m_out = inp.lab(hi_), inp.lab(ho)
+    inp: ScoreInputs, r: float, hi_: int, ho: int, dmax: float, p: ScoreParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(idx, dist2, size, bonus): the flat indices of the pixels where the score at radius `r` can reach
+    `min_score`, the squared Lab distance there between the mean colour of the disc (box of half-side
+    `hi_`) and that of its ring (out to `ho`), and over the whole image (flat) the size agreement with
+    depth, exp(-0.5 (dev / sigma)^2) (1 at dev 0), and the colour bonus. The score is at most that
+    distance / `smooth` x size x bonus x the depth factor's bound `dmax`; the distance is (disc mean -
+    outer-box mean) x a_out / (a_out - a_in), which bounds it here (with a slack for rounding) in a
+    third of the work, and it is computed as the score computes it only at the pixels kept. Everything
+    over the whole image runs in blocks of `_ROWS` rows, with the float operations of the elementwise
+    formulas, so every number is the same."""
+    m_in, m_out, fruit = inp.lab(hi_), inp.lab(ho), inp.fruit(hi_)[0]
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
-    flat = later.reshape(-1)
-    if p.smooth <= 0:
-        idx = np.arange(flat.size)
-    else:
-        gain = (a_out / (a_out - a_in)) ** 2 * 1.001
-        need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain
-        hh, ww = m_in[0].shape
-        lat = later.reshape(hh, ww)
-        ok = np.empty((hh, ww), bool)
-        d, acc = np.empty((_ROWS, ww), np.float32), np.empty((_ROWS, ww), np.float32)
-        for y in range(0, len(ok), _ROWS):
-            rows = slice(y, y + _ROWS)
-            n = len(lat[rows])
-            a, b = d[:n], acc[:n]
-            np.subtract(m_in[0][rows], m_out[0][rows], out=b)
-            np.multiply(b, b, out=b)
-            for c in (1, 2):
-                np.subtract(m_in[c][rows], m_out[c][rows], out=a)
-                np.multiply(a, a, out=a)
-                np.add(b, a, out=b)
-            np.multiply(lat[rows], lat[rows], out=a)
-            np.multiply(b, a, out=b)
-            np.greater_equal(b, need, out=ok[rows])
-        idx = np.flatnonzero(ok)
+    hh, ww = inp.log_mid.shape
+    size, bonus = np.empty((hh, ww), np.float32), np.empty((hh, ww), np.float32)
+    log_r = np.float32(np.log(r))
+    gain = (a_out / (a_out - a_in)) ** 2 * 1.001
+    need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain if p.smooth > 0 else 0.0
+    ok = np.empty((hh, ww), bool)
+    d, acc = np.empty((_ROWS, ww), np.float32), np.empty((_ROWS, ww), np.float32)
+    for y in range(0, hh, _ROWS):
+        rows = slice(y, y + _ROWS)
+        sz, bo = size[rows], bonus[rows]
+        a, b = d[: len(sz)], acc[: len(sz)]
+        np.subtract(log_r, inp.log_mid[rows], out=sz)  # dev = max(|log r - log_mid| - spread, 0)
+        np.abs(sz, out=sz)
+        np.subtract(sz, inp.spread[rows], out=sz)
+        np.maximum(sz, 0, out=sz)
+        np.divide(sz, p.size_sigma, out=sz)  # size = exp(-0.5 (dev / sigma)^2)
+        np.square(sz, out=sz)
+        np.multiply(sz, -0.5, out=sz)
+        np.exp(sz, out=sz)
+        np.multiply(fruit[rows], p.colour_bonus, out=bo)  # bonus = 1 + colour_bonus x fruit share
+        np.add(bo, 1.0, out=bo)
+        if p.smooth <= 0:
+            continue
+        np.subtract(m_in[0][rows], m_out[0][rows], out=b)
+        np.multiply(b, b, out=b)
+        for c in (1, 2):
+            np.subtract(m_in[c][rows], m_out[c][rows], out=a)
+            np.multiply(a, a, out=a)
+            np.add(b, a, out=b)
+        np.multiply(sz, bo, out=a)
+        np.multiply(a, a, out=a)
+        np.multiply(b, a, out=b)
+        np.greater_equal(b, need, out=ok[rows])
+    idx = np.flatnonzero(ok) if p.smooth > 0 else np.arange(hh * ww)
     dist2 = None
     for c in range(3):  # as the score computes it, channel by channel, summed in the order 0, 1, 2
         mi = m_in[c].reshape(-1)[idx]
-        d = (mi - (m_out[c].reshape(-1)[idx] * a_out - mi * a_in) / (a_out - a_in)) ** 2
-        dist2 = d if dist2 is None else dist2 + d
+        d2 = (mi - (m_out[c].reshape(-1)[idx] * a_out - mi * a_in) / (a_out - a_in)) ** 2
+        dist2 = d2 if dist2 is None else dist2 + d2
     assert dist2 is not None
-    return idx, dist2
+    return idx, dist2, size.reshape(-1), bonus.reshape(-1)
 
 
 def _disc_contrast_at(
