@@ -1,8 +1,10 @@
 """Perception speed, one core: lifting per scene (targets: <= 50 ms at 640x480, <= 300 ms at 1920x1080)
 and colour and shape + depth detection per scene side by side (shape targets, issue #30: <= 150 ms at
 640x480, <= 500 ms at 1920x1080), on the built-in synthetic suites (ground-truth masks and the colour
-detector's masks) and the real ak-fuji scenes (1920x1080). Besides the wall time, the thread's CPU
-time: on a shared machine the wall time also counts the time other processes held the core.
+detector's masks) and the real ak-fuji scenes (1920x1080), and the default gated combination
+(`shape+color`: both detectors and the gates). Besides the wall time, the process's CPU time
+(`time.process_time`; OpenCV and BLAS on one thread): on a shared machine the wall time also counts the
+time other processes held the core.
 
 Run: .venv/bin/python benchmarks/bench_perception.py
 """
@@ -48,28 +50,34 @@ def main() -> None:
     gt = [lift_gt(f) for f in synth]
     rows.append(("lift, GT masks, 640x480", np.median(gt), max(gt), None, 0.050))
     for name, folders in (("640x480 synthetic", synth), ("1920x1080 ak-fuji", ensure_ak_fuji())):
-        det_t, det_c, lift_t, shape_t, shape_c = [], [], [], [], []
+        det_t, det_c, lift_t, shape_t, shape_c, both_t, both_c = [], [], [], [], [], [], []
         for f in folders:
             scene = load_scene(f)
             rgb, depth = scene.rgb(), scene.depth_m()
             assert depth is not None
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0, c0 = time.perf_counter(), time.process_time()
             dets = make_detector("color", scene).detect(rgb, scene.crop)
-            t1, c1 = time.perf_counter(), time.thread_time()
+            t1, c1 = time.perf_counter(), time.process_time()
             lift_detections(dets, depth, scene)
             t2 = time.perf_counter()
             det_t.append(t1 - t0)
             det_c.append(c1 - c0)
             lift_t.append(t2 - t1)
-            t0, c0 = time.perf_counter(), time.thread_time()
+            t0, c0 = time.perf_counter(), time.process_time()
             make_detector("shape", scene).detect(rgb, scene.crop, depth)
             shape_t.append(time.perf_counter() - t0)
-            shape_c.append(time.thread_time() - c0)
+            shape_c.append(time.process_time() - c0)
+            t0, c0 = time.perf_counter(), time.process_time()
+            make_detector("shape+color", scene).detect(rgb, scene.crop, depth)
+            both_t.append(time.perf_counter() - t0)
+            both_c.append(time.process_time() - c0)
         big = not name.startswith("640")
         rows.append((f"lift, colour detections, {name}", np.median(lift_t), max(lift_t), None, 0.300 if big else 0.050))
         rows.append((f"colour detection, {name}", np.median(det_t), max(det_t), np.median(det_c), None))
         rows.append((f"shape + depth detection, {name}", np.median(shape_t), max(shape_t), np.median(shape_c),
                      0.500 if big else 0.150))  # fmt: skip
+        rows.append((f"shape + depth + colour (default) detection, {name}", np.median(both_t), max(both_t),
+                     np.median(both_c), None))  # fmt: skip
     print("| stage | median ms | worst ms | median CPU ms | target ms | median / target |")
     print("|---|---|---|---|---|---|")
     for label, med, worst, cpu, limit in rows:

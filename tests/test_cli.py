@@ -145,7 +145,7 @@ def test_demo_prints_the_baseline_table(tmp_path: Path, monkeypatch: pytest.Monk
     table = (tmp_path / "demo" / "tables" / "main.md").read_text()
     assert (
         "| Optimal planner | synthetic-apple | 2 |" in table
-        and "| Traditional (shape + depth + box) | ak-fuji | 2 |" in table
+        and "| Traditional (shape + depth + colour + box) | ak-fuji | 2 |" in table
     )
     assert (tmp_path / "demo" / "report.html").stat().st_size > 50_000
     before = (tmp_path / "demo" / "records.jsonl").read_bytes()

@@ -15,7 +15,7 @@ from harvestbench.scene import load_scene
 
 
 def test_labels_name_the_pipeline() -> None:
-    assert PerceptionConfig().label == "Traditional (shape + depth + box)"  # the default (docs/perception.md)
+    assert PerceptionConfig().label == "Traditional (shape + depth + colour + box)"  # the default (docs/perception.md)
     assert PerceptionConfig(detector="color").label == "Traditional (colour + box)"  # still selectable
     assert PerceptionConfig(detector="shape").label == "Traditional (shape + depth + box)"
     gd = PerceptionConfig(detector="grounding-dino", segmenter="sam2", weights="/w/gd", sam2_weights="/w/sam2")
@@ -56,11 +56,13 @@ def test_check_names_the_missing_folder(tmp_path: Path) -> None:
 def test_plan_traditional_uses_the_chosen_pipeline(synth_dir: Path) -> None:
     scene = load_scene(sorted(synth_dir.iterdir())[4])
     robot = RobotConfig(num_arms=3)
-    _, shape = plan_traditional(scene, robot, 2.0)  # the default: shape
+    _, default = plan_traditional(scene, robot, 2.0)  # the default: shape+color
+    _, shape = plan_traditional(scene, robot, 2.0, PerceptionConfig(detector="shape"))
     _, colour = plan_traditional(scene, robot, 2.0, PerceptionConfig(detector="color"))
     assert colour.detections and shape.detections
-    assert [d.bbox for d in shape.detections] == [d.bbox for d in plan_traditional(
-        scene, robot, 2.0, PerceptionConfig(detector="shape"))[1].detections]  # fmt: skip
+    assert [d.bbox for d in default.detections] == [d.bbox for d in plan_traditional(
+        scene, robot, 2.0, PerceptionConfig(detector="shape+color"))[1].detections]  # fmt: skip
+    assert [d.bbox for d in default.detections[: len(shape.detections)]] == [d.bbox for d in shape.detections]
     assert [d.bbox for d in colour.detections] != [d.bbox for d in shape.detections]
 
 

@@ -75,7 +75,7 @@ def test_perceive_reports_recall_by_visibility(synth_dir: Path) -> None:
     res = CliRunner().invoke(app, ["perceive", str(synth_dir), "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
-    assert out["pipeline"] == "Traditional (shape + depth + box)"  # the default detector
+    assert out["pipeline"] == "Traditional (shape + depth + colour + box)"  # the default detector
     pooled = out["accuracy"]["recall_by_visibility"]
     for c in (">=80%", "50-80%", "30-50%", "<30%"):
         per_scene = [s["accuracy"]["recall_by_visibility"][c] for s in out["scenes"]]
@@ -94,7 +94,7 @@ def test_study_report_has_a_perception_section(tmp_path: Path, synth_dir: Path) 
     res = CliRunner().invoke(app, ["run", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "run")])
     assert res.exit_code == 0, res.output
     md = (tmp_path / "run" / "tables" / "perception.md").read_text()
-    row = next(ln for ln in md.splitlines() if ln.startswith("| Traditional (shape + depth + box) |"))
+    row = next(ln for ln in md.splitlines() if ln.startswith("| Traditional (shape + depth + colour + box) |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     # the same pooled numbers as `perceive` over the same three scenes (each once, though run at 2 arms
     # and at 3)
@@ -112,10 +112,11 @@ def test_study_report_has_a_perception_section(tmp_path: Path, synth_dir: Path) 
 
 # Held out: scenes 20-59 of each synthetic suite, on which no parameter was set (issue #30). Floors just
 # under the values measured with `benchmarks/perception_heldout.py` (docs/perception.md) for the default
-# shape detector: recall of fruit at least 80 % visible (apple 0.908, 128 of 141; citrus 0.939, 124 of
-# 132), 50-80 % visible (apple 0.577, 60 of 104; citrus 0.750, 63 of 84) and precision (apple 0.798,
-# citrus 0.888). The issue's targets (0.95 and 0.85) do not hold; they are not tuned for on these scenes.
-HELD_OUT_FLOORS = {"synthetic-apple": (0.90, 0.56, 0.78), "synthetic-citrus": (0.93, 0.73, 0.87)}
+# detector (the gated shape + colour combination): recall of fruit at least 80 % visible (apple 0.922, 130
+# of 141; citrus 0.970, 128 of 132), 50-80 % visible (apple 0.779, 81 of 104; citrus 0.845, 71 of 84) and
+# precision (apple 0.774, citrus 0.845). The issue's targets (0.95 and 0.85) hold only for citrus at
+# >= 80 %; they are not tuned for on these scenes.
+HELD_OUT_FLOORS = {"synthetic-apple": (0.91, 0.76, 0.76), "synthetic-citrus": (0.96, 0.83, 0.83)}
 
 
 @pytest.mark.parametrize("suite", sorted(HELD_OUT_FLOORS))

@@ -290,7 +290,7 @@ def test_a_corrupt_image_is_an_error_record_and_the_run_goes_on(
         assert "rgb.png" in recs[k]["error"] and recs[k]["error_kind"] == "input" and recs[k]["metrics"] is None
     assert recs[("apple-1", "zone")]["status"] == "done"  # the zone planner never reads the image
     assert server.state.calls == 1
-    assert "| Traditional (shape + depth + box) |" in (run_dir / "tables" / "main.md").read_text()
+    assert "| Traditional (shape + depth + colour + box) |" in (run_dir / "tables" / "main.md").read_text()
 
 
 def test_rescore_detects_a_changed_record(tmp_path: Path, synth_dir: Path) -> None:

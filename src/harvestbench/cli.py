@@ -320,8 +320,9 @@ def perceive(
     detector: Annotated[
         str,
         typer.Option(
-            help="A detector of the detector table: shape (the default: no weights, shape + depth), color, or an "
-            "open-vocabulary detector: grounding-dino, owlv2, owlvit, open-vocab (any zero-shot detection checkpoint)."
+            help="A detector of the detector table: shape+color (the default: no weights; shape + depth, plus "
+            "depth-gated colour detections), shape, color, or an open-vocabulary detector: grounding-dino, owlv2, "
+            "owlvit, open-vocab (any zero-shot detection checkpoint)."
         ),
     ] = DEFAULT_DETECTOR,
     segmenter: Annotated[str, typer.Option(help="A segmenter of the segmenter table: box or sam2.")] = "box",

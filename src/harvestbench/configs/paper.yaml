@@ -23,7 +23,7 @@ perception:
     box_threshold: 0.3
     text_threshold: 0.25
     nms_iou: 0.789
-  - detector: shape  # the no-weights default (docs/perception.md): shape + depth, colour only as a bonus
+  - detector: shape+color  # the no-weights default (docs/perception.md): shape + depth, plus depth-gated colour detections
     segmenter: box
 models: [gpt-4o, gpt-5.5-pro, gemini-3-flash, claude-sonnet-3.5, claude-opus-4.7, qwen2.5-vl-7b, glm-4.5v]
 variants: [V1]

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from harvestbench.crops import crop_profile
 from harvestbench.perception.lift import LiftParams, LiftStats, lift_masks, warm_up
 from harvestbench.perception.types import Detection, Detector, Segmenter, box_slices, iou
 from harvestbench.robot import Point
@@ -16,8 +17,10 @@ from harvestbench.table import Table
 
 # The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
-DEFAULT_DETECTOR = "shape"  # chosen on the real ak-fuji scenes (docs/perception.md): the higher recall at labelled-tree
-# precision >= 0.6 (shape 0.779 at 0.757, colour 0.462 at 0.298); `color` stays selectable
+# Chosen on the real ak-fuji scenes (docs/perception.md): the higher recall at labelled-tree precision >= 0.6
+# (the gated shape + colour combination 0.817 at 0.639, shape 0.779 at 0.757, colour 0.462 at 0.298);
+# `shape` and `color` stay selectable.
+DEFAULT_DETECTOR = "shape+color"
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,13 @@ def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detect
     from harvestbench.perception.shape import ShapeDetector, ShapeParams
 
     return ShapeDetector(scene.camera.fx, ShapeParams.for_crop(scene.crop, depth_prior_m=scene.depth_prior()))
+
+
+def _shape_color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+    from harvestbench.perception.combined import GateParams, ShapeColorDetector
+
+    gates = GateParams(diameter_range_m=crop_profile(scene.crop).diameter_range_m)
+    return ShapeColorDetector(_shape(scene, None, {}), _color(scene, None, {}), scene.camera.fx, gates)
 
 
 def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:
@@ -91,6 +101,7 @@ def register_segmenter(name: str, spec: SegmenterSpec, *, replace: bool = False)
 
 register_detector("shape", DetectorSpec("shape + depth", _shape))
 register_detector("color", DetectorSpec("colour", _color))
+register_detector("shape+color", DetectorSpec("shape + depth + colour", _shape_color))
 for _name, _label in (("grounding-dino", "GroundingDINO"), ("owlv2", "OWLv2"), ("owlvit", "OWL-ViT"),
                       ("open-vocab", "open-vocabulary")):  # fmt: skip
     register_detector(_name, DetectorSpec(_label, _open_vocab(_name), weights=True))

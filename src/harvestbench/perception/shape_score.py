@@ -186,21 +186,27 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
     idx, dist2, size, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
+    gmax: float | np.ndarray = dmax
+    if inp.depth is not None and idx.size:  # the depth factor's bound per pixel: 0 where readings are missing
+        gmax = _depth_gain_bound_at(inp.depth, idx, r, hi_, ho, p)
+        keep = np.flatnonzero(gmax > 0)
+        idx, dist2, gmax = idx[keep], dist2[keep], gmax[keep]
     rare = None
     if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
         m_in = np.column_stack([m.reshape(-1)[idx] for m in inp.lab(hi_)])
         rare = (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
         if p.smooth > 0:  # the contrast is at most the distance / smooth
-            bound = np.sqrt(dist2) / p.smooth * (size[idx] * bonus[idx] * rare * dmax)
+            bound = np.sqrt(dist2) / p.smooth * (size[idx] * bonus[idx] * rare * gmax)
             keep = bound >= p.min_score * _BOUND_MARGIN
             idx, dist2, rare = idx[keep], dist2[keep], rare[keep]
-    later = size[idx] * bonus[idx] * dmax * (1.0 if rare is None else rare)
+            gmax = gmax[keep] if isinstance(gmax, np.ndarray) else gmax
+    later = size[idx] * bonus[idx] * gmax * (1.0 if rare is None else rare)
     kept, base = _disc_contrast_at(inp, idx, dist2, hi_, ho, later, p)
     idx = idx[kept]
     s = base * size[idx]
     if rare is not None:
         s = s * rare[kept]
-    idx, s = _above(idx, s, dmax * bonus[idx], p)
+    idx, s = _above(idx, s, (gmax[kept] if isinstance(gmax, np.ndarray) else gmax) * bonus[idx], p)
     ys, xs = np.divmod(idx, shape[1])
     if inp.depth is not None and idx.size:
         s = (s * _depth_gain_at(inp.depth, idx, ys, xs, r, hi_, ho, p)).astype(np.float32)
@@ -309,6 +315,29 @@ def _disc_contrast_at(
         var_ring = var_ring + ring_var(c)
     out: np.ndarray = np.sqrt(dist2[kept]) / (p.ring_weight * np.sqrt(var_ring) + p.smooth)
     return kept, out
+
+
+def _depth_gain_bound_at(
+    depth: tuple[BoxSums, BoxSums, np.ndarray, float], idx: np.ndarray, r: float, hi_: int, ho: int, p: ScoreParams
+) -> np.ndarray:
+    """The largest value `_depth_gain_at` can take at each of the flat pixel indices `idx`, from where the
+    disc and its ring have readings alone (the same box means as there): the dome factor is at most
+    `dome_floor` + 1 and the step factor 1 or `step_off`; where readings are missing, the gain is the
+    factor for that case (0 by default, so such pixels need no further work)."""
+    _, wgt, filled, _ = depth
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    ys, xs = np.divmod(idx, filled.shape[1])
+    hc = max(1, round(0.4 * r))
+    c_w, i_w, o_w = wgt.mean(hc, ys, xs), wgt.mean(hi_, ys, xs), wgt.mean(ho, ys, xs)
+    has_r = o_w * a_out - i_w * a_in > 0.2 * (a_out - a_in)
+    top = (p.dome_floor + 1.0) * max(1.0, p.step_off)
+    if p.split_depth_cues:
+        has_c = (c_w > 0.3) & (i_w > 0.3)
+        inside = np.where(has_r, top, (p.dome_floor + 1.0) * p.sky_ring_gain)
+        out: np.ndarray = np.where(has_c, inside, np.where(has_r, p.hole_gain, p.no_depth_gain))
+        return out
+    out = np.where((c_w > 0.3) & has_r, top, p.no_depth_gain)
+    return out
 
 
 def _depth_gain_at(

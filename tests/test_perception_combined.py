@@ -1,0 +1,123 @@
+"""The gated combination of the shape and colour detectors (`shape+color`, the default since issue #30):
+its depth gates, what it returns, and the rule that made it the default on the real ak-fuji scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
+from harvestbench.perception.color import ColorDetector
+from harvestbench.perception.combined import GateParams, ShapeColorDetector, readings
+from harvestbench.perception.config import PerceptionConfig
+from harvestbench.perception.pipeline import (
+    DEFAULT_DETECTOR,
+    Accuracy,
+    RegionPrecision,
+    accuracy,
+    make_detector,
+    make_segmenter,
+    perceive,
+    region_precision,
+)
+from harvestbench.perception.shape import ShapeDetector
+from harvestbench.perception.types import Detection, iou
+from harvestbench.scene import load_scene
+
+FX = 600.0
+
+
+def _gated() -> ShapeColorDetector:
+    return ShapeColorDetector(ShapeDetector(FX), ColorDetector(FX), FX, GateParams())
+
+
+def _canopy(z: float = 3.0) -> np.ndarray:
+    """A depth image with readings everywhere (the canopy at `z` metres)."""
+    return np.full((200, 300), z, np.float32)
+
+
+def test_the_default_is_the_gated_combination_and_the_others_stay_selectable() -> None:
+    assert DEFAULT_DETECTOR == "shape+color"
+    assert PerceptionConfig().label == "Traditional (shape + depth + colour + box)"
+    assert PerceptionConfig(detector="shape").label == "Traditional (shape + depth + box)"
+    assert PerceptionConfig(detector="color").label == "Traditional (colour + box)"
+
+
+def test_depth_gates_keep_a_fruit_sized_liftable_blob_in_the_canopy() -> None:
+    det, depth = _gated(), _canopy()
+    valid = np.isfinite(depth)
+    # 8 cm at 3 m is 16 px: a 16 px box with a full mask passes every gate
+    fruit = Detection((100.0, 80.0, 115.0, 95.0), 0.5, mask=np.ones((16, 16), bool))
+    assert det.passes(fruit, depth, valid)
+    # 1. under 30 % of its mask with readings: not liftable
+    holed = depth.copy()
+    holed[80:96, 100:112] = np.nan  # 12 of 16 columns without readings
+    assert not det.passes(fruit, holed, np.isfinite(holed))
+    # 2. too small (3 cm) or too large (16 cm) for a 6-10 cm fruit widened by 1 cm each side
+    small = Detection((100.0, 80.0, 105.0, 85.0), 0.5, mask=np.ones((6, 6), bool))
+    large = Detection((100.0, 60.0, 131.0, 91.0), 0.5, mask=np.ones((32, 32), bool))
+    assert not det.passes(small, depth, valid) and not det.passes(large, depth, valid)
+    # the same 16 px blob at 1.5 m is 4 cm: too small; at 6 m 16 cm: too large
+    assert not det.passes(fruit, _canopy(1.5), valid) and not det.passes(fruit, _canopy(5.9), valid)
+    # 3. against the sky: readings on the blob, none in the ring around it
+    sky = np.full_like(depth, np.nan)
+    sky[80:96, 100:116] = 3.0
+    assert not det.passes(fruit, sky, np.isfinite(sky))
+    # readings outside the lifting range (0.25-6 m) count as none
+    far = np.full_like(depth, 7.0)
+    far[0, 0], far[0, 1], far[0, 2] = 0.1, 0.3, 5.9
+    assert np.flatnonzero(readings(far, GateParams())).tolist() == [1, 2]
+    assert not det.passes(fruit, far, readings(far, GateParams()))
+
+
+@pytest.mark.real_data
+def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
+    scene = load_scene(ensure_ak_fuji()[0])
+    rgb, depth = scene.rgb(), scene.depth_m()
+    assert depth is not None
+    combined = make_detector("shape+color", scene)
+    assert isinstance(combined, ShapeColorDetector)
+    shape = make_detector("shape", scene).detect(rgb, scene.crop, depth)
+    colour = make_detector("color", scene).detect(rgb, scene.crop, depth)
+    got = combined.detect(rgb, scene.crop, depth)
+    assert [d.bbox for d in got[: len(shape)]] == [d.bbox for d in shape]
+    extra = got[len(shape) :]
+    assert extra, "no colour detection passed on a real scene"
+    valid = readings(depth, GateParams())
+    free = [d for d in colour if all(iou(d.bbox, e.bbox) < 0.3 for e in shape)]
+    assert [d.bbox for d in extra] == [d.bbox for d in free if combined.passes(d, depth, valid)]
+    assert len(extra) < len(free)  # the gates reject some
+    # without depth no colour detection can pass the gates: the shape detector's detections
+    no_depth = combined.detect(rgb, scene.crop, None)
+    assert [d.bbox for d in no_depth] == [d.bbox for d in make_detector("shape", scene).detect(rgb, scene.crop)]
+
+
+@pytest.mark.real_data
+def test_default_rule_on_ak_fuji_higher_recall_at_region_precision_over_0_6() -> None:
+    """docs/perception.md: recall 0.817 (85 of 104) at labelled-region precision 0.639 (85 / 133), against
+    the shape detector's 0.779 at 0.757; floors just under the measured values."""
+    accs, regions = [], []
+    for folder in ensure_ak_fuji():
+        scene = load_scene(folder)
+        result = perceive(scene, make_detector("shape+color", scene), make_segmenter("box"))
+        accs.append(accuracy(result, scene))
+        regions.append(region_precision(result, scene))
+    pooled, region = Accuracy.pooled(accs), RegionPrecision.pooled(regions)
+    assert pooled.recall >= 0.81 and region.precision >= 0.62, (pooled.to_json(), region.to_json())
+    assert pooled.recall > 0.779 and region.precision >= 0.6  # the rule: above the shape detector's recall
+    assert float(np.median(pooled.errors_m)) <= 0.02
+
+
+def test_combination_on_the_tuning_scenes() -> None:
+    """Synthetic scenes 0-19 (where the gates were set): measured apple P 0.820, recall 0.983 / 0.973 at
+    >= 80 % / 50-80 % visible; citrus P 0.907, 1.000 / 0.978."""
+    floors = {"synthetic-apple": (0.97, 0.95, 0.80), "synthetic-citrus": (0.99, 0.96, 0.89)}
+    for suite, (r80, r50, precision) in floors.items():
+        accs = []
+        for folder in ensure_suite(suite, 20):
+            scene = load_scene(folder)
+            accs.append(accuracy(perceive(scene, make_detector("shape+color", scene), make_segmenter("box")), scene))
+        pooled = Accuracy.pooled(accs)
+        by = pooled.recall_by_visibility()
+        assert by[">=80%"]["recall"] >= r80 and by["50-80%"]["recall"] >= r50, (suite, by)
+        assert pooled.precision >= precision, (suite, pooled.to_json())
