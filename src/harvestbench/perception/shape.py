@@ -297,17 +297,7 @@ def _refine(
 
     hh, ww = lab.shape[:2]
     s1, s2 = cv2.integral(lab), cv2.integral(lab * lab)  # (h + 1, w + 1, 3), float64
-    index = {r: k for k, r in enumerate(radii)}
-    rows = []  # (candidate, x, y, ladder index) of every trial
-    for c, (_s, x, y, r) in enumerate(cands):
-        half = max(1, round(p.refine_window * r))
-        k0 = index[r]
-        d = np.arange(-half, half + 1)
-        gy, gx = np.meshgrid(y + d, x + d, indexing="ij")
-        ok = (gx >= 0) & (gx < ww) & (gy >= 0) & (gy < hh)
-        for k in range(k0, min(k0 + p.refine_steps, len(radii) - 1) + 1):
-            rows.append(np.column_stack([np.full(ok.sum(), c), gx[ok], gy[ok], np.full(ok.sum(), k)]))
-    t = np.concatenate(rows).astype(np.intp)
+    t = _refine_trials(cands, radii, (hh, ww), p)
     rr = np.asarray(radii)[t[:, 3]]
     xs, ys = t[:, 1], t[:, 2]
 
@@ -341,6 +331,36 @@ def _refine(
     for i in first.tolist():
         c = int(t[i, 0])
         out[c] = (cands[c][0], float(xs[i]), float(ys[i]), float(radii[int(t[i, 3])]))
+    return out
+
+
+def _refine_trials(
+    cands: list[tuple[float, float, float, float]], radii: list[float], shape: tuple[int, int], p: ShapeParams
+) -> np.ndarray:
+    """(candidate, x, y, ladder index) of every trial of `_refine`, by candidate, then ladder index, then
+    row and column: each candidate's centres within `refine_window` x r inside the image, at its radius
+    and up to `refine_steps` larger ones on the ladder. Built per window size, without a loop over the
+    candidates."""
+    hh, ww = shape
+    index = {r: k for k, r in enumerate(radii)}
+    arr = np.array([(c, x, y, index[r]) for c, (_s, x, y, r) in enumerate(cands)], np.float64)
+    half = np.maximum(1, np.round(p.refine_window * np.array([c[3] for c in cands]))).astype(np.intp)
+    parts = []
+    for h in np.unique(half).tolist():
+        sel = arr[half == h]
+        d = np.arange(-h, h + 1, dtype=np.float64)
+        gy = (sel[:, 2, None, None] + d[None, :, None]) + 0 * d[None, None, :]  # (n, 2h+1, 2h+1), row major
+        gx = (sel[:, 1, None, None] + d[None, None, :]) + 0 * d[None, :, None]
+        ok = (gx >= 0) & (gx < ww) & (gy >= 0) & (gy < hh)
+        for j in range(p.refine_steps + 1):
+            k = sel[:, 3] + j
+            use = ok & (k <= len(radii) - 1)[:, None, None] if j else ok
+            n = np.broadcast_to(sel[:, 0, None, None], ok.shape)[use]
+            kk = np.broadcast_to(k[:, None, None], ok.shape)[use]
+            parts.append(np.column_stack([n, gx[use], gy[use], kk]))
+    t = np.concatenate(parts)
+    t = t[np.lexsort((t[:, 1], t[:, 2], t[:, 3], t[:, 0]))]  # by candidate, ladder index, row, column
+    out: np.ndarray = t.astype(np.intp)
     return out
 
 
