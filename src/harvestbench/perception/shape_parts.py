@@ -147,15 +147,8 @@ def rare_pieces(
     ids = [k for k in range(1, n) if area[k] >= 4]
     if not ids:
         return []
-    zmed = {}
-    finite = np.isfinite(dep)
-    for k in ids:
-        x, y, bw, bh = (int(v) for v in st[k, :4])
-        m = lbl[y : y + bh, x : x + bw] == k
-        dv = dep[y : y + bh, x : x + bw][m & finite[y : y + bh, x : x + bw]]
-        zmed[k] = float(np.median(dv)) if dv.size >= 3 else np.nan
     ks = np.array(ids)
-    zs = np.array([zmed[k] for k in ids])
+    zs = median_depths(lbl, dep, n)[ks]
     groups: list[tuple[int, ...]] = [(int(k),) for k in ks]
     groups += _depth_pairs(ks, st, area, dsum, zs, fxw, z_default, p)
     out = [c for g in groups if (c := _gated_piece(g, lbl, st, area, dsum, dep, lab, fxw, p)) is not None]
@@ -166,6 +159,26 @@ def rare_pieces(
             continue
         kept.append((contrast, b, piece))
     return kept
+
+
+def median_depths(lbl: np.ndarray, dep: np.ndarray, n: int) -> np.ndarray:
+    """Per label 0..n-1, the median of the finite depths of its pixels (float64; NaN under 3 of them): the
+    numbers of `np.median` per label (the middle value, or the float32 mean of the two middle ones), from
+    one sort of every pixel instead of one call per piece."""
+    finite = np.isfinite(dep) & (lbl > 0)
+    labs, z = lbl[finite], dep[finite].astype(np.float32)
+    order = np.lexsort((z, labs))
+    labs, z = labs[order], z[order]
+    counts = np.bincount(labs, minlength=n)
+    starts = np.cumsum(counts) - counts
+    out = np.full(n, np.nan)
+    ok = np.flatnonzero(counts >= 3)
+    mid = starts[ok] + counts[ok] // 2
+    odd = counts[ok] % 2 == 1
+    out[ok[odd]] = z[mid[odd]]
+    even = ok[~odd]
+    out[even] = (z[mid[~odd] - 1] + z[mid[~odd]]) / np.float32(2)
+    return out
 
 
 def _depth_pairs(

@@ -1,0 +1,70 @@
+"""The shape detector's faster parts give the numbers of the plain code they replace (issue #30): the
+per-label median depth of the rare pieces, the refinement's trials, and the depth factor's bound."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvestbench.perception.shape import ShapeParams, _refine_trials
+from harvestbench.perception.shape_parts import median_depths
+from harvestbench.perception.shape_score import BoxSums, _depth_gain_at, _depth_gain_bound_at
+
+
+def test_median_depths_equal_np_median_per_label() -> None:
+    rng = np.random.default_rng(1)
+    lbl = rng.integers(0, 40, (60, 80)).astype(np.int32)
+    dep = rng.uniform(0.5, 3.0, (60, 80)).astype(np.float32)
+    dep[rng.random(dep.shape) < 0.6] = np.nan
+    dep[lbl == 7] = np.nan  # a label without readings
+    got = median_depths(lbl, dep, 40)
+    for k in range(1, 40):
+        dv = dep[(lbl == k) & np.isfinite(dep)]
+        want = float(np.median(dv)) if dv.size >= 3 else np.nan
+        assert (np.isnan(want) and np.isnan(got[k])) or want == got[k], (k, want, got[k])
+    assert np.isnan(got[7]) and np.isfinite(got[1:]).sum() >= 30  # odd and even counts both occur
+
+
+def _trials_reference(cands, radii, shape, p):  # type: ignore[no-untyped-def]
+    """The loop the refinement used before (commit afa71a2)."""
+    hh, ww = shape
+    index = {r: k for k, r in enumerate(radii)}
+    rows = []
+    for c, (_s, x, y, r) in enumerate(cands):
+        half = max(1, round(p.refine_window * r))
+        k0 = index[r]
+        d = np.arange(-half, half + 1)
+        gy, gx = np.meshgrid(y + d, x + d, indexing="ij")
+        ok = (gx >= 0) & (gx < ww) & (gy >= 0) & (gy < hh)
+        for k in range(k0, min(k0 + p.refine_steps, len(radii) - 1) + 1):
+            rows.append(np.column_stack([np.full(ok.sum(), c), gx[ok], gy[ok], np.full(ok.sum(), k)]))
+    return np.concatenate(rows).astype(np.intp)
+
+
+def test_refine_trials_equal_the_loop_in_order() -> None:
+    rng = np.random.default_rng(2)
+    radii = [2.5 * 1.15**k for k in range(14)]
+    cands = [(3.0, float(rng.integers(0, 90)), float(rng.integers(0, 70)), radii[int(rng.integers(0, 14))])
+             for _ in range(60)]  # fmt: skip
+    cands += [(3.0, 0.0, 0.0, radii[-1]), (3.0, 89.0, 69.0, radii[-2])]  # corners, the ladder's top
+    for p in (ShapeParams(), ShapeParams(refine_steps=1, refine_window=0.3)):
+        assert np.array_equal(_refine_trials(cands, radii, (70, 90), p), _trials_reference(cands, radii, (70, 90), p))
+
+
+def test_depth_gain_bound_bounds_the_gain_and_is_zero_where_it_is() -> None:
+    rng = np.random.default_rng(3)
+    dep = rng.uniform(2.5, 3.5, (80, 100)).astype(np.float32)
+    dep[rng.random(dep.shape) < 0.4] = np.nan
+    dep[:30, :40] = np.nan  # sky
+    valid = np.isfinite(dep).astype(np.float32)
+    dz = np.nan_to_num(dep, nan=0.0)
+    filled = np.where(valid > 0, dz, 3.0).astype(np.float32)
+    depth = (BoxSums(dz * valid, 20), BoxSums(valid, 20), filled, 300.0)
+    idx = np.arange(dep.size)
+    ys, xs = np.divmod(idx, dep.shape[1])
+    for p in (ShapeParams(), ShapeParams(split_depth_cues=False), ShapeParams(hole_gain=0.3, step_off=1.2)):
+        for r in (3.0, 6.5, 11.0):
+            hi_ = max(1, round(p.inner * r))
+            ho = max(hi_ + 1, round(p.outer * r))
+            gain = _depth_gain_at(depth, idx, ys, xs, r, hi_, ho, p)
+            bound = _depth_gain_bound_at(depth, idx, r, hi_, ho, p)
+            assert np.all(gain <= bound) and np.array_equal(gain == 0, bound == 0)
