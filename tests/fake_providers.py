@@ -47,6 +47,7 @@ class FakeState:
     calls: int = 0
     seen: list[Seen] = field(default_factory=list)
     gets: list[str] = field(default_factory=list)  # the paths of GET requests
+    get_status: int = 404  # the answer to a GET (401: a server that refuses the key)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def next_behaviour(self) -> str:
@@ -86,7 +87,11 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_GET(self) -> None:
         self.state.gets.append(self.path)
-        self._send(404, {"detail": "Not Found"})  # vLLM's (FastAPI's) answer to a path it has no route for
+        if self.state.get_status == 404:  # vLLM's (FastAPI's) answer to a path it has no route for
+            self._send(404, {"detail": "Not Found"})
+        else:
+            refused = {"message": "Incorrect API key provided", "type": "invalid_request_error"}
+            self._send(self.state.get_status, {"error": refused})
 
     def do_POST(self) -> None:
         st = self.state

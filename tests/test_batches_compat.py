@@ -281,3 +281,28 @@ def test_the_progress_bar_on_a_terminal_shows_the_batches_in_its_status_field(
                              r"0m0\ds ago, 0 done", bar[-1]), bar[-1:]  # fmt: skip
     lines = res.output.split("\n")  # on a terminal the batches are in the bar only, not logged as lines
     assert not [x for x in lines if x.startswith("batches: ")]
+
+
+def test_a_refused_key_is_named_as_such_and_each_key_of_one_server_is_probed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from harvestbench.vlm.batches.probe import probe_servers
+    from harvestbench.vlm.registry import load_registry
+
+    monkeypatch.setenv("HB_TEST_FAKE_KEY", "sk-test-HBSECRET0123456789")
+    monkeypatch.setenv("HB_TEST_OTHER_KEY", "sk-test-HBOTHER0123456789")
+    with FakeProviderServer() as srv:
+        srv.state.get_status = 401
+        text = (
+            "models:\n"
+            + ENTRY.format(name="a", url=srv.url, extra="")
+            + ENTRY.format(name="b", url=srv.url, extra="").replace("HB_TEST_FAKE_KEY", "HB_TEST_OTHER_KEY")
+        )
+        (tmp_path / "models.yaml").write_text(text)
+        reg = load_registry(tmp_path / "models.yaml")
+        said = probe_servers([reg["a"], reg["b"]])
+        assert srv.state.gets == ["/v1/batches?limit=1"] * 2  # two keys: two probes of one server
+    why = said["a"]
+    assert why is not None and "no batch API" not in why, said
+    assert f"the batch list could not be read (GET {srv.url}/v1/batches answered HTTP 401: " in why
+    assert "Incorrect API key provided" in why and "HBSECRET" not in why

@@ -28,7 +28,10 @@ async def probe_one(entry: ModelEntry, timeout_s: float = PROBE_TIMEOUT_S) -> st
     try:
         await backend.client.batches.list(limit=1)
     except openai.APIStatusError as exc:
-        return f"the server has no batch API (GET {where} answered HTTP {exc.status_code})"
+        if exc.status_code in (404, 405):
+            return f"the server has no batch API (GET {where} answered HTTP {exc.status_code})"
+        said = backend.calls.error_text(exc)[:200]  # a refused key or a server fault, not "no batch API"
+        return f"the batch list could not be read (GET {where} answered HTTP {exc.status_code}: {said})"
     except openai.APITimeoutError:
         return f"the server has no batch API here (GET {where} did not answer in {timeout_s:.0f} s)"
     except Exception as exc:  # refused, unreachable, or an answer that is not a batch list
@@ -39,15 +42,19 @@ async def probe_one(entry: ModelEntry, timeout_s: float = PROBE_TIMEOUT_S) -> st
 
 
 def probe_servers(entries: Iterable[ModelEntry], timeout_s: float = PROBE_TIMEOUT_S) -> dict[str, str | None]:
-    """Per model name: None where its server answers the batch list, else why not; each base
-    URL probed once (the models of one server share its answer), all at once."""
+    """Per model name: None where its server answers the batch list, else why not; each (base
+    URL, key variables) probed once (the models of one server and key share its answer), all at once."""
     entries = list(entries)
-    first: dict[str, ModelEntry] = {}
-    for e in entries:
-        first.setdefault(e.base_url or "", e)
+    first: dict[tuple[str, tuple[str, ...]], ModelEntry] = {}
+    for e in entries:  # a server and the key it is asked with (one key may be refused, another not)
+        first.setdefault(_server(e), e)
 
     async def every() -> list[str | None]:
         return list(await asyncio.gather(*(probe_one(e, timeout_s) for e in first.values())))
 
     answers = dict(zip(first, asyncio.run(every()), strict=True)) if first else {}
-    return {e.name: answers[e.base_url or ""] for e in entries}
+    return {e.name: answers[_server(e)] for e in entries}
+
+
+def _server(entry: ModelEntry) -> tuple[str, tuple[str, ...]]:
+    return entry.base_url or "", entry.key_envs()
