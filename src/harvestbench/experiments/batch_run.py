@@ -15,7 +15,7 @@ per-request error; an expired or cancelled batch leaves its unfinished samples a
 kind `batch_expired`, a batch rejected at validation each of its samples an `error` with the
 provider's message. A batch sample's cost is at the registry's batch discount (unknown where
 the discount is). An OpenAI-compatible model goes through batches where its server answers the
-probe (`vlm/batches/probe.py`, once per base URL at the start of the run); elsewhere, and for
+probe (`vlm/batches/probe.py`, once per base URL and key at the start of the run); elsewhere, and for
 providers without a batch API, its samples run per call, with a notice naming the model and why."""
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def split_batched(
 ) -> tuple[list[Sample], list[Sample], dict[str, str]]:
     """(samples sent through batches, the others, the models with samples to do that run per
     call with batches on, each with why): with batches on, every model sample whose provider has
-    a batch API (an OpenAI-compatible server's probed here, once per base URL); with batches
+    a batch API (an OpenAI-compatible server's probed here, once per base URL and key); with batches
     off, those in a batch an earlier run left open (they are collected from it, never called
     again)."""
     on = batch_config(cfg) is not None

@@ -66,7 +66,7 @@ def dry_run(
 
 def _per_call(cfg: RunConfig, entries: list[ModelEntry]) -> dict[str, str]:
     """With batches on, the models that would run per call, with why; an OpenAI-compatible
-    server is probed now (one read-only GET of its batch list per base URL, as the run does)."""
+    server is probed now (one read-only GET of its batch list per base URL and key, as the run does)."""
     from harvestbench.experiments.batch_run import batch_config
     from harvestbench.vlm.batches import per_call_reasons
 

@@ -1,7 +1,7 @@
 """Provider batch APIs (OpenAI Files + Batches, Anthropic Message Batches, Gemini batch jobs with
 inline requests): one backend file per provider on its official SDK, imported only when used.
 An OpenAI-compatible server gets OpenAI's Files + Batches where it offers them, which a probe
-asks once per base URL (`probe.py`; vLLM's server has no `/v1/batches`); other providers run
+asks once per base URL and key (`probe.py`; vLLM's server has no `/v1/batches`); other providers run
 per call. The run's side of a batch (the ledger in the run folder, adoption, polling, records)
 is `experiments/batch_run.py`."""
 

@@ -1,5 +1,5 @@
 """Whether an OpenAI-compatible server offers the Batch API: one `GET <base_url>/batches?limit=1`
-through the `openai` SDK (`client.batches.list(limit=1)`), once per base URL, read-only (it
+through the `openai` SDK (`client.batches.list(limit=1)`), once per base URL and key, read-only (it
 lists; nothing is created, no model is called). A server that answers with a list has batches;
 one that answers 404 or 405 (vLLM's server has no `/v1/batches`), any other HTTP error, or that
 cannot be reached within `PROBE_TIMEOUT_S` has none, and its models run per call."""
