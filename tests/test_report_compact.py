@@ -140,7 +140,7 @@ def test_a_report_holds_no_parsed_record_while_it_writes_the_page(
 
     def counted(data: html_module.ReportData) -> str:
         gc.collect()
-        alive.append(sum(isinstance(o, Record) for o in gc.get_objects()))
+        alive.append(sum(type(o) is Record for o in gc.get_objects()))  # isinstance would wake lazy attributes (torch)
         assert all(isinstance(r, Row) for r in data.records)
         return page(data)
 
