@@ -221,10 +221,8 @@ def _resampled(spec: MetricSpec, parts: np.ndarray, idx: np.ndarray) -> np.ndarr
 
 def table_aggregate(metrics: Sequence[Metrics], n_boot: int = 1000, seed: int = 0) -> dict[str, Estimate]:
     """Every metric of the table over a set of scenes (their records' metrics objects)."""
-    if not metrics:
-        raise ValueError("cannot aggregate zero scenes")
-    idx = boot_index(len(metrics), n_boot, seed)
-    return {spec.name: estimate(spec, metrics, idx) for spec in METRICS}
+    parts = np.array([scene_parts(m) for m in metrics], float).reshape(len(metrics), len(METRICS), 2)
+    return table_aggregate_parts(parts, n_boot, seed)
 
 
 BOOT_BLOCK = 1 << 20  # resampled scene indices held at once by `table_aggregate_parts` (8 MB)
@@ -256,8 +254,6 @@ def paired_difference(
 ) -> Estimate:
     """Metric(b) - metric(a) over the same scenes in the same order, with a paired bootstrap interval
     (the same scene resamples for both)."""
-    if len(a) != len(b) or not a:
-        raise ValueError("a paired difference needs the same, non-empty list of scenes on both sides")
     return paired_difference_parts(spec, _parts(spec, a), _parts(spec, b), n_boot, seed)
 
 
