@@ -84,7 +84,11 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_POST(self) -> None:
         st = self.state
-        raw = self.rfile.read(int(self.headers.get("Content-Length", "0")))
+        length = int(self.headers.get("Content-Length", "0"))
+        raw = self.rfile.read(length)
+        if len(raw) < length:  # the client died mid-send: the server saw no request
+            self.close_connection = True
+            return
         st.log.append(("POST", self.path))
         if self.path.endswith("/messages/batches"):
             self._anthropic_create(json.loads(raw)["requests"])

@@ -47,6 +47,7 @@ class FakeState:
     calls: int = 0
     seen: list[Seen] = field(default_factory=list)
     gets: list[str] = field(default_factory=list)  # the paths of GET requests
+    torn: int = 0  # requests whose body ended before its Content-Length: the client died mid-send
     get_status: int = 404  # the answer to a GET (401: a server that refuses the key)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -97,6 +98,11 @@ class _Handler(BaseHTTPRequestHandler):
         st = self.state
         length = int(self.headers.get("Content-Length", "0"))
         raw = self.rfile.read(length)
+        if len(raw) < length:  # the client died mid-send: no request reached the server, as with a real one
+            with st.lock:
+                st.torn += 1
+            self.close_connection = True
+            return
         try:
             body = json.loads(raw) if st.check else {}
         except json.JSONDecodeError:

@@ -160,6 +160,20 @@ def test_cache_hit_makes_no_call(wire: str, server: FakeProviderServer, scene: S
     assert server.state.calls == 1
 
 
+def test_a_request_cut_off_mid_body_is_no_request(server: FakeProviderServer) -> None:
+    """A client killed while sending (as the resume tests do) leaves the server no request to count."""
+    import socket
+    from urllib.parse import urlsplit
+
+    host = urlsplit(server.url)
+    with socket.create_connection((host.hostname or "127.0.0.1", host.port or 80), timeout=5) as sock:
+        head = "POST /v1/chat/completions HTTP/1.1\r\nHost: x\r\nContent-Length: 1000\r\n\r\n"
+        sock.sendall(head.encode() + b'{"model": "m", "messages": [')
+        sock.shutdown(socket.SHUT_WR)
+        assert sock.recv(100) == b""  # closed without an answer
+    assert server.state.torn == 1 and server.state.seen == [] and server.state.calls == 0
+
+
 def test_failed_attempt_usage_is_kept() -> None:
     from harvestbench.vlm.types import ModelReply, ProviderError, Usage
 
