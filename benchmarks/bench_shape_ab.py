@@ -1,6 +1,6 @@
 """The shape detector before and after issue #30's speed work, timed in one process on the same scenes
-(alternating, so both see the same machine load): the detector of commit 080cf01 (read with `git show`
-into a temporary module) against the current one, wall and thread CPU time per scene, one core.
+(alternating, so both see the same machine load): the detector of commit 080cf01 (its shape*.py files read
+with `git show` into a temporary package) against the current one, wall and thread CPU time per scene, one core.
 
 Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2]
 """
@@ -8,7 +8,7 @@ Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2]
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import os
 import subprocess
 import sys
@@ -30,16 +30,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def base_module(commit: str) -> ModuleType:
-    src = subprocess.run(["git", "show", f"{commit}:src/harvestbench/perception/shape.py"], cwd=ROOT,
-                         check=True, capture_output=True, text=True).stdout  # fmt: skip
-    path = Path(tempfile.mkdtemp()) / "shape_base.py"
-    path.write_text(src, encoding="utf-8")
-    spec = importlib.util.spec_from_file_location("shape_base", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["shape_base"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    """The shape detector of `commit`: its shape*.py files (read with `git show`) as a temporary package
+    whose imports of each other point inside it, so the base runs its own score and parts."""
+    names = subprocess.run(["git", "ls-tree", "--name-only", commit, "src/harvestbench/perception/"], cwd=ROOT,
+                           check=True, capture_output=True, text=True).stdout.split()  # fmt: skip
+    pkg = f"shape_base_{commit.replace('~', '_').replace('^', '_')}"
+    folder = Path(tempfile.mkdtemp()) / pkg
+    folder.mkdir()
+    (folder / "__init__.py").write_text("", encoding="utf-8")
+    for name in names:
+        stem = Path(name).name
+        if not stem.startswith("shape"):
+            continue
+        src = subprocess.run(["git", "show", f"{commit}:{name}"], cwd=ROOT,
+                             check=True, capture_output=True, text=True).stdout  # fmt: skip
+        (folder / stem).write_text(src.replace("harvestbench.perception.shape", f"{pkg}.shape"), encoding="utf-8")
+    sys.path.insert(0, str(folder.parent))
+    return importlib.import_module(f"{pkg}.shape")
 
 
 def main() -> None:

@@ -58,6 +58,7 @@ from harvestbench.perception.shape_parts import (
     rare_pieces,
     visible_part,
 )
+from harvestbench.perception.shape_bound import SizeBound
 from harvestbench.perception.shape_score import BoxCache, BoxSums, ScoreInputs, radius_peaks
 from harvestbench.perception.types import Detection, box_slices, iou, nms
 from harvestbench.scene import DEPTH_PRIOR_M
@@ -197,6 +198,7 @@ class ShapeDetector:
             BoxCache([fruit.astype(np.float32)]),
             log_mid,
             spread,
+            SizeBound(log_mid, spread, p.size_sigma),
             None if dep is None else (BoxSums(dz * dvalid, pad), BoxSums(dvalid, pad), filled, fxw),
         )
         cands: list[tuple[float, float, float, float]] = []  # (score, x, y, r) at work scale

@@ -17,6 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
+from harvestbench.perception.shape_bound import SizeBound, local_maxima, size_at
 from harvestbench.perception.shape_parts import lookup
 
 # Bounds are compared with this margin below `min_score`, so float rounding never drops a candidate.
@@ -134,9 +135,12 @@ class BoxSums:
             s, step, unit, top = self._integral()
             k = 2 * half + 1
             if s is not None and top * k * k / unit < 2.0**53:
-                y0, y1 = ys + (self.pad - half), ys + (self.pad + half + 1)
-                x0, x1 = xs + (self.pad - half), xs + (self.pad + half + 1)
-                box = (s[y1, x1] - s[y0, x1] - s[y1, x0] + s[y0, x0]).astype(np.float64) * step
+                w1 = s.shape[1]  # flat indices into the integral image: the corners are offsets of one base
+                base = (ys + (self.pad - half)) * w1 + (xs + (self.pad - half))
+                k1 = k * w1
+                flat = s.reshape(-1)
+                box = (flat.take(base + (k1 + k)) - flat.take(base + k) - flat.take(base + k1) + flat.take(base))
+                box = box.astype(np.float64) * step
                 out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
                 return out
         full: np.ndarray = self.fallback(half)[0][ys, xs]  # the box filter, read at the pixels
@@ -152,9 +156,9 @@ class BoxSums:
 class ScoreInputs:
     """One image at work scale, as the score reads it: the planes of Lab (box caches) and of its square
     (box sums), the colour histogram (or None: rarity off), the fruit-colour mask, the size prior (log
-    of the mid expected radius and the half-width of the range, per pixel), and with depth the readings
-    (depth with 0 in holes and the validity map, as box sums; the hole-filled depth; the focal length
-    in work pixels)."""
+    of the mid expected radius and the half-width of the range, per pixel, and the size factor's bound
+    from them), and with depth the readings (depth with 0 in holes and the validity map, as box sums;
+    the hole-filled depth; the focal length in work pixels)."""
 
     lab: BoxCache
     lab2: list[BoxSums]
@@ -162,6 +166,7 @@ class ScoreInputs:
     fruit: BoxCache
     log_mid: np.ndarray
     spread: np.ndarray
+    size_bound: SizeBound
     depth: tuple[BoxSums, BoxSums, np.ndarray, float] | None  # (dz x valid, valid, filled depth, fxw)
 
     def forget_below(self, half: int) -> None:
@@ -179,31 +184,30 @@ def depth_gain_max(p: ScoreParams) -> float:
 
 def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float, float, float, float]]:
     """(score, x, y, r) of the local maxima at radius `r` (work pixels) scoring at least `min_score`."""
-    import cv2
-
     hi_ = max(1, round(p.inner * r))
     ho = max(hi_ + 1, round(p.outer * r))
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
-    idx, dist2, size, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
+    idx, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
+    m_in, m_out, dist2 = _distance_at(inp, idx, hi_, ho)
+    size = size_at(inp.log_mid, inp.spread, idx, r, p.size_sigma)
     gmax: float | np.ndarray = dmax
     if inp.depth is not None and idx.size:  # the depth factor's bound per pixel: 0 where readings are missing
         gmax = _depth_gain_bound_at(inp.depth, idx, r, hi_, ho, p)
         keep = np.flatnonzero(gmax > 0)
-        idx, dist2, gmax = idx[keep], dist2[keep], gmax[keep]
+        idx, dist2, gmax, size, m_in, m_out = idx[keep], dist2[keep], gmax[keep], size[keep], m_in[keep], m_out[keep]
     rare = None
     if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
-        m_in = np.column_stack([m.reshape(-1)[idx] for m in inp.lab(hi_)])
         rare = (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
         if p.smooth > 0:  # the contrast is at most the distance / smooth
-            bound = np.sqrt(dist2) / p.smooth * (size[idx] * bonus[idx] * rare * gmax)
-            keep = bound >= p.min_score * _BOUND_MARGIN
-            idx, dist2, rare = idx[keep], dist2[keep], rare[keep]
+            bound = np.sqrt(dist2) / p.smooth * (size * bonus[idx] * rare * gmax)
+            keep = np.flatnonzero(bound >= p.min_score * _BOUND_MARGIN)
+            idx, dist2, rare, size, m_in, m_out = idx[keep], dist2[keep], rare[keep], size[keep], m_in[keep], m_out[keep]
             gmax = gmax[keep] if isinstance(gmax, np.ndarray) else gmax
-    later = size[idx] * bonus[idx] * gmax * (1.0 if rare is None else rare)
-    kept, base = _disc_contrast_at(inp, idx, dist2, hi_, ho, later, p)
+    later = size * bonus[idx] * gmax * (1.0 if rare is None else rare)
+    kept, base = _disc_contrast_at(inp, idx, dist2, (m_in, m_out), hi_, ho, later, p)
     idx = idx[kept]
-    s = base * size[idx]
+    s = base * size[kept]
     if rare is not None:
         s = s * rare[kept]
     idx, s = _above(idx, s, (gmax[kept] if isinstance(gmax, np.ndarray) else gmax) * bonus[idx], p)
@@ -211,14 +215,11 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     if inp.depth is not None and idx.size:
         s = (s * _depth_gain_at(inp.depth, idx, ys, xs, r, hi_, ho, p)).astype(np.float32)
     s = s * bonus[idx]
-    top = s >= p.min_score
-    if not top.any():
+    top = np.flatnonzero(s >= p.min_score)
+    if not top.size:
         return []
-    full = np.zeros(shape, np.float32)  # the pixels left out score under min_score: never a maximum
-    full[ys, xs] = s
-    k = max(3, 2 * round(0.8 * r) + 1)
-    ys, xs, s = ys[top], xs[top], s[top]
-    peak = s >= cv2.dilate(full, np.ones((k, k), np.uint8))[ys, xs]  # in row-major order, as idx
+    ys, xs, s = ys[top], xs[top], s[top]  # the others score under min_score: they never beat these
+    peak = local_maxima(ys, xs, s, max(3, 2 * round(0.8 * r) + 1) // 2)  # in row-major order, as idx
     return [(float(v), float(x), float(y), r) for v, y, x in zip(s[peak], ys[peak], xs[peak], strict=True)]
 
 
@@ -230,37 +231,27 @@ def _above(idx: np.ndarray, s: np.ndarray, later: np.ndarray, p: ScoreParams) ->
 
 def _contrast_candidates(
     inp: ScoreInputs, r: float, hi_: int, ho: int, dmax: float, p: ScoreParams
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(idx, dist2, size, bonus): the flat indices of the pixels where the score at radius `r` can reach
-    `min_score`, the squared Lab distance there between the mean colour of the disc (box of half-side
-    `hi_`) and that of its ring (out to `ho`), and over the whole image (flat) the size agreement with
-    depth, exp(-0.5 (dev / sigma)^2) (1 at dev 0), and the colour bonus. The score is at most that
-    distance / `smooth` x size x bonus x the depth factor's bound `dmax`; the distance is (disc mean -
-    outer-box mean) x a_out / (a_out - a_in), which bounds it here (with a slack for rounding) in a
-    third of the work, and it is computed as the score computes it only at the pixels kept. Everything
-    over the whole image runs in blocks of `_ROWS` rows, with the float operations of the elementwise
-    formulas, so every number is the same."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """(idx, bonus): the flat indices of the pixels where the score at radius `r` can reach `min_score`,
+    and over the whole image (flat) the colour bonus. The score is at most the Lab distance between the
+    mean colour of the disc (box of half-side `hi_`) and that of its ring (out to `ho`) / `smooth` x
+    size x bonus x the depth factor's bound `dmax`; the distance is (disc mean - outer-box mean) x a_out
+    / (a_out - a_in), which bounds it here (with a slack for rounding) in a third of the work, the size
+    factor by its table bound (`SizeBound`). Runs in blocks of `_ROWS` rows; the bonus with the float
+    operations of the elementwise formula, so every number is the same."""
     m_in, m_out, fruit = inp.lab(hi_), inp.lab(ho), inp.fruit(hi_)[0]
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
     hh, ww = inp.log_mid.shape
-    size, bonus = np.empty((hh, ww), np.float32), np.empty((hh, ww), np.float32)
-    log_r = np.float32(np.log(r))
+    bonus = np.empty((hh, ww), np.float32)
+    size = inp.size_bound(r) if p.smooth > 0 else bonus
     gain = (a_out / (a_out - a_in)) ** 2 * 1.001
     need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain if p.smooth > 0 else 0.0
     ok = np.empty((hh, ww), bool)
     d, acc = np.empty((_ROWS, ww), np.float32), np.empty((_ROWS, ww), np.float32)
     for y in range(0, hh, _ROWS):
         rows = slice(y, y + _ROWS)
-        sz, bo = size[rows], bonus[rows]
-        a, b = d[: len(sz)], acc[: len(sz)]
-        np.subtract(log_r, inp.log_mid[rows], out=sz)  # dev = max(|log r - log_mid| - spread, 0)
-        np.abs(sz, out=sz)
-        np.subtract(sz, inp.spread[rows], out=sz)
-        np.maximum(sz, 0, out=sz)
-        np.divide(sz, p.size_sigma, out=sz)  # size = exp(-0.5 (dev / sigma)^2)
-        np.square(sz, out=sz)
-        np.multiply(sz, -0.5, out=sz)
-        np.exp(sz, out=sz)
+        bo = bonus[rows]
+        a, b = d[: len(bo)], acc[: len(bo)]
         np.multiply(fruit[rows], p.colour_bonus, out=bo)  # bonus = 1 + colour_bonus x fruit share
         np.add(bo, 1.0, out=bo)
         if p.smooth <= 0:
@@ -271,36 +262,51 @@ def _contrast_candidates(
             np.subtract(m_in[c][rows], m_out[c][rows], out=a)
             np.multiply(a, a, out=a)
             np.add(b, a, out=b)
-        np.multiply(sz, bo, out=a)
+        np.multiply(size[rows], bo, out=a)
         np.multiply(a, a, out=a)
         np.multiply(b, a, out=b)
         np.greater_equal(b, need, out=ok[rows])
     idx = np.flatnonzero(ok) if p.smooth > 0 else np.arange(hh * ww)
-    dist2 = None
-    for c in range(3):  # as the score computes it, channel by channel, summed in the order 0, 1, 2
-        mi = m_in[c].reshape(-1)[idx]
-        d2 = (mi - (m_out[c].reshape(-1)[idx] * a_out - mi * a_in) / (a_out - a_in)) ** 2
-        dist2 = d2 if dist2 is None else dist2 + d2
-    assert dist2 is not None
-    return idx, dist2, size.reshape(-1), bonus.reshape(-1)
+    return idx, bonus.reshape(-1)
+
+
+def _distance_at(inp: ScoreInputs, idx: np.ndarray, hi_: int, ho: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(m_in, m_out, dist2) at the flat pixel indices `idx`: the box means of the disc and of the outer box
+    (n x 3: L, a, b) and the squared Lab distance between the disc's mean colour and its ring's, channel
+    by channel, summed in the order 0, 1, 2."""
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    m_in = np.column_stack([m.reshape(-1).take(idx) for m in inp.lab(hi_)])
+    m_out = np.column_stack([m.reshape(-1).take(idx) for m in inp.lab(ho)])
+    dist2 = (m_in[:, 0] - (m_out[:, 0] * a_out - m_in[:, 0] * a_in) / (a_out - a_in)) ** 2
+    for c in (1, 2):
+        mi = m_in[:, c]
+        dist2 = dist2 + (mi - (m_out[:, c] * a_out - mi * a_in) / (a_out - a_in)) ** 2
+    return m_in, m_out, dist2
 
 
 def _disc_contrast_at(
-    inp: ScoreInputs, idx: np.ndarray, dist2: np.ndarray, hi_: int, ho: int, later: np.ndarray, p: ScoreParams
+    inp: ScoreInputs,
+    idx: np.ndarray,
+    dist2: np.ndarray,
+    means: tuple[np.ndarray, np.ndarray],
+    hi_: int,
+    ho: int,
+    later: np.ndarray,
+    p: ScoreParams,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(kept, contrast): the disc contrast at the flat pixel indices `idx[kept]`: the Lab distance (root of
-    `dist2`) over `ring_weight` x the ring's colour spread + `smooth`. The spread sums three channels'
-    ring variances, each at least 0, so the lightness channel's alone bounds the contrast from above; the
-    pixels where that bound x `later` (the other factors' bound) cannot reach `min_score` are dropped
-    before the other two channels are read."""
-    m_in, m_out = inp.lab(hi_), inp.lab(ho)
+    `dist2`) over `ring_weight` x the ring's colour spread + `smooth`; `means` are the box means of the
+    disc and of the outer box there (`_distance_at`). The spread sums three channels' ring variances,
+    each at least 0, so the lightness channel's alone bounds the contrast from above; the pixels where
+    that bound x `later` (the other factors' bound) cannot reach `min_score` are dropped before the
+    other two channels are read."""
+    m_in, m_out = means
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
     ys, xs = np.divmod(idx, inp.log_mid.shape[1])
     kept = np.arange(idx.size)
 
     def ring_var(c: int) -> np.ndarray:
-        i = idx[kept]
-        ring = (m_out[c].reshape(-1)[i] * a_out - m_in[c].reshape(-1)[i] * a_in) / (a_out - a_in)
+        ring = (m_out[kept, c] * a_out - m_in[kept, c] * a_in) / (a_out - a_in)
         q_in, q_out = inp.lab2[c].mean(hi_, ys[kept], xs[kept]), inp.lab2[c].mean(ho, ys[kept], xs[kept])
         ring_q = (q_out * a_out - q_in * a_in) / (a_out - a_in)
         out: np.ndarray = np.maximum(ring_q - ring * ring, 0)
