@@ -22,6 +22,7 @@ from harvestbench.perception.shape_parts import lookup
 
 # Bounds are compared with this margin below `min_score`, so float rounding never drops a candidate.
 _BOUND_MARGIN = 1.0 - 1e-4
+_GATHER_SHARE = 5  # integral-image box means at under 1 / this of the pixels, else the box filter
 _ROWS = 48  # rows per block of the elementwise contrast (a block's arrays fit the L2 cache)
 
 
@@ -131,7 +132,7 @@ class BoxSums:
         return self._sums
 
     def mean(self, half: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
-        if 20 * ys.size <= self.img.size and half <= self.pad:
+        if _GATHER_SHARE * ys.size <= self.img.size and half <= self.pad:
             s, step, unit, top = self._integral()
             k = 2 * half + 1
             if s is not None and top * k * k / unit < 2.0**53:
@@ -140,7 +141,8 @@ class BoxSums:
                 k1 = k * w1
                 flat = s.reshape(-1)
                 box = (flat.take(base + (k1 + k)) - flat.take(base + k) - flat.take(base + k1) + flat.take(base))
-                box = box.astype(np.float64) * step
+                if box.dtype != np.float64 or step != 1.0:  # int64 sums in units of `step`
+                    box = box.astype(np.float64) * step
                 out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
                 return out
         full: np.ndarray = self.fallback(half)[0][ys, xs]  # the box filter, read at the pixels
