@@ -303,16 +303,21 @@ def _refine(
     rr = np.asarray(radii)[t[:, 3]]
     xs, ys = t[:, 1], t[:, 2]
 
+    f1, f2 = s1.reshape(-1, 3), s2.reshape(-1, 3)
+
     def box(half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, x1 = np.clip(xs - half, 0, ww), np.clip(xs + half + 1, 0, ww)
         y0, y1 = np.clip(ys - half, 0, hh), np.clip(ys + half + 1, 0, hh)
         n = ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
+        r0, r1 = y0 * (ww + 1), y1 * (ww + 1)  # flat row offsets in the integral images
+        corners = (r1 + x1, r0 + x1, r1 + x0, r0 + x0)
 
         def total(im: np.ndarray) -> np.ndarray:
-            out: np.ndarray = im[y1, x1] - im[y0, x1] - im[y1, x0] + im[y0, x0]
+            a, b, c, d = (im.take(i, axis=0) for i in corners)
+            out: np.ndarray = a - b - c + d
             return out
 
-        return total(s1), total(s2), n
+        return total(f1), total(f2), n
 
     h_in = np.maximum(1, np.round(p.inner * rr)).astype(np.intp)
     h_gap = np.maximum(h_in, np.round(p.refine_gap * rr)).astype(np.intp)
