@@ -68,3 +68,56 @@ def test_depth_gain_bound_bounds_the_gain_and_is_zero_where_it_is() -> None:
             gain = _depth_gain_at(depth, idx, ys, xs, r, hi_, ho, p)
             bound = _depth_gain_bound_at(depth, idx, r, hi_, ho, p)
             assert np.all(gain <= bound) and np.array_equal(gain == 0, bound == 0)
+
+
+def test_greedy_nms_keeps_what_types_nms_keeps() -> None:
+    """The shape detector's vectorised NMS keeps the boxes `types.nms` keeps, in its order (ties of score
+    included: both take the stable order)."""
+    from harvestbench.perception.shape_parts import greedy_nms
+    from harvestbench.perception.types import nms
+
+    rng = np.random.default_rng(5)
+    for n in (0, 1, 2, 40, 250):
+        c, r = rng.uniform(0, 200, (n, 2)), rng.uniform(2, 30, n)
+        boxes = np.clip(np.column_stack([c[:, 0] - r, c[:, 1] - r, c[:, 0] + r, c[:, 1] + r]), 0, 150)
+        scores = np.round(rng.uniform(2.7, 9, n), 1)
+        want = nms(boxes, scores, 0.3)
+        assert greedy_nms(boxes, scores, 0.3) == want
+        assert n < 40 or len(want) < n  # some boxes were suppressed
+
+
+def test_size_bound_bounds_the_size_factor() -> None:
+    """The size factor's table bound over the image is never under the factor itself (float32, as the
+    score computes it at the pixels), and close to it (within 20 % where the factor is above 0.2)."""
+    from harvestbench.perception.shape_bound import SizeBound, size_at
+
+    rng = np.random.default_rng(7)
+    depth = rng.uniform(0.8, 4.5, (60, 80)).astype(np.float32)
+    r_lo, r_hi = (300.0 * 0.03 / depth).astype(np.float32), (300.0 * 0.05 / depth).astype(np.float32)
+    log_mid = (0.5 * np.log(r_lo * r_hi)).astype(np.float32)
+    spread = (0.5 * np.log(r_hi / r_lo)).astype(np.float32)
+    bound = SizeBound(log_mid, spread, 0.22)
+    idx = np.arange(log_mid.size)
+    for r in (2.5, 4.0, 7.3, 12.0, 25.0):
+        exact = size_at(log_mid, spread, idx, r, 0.22)
+        ub = bound(r).reshape(-1)
+        assert np.all(ub >= exact), r
+        big = exact > 0.2
+        assert np.all(ub[big] <= 1.2 * exact[big]), r
+
+
+def test_local_maxima_equal_the_dilated_map() -> None:
+    """The local maxima among the pixels reaching min_score are those of the score map dilated by the box
+    (the pixels left out are 0 there), ties included."""
+    import cv2
+
+    from harvestbench.perception.shape_bound import local_maxima
+
+    rng = np.random.default_rng(11)
+    for half in (1, 4, 9):
+        full = np.where(rng.random((70, 90)) < 0.05, np.round(rng.uniform(2.7, 4.0, (70, 90)), 1), 0).astype(np.float32)
+        ys, xs = np.nonzero(full)
+        s = full[ys, xs]
+        want = s >= cv2.dilate(full, np.ones((2 * half + 1, 2 * half + 1), np.uint8))[ys, xs]
+        got = local_maxima(ys, xs, s, half)
+        assert np.array_equal(got, want) and 0 < got.sum() < s.size, half

@@ -50,17 +50,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from harvestbench.perception.shape_bound import SizeBound
 from harvestbench.perception.shape_parts import (
     colour_density,
+    greedy_nms,
     inside_share,
     lookup,
     overlaps,
     rare_pieces,
     visible_part,
 )
-from harvestbench.perception.shape_bound import SizeBound
 from harvestbench.perception.shape_score import BoxCache, BoxSums, ScoreInputs, radius_peaks
-from harvestbench.perception.types import Detection, box_slices, iou, nms
+from harvestbench.perception.types import Detection, box_slices, iou
 from harvestbench.scene import DEPTH_PRIOR_M
 
 
@@ -269,7 +270,7 @@ class ShapeDetector:
         )
         boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
-        keep = nms(boxes, arr[:, 0], p.nms_iou)
+        keep = greedy_nms(boxes, arr[:, 0], p.nms_iou)
         out = []
         for i in keep:
             b = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))

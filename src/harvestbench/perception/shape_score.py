@@ -140,7 +140,7 @@ class BoxSums:
                 base = (ys + (self.pad - half)) * w1 + (xs + (self.pad - half))
                 k1 = k * w1
                 flat = s.reshape(-1)
-                box = (flat.take(base + (k1 + k)) - flat.take(base + k) - flat.take(base + k1) + flat.take(base))
+                box = flat.take(base + (k1 + k)) - flat.take(base + k) - flat.take(base + k1) + flat.take(base)
                 if box.dtype != np.float64 or step != 1.0:  # int64 sums in units of `step`
                     box = box.astype(np.float64) * step
                 out: np.ndarray = (box * (1.0 / (k * k))).astype(np.float32)
@@ -197,14 +197,14 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     if inp.depth is not None and idx.size:  # the depth factor's bound per pixel: 0 where readings are missing
         gmax = _depth_gain_bound_at(inp.depth, idx, r, hi_, ho, p)
         keep = np.flatnonzero(gmax > 0)
-        idx, dist2, gmax, size, m_in, m_out = idx[keep], dist2[keep], gmax[keep], size[keep], m_in[keep], m_out[keep]
+        idx, dist2, gmax, size, m_in, m_out = _take(keep, idx, dist2, gmax, size, m_in, m_out)
     rare = None
     if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
         rare = (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
         if p.smooth > 0:  # the contrast is at most the distance / smooth
             bound = np.sqrt(dist2) / p.smooth * (size * bonus[idx] * rare * gmax)
             keep = np.flatnonzero(bound >= p.min_score * _BOUND_MARGIN)
-            idx, dist2, rare, size, m_in, m_out = idx[keep], dist2[keep], rare[keep], size[keep], m_in[keep], m_out[keep]
+            idx, dist2, rare, size, m_in, m_out = _take(keep, idx, dist2, rare, size, m_in, m_out)
             gmax = gmax[keep] if isinstance(gmax, np.ndarray) else gmax
     later = size * bonus[idx] * gmax * (1.0 if rare is None else rare)
     kept, base = _disc_contrast_at(inp, idx, dist2, (m_in, m_out), hi_, ho, later, p)
@@ -223,6 +223,10 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     ys, xs, s = ys[top], xs[top], s[top]  # the others score under min_score: they never beat these
     peak = local_maxima(ys, xs, s, max(3, 2 * round(0.8 * r) + 1) // 2)  # in row-major order, as idx
     return [(float(v), float(x), float(y), r) for v, y, x in zip(s[peak], ys[peak], xs[peak], strict=True)]
+
+
+def _take(keep: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    return tuple(a[keep] for a in arrays)
 
 
 def _above(idx: np.ndarray, s: np.ndarray, later: np.ndarray, p: ScoreParams) -> tuple[np.ndarray, np.ndarray]:
