@@ -80,8 +80,13 @@ def colour_density(lab: np.ndarray) -> np.ndarray:
 
 
 def lookup(dens: np.ndarray, lab: np.ndarray) -> np.ndarray:
+    """The histogram's value at each Lab colour (`lab`: (..., 3)), by one flat index per colour."""
     q = _colour_bins(lab)
-    out: np.ndarray = dens[q[0], q[1], q[2]]
+    flat = q[0] * _BINS
+    flat += q[1]
+    flat *= _BINS
+    flat += q[2]
+    out: np.ndarray = dens.reshape(-1).take(flat)
     return out
 
 
