@@ -191,13 +191,13 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
     idx, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
-    m_in, m_out, dist2 = _distance_at(inp, idx, hi_, ho)
-    size = size_at(inp.log_mid, inp.spread, idx, r, p.size_sigma)
     gmax: float | np.ndarray = dmax
     if inp.depth is not None and idx.size:  # the depth factor's bound per pixel: 0 where readings are missing
         gmax = _depth_gain_bound_at(inp.depth, idx, r, hi_, ho, p)
         keep = np.flatnonzero(gmax > 0)
-        idx, dist2, gmax, size, m_in, m_out = _take(keep, idx, dist2, gmax, size, m_in, m_out)
+        idx, gmax = idx[keep], gmax[keep]
+    m_in, m_out, dist2 = _distance_at(inp, idx, hi_, ho)
+    size = size_at(inp.log_mid, inp.spread, idx, r, p.size_sigma)
     rare = None
     if inp.dens is not None and idx.size:  # the rarity factor first: it narrows the pixels to score
         rare = (p.rarity_ref / (lookup(inp.dens, m_in) + p.rarity_ref)) ** p.rarity_exp
