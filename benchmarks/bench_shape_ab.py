@@ -2,7 +2,7 @@
 (alternating, so both see the same machine load): the detector of commit 080cf01 (its shape*.py files read
 with `git show` into a temporary package) against the current one, wall and thread CPU time per scene, one core.
 
-Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2]
+Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2] [--scenes 10]
 """
 
 from __future__ import annotations
@@ -53,11 +53,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--base", default="080cf01")
     ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--scenes", type=int, default=10, help="synthetic scenes of each suite")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     mods = {"before": base_module(args.base), "after": current}
-    sets = {"640x480 synthetic (first 10 of each suite)": ensure_suite("synthetic-apple", 10)
-            + ensure_suite("synthetic-citrus", 10), "1920x1080 ak-fuji": ensure_ak_fuji()}  # fmt: skip
+    n = args.scenes
+    sets = {f"640x480 synthetic (first {n} of each suite)": ensure_suite("synthetic-apple", n)
+            + ensure_suite("synthetic-citrus", n), "1920x1080 ak-fuji": ensure_ak_fuji()}  # fmt: skip
     print("| scenes | detector | median ms | median CPU ms |")
     print("|---|---|---|---|")
     for name, folders in sets.items():
