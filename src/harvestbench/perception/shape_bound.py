@@ -1,39 +1,15 @@
-"""Pieces of the shape score's first stage (`shape_score.radius_peaks`, issue #30): the box means of
-several planes in one box filter, an upper bound of the size factor from a table, the exact size
-factor at chosen pixels, and the local-maximum test among the pixels that reach `min_score`.
+"""Pieces of the shape score at one radius (`shape_score.radius_peaks`, issue #30): an upper bound of
+the size factor over the image from a table, the exact size factor at chosen pixels, and the
+local-maximum test among the pixels that reach `min_score`.
 
-Each is exact where the score needs it: the stacked box means are the single planes' numbers bit for
-bit (OpenCV filters each channel with the same float operations), the size factor at chosen pixels
-is the whole-image formula's float32 operations on those pixels, the size bound is never under the
-factor, and the local maxima are those of the dilated score map.
+Each is exact where the score needs it: the size bound is never under the factor, the size factor at
+chosen pixels is the whole-image formula's float32 operations on those pixels, and the local maxima
+are those of the score map dilated by the box (`tests/test_shape_parts_exact.py`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
-
-
-@dataclass
-class StackedBoxes:
-    """Box means of a (h, w, c) float32 image by half-size, all channels in one OpenCV box filter (border
-    reflected), each half-size computed once; `forget_below` frees the smaller ones."""
-
-    img: np.ndarray
-    means: dict[int, np.ndarray] = field(default_factory=dict)
-
-    def __call__(self, half: int) -> np.ndarray:
-        import cv2
-
-        if half not in self.means:
-            k = 2 * half + 1
-            self.means[half] = cv2.boxFilter(self.img, -1, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
-        return self.means[half]
-
-    def forget_below(self, half: int) -> None:
-        for k in [k for k in self.means if k < half]:
-            del self.means[k]
 
 
 class SizeBound:

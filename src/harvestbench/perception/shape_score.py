@@ -5,9 +5,11 @@ The factors after the first two are at most 1 (rarity), `depth_gain_max` (depth)
 `colour_bonus` (colour), so a pixel whose contrast x size times those bounds stays under
 `min_score` cannot be a candidate; the later factors are computed only at the other pixels, with the
 same float operations as on the whole image, so every score that can reach `min_score` is the same
-number. A local maximum needs only those: a pixel under `min_score` never beats one above it, so
-the others are left at 0 in the map that the maxima are taken from. Box means come from OpenCV's box
-filter and are computed once per half-size (radii of the ladder share half-sizes), not once per use.
+number. The size factor enters that first bound through a table bound (`shape_bound.SizeBound`)
+and is computed exactly only at the pixels kept. A local maximum needs only the pixels reaching
+`min_score`: one under it never beats one above it, so the maxima are taken among those alone
+(`shape_bound.local_maxima`). Box means come from OpenCV's box filter and are computed once per
+half-size (radii of the ladder share half-sizes), not once per use.
 """
 
 from __future__ import annotations
