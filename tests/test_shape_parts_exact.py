@@ -121,3 +121,23 @@ def test_local_maxima_equal_the_dilated_map() -> None:
         want = s >= cv2.dilate(full, np.ones((2 * half + 1, 2 * half + 1), np.uint8))[ys, xs]
         got = local_maxima(ys, xs, s, half)
         assert np.array_equal(got, want) and 0 < got.sum() < s.size, half
+
+
+def test_the_spread_in_the_whole_image_bound_changes_no_detection(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """The whole-image bound with the lightness ring spread (on from the second radius here) keeps every
+    pixel the score needs: the same detections, bit for bit, as without it, on a synthetic and an ak-fuji
+    scene."""
+    import harvestbench.perception.shape_score as score
+    from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
+    from harvestbench.perception.pipeline import make_detector
+    from harvestbench.scene import load_scene
+
+    for folder in (ensure_suite("synthetic-apple", 1)[0], ensure_ak_fuji()[0]):
+        scene = load_scene(folder)
+        rgb, depth = scene.rgb(), scene.depth_m()
+        runs = []
+        for dense in (0, 10**9):  # never on; on once a radius keeps a pixel
+            monkeypatch.setattr(score, "_DENSE", dense)
+            dets = make_detector("shape", scene).detect(rgb, scene.crop, depth)
+            runs.append([(d.bbox, d.score, None if d.mask is None else d.mask.tobytes()) for d in dets])
+        assert runs[0] == runs[1] and runs[0], scene.id

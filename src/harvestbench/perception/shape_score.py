@@ -25,6 +25,8 @@ from harvestbench.perception.shape_parts import lookup
 # Bounds are compared with this margin below `min_score`, so float rounding never drops a candidate.
 _BOUND_MARGIN = 1.0 - 1e-4
 _GATHER_SHARE = 5  # integral-image box means at under 1 / this of the pixels, else the box filter
+_DENSE = 10  # see ScoreInputs.dense
+_SPREAD_CUT = 8  # about how many times fewer pixels the bound keeps with the spread (synthetic, ak-fuji)
 _ROWS = 48  # rows per block of the elementwise contrast (a block's arrays fit the L2 cache)
 
 
@@ -172,6 +174,10 @@ class ScoreInputs:
     spread: np.ndarray
     size_bound: SizeBound
     depth: tuple[BoxSums, BoxSums, np.ndarray, float] | None  # (dz x valid, valid, filled depth, fxw)
+    # whether the whole-image bound also divides by the lightness ring spread (two more box filters a
+    # half-size, fewer pixels to score): set while the previous radius's bound kept over 1 / _DENSE of the
+    # pixels (estimated as _SPREAD_CUT times what it kept where the spread was in it)
+    dense: bool = False
 
     def forget_below(self, half: int) -> None:
         """Free the box means of half-sizes under `half`."""
@@ -193,6 +199,7 @@ def radius_peaks(inp: ScoreInputs, r: float, p: ScoreParams) -> list[tuple[float
     shape = inp.log_mid.shape
     dmax = depth_gain_max(p) if inp.depth is not None else 1.0
     idx, bonus = _contrast_candidates(inp, r, hi_, ho, dmax, p)
+    inp.dense = (_SPREAD_CUT if inp.dense else 1) * _DENSE * idx.size > inp.log_mid.size
     gmax: float | np.ndarray = dmax
     if inp.depth is not None and idx.size:  # the depth factor's bound per pixel: 0 where readings are missing
         gmax = _depth_gain_bound_at(inp.depth, idx, r, hi_, ho, p)
@@ -242,24 +249,29 @@ def _contrast_candidates(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(idx, bonus): the flat indices of the pixels where the score at radius `r` can reach `min_score`,
     and over the whole image (flat) the colour bonus. The score is at most the Lab distance between the
-    mean colour of the disc (box of half-side `hi_`) and that of its ring (out to `ho`) / `smooth` x
-    size x bonus x the depth factor's bound `dmax`; the distance is (disc mean - outer-box mean) x a_out
-    / (a_out - a_in), which bounds it here (with a slack for rounding) in a third of the work, the size
-    factor by its table bound (`SizeBound`). Runs in blocks of `_ROWS` rows; the bonus with the float
-    operations of the elementwise formula, so every number is the same."""
+    mean colour of the disc (box of half-side `hi_`) and that of its ring (out to `ho`) over `ring_weight`
+    x the lightness channel's ring spread + `smooth` (the spread sums three channels' variances, each at
+    least 0; the spread only while `inp.dense`, else over `smooth`), x size x bonus x the depth factor's
+    bound `dmax`; the distance is (disc mean - outer-box
+    mean) x a_out / (a_out - a_in), which bounds it here (with a slack for rounding), the size factor by
+    its table bound (`SizeBound`). Runs in blocks of `_ROWS` rows; the bonus and the lightness ring
+    variance with the float operations of the elementwise formulas (`_disc_contrast_at`), so every
+    number is the same."""
     m_in, m_out, fruit = inp.lab(hi_), inp.lab(ho), inp.fruit(hi_)[0]
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
     hh, ww = inp.log_mid.shape
     bonus = np.empty((hh, ww), np.float32)
     size = inp.size_bound(r) if p.smooth > 0 else bonus
+    spread = inp.dense and p.ring_weight > 0 and p.smooth > 0  # the lightness ring spread in the denominator
+    q_in, q_out = (inp.lab2[0].fallback(hi_)[0], inp.lab2[0].fallback(ho)[0]) if spread else (bonus, bonus)
     gain = (a_out / (a_out - a_in)) ** 2 * 1.001
-    need = (p.min_score * _BOUND_MARGIN * p.smooth / dmax) ** 2 / gain if p.smooth > 0 else 0.0
+    need = (p.min_score * _BOUND_MARGIN * (1.0 if spread else p.smooth) / dmax) ** 2 / gain if p.smooth > 0 else 0.0
     ok = np.empty((hh, ww), bool)
-    d, acc = np.empty((_ROWS, ww), np.float32), np.empty((_ROWS, ww), np.float32)
+    buf = np.empty((5, _ROWS, ww), np.float32)
     for y in range(0, hh, _ROWS):
         rows = slice(y, y + _ROWS)
         bo = bonus[rows]
-        a, b = d[: len(bo)], acc[: len(bo)]
+        a, b, t, u, v = buf[:, : len(bo)]
         np.multiply(fruit[rows], p.colour_bonus, out=bo)  # bonus = 1 + colour_bonus x fruit share
         np.add(bo, 1.0, out=bo)
         if p.smooth <= 0:
@@ -271,11 +283,32 @@ def _contrast_candidates(
             np.multiply(a, a, out=a)
             np.add(b, a, out=b)
         np.multiply(size[rows], bo, out=a)
+        if spread:
+            _ring_spread(m_in[0][rows], m_out[0][rows], a_in, a_out, (t, u))
+            _ring_spread(q_in[rows], q_out[rows], a_in, a_out, (u, v))
+            np.multiply(t, t, out=t)  # variance = max(ring_q - ring^2, 0)
+            np.subtract(u, t, out=u)
+            np.maximum(u, 0, out=u)
+            np.sqrt(u, out=u)
+            np.multiply(u, p.ring_weight, out=u)
+            np.add(u, p.smooth, out=u)
+            np.divide(a, u, out=a)
         np.multiply(a, a, out=a)
         np.multiply(b, a, out=b)
         np.greater_equal(b, need, out=ok[rows])
     idx = np.flatnonzero(ok) if p.smooth > 0 else np.arange(hh * ww)
     return idx, bonus.reshape(-1)
+
+
+def _ring_spread(
+    box_in: np.ndarray, box_out: np.ndarray, a_in: int, a_out: int, out: tuple[np.ndarray, np.ndarray]
+) -> None:
+    """out[0] = the ring's mean from the box means (box_out x a_out - box_in x a_in) / (a_out - a_in), with
+    the float32 operations of `_disc_contrast_at`; out[1] is scratch."""
+    np.multiply(box_out, a_out, out=out[0])
+    np.multiply(box_in, a_in, out=out[1])
+    np.subtract(out[0], out[1], out=out[0])
+    np.divide(out[0], a_out - a_in, out=out[0])
 
 
 def _distance_at(inp: ScoreInputs, idx: np.ndarray, hi_: int, ho: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
