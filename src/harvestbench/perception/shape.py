@@ -50,8 +50,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from harvestbench.perception.shape_bound import SizeBound
 from harvestbench.perception.shape_parts import (
     colour_density,
+    greedy_nms,
     inside_share,
     lookup,
     overlaps,
@@ -59,7 +61,7 @@ from harvestbench.perception.shape_parts import (
     visible_part,
 )
 from harvestbench.perception.shape_score import BoxCache, BoxSums, ScoreInputs, radius_peaks
-from harvestbench.perception.types import Detection, box_slices, iou, nms
+from harvestbench.perception.types import Detection, box_slices, iou
 from harvestbench.scene import DEPTH_PRIOR_M
 
 
@@ -197,6 +199,7 @@ class ShapeDetector:
             BoxCache([fruit.astype(np.float32)]),
             log_mid,
             spread,
+            SizeBound(log_mid, spread, p.size_sigma),
             None if dep is None else (BoxSums(dz * dvalid, pad), BoxSums(dvalid, pad), filled, fxw),
         )
         cands: list[tuple[float, float, float, float]] = []  # (score, x, y, r) at work scale
@@ -267,7 +270,7 @@ class ShapeDetector:
         )
         boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
-        keep = nms(boxes, arr[:, 0], p.nms_iou)
+        keep = greedy_nms(boxes, arr[:, 0], p.nms_iou)
         out = []
         for i in keep:
             b = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))
@@ -301,16 +304,21 @@ def _refine(
     rr = np.asarray(radii)[t[:, 3]]
     xs, ys = t[:, 1], t[:, 2]
 
+    f1, f2 = s1.reshape(-1, 3), s2.reshape(-1, 3)
+
     def box(half: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x0, x1 = np.clip(xs - half, 0, ww), np.clip(xs + half + 1, 0, ww)
         y0, y1 = np.clip(ys - half, 0, hh), np.clip(ys + half + 1, 0, hh)
         n = ((x1 - x0) * (y1 - y0)).astype(np.float64)[:, None]
+        r0, r1 = y0 * (ww + 1), y1 * (ww + 1)  # flat row offsets in the integral images
+        corners = (r1 + x1, r0 + x1, r1 + x0, r0 + x0)
 
         def total(im: np.ndarray) -> np.ndarray:
-            out: np.ndarray = im[y1, x1] - im[y0, x1] - im[y1, x0] + im[y0, x0]
+            a, b, c, d = (im.take(i, axis=0) for i in corners)
+            out: np.ndarray = a - b - c + d
             return out
 
-        return total(s1), total(s2), n
+        return total(f1), total(f2), n
 
     h_in = np.maximum(1, np.round(p.inner * rr)).astype(np.intp)
     h_gap = np.maximum(h_in, np.round(p.refine_gap * rr)).astype(np.intp)
