@@ -34,13 +34,23 @@ class ColorParams:
     close_fraction: float = 0.12  # closing radius, as a fraction of the smallest expected diameter
     min_score: float = 0.2
     circle_box: bool = True  # box = the blob's enclosing circle, not its pixels
+    saturation_scale: float = 1.0  # x the crop rule's saturation floor (`color_mask`)
 
 
-def color_mask(rgb: np.ndarray, crop: str) -> tuple[np.ndarray, np.ndarray]:
-    """(fruit-colour mask, colour strength in [0, 1]) of an RGB uint8 image."""
+def color_mask(rgb: np.ndarray, crop: str, saturation_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(fruit-colour mask, colour strength in [0, 1]) of an RGB uint8 image; `saturation_scale` multiplies
+    the crop rule's saturation floor (below 1: paler fruit pass too)."""
+    return color_masks(gray_world(rgb), crop, (saturation_scale,))[0]
+
+
+def color_masks(
+    balanced: np.ndarray, crop: str, saturation_scales: tuple[float, ...]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`color_mask` of an image already white-balanced by `gray_world`, once per saturation scale (one
+    colour conversion for all)."""
     import cv2
 
-    hsv = cv2.cvtColor(gray_world(rgb), cv2.COLOR_RGB2HSV)
+    hsv = cv2.cvtColor(balanced, cv2.COLOR_RGB2HSV)
     h = hsv[..., 0].astype(np.int16)
     s = hsv[..., 1].astype(np.float32)
     v = hsv[..., 2].astype(np.float32)
@@ -48,15 +58,19 @@ def color_mask(rgb: np.ndarray, crop: str) -> tuple[np.ndarray, np.ndarray]:
     hue_ok = np.zeros(h.shape, bool)
     for lo, hi in rule.hues:
         hue_ok |= (h >= lo) & (h <= hi)
-    s_min = rule.s_min
-    mask = hue_ok & (s >= s_min) & (v >= 40)
-    if rule.highlight_hues:  # sunlit skin: highlights keep the hue at lower saturation
-        lit = np.zeros(h.shape, bool)
-        for lo, hi in rule.highlight_hues:
-            lit |= (h >= lo) & (h <= hi)
-        mask |= lit & (s >= 55) & (v >= 120)
-    strength = np.clip((s - s_min) / (255.0 - s_min), 0, 1) * 0.5 + np.clip(v / 200.0, 0, 1) * 0.5
-    return mask, strength.astype(np.float32)
+    lit = np.zeros(h.shape, bool)
+    for lo, hi in rule.highlight_hues:  # sunlit skin: highlights keep the hue at lower saturation
+        lit |= (h >= lo) & (h <= hi)
+    lit &= (s >= 55) & (v >= 120)
+    out = []
+    for scale in saturation_scales:
+        s_min = rule.s_min * scale
+        mask = hue_ok & (s >= s_min) & (v >= 40)
+        if rule.highlight_hues:
+            mask |= lit
+        strength = np.clip((s - s_min) / (255.0 - s_min), 0, 1) * 0.5 + np.clip(v / 200.0, 0, 1) * 0.5
+        out.append((mask, strength.astype(np.float32)))
+    return out
 
 
 def gray_world(rgb: np.ndarray) -> np.ndarray:
@@ -92,10 +106,13 @@ class ColorDetector:
 
     def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
         """Colour blobs; `depth` is not used (the size prior is the dataset's depth range)."""
+        return self.detect_mask(*color_mask(rgb, crop, self.params.saturation_scale))
+
+    def detect_mask(self, mask: np.ndarray, strength: np.ndarray) -> list[Detection]:
+        """The blobs of a fruit-colour mask (`color_mask`'s result for this detector's saturation scale)."""
         import cv2
 
         p = self.params
-        mask, strength = color_mask(rgb, crop)
         dmin, dmax = expected_diameter_px(self.fx, p)
         k_open = np.ones((2 * p.open_px + 1, 2 * p.open_px + 1), np.uint8)
         c = max(p.open_px, round(p.close_fraction * dmin))

@@ -10,19 +10,32 @@ three depth gates, which reject the colour detector's false detections on real i
 3. In the canopy: readings on at least `min_ring_share` of the ring around it (from `ring` x to
    `ring` x its half-size, a circle about the box's centre): a blob against the sky is no fruit.
 
-Without depth no colour detection passes, so the result is the shape detector's. Scores keep each
-detector's scale (shape at least its `min_score`, colour in [0, 1]); lifting and matching do not read
-them. The gates were set on the first 20 scenes of each synthetic suite and the four ak-fuji scenes
-(docs/perception.md).
+Two more rules (the second round of issue #30, set on tuning scenes only: docs/perception.md):
+
+4. A whole fruit's box: a colour detection that passes the gates and overlaps exactly one shape
+   detection replaces it when it is a whole fruit on one surface - at least the crop's smallest
+   diameter + `whole_pad_m` wide at its depth, with the 10th-90th percentile depth spread over its mask
+   at most `whole_spread_m`. The shape detector's disc then lay inside a fruit (on a highlight or
+   blush), and the ground truth is the box of the visible fruit, which the colour blob gives.
+5. Pale fruit: the colour rule with its saturation floor x `pale_saturation` (`color.color_mask`) gives
+   a third source; a pale blob that overlaps no detection above and no strict colour blob, passes the
+   depth gates and whose mean colour is rare in the image (under `pale_max_share` of the image's
+   pixels, every `pale_step`-th, lie within `pale_distance` of it in Lab) is added: leaves and bark
+   are the commonest colours of a canopy, a fruit's is rare (the shape detector's rarity cue).
+
+Without depth no colour detection passes or replaces, so the result is the shape detector's. Scores
+keep each detector's scale (shape at least its `min_score`, colour in [0, 1]); lifting and matching do
+not read them.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from harvestbench.perception.types import Detection, Detector, box_slices, iou
+from harvestbench.perception.color import ColorDetector, color_masks, gray_world
+from harvestbench.perception.types import BBox, Detection, Detector, box_slices, iou
 
 
 @dataclass(frozen=True)
@@ -34,38 +47,99 @@ class GateParams:
     diameter_pad_m: float = 0.01
     ring: tuple[float, float] = (1.15, 1.6)  # the ring's radii over the box's half-size
     min_ring_share: float = 0.15
+    whole_pad_m: float = 0.01  # a whole fruit: at least the smallest diameter + this (7 cm for 6-10 cm)
+    whole_spread_m: float = 0.05  # ... whose mask's 10th-90th percentile depth spread is at most this
+    whole_inside: float = 0.7  # ... holding at least this share of the shape detection's box
+    pale_saturation: float = 0.76  # the pale source: the saturation floor x this (apple 105 -> 80); 0 = off
+    pale_max_share: float = 0.002  # share of the image's pixels within pale_distance of its mean colour
+    pale_distance: float = 8.0  # Lab units (OpenCV's 8-bit Lab of the white-balanced image)
+    pale_step: int = 7  # every pale_step-th pixel is counted
 
 
 class ShapeColorDetector:
-    """Every shape detection, plus the colour detections that overlap none and pass the depth gates."""
+    """Every shape detection, plus the colour detections that overlap none and pass the depth gates;
+    whole-fruit colour boxes replace the shape discs inside them; rare pale blobs are added."""
 
     name = "shape+color"
 
-    def __init__(self, shape: Detector, colour: Detector, fx: float, params: GateParams | None = None) -> None:
+    def __init__(self, shape: Detector, colour: ColorDetector, fx: float, params: GateParams | None = None) -> None:
         self.shape, self.colour, self.fx = shape, colour, fx
         self.params = params or GateParams()
+        self.pale = ColorDetector(fx, replace(colour.params, saturation_scale=self.params.pale_saturation))
 
     def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
         found = self.shape.detect(rgb, crop, depth)
         if depth is None:
             return found
-        valid = readings(depth, self.params)
-        extra = [
+        p = self.params
+        valid = readings(depth, p)
+        balanced = gray_world(rgb)
+        scales = (self.colour.params.saturation_scale,) + ((p.pale_saturation,) if p.pale_saturation > 0 else ())
+        masks = color_masks(balanced, crop, scales)
+        colour = self.colour.detect_mask(*masks[0])
+        out, extra = list(found), []
+        for d in colour:
+            near = [k for k, e in enumerate(found) if iou(d.bbox, e.bbox) >= p.overlap_iou]
+            if not near:
+                if self.passes(d, depth, valid):
+                    extra.append(d)
+            elif (
+                len(near) == 1
+                and out[near[0]] is found[near[0]]
+                and inside_share(found[near[0]].bbox, d.bbox) >= p.whole_inside
+                and self.whole(d, depth, valid)
+            ):
+                out[near[0]] = d
+        out += extra
+        if len(masks) > 1:
+            out += self._pale(self.pale.detect_mask(*masks[1]), out, colour, balanced, depth, valid)
+        return out
+
+    def _pale(
+        self,
+        pale: list[Detection],
+        kept: list[Detection],
+        colour: list[Detection],
+        balanced: np.ndarray,
+        depth: np.ndarray,
+        valid: np.ndarray,
+    ) -> list[Detection]:
+        """The pale blobs that overlap no kept detection and no strict colour blob, pass the depth gates
+        and have a rare colour (rule 5 of the module docstring)."""
+        p = self.params
+        free = [
             d
-            for d in self.colour.detect(rgb, crop, depth)
-            if all(iou(d.bbox, e.bbox) < self.params.overlap_iou for e in found) and self.passes(d, depth, valid)
+            for d in pale
+            if all(iou(d.bbox, e.bbox) < p.overlap_iou for e in kept + colour) and self.passes(d, depth, valid)
         ]
-        return found + extra
+        if not free:
+            return []
+        import cv2
+
+        lab = cv2.cvtColor(balanced, cv2.COLOR_RGB2LAB)
+        samples = lab.reshape(-1, 3)[:: p.pale_step].astype(np.float32)
+        return [d for d in free if colour_share(d, lab, samples, p.pale_distance) < p.pale_max_share]
+
+    def whole(self, det: Detection, depth: np.ndarray, valid: np.ndarray) -> bool:
+        """A whole fruit on one surface (rule 4 of the module docstring), passing the depth gates."""
+        if not self.passes(det, depth, valid):
+            return False
+        mask = _mask_in_box(det, depth.shape)
+        rows, cols = box_slices(det.bbox, depth.shape)
+        z = depth[rows, cols][mask & valid[rows, cols]]
+        lo, z_mid, hi = np.percentile(z, (10, 50, 90))
+        x0, y0, x1, y1 = det.bbox
+        diameter = (max(x1 - x0, y1 - y0) + 1) * float(z_mid) / self.fx
+        return bool(diameter >= self.params.diameter_range_m[0] + self.params.whole_pad_m) and bool(
+            hi - lo <= self.params.whole_spread_m
+        )
 
     def passes(self, det: Detection, depth: np.ndarray, valid: np.ndarray) -> bool:
         """The three depth gates (module docstring) for one colour detection; `valid`: the readings."""
         p = self.params
         rows, cols = box_slices(det.bbox, depth.shape)
         box_valid, box_depth = valid[rows, cols], depth[rows, cols]
-        mask = (
-            np.ones(box_valid.shape, bool) if det.mask is None else det.mask[: box_valid.shape[0], : box_valid.shape[1]]
-        )
-        mask = np.pad(mask, ((0, box_valid.shape[0] - mask.shape[0]), (0, box_valid.shape[1] - mask.shape[1])))
+        mask = _mask_in_box(det, depth.shape)
         inside = box_valid & mask
         if not mask.any() or inside.sum() < p.min_depth_share * mask.sum():
             return False
@@ -78,6 +152,33 @@ class ShapeColorDetector:
         return _ring_share(valid, ((x0 + x1) / 2, (y0 + y1) / 2), (max(x1 - x0, y1 - y0) + 1) / 2, p.ring) >= (
             p.min_ring_share
         )
+
+
+def inside_share(inner: BBox, outer: BBox) -> float:
+    """The share of the inclusive pixel box `inner` that lies inside `outer`."""
+    ix = min(inner[2], outer[2]) - max(inner[0], outer[0]) + 1
+    iy = min(inner[3], outer[3]) - max(inner[1], outer[1]) + 1
+    if ix <= 0 or iy <= 0:
+        return 0.0
+    return float(ix * iy / ((inner[2] - inner[0] + 1) * (inner[3] - inner[1] + 1)))
+
+
+def colour_share(det: Detection, lab: np.ndarray, samples: np.ndarray, distance: float) -> float:
+    """The share of `samples` (Lab pixels of the image) within `distance` of the mean Lab colour of the
+    detection's mask in `lab` (the image's 8-bit Lab)."""
+    rows, cols = box_slices(det.bbox, lab.shape)
+    mean = lab[rows, cols][_mask_in_box(det, lab.shape)].mean(axis=0, dtype=np.float64).astype(np.float32)
+    return float(np.count_nonzero(np.square(samples - mean).sum(axis=1) < distance * distance)) / len(samples)
+
+
+def _mask_in_box(det: Detection, shape: tuple[int, ...]) -> np.ndarray:
+    """The detection's mask over its clipped box (`box_slices`), the whole box when it has none."""
+    rows, cols = box_slices(det.bbox, shape)
+    h, w = rows.stop - rows.start, cols.stop - cols.start
+    if det.mask is None:
+        return np.ones((h, w), bool)
+    mask = det.mask[:h, :w]
+    return np.pad(mask, ((0, h - mask.shape[0]), (0, w - mask.shape[1])))
 
 
 def readings(depth: np.ndarray, p: GateParams) -> np.ndarray:

@@ -57,10 +57,12 @@ def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detect
 
 
 def _shape_color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+    from harvestbench.perception.color import ColorDetector, ColorParams
     from harvestbench.perception.combined import GateParams, ShapeColorDetector
 
     gates = GateParams(diameter_range_m=crop_profile(scene.crop).diameter_range_m)
-    return ShapeColorDetector(_shape(scene, None, {}), _color(scene, None, {}), scene.camera.fx, gates)
+    colour = ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=scene.depth_prior()))
+    return ShapeColorDetector(_shape(scene, None, {}), colour, scene.camera.fx, gates)
 
 
 def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:
