@@ -12,20 +12,21 @@ three depth gates, which reject the colour detector's false detections on real i
 
 Two more rules (the second round of issue #30, set on tuning scenes only: docs/perception.md):
 
-4. A whole fruit's box: a colour detection that passes the gates and overlaps exactly one shape
-   detection replaces it when it is a whole fruit on one surface - at least the crop's smallest
-   diameter + `whole_pad_m` wide at its depth, with the 10th-90th percentile depth spread over its mask
-   at most `whole_spread_m`. The shape detector's disc then lay inside a fruit (on a highlight or
-   blush), and the ground truth is the box of the visible fruit, which the colour blob gives.
+4. Two estimates of one fruit: a colour detection that passes the gates and overlaps exactly one shape
+   detection (IoU at least `overlap_iou`) moves that detection's box `blend` of the way to its own (the
+   first such colour detection, by score; the colour mask becomes the detection's mask). The shape
+   detector's disc is often too small (it lay on a highlight or inside a blush), the colour blob's
+   circle too large (fruit-coloured pixels of the background at its edge); their mean is nearer the
+   visible fruit's box than either.
 5. Pale fruit: the colour rule with its saturation floor x `pale_saturation` (`color.color_mask`) gives
-   a third source; a pale blob that overlaps no detection above and no strict colour blob, passes the
-   depth gates and whose mean colour is rare in the image (under `pale_max_share` of the image's
-   pixels, every `pale_step`-th, lie within `pale_distance` of it in Lab) is added: leaves and bark
-   are the commonest colours of a canopy, a fruit's is rare (the shape detector's rarity cue).
+   a third source; a pale blob that overlaps no detection above, passes the depth gates and whose
+   mean colour is rare in the image (under `pale_max_share` of the image's pixels, every
+   `pale_step`-th, lie within `pale_distance` of it in Lab) is added: leaves and bark are the
+   commonest colours of a canopy, a fruit's is rare (the shape detector's rarity cue).
 
-Without depth no colour detection passes or replaces, so the result is the shape detector's. Scores
-keep each detector's scale (shape at least its `min_score`, colour in [0, 1]); lifting and matching do
-not read them.
+Without depth no colour detection passes, so the result is the shape detector's. Scores keep each
+detector's scale (shape at least its `min_score`, colour in [0, 1]); lifting and matching do not read
+them.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from harvestbench.perception.color import ColorDetector, color_masks, gray_world
-from harvestbench.perception.types import BBox, Detection, Detector, box_slices, iou
+from harvestbench.perception.types import Detection, Detector, box_slices, iou
 
 
 @dataclass(frozen=True)
@@ -47,9 +48,7 @@ class GateParams:
     diameter_pad_m: float = 0.01
     ring: tuple[float, float] = (1.15, 1.6)  # the ring's radii over the box's half-size
     min_ring_share: float = 0.15
-    whole_pad_m: float = 0.01  # a whole fruit: at least the smallest diameter + this (7 cm for 6-10 cm)
-    whole_spread_m: float = 0.05  # ... whose mask's 10th-90th percentile depth spread is at most this
-    whole_inside: float = 0.7  # ... holding at least this share of the shape detection's box
+    blend: float = 0.5  # rule 4: the share of the way a shape box moves to its colour box; 0 = off
     pale_saturation: float = 0.76  # the pale source: the saturation floor x this (apple 105 -> 80); 0 = off
     pale_max_share: float = 0.002  # share of the image's pixels within pale_distance of its mean colour
     pale_distance: float = 8.0  # Lab units (OpenCV's 8-bit Lab of the white-balanced image)
@@ -57,8 +56,8 @@ class GateParams:
 
 
 class ShapeColorDetector:
-    """Every shape detection, plus the colour detections that overlap none and pass the depth gates;
-    whole-fruit colour boxes replace the shape discs inside them; rare pale blobs are added."""
+    """Every shape detection (its box moved halfway to the one gated colour detection overlapping it),
+    plus the colour detections that overlap none and pass the depth gates, and rare pale blobs."""
 
     name = "shape+color"
 
@@ -80,37 +79,30 @@ class ShapeColorDetector:
         out, extra = list(found), []
         for d in colour:
             near = [k for k, e in enumerate(found) if iou(d.bbox, e.bbox) >= p.overlap_iou]
+            if len(near) > 1 or not self.passes(d, depth, valid):
+                continue
             if not near:
-                if self.passes(d, depth, valid):
-                    extra.append(d)
-            elif (
-                len(near) == 1
-                and out[near[0]] is found[near[0]]
-                and inside_share(found[near[0]].bbox, d.bbox) >= p.whole_inside
-                and self.whole(d, depth, valid)
-            ):
-                out[near[0]] = d
+                extra.append(d)
+            elif p.blend > 0 and out[near[0]] is found[near[0]]:
+                out[near[0]] = blended(found[near[0]], d, p.blend, depth.shape)
         out += extra
         if len(masks) > 1:
-            out += self._pale(self.pale.detect_mask(*masks[1]), out, colour, balanced, depth, valid)
+            out += self._pale(self.pale.detect_mask(*masks[1]), out, balanced, depth, valid)
         return out
 
     def _pale(
         self,
         pale: list[Detection],
         kept: list[Detection],
-        colour: list[Detection],
         balanced: np.ndarray,
         depth: np.ndarray,
         valid: np.ndarray,
     ) -> list[Detection]:
-        """The pale blobs that overlap no kept detection and no strict colour blob, pass the depth gates
-        and have a rare colour (rule 5 of the module docstring)."""
+        """The pale blobs that overlap no kept detection, pass the depth gates and have a rare colour
+        (rule 5 of the module docstring)."""
         p = self.params
         free = [
-            d
-            for d in pale
-            if all(iou(d.bbox, e.bbox) < p.overlap_iou for e in kept + colour) and self.passes(d, depth, valid)
+            d for d in pale if all(iou(d.bbox, e.bbox) < p.overlap_iou for e in kept) and self.passes(d, depth, valid)
         ]
         if not free:
             return []
@@ -119,20 +111,6 @@ class ShapeColorDetector:
         lab = cv2.cvtColor(balanced, cv2.COLOR_RGB2LAB)
         samples = lab.reshape(-1, 3)[:: p.pale_step].astype(np.float32)
         return [d for d in free if colour_share(d, lab, samples, p.pale_distance) < p.pale_max_share]
-
-    def whole(self, det: Detection, depth: np.ndarray, valid: np.ndarray) -> bool:
-        """A whole fruit on one surface (rule 4 of the module docstring), passing the depth gates."""
-        if not self.passes(det, depth, valid):
-            return False
-        mask = _mask_in_box(det, depth.shape)
-        rows, cols = box_slices(det.bbox, depth.shape)
-        z = depth[rows, cols][mask & valid[rows, cols]]
-        lo, z_mid, hi = np.percentile(z, (10, 50, 90))
-        x0, y0, x1, y1 = det.bbox
-        diameter = (max(x1 - x0, y1 - y0) + 1) * float(z_mid) / self.fx
-        return bool(diameter >= self.params.diameter_range_m[0] + self.params.whole_pad_m) and bool(
-            hi - lo <= self.params.whole_spread_m
-        )
 
     def passes(self, det: Detection, depth: np.ndarray, valid: np.ndarray) -> bool:
         """The three depth gates (module docstring) for one colour detection; `valid`: the readings."""
@@ -154,13 +132,20 @@ class ShapeColorDetector:
         )
 
 
-def inside_share(inner: BBox, outer: BBox) -> float:
-    """The share of the inclusive pixel box `inner` that lies inside `outer`."""
-    ix = min(inner[2], outer[2]) - max(inner[0], outer[0]) + 1
-    iy = min(inner[3], outer[3]) - max(inner[1], outer[1]) + 1
-    if ix <= 0 or iy <= 0:
-        return 0.0
-    return float(ix * iy / ((inner[2] - inner[0] + 1) * (inner[3] - inner[1] + 1)))
+def blended(shape: Detection, colour: Detection, share: float, image: tuple[int, ...]) -> Detection:
+    """The shape detection with its box moved `share` of the way to the colour detection's (rule 4 of
+    the module docstring), the colour mask placed in the new box (clipped to the image)."""
+    bbox = tuple(a + share * (b - a) for a, b in zip(shape.bbox, colour.bbox, strict=True))
+    rows, cols = box_slices(bbox, image)  # type: ignore[arg-type]
+    src_rows, src_cols = box_slices(colour.bbox, image)
+    mask = np.zeros((rows.stop - rows.start, cols.stop - cols.start), bool)
+    y0, y1 = max(rows.start, src_rows.start), min(rows.stop, src_rows.stop)
+    x0, x1 = max(cols.start, src_cols.start), min(cols.stop, src_cols.stop)
+    if y0 < y1 and x0 < x1:
+        mask[y0 - rows.start : y1 - rows.start, x0 - cols.start : x1 - cols.start] = _mask_in_box(colour, image)[
+            y0 - src_rows.start : y1 - src_rows.start, x0 - src_cols.start : x1 - src_cols.start
+        ]
+    return Detection(bbox, shape.score, mask=mask)  # type: ignore[arg-type]
 
 
 def colour_share(det: Detection, lab: np.ndarray, samples: np.ndarray, distance: float) -> float:
