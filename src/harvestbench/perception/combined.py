@@ -12,9 +12,10 @@ three depth gates, which reject the colour detector's false detections on real i
 
 Two more rules (the second round of issue #30, set on tuning scenes only: docs/perception.md):
 
-4. Two estimates of one fruit: a colour detection that passes the gates and overlaps exactly one shape
-   detection (IoU at least `overlap_iou`) moves that detection's box `blend` of the way to its own (the
-   first such colour detection, by score; the colour mask becomes the detection's mask). The shape
+4. Two estimates of one fruit: a colour detection (or a pale one, rule 5) that passes the gates and
+   overlaps exactly one shape detection (IoU at least `overlap_iou`) moves that detection's box `blend`
+   of the way to its own (the first such, strict colour by score, then pale; its mask becomes the
+   detection's mask). The shape
    detector's disc is often too small (it lay on a highlight or inside a blush), the colour blob's
    circle too large (fruit-coloured pixels of the background at its edge); their mean is nearer the
    visible fruit's box than either.
@@ -76,18 +77,19 @@ class ShapeColorDetector:
         scales = (self.colour.params.saturation_scale,) + ((p.pale_saturation,) if p.pale_saturation > 0 else ())
         masks = color_masks(balanced, crop, scales)
         colour = self.colour.detect_mask(*masks[0])
+        pale = self.pale.detect_mask(*masks[1]) if len(masks) > 1 else []
         out, extra = list(found), []
-        for d in colour:
+        for i, d in enumerate(colour + pale):
             near = [k for k, e in enumerate(found) if iou(d.bbox, e.bbox) >= p.overlap_iou]
             if len(near) > 1 or not self.passes(d, depth, valid):
                 continue
-            if not near:
-                extra.append(d)
-            elif p.blend > 0 and out[near[0]] is found[near[0]]:
+            if near and p.blend > 0 and out[near[0]] is found[near[0]]:
                 out[near[0]] = blended(found[near[0]], d, p.blend, depth.shape)
+            elif not near and i < len(colour):
+                extra.append(d)
         out += extra
-        if len(masks) > 1:
-            out += self._pale(self.pale.detect_mask(*masks[1]), out, balanced, depth, valid)
+        if pale:
+            out += self._pale(pale, out, balanced, depth, valid)
         return out
 
     def _pale(
