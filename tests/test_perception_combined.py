@@ -8,7 +8,7 @@ import pytest
 
 from harvestbench.data.suites import ensure_ak_fuji, ensure_suite
 from harvestbench.perception.color import ColorDetector
-from harvestbench.perception.combined import GateParams, ShapeColorDetector, readings
+from harvestbench.perception.combined import GateParams, ShapeColorDetector, blended, readings
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.perception.pipeline import (
     DEFAULT_DETECTOR,
@@ -70,6 +70,74 @@ def test_depth_gates_keep_a_fruit_sized_liftable_blob_in_the_canopy() -> None:
     assert not det.passes(fruit, far, readings(far, GateParams()))
 
 
+def test_blend_moves_the_shape_box_halfway_to_the_colour_box_and_takes_its_mask() -> None:
+    shape = Detection((10.0, 10.0, 19.0, 19.0), 3.0)
+    mask = np.zeros((14, 14), bool)
+    mask[2:12, 2:12] = True
+    colour = Detection((8.0, 8.0, 21.0, 21.0), 0.5, mask=mask)
+    got = blended(shape, colour, 0.5, (100, 100))
+    assert got.bbox == (9.0, 9.0, 20.0, 20.0) and got.score == 3.0
+    assert got.mask is not None and got.mask.shape == (12, 12)
+    # the colour mask in image coordinates: rows / columns 10-19, i.e. 1-10 of the new box
+    expected = np.zeros((12, 12), bool)
+    expected[1:11, 1:11] = True
+    assert np.array_equal(got.mask, expected)
+    assert blended(shape, colour, 0.0, (100, 100)).bbox == shape.bbox
+    assert blended(shape, colour, 1.0, (100, 100)).bbox == colour.bbox
+    # clipped to the image: the part of the colour mask outside it is dropped
+    edge = blended(Detection((0.0, 0.0, 5.0, 5.0), 1.0), Detection((0.0, 0.0, 9.0, 9.0), 1.0), 0.5, (6, 6))
+    assert edge.mask is not None and edge.mask.shape == (6, 6) and edge.mask.all()
+
+
+class _Fixed:
+    """A stand-in shape detector: always the same detections."""
+
+    name = "fixed"
+
+    def __init__(self, dets: list[Detection]) -> None:
+        self.dets = dets
+
+    def detect(self, rgb: np.ndarray, crop: str, depth: np.ndarray | None = None) -> list[Detection]:
+        return list(self.dets)
+
+
+def _red_disc(centre: tuple[int, int], radius: int) -> np.ndarray:
+    """A green canopy image with one red disc."""
+    rgb = np.zeros((200, 300, 3), np.uint8)
+    rgb[...] = (40, 110, 40)
+    yy, xx = np.mgrid[:200, :300]
+    rgb[(yy - centre[1]) ** 2 + (xx - centre[0]) ** 2 <= radius * radius] = (200, 20, 20)
+    return rgb
+
+
+def test_a_gated_colour_blob_blends_the_one_shape_box_it_overlaps() -> None:
+    # an 8 cm apple at 3 m: 16 px; the shape detector found a disc inside it, too small
+    rgb, depth = _red_disc((100, 80), 8), _canopy()
+    inner = Detection((95.0, 75.0, 105.0, 85.0), 2.0)
+    det = ShapeColorDetector(_Fixed([inner]), ColorDetector(FX), FX, GateParams())
+    colour = ColorDetector(FX).detect(rgb, "apple")
+    assert len(colour) == 1 and iou(colour[0].bbox, inner.bbox) >= 0.3
+    got = det.detect(rgb, "apple", depth)
+    assert len(got) == 1
+    assert got[0].bbox == tuple((a + b) / 2 for a, b in zip(inner.bbox, colour[0].bbox, strict=True))
+    # blend 0: the shape box stays; without depth nothing passes the gates: the shape detections
+    off = ShapeColorDetector(_Fixed([inner]), ColorDetector(FX), FX, GateParams(blend=0.0))
+    assert [d.bbox for d in off.detect(rgb, "apple", depth)] == [inner.bbox]
+    assert [d.bbox for d in det.detect(rgb, "apple", None)] == [inner.bbox]
+    # a second shape detection on the same blob: it overlaps two, neither moves
+    twin = Detection((97.0, 73.0, 107.0, 83.0), 2.0)
+    assert [
+        d.bbox for d in ShapeColorDetector(_Fixed([inner, twin]), ColorDetector(FX), FX).detect(rgb, "apple", depth)
+    ] == [
+        inner.bbox,
+        twin.bbox,
+    ]
+    # no shape detection: the gated colour blob is added
+    assert [d.bbox for d in ShapeColorDetector(_Fixed([]), ColorDetector(FX), FX).detect(rgb, "apple", depth)] == [
+        colour[0].bbox
+    ]
+
+
 @pytest.mark.real_data
 def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
     scene = load_scene(ensure_ak_fuji()[0])
@@ -79,14 +147,33 @@ def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
     assert isinstance(combined, ShapeColorDetector)
     shape = make_detector("shape", scene).detect(rgb, scene.crop, depth)
     colour = make_detector("color", scene).detect(rgb, scene.crop, depth)
+    pale = combined.pale.detect(rgb, scene.crop, depth)
     got = combined.detect(rgb, scene.crop, depth)
-    assert [d.bbox for d in got[: len(shape)]] == [d.bbox for d in shape]
-    extra = got[len(shape) :]
-    assert extra, "no colour detection passed on a real scene"
     valid = readings(depth, GateParams())
+    # each shape detection, its box moved halfway to the first gated colour (then pale) detection that
+    # overlaps it and no other shape detection
+    moved = 0
+    for d, s in zip(got[: len(shape)], shape, strict=True):
+        single = [
+            c
+            for c in colour + pale
+            if [iou(c.bbox, e.bbox) >= 0.3 for e in shape].count(True) == 1
+            and iou(c.bbox, s.bbox) >= 0.3
+            and combined.passes(c, depth, valid)
+        ]
+        assert d.bbox == (blended(s, single[0], 0.5, depth.shape).bbox if single else s.bbox)
+        moved += bool(single)
+    assert moved, "no shape box blended on a real scene"
+    extra = got[len(shape) :]
     free = [d for d in colour if all(iou(d.bbox, e.bbox) < 0.3 for e in shape)]
-    assert [d.bbox for d in extra] == [d.bbox for d in free if combined.passes(d, depth, valid)]
-    assert len(extra) < len(free)  # the gates reject some
+    gated = [d.bbox for d in free if combined.passes(d, depth, valid)]
+    assert [d.bbox for d in extra[: len(gated)]] == gated and gated, "no colour detection passed on a real scene"
+    assert len(gated) < len(free)  # the gates reject some
+    # the rest: pale blobs overlapping nothing kept, gated
+    kept = got[: len(shape) + len(gated)]
+    for d in extra[len(gated) :]:
+        assert any(d.bbox == q.bbox for q in pale) and combined.passes(d, depth, valid)
+        assert all(iou(d.bbox, e.bbox) < 0.3 for e in kept)
     # without depth no colour detection can pass the gates: the shape detector's detections
     no_depth = combined.detect(rgb, scene.crop, None)
     assert [d.bbox for d in no_depth] == [d.bbox for d in make_detector("shape", scene).detect(rgb, scene.crop)]
@@ -94,7 +181,7 @@ def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
 
 @pytest.mark.real_data
 def test_default_rule_on_ak_fuji_higher_recall_at_region_precision_over_0_6() -> None:
-    """docs/perception.md: recall 0.817 (85 of 104) at labelled-region precision 0.639 (85 / 133), against
+    """docs/perception.md: recall 0.817 (85 of 104) at labelled-region precision 0.630 (85 / 135), against
     the shape detector's 0.779 at 0.757; floors just under the measured values."""
     accs, regions = [], []
     for folder in ensure_ak_fuji():
@@ -109,9 +196,10 @@ def test_default_rule_on_ak_fuji_higher_recall_at_region_precision_over_0_6() ->
 
 
 def test_combination_on_the_tuning_scenes() -> None:
-    """Synthetic scenes 0-19 (where the gates were set): measured apple P 0.820, recall 0.983 / 0.973 at
-    >= 80 % / 50-80 % visible; citrus P 0.907, 1.000 / 0.978."""
-    floors = {"synthetic-apple": (0.97, 0.95, 0.80), "synthetic-citrus": (0.99, 0.96, 0.89)}
+    """Synthetic scenes 0-19 (where the gates were set; rules 4 and 5 were set on them and on scenes
+    60-199): measured apple P 0.787, recall 0.983 / 1.000 at >= 80 % / 50-80 % visible; citrus P 0.924,
+    1.000 / 1.000."""
+    floors = {"synthetic-apple": (0.97, 0.97, 0.78), "synthetic-citrus": (0.99, 0.99, 0.91)}
     for suite, (r80, r50, precision) in floors.items():
         accs = []
         for folder in ensure_suite(suite, 20):
