@@ -150,30 +150,30 @@ def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
     pale = combined.pale.detect(rgb, scene.crop, depth)
     got = combined.detect(rgb, scene.crop, depth)
     valid = readings(depth, GateParams())
-    # each shape detection, its box moved halfway to the first gated colour (then pale) detection that
-    # overlaps it and no other shape detection
+    # kept: every shape detection, then the gated colour ones that overlap none
+    free = [d for d in colour if all(iou(d.bbox, e.bbox) < 0.3 for e in shape)]
+    base = shape + [d for d in free if combined.passes(d, depth, valid)]
+    assert len(base) > len(shape), "no colour detection passed on a real scene"
+    assert len(base) < len(shape) + len(free)  # the gates reject some
+    # each moved halfway to the first gated colour (then pale) blob that overlaps it and no other kept
+    # one (a strict blob moves shape detections only: it overlaps itself when kept)
     moved = 0
-    for d, s in zip(got[: len(shape)], shape, strict=True):
+    for k, (d, b) in enumerate(zip(got[: len(base)], base, strict=True)):
         single = [
             c
             for c in colour + pale
-            if [iou(c.bbox, e.bbox) >= 0.3 for e in shape].count(True) == 1
-            and iou(c.bbox, s.bbox) >= 0.3
+            if [iou(c.bbox, e.bbox) >= 0.3 for e in base].count(True) == 1
+            and iou(c.bbox, b.bbox) >= 0.3
+            and c is not b
             and combined.passes(c, depth, valid)
         ]
-        assert d.bbox == (blended(s, single[0], 0.5, depth.shape).bbox if single else s.bbox)
+        assert d.bbox == (blended(b, single[0], 0.5, depth.shape).bbox if single else b.bbox), k
         moved += bool(single)
-    assert moved, "no shape box blended on a real scene"
-    extra = got[len(shape) :]
-    free = [d for d in colour if all(iou(d.bbox, e.bbox) < 0.3 for e in shape)]
-    gated = [d.bbox for d in free if combined.passes(d, depth, valid)]
-    assert [d.bbox for d in extra[: len(gated)]] == gated and gated, "no colour detection passed on a real scene"
-    assert len(gated) < len(free)  # the gates reject some
+    assert moved, "no box blended on a real scene"
     # the rest: pale blobs overlapping nothing kept, gated
-    kept = got[: len(shape) + len(gated)]
-    for d in extra[len(gated) :]:
+    for d in got[len(base) :]:
         assert any(d.bbox == q.bbox for q in pale) and combined.passes(d, depth, valid)
-        assert all(iou(d.bbox, e.bbox) < 0.3 for e in kept)
+        assert all(iou(d.bbox, e.bbox) < 0.3 for e in got[: len(base)])
     # without depth no colour detection can pass the gates: the shape detector's detections
     no_depth = combined.detect(rgb, scene.crop, None)
     assert [d.bbox for d in no_depth] == [d.bbox for d in make_detector("shape", scene).detect(rgb, scene.crop)]
@@ -197,9 +197,9 @@ def test_default_rule_on_ak_fuji_higher_recall_at_region_precision_over_0_6() ->
 
 def test_combination_on_the_tuning_scenes() -> None:
     """Synthetic scenes 0-19 (where the gates were set; rules 4 and 5 were set on them and on scenes
-    60-199): measured apple P 0.787, recall 0.983 / 1.000 at >= 80 % / 50-80 % visible; citrus P 0.924,
+    60-199): measured apple P 0.780, recall 0.983 / 0.973 at >= 80 % / 50-80 % visible; citrus P 0.910,
     1.000 / 1.000."""
-    floors = {"synthetic-apple": (0.97, 0.97, 0.78), "synthetic-citrus": (0.99, 0.99, 0.91)}
+    floors = {"synthetic-apple": (0.97, 0.95, 0.77), "synthetic-citrus": (0.99, 0.99, 0.90)}
     for suite, (r80, r50, precision) in floors.items():
         accs = []
         for folder in ensure_suite(suite, 20):

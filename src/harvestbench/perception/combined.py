@@ -12,13 +12,14 @@ three depth gates, which reject the colour detector's false detections on real i
 
 Two more rules (the second round of issue #30, set on tuning scenes only: docs/perception.md):
 
-4. Two estimates of one fruit: a colour detection (or a pale one, rule 5) that passes the gates and
-   overlaps exactly one shape detection (IoU at least `overlap_iou`) moves that detection's box `blend`
-   of the way to its own (the first such, strict colour by score, then pale; its mask becomes the
-   detection's mask). The shape
-   detector's disc is often too small (it lay on a highlight or inside a blush), the colour blob's
-   circle too large (fruit-coloured pixels of the background at its edge); their mean is nearer the
-   visible fruit's box than either.
+4. Two estimates of one fruit: a colour detection (strict, then pale: rule 5) that passes the gates
+   and overlaps exactly one detection kept so far (a shape one, or a gated colour one that overlaps
+   none; IoU at least `overlap_iou`) moves that detection's box `blend` of the way to its own (the
+   first such, by score; its mask becomes the detection's mask). A strict colour detection so moves
+   only shape detections, a pale one either. The shape detector's disc is often too small (it lay on
+   a highlight or inside a blush), the colour blob's circle too large (fruit-coloured pixels of the
+   background at its edge), a strict blob too small where a pale one holds the fruit's paler side;
+   their mean is nearer the visible fruit's box than either.
 5. Pale fruit: the colour rule with its saturation floor x `pale_saturation` (`color.color_mask`) gives
    a third source; a pale blob that overlaps no detection above, passes the depth gates and whose
    mean colour is rare in the image (under `pale_max_share` of the image's pixels, every
@@ -57,8 +58,8 @@ class GateParams:
 
 
 class ShapeColorDetector:
-    """Every shape detection (its box moved halfway to the one gated colour detection overlapping it),
-    plus the colour detections that overlap none and pass the depth gates, and rare pale blobs."""
+    """Every shape detection and every colour detection that overlaps none and passes the depth gates
+    (each box moved halfway to a gated colour or pale blob overlapping it alone), and rare pale blobs."""
 
     name = "shape+color"
 
@@ -77,19 +78,35 @@ class ShapeColorDetector:
         scales = (self.colour.params.saturation_scale,) + ((p.pale_saturation,) if p.pale_saturation > 0 else ())
         masks = color_masks(balanced, crop, scales)
         colour = self.colour.detect_mask(*masks[0])
-        pale = self.pale.detect_mask(*masks[1]) if len(masks) > 1 else []
-        out, extra = list(found), []
-        for i, d in enumerate(colour + pale):
-            near = [k for k, e in enumerate(found) if iou(d.bbox, e.bbox) >= p.overlap_iou]
-            if len(near) > 1 or not self.passes(d, depth, valid):
-                continue
-            if near and p.blend > 0 and out[near[0]] is found[near[0]]:
-                out[near[0]] = blended(found[near[0]], d, p.blend, depth.shape)
-            elif not near and i < len(colour):
-                extra.append(d)
-        out += extra
-        if pale:
+        base = list(found)  # the shape detections, then the gated colour ones that overlap none
+        for d in colour:
+            if not any(iou(d.bbox, e.bbox) >= p.overlap_iou for e in found) and self.passes(d, depth, valid):
+                base.append(d)
+        out = self._blend(base, colour, depth, valid, list(base))
+        if len(masks) > 1:
+            pale = self.pale.detect_mask(*masks[1])
+            out = self._blend(base, pale, depth, valid, out)
             out += self._pale(pale, out, balanced, depth, valid)
+        return out
+
+    def _blend(
+        self,
+        base: list[Detection],
+        blobs: list[Detection],
+        depth: np.ndarray,
+        valid: np.ndarray,
+        out: list[Detection],
+    ) -> list[Detection]:
+        """`out` (`base`, some moved) with each detection of `base` not yet moved moved by the first of
+        `blobs` that overlaps it and no other of `base` and passes the gates (rule 4 of the module
+        docstring)."""
+        p = self.params
+        out = list(out)
+        for d in blobs if p.blend > 0 else []:
+            near = [k for k, e in enumerate(base) if iou(d.bbox, e.bbox) >= p.overlap_iou]
+            k = near[0] if len(near) == 1 else -1
+            if k >= 0 and out[k] is base[k] and d is not base[k] and self.passes(d, depth, valid):
+                out[k] = blended(base[k], d, p.blend, depth.shape)
         return out
 
     def _pale(
