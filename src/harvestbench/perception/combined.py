@@ -77,52 +77,35 @@ class ShapeColorDetector:
         balanced = gray_world(rgb)
         scales = (self.colour.params.saturation_scale,) + ((p.pale_saturation,) if p.pale_saturation > 0 else ())
         masks = color_masks(balanced, crop, scales)
-        colour = self.colour.detect_mask(*masks[0])
-        base = list(found)  # the shape detections, then the gated colour ones that overlap none
-        for d in colour:
-            if not any(iou(d.bbox, e.bbox) >= p.overlap_iou for e in found) and self.passes(d, depth, valid):
-                base.append(d)
-        out = self._blend(base, colour, depth, valid, list(base))
+        colour = [d for d in self.colour.detect_mask(*masks[0]) if self.passes(d, depth, valid)]
+        # kept: the shape detections, then the gated colour ones that overlap none
+        base = found + [d for d in colour if not any(iou(d.bbox, e.bbox) >= p.overlap_iou for e in found)]
+        out = self._blend(base, colour, list(base), depth.shape)
         if len(masks) > 1:
-            pale = self.pale.detect_mask(*masks[1])
-            out = self._blend(base, pale, depth, valid, out)
-            out += self._pale(pale, out, balanced, depth, valid)
+            pale = [d for d in self.pale.detect_mask(*masks[1]) if self.passes(d, depth, valid)]
+            out = self._blend(base, pale, out, depth.shape)
+            out += self._pale(pale, out, balanced)
         return out
 
     def _blend(
-        self,
-        base: list[Detection],
-        blobs: list[Detection],
-        depth: np.ndarray,
-        valid: np.ndarray,
-        out: list[Detection],
+        self, base: list[Detection], blobs: list[Detection], out: list[Detection], image: tuple[int, ...]
     ) -> list[Detection]:
         """`out` (`base`, some moved) with each detection of `base` not yet moved moved by the first of
-        `blobs` that overlaps it and no other of `base` and passes the gates (rule 4 of the module
-        docstring)."""
+        `blobs` (gated) that overlaps it and no other of `base` (rule 4 of the module docstring)."""
         p = self.params
         out = list(out)
         for d in blobs if p.blend > 0 else []:
             near = [k for k, e in enumerate(base) if iou(d.bbox, e.bbox) >= p.overlap_iou]
             k = near[0] if len(near) == 1 else -1
-            if k >= 0 and out[k] is base[k] and d is not base[k] and self.passes(d, depth, valid):
-                out[k] = blended(base[k], d, p.blend, depth.shape)
+            if k >= 0 and out[k] is base[k] and d is not base[k]:
+                out[k] = blended(base[k], d, p.blend, image)
         return out
 
-    def _pale(
-        self,
-        pale: list[Detection],
-        kept: list[Detection],
-        balanced: np.ndarray,
-        depth: np.ndarray,
-        valid: np.ndarray,
-    ) -> list[Detection]:
-        """The pale blobs that overlap no kept detection, pass the depth gates and have a rare colour
-        (rule 5 of the module docstring)."""
+    def _pale(self, pale: list[Detection], kept: list[Detection], balanced: np.ndarray) -> list[Detection]:
+        """The gated pale blobs that overlap no kept detection and have a rare colour (rule 5 of the
+        module docstring)."""
         p = self.params
-        free = [
-            d for d in pale if all(iou(d.bbox, e.bbox) < p.overlap_iou for e in kept) and self.passes(d, depth, valid)
-        ]
+        free = [d for d in pale if all(iou(d.bbox, e.bbox) < p.overlap_iou for e in kept)]
         if not free:
             return []
         import cv2
