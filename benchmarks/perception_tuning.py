@@ -14,6 +14,7 @@ combination run on the shape detector's detections, so the shape part is not cou
 alternating per scene in one process.
 
 Run: .venv/bin/python benchmarks/perception_tuning.py [--root DIR] [--last 200] [--json]
+(with `PYTHONPATH=<an older checkout>/src`, the same on that checkout's detectors)
 """
 
 from __future__ import annotations
@@ -122,8 +123,9 @@ def measure(folders: list[Path]) -> dict[str, object]:
         candidates = {
             "shape": combined.shape.detect(rgb, scene.crop),
             "colour": combined.colour.detect(rgb, scene.crop),
-            "pale": combined.pale.detect(rgb, scene.crop),
         }
+        if hasattr(combined, "pale"):  # a combination before the pale blobs (issue #30's first round) has none
+            candidates["pale"] = combined.pale.detect(rgb, scene.crop)
         for j, fruit in enumerate(gts):
             c = visibility_class(fruit.visibility)
             classes[c][0] += 1

@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from harvestbench.perception.config import PerceptionConfig
 from harvestbench.perception.traditional import plan_traditional
+from harvestbench.perception.types import iou
 from harvestbench.robot import RobotConfig
 from harvestbench.scene import load_scene
 
@@ -62,7 +63,9 @@ def test_plan_traditional_uses_the_chosen_pipeline(synth_dir: Path) -> None:
     assert colour.detections and shape.detections
     assert [d.bbox for d in default.detections] == [d.bbox for d in plan_traditional(
         scene, robot, 2.0, PerceptionConfig(detector="shape+color"))[1].detections]  # fmt: skip
-    assert [d.bbox for d in default.detections[: len(shape.detections)]] == [d.bbox for d in shape.detections]
+    # every shape detection first, some boxes moved halfway to a colour blob (the blend, perception/combined.py)
+    assert len(default.detections) >= len(shape.detections)
+    assert all(iou(d.bbox, s.bbox) >= 0.3 for d, s in zip(default.detections, shape.detections, strict=False))
     assert [d.bbox for d in colour.detections] != [d.bbox for d in shape.detections]
 
 

@@ -1,5 +1,5 @@
 """Detection recall by visible-fraction class (issue #30): the classes, `perceive`'s output, the study
-report's perception section, and the held-out floors of the default (shape) detector."""
+report's perception section, and the held-out floors of the default (shape+color) detector."""
 
 from __future__ import annotations
 
@@ -112,11 +112,12 @@ def test_study_report_has_a_perception_section(tmp_path: Path, synth_dir: Path) 
 
 # Held out: scenes 20-59 of each synthetic suite, on which no parameter was set (issue #30). Floors just
 # under the values measured with `benchmarks/perception_heldout.py` (docs/perception.md) for the default
-# detector (the gated shape + colour combination): recall of fruit at least 80 % visible (apple 0.922, 130
-# of 141; citrus 0.970, 128 of 132), 50-80 % visible (apple 0.779, 81 of 104; citrus 0.845, 71 of 84) and
-# precision (apple 0.774, citrus 0.845). The issue's targets (0.95 and 0.85) hold only for citrus at
-# >= 80 %; they are not tuned for on these scenes.
-HELD_OUT_FLOORS = {"synthetic-apple": (0.91, 0.76, 0.76), "synthetic-citrus": (0.96, 0.83, 0.83)}
+# detector (the gated shape + colour combination, with the blend and the pale blobs, rules 4 and 5 of
+# `perception/combined.py`): recall of fruit at least 80 % visible (apple 0.965, 136 of 141; citrus 0.992,
+# 131 of 132), 50-80 % visible (apple 0.817, 85 of 104; citrus 0.988, 83 of 84) and precision (apple
+# 0.786, citrus 0.870). The issue's targets (0.95 and 0.85) hold except apple at 50-80 %; they are not
+# tuned for on these scenes.
+HELD_OUT_FLOORS = {"synthetic-apple": (0.96, 0.81, 0.78), "synthetic-citrus": (0.99, 0.98, 0.86)}
 
 
 @pytest.mark.parametrize("suite", sorted(HELD_OUT_FLOORS))

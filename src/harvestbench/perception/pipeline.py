@@ -18,7 +18,7 @@ from harvestbench.table import Table
 # The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
 # Chosen on the real ak-fuji scenes (docs/perception.md): the higher recall at labelled-tree precision >= 0.6
-# (the gated shape + colour combination 0.817 at 0.639, shape 0.779 at 0.757, colour 0.462 at 0.298);
+# (the gated shape + colour combination 0.817 at 0.630, shape 0.779 at 0.757, colour 0.462 at 0.298);
 # `shape` and `color` stay selectable.
 DEFAULT_DETECTOR = "shape+color"
 
