@@ -138,6 +138,38 @@ def test_a_gated_colour_blob_blends_the_one_shape_box_it_overlaps() -> None:
     ]
 
 
+def _pale_discs(centres: list[tuple[int, int]], radius: int = 8) -> np.ndarray:
+    """A 640 x 480 grey-green image with pale orange discs (after white balance: hue 13, saturation about
+    96, under the apple rule's floor of 105 and over 0.76 x it)."""
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[...] = (90, 100, 90)
+    yy, xx = np.mgrid[:480, :640]
+    for cx, cy in centres:
+        rgb[(yy - cy) ** 2 + (xx - cx) ** 2 <= radius * radius] = (160, 140, 100)
+    return rgb
+
+
+def test_a_rare_pale_blob_is_added_and_a_common_one_is_not() -> None:
+    depth = np.full((480, 640), 3.0, np.float32)
+    one = _pale_discs([(100, 80)])  # 201 px: 0.07 % of the image
+    assert ColorDetector(FX).detect(one, "apple") == []  # too pale for the colour rule
+    got = ShapeColorDetector(_Fixed([]), ColorDetector(FX), FX).detect(one, "apple", depth)
+    assert len(got) == 1 and iou(got[0].bbox, (92.0, 72.0, 108.0, 88.0)) >= 0.7
+    # without the pale source (pale_saturation 0) or without depth: nothing
+    assert (
+        ShapeColorDetector(_Fixed([]), ColorDetector(FX), FX, GateParams(pale_saturation=0)).detect(one, "apple", depth)
+        == []
+    )
+    assert ShapeColorDetector(_Fixed([]), ColorDetector(FX), FX).detect(one, "apple", None) == []
+    # the same colour over many discs (2.4 % of the image) is no rare colour: none is added
+    many = _pale_discs([(20 + 40 * i, 20 + 40 * j) for i in range(12) for j in range(3)])
+    assert ShapeColorDetector(_Fixed([]), ColorDetector(FX), FX).detect(many, "apple", depth) == []
+    # a shape detection on the pale disc: the pale blob moves its box instead of adding one
+    inner = Detection((95.0, 75.0, 105.0, 85.0), 2.0)
+    moved = ShapeColorDetector(_Fixed([inner]), ColorDetector(FX), FX).detect(one, "apple", depth)
+    assert len(moved) == 1 and moved[0].bbox == tuple((a + b) / 2 for a, b in zip(inner.bbox, got[0].bbox, strict=True))
+
+
 @pytest.mark.real_data
 def test_combination_is_every_shape_detection_plus_gated_colour_ones() -> None:
     scene = load_scene(ensure_ak_fuji()[0])
