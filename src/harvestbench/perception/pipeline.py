@@ -18,7 +18,7 @@ from harvestbench.table import Table
 # The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
 # Chosen on the real ak-fuji scenes (docs/perception.md): the higher recall at labelled-tree precision >= 0.6
-# (the gated shape + colour combination 0.817 at 0.639, shape 0.779 at 0.757, colour 0.462 at 0.298);
+# (the gated shape + colour combination 0.817 at 0.630, shape 0.779 at 0.757, colour 0.462 at 0.298);
 # `shape` and `color` stay selectable.
 DEFAULT_DETECTOR = "shape+color"
 
@@ -57,10 +57,12 @@ def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detect
 
 
 def _shape_color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+    from harvestbench.perception.color import ColorDetector, ColorParams
     from harvestbench.perception.combined import GateParams, ShapeColorDetector
 
     gates = GateParams(diameter_range_m=crop_profile(scene.crop).diameter_range_m)
-    return ShapeColorDetector(_shape(scene, None, {}), _color(scene, None, {}), scene.camera.fx, gates)
+    colour = ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=scene.depth_prior()))
+    return ShapeColorDetector(_shape(scene, None, {}), colour, scene.camera.fx, gates)
 
 
 def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:
