@@ -1,6 +1,7 @@
 """The shape detector before and after issue #30's speed work, timed in one process on the same scenes
 (alternating, so both see the same machine load): the detector of commit 080cf01 (its shape*.py files read
-with `git show` into a temporary package) against the current one, wall and thread CPU time per scene, one core.
+with `git show` into a temporary package) against the current one, wall and thread CPU time per scene, one core,
+and the median of the after / before CPU ratios of the paired runs (the same scene, one after the other).
 
 Run: .venv/bin/python benchmarks/bench_shape_ab.py [--base 080cf01] [--reps 2] [--scenes 10]
 """
@@ -60,8 +61,8 @@ def main() -> None:
     n = args.scenes
     sets = {f"640x480 synthetic (first {n} of each suite)": ensure_suite("synthetic-apple", n)
             + ensure_suite("synthetic-citrus", n), "1920x1080 ak-fuji": ensure_ak_fuji()}  # fmt: skip
-    print("| scenes | detector | median ms | median CPU ms |")
-    print("|---|---|---|---|")
+    print("| scenes | detector | median ms | median CPU ms | median CPU ratio to before (paired runs) |")
+    print("|---|---|---|---|---|")
     for name, folders in sets.items():
         wall: dict[str, list[float]] = {k: [] for k in mods}
         cpu: dict[str, list[float]] = {k: [] for k in mods}
@@ -76,9 +77,11 @@ def main() -> None:
                     det.detect(rgb, scene.crop, depth)
                     wall[k].append(time.perf_counter() - t0)
                     cpu[k].append(time.thread_time() - c0)
+        ratio = np.median(np.asarray(cpu["after"]) / np.asarray(cpu["before"]))  # each run against its pair
         for k in mods:
+            paired = f"{ratio:.3f}" if k == "after" else ""
             print(f"| {name} | {k} ({args.base if k == 'before' else 'this commit'}) | "
-                  f"{1000 * np.median(wall[k]):.1f} | {1000 * np.median(cpu[k]):.1f} |")  # fmt: skip
+                  f"{1000 * np.median(wall[k]):.1f} | {1000 * np.median(cpu[k]):.1f} | {paired} |")  # fmt: skip
 
 
 if __name__ == "__main__":
