@@ -375,15 +375,35 @@ def _depth_gain_bound_at(
     a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
     ys, xs = np.divmod(idx, filled.shape[1])
     hc = max(1, round(0.4 * r))
+    top = (p.dome_floor + 1.0) * max(1.0, p.step_off)
+    if p.no_depth_gain == 0 and (not p.split_depth_cues or p.sky_ring_gain == p.hole_gain == 0):
+        return _readings_bound(wgt, ys, xs, (hc, hi_, ho), top, p.split_depth_cues)
     c_w, i_w, o_w = wgt.mean(hc, ys, xs), wgt.mean(hi_, ys, xs), wgt.mean(ho, ys, xs)
     has_r = o_w * a_out - i_w * a_in > 0.2 * (a_out - a_in)
-    top = (p.dome_floor + 1.0) * max(1.0, p.step_off)
     if p.split_depth_cues:
         has_c = (c_w > 0.3) & (i_w > 0.3)
         inside = np.where(has_r, top, (p.dome_floor + 1.0) * p.sky_ring_gain)
         out: np.ndarray = np.where(has_c, inside, np.where(has_r, p.hole_gain, p.no_depth_gain))
         return out
     out = np.where((c_w > 0.3) & has_r, top, p.no_depth_gain)
+    return out
+
+
+def _readings_bound(
+    wgt: BoxSums, ys: np.ndarray, xs: np.ndarray, halves: tuple[int, int, int], top: float, inner: bool
+) -> np.ndarray:
+    """`_depth_gain_bound_at` where every factor for missing readings is 0: `top` where the centre box (and,
+    with `inner`, the inner box) and the ring have readings, else 0. The same tests, each on the pixels
+    that passed the ones before (the inner box's, then the centre's, then the ring's)."""
+    hc, hi_, ho = halves
+    a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+    out = np.zeros(ys.size)
+    i_w = wgt.mean(hi_, ys, xs)
+    sel = np.flatnonzero(i_w > 0.3) if inner else np.arange(ys.size)
+    keep = np.flatnonzero(wgt.mean(hc, ys[sel], xs[sel]) > 0.3)
+    sel = sel[keep]
+    o_w = wgt.mean(ho, ys[sel], xs[sel])
+    out[sel[o_w * a_out - i_w[sel] * a_in > 0.2 * (a_out - a_in)]] = top
     return out
 
 
