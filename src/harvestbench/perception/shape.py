@@ -141,8 +141,10 @@ class ShapeDetector:
         prior = np.full(shape, np.sqrt(z_lo * z_hi), np.float32)
         if depth is None:
             return None, prior
-        d = cv2.resize(
-            np.nan_to_num(depth, nan=0.0).astype(np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST
+        # nearest-neighbour resizing copies values, so it commutes with the conversions: done first, on fewer pixels
+        d = np.nan_to_num(
+            cv2.resize(depth.astype(np.float32, copy=False), (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST),
+            nan=0.0,
         )
         valid = (d > 0.2) & (d < 20)
         if valid.mean() < 0.01:
