@@ -1,5 +1,6 @@
 """The shape detector's faster parts give the numbers of the plain code they replace (issue #30): the
-per-label median depth of the rare pieces, the refinement's trials, and the depth factor's bound."""
+per-label median depth of the rare pieces, the refinement's trials, and the depth factor's bound (also its
+staged form)."""
 
 from __future__ import annotations
 
@@ -68,6 +69,35 @@ def test_depth_gain_bound_bounds_the_gain_and_is_zero_where_it_is() -> None:
             gain = _depth_gain_at(depth, idx, ys, xs, r, hi_, ho, p)
             bound = _depth_gain_bound_at(depth, idx, r, hi_, ho, p)
             assert np.all(gain <= bound) and np.array_equal(gain == 0, bound == 0)
+
+
+def test_staged_readings_bound_equals_the_tests_on_every_pixel() -> None:
+    """With the default zero factors for missing readings, the bound tests the inner box, then the centre
+    box, then the ring on the pixels left: the same array as the three tests on every pixel (all pixels:
+    the box filter's means; a tenth of them: the integral image's)."""
+    rng = np.random.default_rng(5)
+    dep = rng.uniform(0.5, 6.0, (90, 120)).astype(np.float32)
+    dep[rng.random(dep.shape) < 0.5] = np.nan
+    dep[:, :35] = np.nan  # a band without readings
+    valid = np.isfinite(dep).astype(np.float32)
+    dz = np.nan_to_num(dep, nan=0.0)
+    depth = (BoxSums(dz * valid, 20), BoxSums(valid, 20), np.full(dep.shape, 3.0, np.float32), 300.0)
+    wgt = depth[1]
+    for idx in (np.arange(dep.size), np.sort(rng.choice(dep.size, dep.size // 10, replace=False))):
+        ys, xs = np.divmod(idx, dep.shape[1])
+        for p in (ShapeParams(), ShapeParams(split_depth_cues=False)):
+            for r in (3.0, 6.5, 11.0):
+                hi_ = max(1, round(p.inner * r))
+                ho = max(hi_ + 1, round(p.outer * r))
+                hc = max(1, round(0.4 * r))
+                a_in, a_out = (2 * hi_ + 1) ** 2, (2 * ho + 1) ** 2
+                c_w, i_w, o_w = wgt.mean(hc, ys, xs), wgt.mean(hi_, ys, xs), wgt.mean(ho, ys, xs)
+                ok = (c_w > 0.3) & (o_w * a_out - i_w * a_in > 0.2 * (a_out - a_in))
+                if p.split_depth_cues:
+                    ok &= i_w > 0.3
+                want = np.where(ok, (p.dome_floor + 1.0) * max(1.0, p.step_off), 0.0)
+                got = _depth_gain_bound_at(depth, idx, r, hi_, ho, p)
+                assert np.array_equal(got, want) and 0 < np.count_nonzero(got) < idx.size, (p, r)
 
 
 def test_greedy_nms_keeps_what_types_nms_keeps() -> None:
