@@ -100,10 +100,23 @@ def test_staged_readings_bound_equals_the_tests_on_every_pixel() -> None:
                 assert np.array_equal(got, want) and 0 < np.count_nonzero(got) < idx.size, (p, r)
 
 
-def test_greedy_nms_keeps_what_types_nms_keeps() -> None:
-    """The shape detector's vectorised NMS keeps the boxes `types.nms` keeps, in its order (ties of score
-    included: both take the stable order)."""
-    from harvestbench.perception.shape_parts import greedy_nms
+def _pairwise_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> list[int]:
+    """Greedy NMS one pair at a time with `types.iou` (the plain form of `types.nms`)."""
+    from harvestbench.perception.types import iou
+
+    order = list(np.argsort(-scores, kind="stable"))
+    keep: list[int] = []
+    while order:
+        i = int(order.pop(0))
+        keep.append(i)
+        bi = tuple(float(c) for c in boxes[i])
+        order = [j for j in order if iou(bi, tuple(float(c) for c in boxes[j])) <= iou_threshold]  # type: ignore[arg-type]
+    return keep
+
+
+def test_nms_keeps_what_pairwise_greedy_keeps() -> None:
+    """The vectorised NMS (`types.nms`, used by the shape and open-vocabulary detectors) keeps the boxes
+    the pairwise greedy loop keeps, in its order (ties of score included: both take the stable order)."""
     from harvestbench.perception.types import nms
 
     rng = np.random.default_rng(5)
@@ -111,8 +124,8 @@ def test_greedy_nms_keeps_what_types_nms_keeps() -> None:
         c, r = rng.uniform(0, 200, (n, 2)), rng.uniform(2, 30, n)
         boxes = np.clip(np.column_stack([c[:, 0] - r, c[:, 1] - r, c[:, 0] + r, c[:, 1] + r]), 0, 150)
         scores = np.round(rng.uniform(2.7, 9, n), 1)
-        want = nms(boxes, scores, 0.3)
-        assert greedy_nms(boxes, scores, 0.3) == want
+        want = _pairwise_nms(boxes, scores, 0.3)
+        assert nms(boxes, scores, 0.3) == want
         assert n < 40 or len(want) < n  # some boxes were suppressed
 
 

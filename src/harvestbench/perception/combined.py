@@ -80,7 +80,7 @@ class ShapeColorDetector:
         colour = [d for d in self.colour.detect_mask(*masks[0]) if self.passes(d, depth, valid)]
         # kept: the shape detections, then the gated colour ones that overlap none
         base = found + [d for d in colour if not any(iou(d.bbox, e.bbox) >= p.overlap_iou for e in found)]
-        out = self._blend(base, colour, list(base), depth.shape)
+        out = self._blend(base, colour, base, depth.shape)
         if len(masks) > 1:
             pale = [d for d in self.pale.detect_mask(*masks[1]) if self.passes(d, depth, valid)]
             out = self._blend(base, pale, out, depth.shape)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -14,6 +14,9 @@ from harvestbench.perception.types import Detection, Detector, Segmenter, box_sl
 from harvestbench.robot import Point
 from harvestbench.scene import Scene, SceneError
 from harvestbench.table import Table
+
+if TYPE_CHECKING:
+    from harvestbench.perception.color import ColorDetector
 
 # The open-vocabulary detectors (transformers checkpoints): they take `weights` and the thresholds.
 OPEN_VOCAB_DETECTORS = ("grounding-dino", "owlv2", "owlvit", "open-vocab")
@@ -44,7 +47,7 @@ class SegmenterSpec:
     weights: bool = False  # built from a weights folder (`perception.sam2_weights`), once per process
 
 
-def _color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
+def _color(scene: Scene, weights: str | None, options: dict[str, Any]) -> ColorDetector:
     from harvestbench.perception.color import ColorDetector, ColorParams
 
     return ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=scene.depth_prior()))
@@ -57,12 +60,10 @@ def _shape(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detect
 
 
 def _shape_color(scene: Scene, weights: str | None, options: dict[str, Any]) -> Detector:
-    from harvestbench.perception.color import ColorDetector, ColorParams
     from harvestbench.perception.combined import GateParams, ShapeColorDetector
 
     gates = GateParams(diameter_range_m=crop_profile(scene.crop).diameter_range_m)
-    colour = ColorDetector(scene.camera.fx, ColorParams(depth_prior_m=scene.depth_prior()))
-    return ShapeColorDetector(_shape(scene, None, {}), colour, scene.camera.fx, gates)
+    return ShapeColorDetector(_shape(scene, None, {}), _color(scene, None, {}), scene.camera.fx, gates)
 
 
 def _open_vocab(name: str) -> Callable[[Scene, str | None, dict[str, Any]], Detector]:

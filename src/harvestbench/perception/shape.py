@@ -53,7 +53,6 @@ import numpy as np
 from harvestbench.perception.shape_bound import SizeBound
 from harvestbench.perception.shape_parts import (
     colour_density,
-    greedy_nms,
     inside_share,
     lookup,
     overlaps,
@@ -61,7 +60,7 @@ from harvestbench.perception.shape_parts import (
     visible_part,
 )
 from harvestbench.perception.shape_score import BoxCache, BoxSums, ScoreInputs, radius_peaks
-from harvestbench.perception.types import Detection, box_slices, iou
+from harvestbench.perception.types import Detection, box_slices, iou, nms
 from harvestbench.scene import DEPTH_PRIOR_M
 
 
@@ -272,7 +271,7 @@ class ShapeDetector:
         )
         boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w - 1)
         boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h - 1)
-        keep = greedy_nms(boxes, arr[:, 0], p.nms_iou)
+        keep = nms(boxes, arr[:, 0], p.nms_iou)
         out = []
         for i in keep:
             b = (float(boxes[i, 0]), float(boxes[i, 1]), float(boxes[i, 2]), float(boxes[i, 3]))

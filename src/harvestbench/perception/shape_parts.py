@@ -296,26 +296,3 @@ def overlaps(a: tuple[float, ...], b: tuple[float, ...], iou_max: float, inside_
     return bool(
         inter / (area_a + area_b - inter) > iou_max or inter / area_a > inside_max or inter / area_b > inside_max
     )
-
-
-def greedy_nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> list[int]:
-    """`types.nms` over an (n, 4) float64 array of inclusive boxes, vectorised: greedy non-maximum
-    suppression, best score first (stable order), each box's IoU with the kept one computed with the
-    same float64 operations as `types.iou`, so the same boxes are kept in the same order."""
-    order = np.argsort(-scores, kind="stable")
-    b = boxes[order]
-    x0, y0, x1, y1 = (np.ascontiguousarray(b[:, c]) for c in range(4))
-    area = (x1 - x0 + 1) * (y1 - y0 + 1)
-    alive = np.ones(len(order), bool)
-    keep: list[int] = []
-    for i in range(len(order)):
-        if not alive[i]:
-            continue
-        keep.append(int(order[i]))
-        rest = np.flatnonzero(alive[i + 1 :]) + (i + 1)
-        ix = np.minimum(x1[i], x1[rest]) - np.maximum(x0[i], x0[rest]) + 1
-        iy = np.minimum(y1[i], y1[rest]) - np.maximum(y0[i], y0[rest]) + 1
-        inter = ix * iy
-        iou = np.where((ix <= 0) | (iy <= 0), 0.0, inter / (area[i] + area[rest] - inter))
-        alive[rest[iou > iou_threshold]] = False
-    return keep

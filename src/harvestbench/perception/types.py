@@ -79,12 +79,22 @@ def iou(a: BBox, b: BBox) -> float:
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> list[int]:
-    """Greedy non-maximum suppression; indices kept, best score first."""
-    order = list(np.argsort(-scores, kind="stable"))
+    """Greedy non-maximum suppression over an (n, 4) array of inclusive boxes; indices kept, best score
+    first (stable order). Vectorised per kept box, each IoU with the float64 operations of `iou`."""
+    order = np.argsort(-scores, kind="stable")
+    b = np.asarray(boxes, np.float64)[order]
+    x0, y0, x1, y1 = (np.ascontiguousarray(b[:, c]) for c in range(4))
+    area = (x1 - x0 + 1) * (y1 - y0 + 1)
+    alive = np.ones(len(order), bool)
     keep: list[int] = []
-    while order:
-        i = int(order.pop(0))
-        keep.append(i)
-        bi = tuple(float(c) for c in boxes[i])
-        order = [j for j in order if iou(bi, tuple(float(c) for c in boxes[j])) <= iou_threshold]  # type: ignore[arg-type]
+    for i in range(len(order)):
+        if not alive[i]:
+            continue
+        keep.append(int(order[i]))
+        rest = np.flatnonzero(alive[i + 1 :]) + (i + 1)
+        ix = np.minimum(x1[i], x1[rest]) - np.maximum(x0[i], x0[rest]) + 1
+        iy = np.minimum(y1[i], y1[rest]) - np.maximum(y0[i], y0[rest]) + 1
+        inter = ix * iy
+        overlap = np.where((ix <= 0) | (iy <= 0), 0.0, inter / (area[i] + area[rest] - inter))
+        alive[rest[overlap > iou_threshold]] = False
     return keep
