@@ -226,8 +226,9 @@ def test_dry_run_rejects_what_run_rejects_and_estimates_tokens_and_cost(
 
 
 @pytest.mark.real_data  # counts or reads the packaged ak-fuji scenes
-def test_demo_dry_run_counts_every_scene_it_runs() -> None:
-    res = _cli("demo", "--dry-run", "--scenes", "2")
+def test_demo_dry_run_counts_every_scene_it_runs(tmp_path: Path) -> None:
+    # a folder of its own: a `make demo` run in the checkout (runs/demo) would leave nothing to run
+    res = _cli("demo", "--dry-run", "--scenes", "2", "--out", str(tmp_path / "demo"))
     assert res.returncode == 0, res.stderr
     # 2 scenes of each synthetic suite and 2 of the real ak-fuji scenes (the limit is per dataset), 4 planners
     assert "24 samples, 24 to run" in res.stdout.replace("\n", " ")
